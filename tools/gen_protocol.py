@@ -76,6 +76,9 @@ def gen_header() -> str:
         " * RM_ERR_RANGE (item count over its maximum). rm_msg_encode/rm_msg_decode dispatch on",
         " * the id (RM_ERR_UNSUPPORTED for an unknown id) through a generated table of struct",
         " * offsets; they are compiled once, in firmware/core/rm_msgs.c (RM_MSGS_IMPLEMENTATION).",
+        " * rm_msg_check validates a payload's length without decoding it, and the",
+        " * RM_MSG_<NAME>_<FIELD>_AT / RM_ITEM_<ITEM>_<FIELD>_AT wire offsets let code read and",
+        " * write payload bytes in place (the firmware node does: no message struct on its stack).",
         " */",
         "#ifndef RM_MSGS_H",
         "#define RM_MSGS_H",
@@ -132,8 +135,13 @@ def gen_header() -> str:
         "int32_t rm_msg_is_routed(uint8_t id);",
         "int32_t rm_msg_encode(const rm_msg_t *msg, uint8_t *buf, uint16_t cap);",
         "int32_t rm_msg_decode(rm_msg_t *msg, const uint8_t *buf, uint16_t len);",
+        "/* RM_OK if buf[0 .. len) has a known id and exactly its layout's length (item count",
+        " * within its maximum): what rm_msg_decode checks, without a struct. RM_ERR_UNSUPPORTED",
+        " * (unknown id), RM_ERR_RANGE (item count over its maximum) or RM_ERR_FRAME. */",
+        "int32_t rm_msg_check(const uint8_t *buf, uint16_t len);",
         "/* cffi:end */",
         "",
+        *gen_offsets(layouts),
         "static inline void rm_put_le16(uint8_t *p, uint16_t v)",
         "{",
         "    p[0] = (uint8_t)v;",
@@ -187,11 +195,38 @@ def gen_header() -> str:
     return "\n".join(out)
 
 
+def gen_offsets(layouts: list[P.Layout]) -> list[str]:
+    """Wire offsets (id byte at 0) of every message field and item field: for code that
+    reads and writes payload bytes in place instead of going through a message struct."""
+    out = ["/* Wire offsets: RM_MSG_<NAME>_<FIELD>_AT counts from the id byte (an array field:",
+           " * its first element; the item array starts at RM_MSG_<NAME>_<ITEMS>_AT), and",
+           " * RM_ITEM_<ITEM>_<FIELD>_AT from the start of one item. */"]
+    for lay in layouts:
+        off = 1
+        for f in lay.all_fields:
+            out.append(f"#define RM_MSG_{lay.name}_{f.name.upper()}_AT {off}")
+            off += f.size
+        if lay.items:
+            out.append(f"#define RM_MSG_{lay.name}_{lay.items.name.upper()}_AT {off}")
+    for name, d in P.SPEC["items"].items():
+        off = 0
+        for fd in d["fields"]:
+            f = P._field(fd)
+            out.append(f"#define RM_ITEM_{name.upper()}_{f.name.upper()}_AT {off}")
+            off += f.size
+    out.append("")
+    return out
+
+
 def gen_tables(layouts: list[P.Layout]) -> list[str]:
-    """The dispatchers: one descriptor table and one generic walker instead of a switch per
-    message (on the M0 this is about 1 KiB of flash instead of about 3 KiB)."""
+    """The dispatchers: descriptor tables and one generic walker instead of a switch per
+    message (on the M0 this is about 1 KiB of flash instead of about 3 KiB). The wire facts
+    (sizes, item counts, routed) sit in a table of their own, apart from the struct offsets:
+    code that validates payloads and reads them in place (the firmware node, through
+    rm_msg_check) links only that small table, not the struct walker."""
     fields: list[str] = []
     descs: dict[int, str] = {}
+    wires: dict[int, str] = {}
 
     def add(struct: str, fs: tuple[P.Field, ...]) -> tuple[int, int]:
         first = len(fields)
@@ -211,135 +246,163 @@ def gen_tables(layouts: list[P.Layout]) -> list[str]:
             ifirst, inum = item_first[lay.items.type]
             items = (f"offsetof({struct}, {lay.items.count_field}), "
                      f"offsetof({struct}, {lay.items.name}), sizeof(rm_msg_{lay.items.type}_t), "
-                     f"{lay.items.max}, {lay.items.item_size}, {ifirst}, {inum}")
+                     f"{ifirst}, {inum}")
+            count_at = 1 + sum(f.size for f in lay.all_fields[:[f.name for f in lay.all_fields]
+                                                                .index(lay.items.count_field)])
+            witems = f"{count_at}, {lay.items.item_size}, {lay.items.max}"
         else:
-            items = "0, 0, 0, 0, 0, 0, 0"
-        descs[lay.id] = (f"    {{{lay.id}, {int(lay.routed)}, {lay.fixed_size}, {first}, {n}, "
-                         f"{items}}}, /* {lay.name} */")
+            items = "0, 0, 0, 0, 0"
+            witems = "0, 0, 0"
+        descs[lay.id] = f"    {{{first}, {n}, {items}}}, /* {lay.name} */"
+        wires[lay.id] = f"    {{{lay.fixed_size}, {witems}}}, /* {lay.name} */"
     top = max(descs)
+    routed_bits = [0] * (top // 8 + 1)
+    for lay in layouts:
+        if lay.routed:
+            routed_bits[lay.id // 8] |= 1 << (lay.id % 8)
     out = ["#ifdef RM_MSGS_IMPLEMENTATION", "", "#include <stddef.h>", "",
-           "/* A struct member on the wire: byte offset in its struct, bytes per element (1, 2,",
-           " * 4: the bits are copied, so signedness does not matter), element count. */",
-           "typedef struct rm_msg_field {", "    uint8_t offset;", "    uint8_t width;",
-           "    uint8_t count;", "} rm_msg_field_t;", "",
-           "typedef struct rm_msg_desc {",
-           "    uint8_t id;          /* 0: no message has this id */",
-           "    uint8_t routed;",
-           "    uint8_t fixed_size;  /* payload bytes without items, id included */",
-           "    uint8_t first;       /* fields: rm_msg_fields[first .. first + nfields) */",
-           "    uint8_t nfields;",
-           "    uint8_t count_offset; /* items (max > 0): the u8 count member */",
-           "    uint8_t items_offset; /* the item array member */",
-           "    uint8_t item_stride;  /* sizeof one item struct */",
+           "/* The wire facts of one message id. */",
+           "typedef struct rm_msg_wire {",
+           "    uint8_t fixed_size;  /* payload bytes without items, id included; 0: no message */",
+           "    uint8_t count_at;    /* items (item_max > 0): wire offset of the u8 count */",
+           "    uint8_t item_wire;   /* wire bytes per item */",
            "    uint8_t item_max;",
-           "    uint8_t item_wire;    /* wire bytes per item */",
-           "    uint8_t item_first;",
-           "    uint8_t item_nfields;",
-           "} rm_msg_desc_t;", "",
-           "static const rm_msg_field_t rm_msg_fields[] = {", *fields, "};", "",
+           "} rm_msg_wire_t;", "",
            f"/* Indexed by message id (0..{top}). */",
-           "static const rm_msg_desc_t rm_msg_descs[] = {"]
+           "static const rm_msg_wire_t rm_msg_wires[] = {"]
     for i in range(top + 1):
-        out.append(descs.get(i, "    {0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0},"))
+        out.append(wires.get(i, "    {0, 0, 0, 0},"))
+    out += ["};", "",
+            "/* Bit id % 8 of byte id / 8: message id has the routing header. */",
+            "static const uint8_t rm_msg_routed[] = {"
+            + ", ".join(f"0x{b:02x}" for b in routed_bits) + "};", "",
+            "/* A struct member on the wire: byte offset in its struct, bytes per element (1, 2,",
+            " * 4: the bits are copied, so signedness does not matter), element count. */",
+            "typedef struct rm_msg_field {", "    uint8_t offset;", "    uint8_t width;",
+            "    uint8_t count;", "} rm_msg_field_t;", "",
+            "/* Where message id's wire fields live in its struct (encode / decode only). */",
+            "typedef struct rm_msg_desc {",
+            "    uint8_t first;       /* fields: rm_msg_fields[first .. first + nfields) */",
+            "    uint8_t nfields;",
+            "    uint8_t count_offset; /* items: the u8 count member */",
+            "    uint8_t items_offset; /* the item array member */",
+            "    uint8_t item_stride;  /* sizeof one item struct */",
+            "    uint8_t item_first;",
+            "    uint8_t item_nfields;",
+            "} rm_msg_desc_t;", "",
+            "static const rm_msg_field_t rm_msg_fields[] = {", *fields, "};", "",
+            f"/* Indexed by message id (0..{top}), like rm_msg_wires. */",
+            "static const rm_msg_desc_t rm_msg_descs[] = {"]
+    for i in range(top + 1):
+        out.append(descs.get(i, "    {0, 0, 0, 0, 0, 0, 0},"))
     out += [
         "};", "",
-        "static const rm_msg_desc_t *rm_msg_desc(uint8_t id)",
+        "/* The wire facts of message `id`, or 0 for an unknown id. */",
+        "static const rm_msg_wire_t *rm_msg_wire(uint8_t id)",
         "{",
-        "    if (id >= sizeof(rm_msg_descs) / sizeof(rm_msg_descs[0])) return 0;",
-        "    return rm_msg_descs[id].id == id && id != 0u ? &rm_msg_descs[id] : 0;",
+        "    if (id >= sizeof(rm_msg_wires) / sizeof(rm_msg_wires[0])) return 0;",
+        "    return rm_msg_wires[id].fixed_size != 0u ? &rm_msg_wires[id] : 0;",
         "}", "",
-        "/* Struct members -> little-endian bytes; returns the bytes written. */",
-        "static uint16_t rm_msg_put(const rm_msg_field_t *f, uint8_t n, const uint8_t *src,",
-        "                           uint8_t *out)",
+        "/* Struct members <-> little-endian bytes, one walker for both directions: to_wire,",
+        " * src is the struct and dst the wire bytes, else the other way round. Returns the",
+        " * wire bytes done. */",
+        "static uint16_t rm_msg_walk(const rm_msg_field_t *f, uint8_t n, const uint8_t *src,",
+        "                            uint8_t *dst, int to_wire)",
         "{",
         "    uint16_t w = 0;",
         "    for (; n > 0u; n--, f++) {",
-        "        const uint8_t *p = src + f->offset;",
         "        uint8_t k;",
-        "        for (k = 0; k < f->count; k++, p += f->width) {",
-        "            uint32_t v = f->width == 1u ? *p",
-        "                       : f->width == 2u ? *(const uint16_t *)(const void *)p",
-        "                                        : *(const uint32_t *)(const void *)p;",
+        "        for (k = 0; k < f->count; k++) {",
+        "            uint16_t at = (uint16_t)(f->offset + k * f->width); /* in the struct */",
+        "            uint32_t v = 0;",
         "            uint8_t b;",
-        "            for (b = 0; b < f->width; b++, v >>= 8) out[w++] = (uint8_t)v;",
+        "            if (to_wire) {",
+        "                const uint8_t *p = src + at;",
+        "                v = f->width == 1u ? *p",
+        "                  : f->width == 2u ? *(const uint16_t *)(const void *)p",
+        "                                   : *(const uint32_t *)(const void *)p;",
+        "                for (b = 0; b < f->width; b++, v >>= 8) dst[w++] = (uint8_t)v;",
+        "            } else {",
+        "                uint8_t *p = dst + at;",
+        "                for (b = 0; b < f->width; b++) v |= (uint32_t)src[w++] << (8u * b);",
+        "                if (f->width == 1u) *p = (uint8_t)v;",
+        "                else if (f->width == 2u) *(uint16_t *)(void *)p = (uint16_t)v;",
+        "                else *(uint32_t *)(void *)p = v;",
+        "            }",
         "        }",
         "    }",
         "    return w;",
         "}", "",
-        "/* Little-endian bytes -> struct members; returns the bytes read. */",
-        "static uint16_t rm_msg_get(const rm_msg_field_t *f, uint8_t n, const uint8_t *in,",
-        "                           uint8_t *dst)",
+        "/* Message id's fixed fields, then its `count` items (as rm_msg_walk; the wire side",
+        " * starts after the id byte). Returns the wire bytes done. */",
+        "static uint16_t rm_msg_walk_all(uint8_t id, uint8_t count, const uint8_t *src,",
+        "                                uint8_t *dst, int to_wire)",
         "{",
-        "    uint16_t r = 0;",
-        "    for (; n > 0u; n--, f++) {",
-        "        uint8_t *p = dst + f->offset;",
-        "        uint8_t k;",
-        "        for (k = 0; k < f->count; k++, p += f->width) {",
-        "            uint32_t v = 0;",
-        "            uint8_t b;",
-        "            for (b = 0; b < f->width; b++) v |= (uint32_t)in[r++] << (8u * b);",
-        "            if (f->width == 1u) *p = (uint8_t)v;",
-        "            else if (f->width == 2u) *(uint16_t *)(void *)p = (uint16_t)v;",
-        "            else *(uint32_t *)(void *)p = v;",
-        "        }",
-        "    }",
-        "    return r;",
-        "}", "",
-        "int32_t rm_msg_size(uint8_t id, uint8_t count)",
-        "{",
-        "    const rm_msg_desc_t *d = rm_msg_desc(id);",
-        "    if (!d) return RM_ERR_UNSUPPORTED;",
-        "    if (count > d->item_max) return RM_ERR_RANGE;",
-        "    return d->fixed_size + (int32_t)d->item_wire * count;",
-        "}", "",
-        "int32_t rm_msg_is_routed(uint8_t id)",
-        "{",
-        "    const rm_msg_desc_t *d = rm_msg_desc(id);",
-        "    return d ? d->routed : 0;",
-        "}", "",
-        "int32_t rm_msg_encode_body(uint8_t id, const void *msg_body, uint8_t *buf, uint16_t cap)",
-        "{",
-        "    const rm_msg_desc_t *d = rm_msg_desc(id);",
-        "    const uint8_t *body = (const uint8_t *)msg_body;",
-        "    uint8_t count = 0, i;",
-        "    uint16_t n;",
-        "    if (!d) return RM_ERR_UNSUPPORTED;",
-        "    if (d->item_max) {",
-        "        count = body[d->count_offset];",
-        "        if (count > d->item_max) return RM_ERR_INVAL;",
-        "    }",
-        "    n = (uint16_t)(d->fixed_size + d->item_wire * count);",
-        "    if (!buf || cap < n) return RM_ERR_FULL;",
-        "    buf[0] = id;",
-        "    n = (uint16_t)(1u + rm_msg_put(&rm_msg_fields[d->first], d->nfields, body, &buf[1]));",
+        "    const rm_msg_desc_t *d = &rm_msg_descs[id];",
+        "    uint16_t n = rm_msg_walk(&rm_msg_fields[d->first], d->nfields, src, dst, to_wire);",
+        "    uint8_t i;",
         "    for (i = 0; i < count; i++) {",
-        "        n = (uint16_t)(n + rm_msg_put(&rm_msg_fields[d->item_first], d->item_nfields,",
-        "                                      body + d->items_offset + d->item_stride * i,",
-        "                                      &buf[n]));",
+        "        uint16_t item = (uint16_t)(d->items_offset + d->item_stride * i);",
+        "        n = (uint16_t)(n + rm_msg_walk(&rm_msg_fields[d->item_first], d->item_nfields,",
+        "                                       to_wire ? src + item : src + n,",
+        "                                       to_wire ? dst + n : dst + item, to_wire));",
         "    }",
         "    return n;",
         "}", "",
+        "int32_t rm_msg_size(uint8_t id, uint8_t count)",
+        "{",
+        "    const rm_msg_wire_t *w = rm_msg_wire(id);",
+        "    if (!w) return RM_ERR_UNSUPPORTED;",
+        "    if (count > w->item_max) return RM_ERR_RANGE;",
+        "    return w->fixed_size + (int32_t)w->item_wire * count;",
+        "}", "",
+        "int32_t rm_msg_is_routed(uint8_t id)",
+        "{",
+        "    if (!rm_msg_wire(id)) return 0;",
+        "    return (rm_msg_routed[id >> 3] >> (id & 7u)) & 1u;",
+        "}", "",
+        "int32_t rm_msg_check(const uint8_t *buf, uint16_t len)",
+        "{",
+        "    const rm_msg_wire_t *w;",
+        "    uint8_t count = 0;",
+        "    if (!buf || len < 1u) return RM_ERR_FRAME;",
+        "    w = rm_msg_wire(buf[0]);",
+        "    if (!w) return RM_ERR_UNSUPPORTED;",
+        "    if (len < w->fixed_size) return RM_ERR_FRAME;",
+        "    if (w->item_max) {",
+        "        count = buf[w->count_at];",
+        "        if (count > w->item_max) return RM_ERR_RANGE;",
+        "    }",
+        "    if (len != w->fixed_size + w->item_wire * count) return RM_ERR_FRAME;",
+        "    return RM_OK;",
+        "}", "",
+        "int32_t rm_msg_encode_body(uint8_t id, const void *msg_body, uint8_t *buf, uint16_t cap)",
+        "{",
+        "    const rm_msg_wire_t *w = rm_msg_wire(id);",
+        "    const uint8_t *body = (const uint8_t *)msg_body;",
+        "    uint8_t count = 0;",
+        "    uint16_t n;",
+        "    if (!w) return RM_ERR_UNSUPPORTED;",
+        "    if (w->item_max) {",
+        "        count = body[rm_msg_descs[id].count_offset];",
+        "        if (count > w->item_max) return RM_ERR_INVAL;",
+        "    }",
+        "    n = (uint16_t)(w->fixed_size + w->item_wire * count);",
+        "    if (!buf || cap < n) return RM_ERR_FULL;",
+        "    buf[0] = id;",
+        "    return 1 + rm_msg_walk_all(id, count, body, &buf[1], 1);",
+        "}", "",
         "int32_t rm_msg_decode_body(uint8_t id, void *msg_body, const uint8_t *buf, uint16_t len)",
         "{",
-        "    const rm_msg_desc_t *d = rm_msg_desc(id);",
-        "    uint8_t *body = (uint8_t *)msg_body;",
-        "    uint8_t count = 0, i;",
-        "    uint16_t r;",
-        "    if (!d) return RM_ERR_UNSUPPORTED;",
+        "    const rm_msg_wire_t *w = rm_msg_wire(id);",
+        "    int32_t err;",
+        "    if (!w) return RM_ERR_UNSUPPORTED;",
         "    if (!buf || len < 1u) return RM_ERR_FRAME;",
         "    if (buf[0] != id) return RM_ERR_INVAL;",
-        "    if (len < d->fixed_size) return RM_ERR_FRAME;",
-        "    r = (uint16_t)(1u + rm_msg_get(&rm_msg_fields[d->first], d->nfields, &buf[1], body));",
-        "    if (d->item_max) {",
-        "        count = body[d->count_offset];",
-        "        if (count > d->item_max) return RM_ERR_RANGE;",
-        "    }",
-        "    if (len != d->fixed_size + d->item_wire * count) return RM_ERR_FRAME;",
-        "    for (i = 0; i < count; i++) {",
-        "        r = (uint16_t)(r + rm_msg_get(&rm_msg_fields[d->item_first], d->item_nfields,",
-        "                                      &buf[r],",
-        "                                      body + d->items_offset + d->item_stride * i));",
-        "    }",
+        "    err = rm_msg_check(buf, len);",
+        "    if (err) return err;",
+        "    (void)rm_msg_walk_all(id, w->item_max ? buf[w->count_at] : 0u, &buf[1],",
+        "                          (uint8_t *)msg_body, 0);",
         "    return RM_OK;",
         "}", "",
         "int32_t rm_msg_encode(const rm_msg_t *msg, uint8_t *buf, uint16_t cap)",

@@ -7,28 +7,54 @@
 #include "rm_msgs.h"
 #include "rm_version.h"
 
-/* The cffi block spells these sizes as numbers. */
-typedef char rm_node_check_ik[(sizeof(rm_ik_node_t) <= sizeof(((rm_node_t *)0)->ik_storage))
-                                  ? 1 : -1];
-typedef char rm_node_check_queue[(sizeof(((rm_node_t *)0)->queue.buf)
-                                  == RM_NODE_QUEUE * RM_LINK_PAYLOAD_MAX) ? 1 : -1];
-typedef char rm_node_check_upload[(sizeof(((rm_node_t *)0)->upload.temp_c_q8)
-                                   == RM_CALIB_MAX_POINTS * sizeof(int16_t)) ? 1 : -1];
+/* Compile-time checks (a negative array size fails the build). */
+#define RM_NODE_CHECK(name, cond) typedef char rm_node_check_##name[(cond) ? 1 : -1]
 
-/* The IK messages and rm_ik's structs hold the same numbers in the same order: copied
- * with memcpy (one call instead of a loop per field at each of the five conversions). */
-typedef char rm_node_check_pose[(sizeof(((rm_msg_ik_prefix_t *)0)->quat)
-                                 == sizeof(((rm_ik_prefix_msg_t *)0)->quat_q30)
-                                 && sizeof(((rm_msg_ik_prefix_t *)0)->pos)
-                                        == sizeof(((rm_ik_prefix_msg_t *)0)->position_q16)
-                                 && sizeof(rm_msg_ik_pair_t) == sizeof(rm_ik_pair_t)
-                                 && sizeof(((rm_msg_ik_prefix_t *)0)->pairs)
-                                        == sizeof(((rm_ik_prefix_msg_t *)0)->window)
-                                 && sizeof(((rm_msg_ik_suffix_t *)0)->pairs)
-                                        == sizeof(((rm_ik_suffix_msg_t *)0)->ahead)
-                                 && sizeof(((rm_msg_ik_goal_t *)0)->quat)
-                                        == sizeof(((rm_ik_goal_msg_t *)0)->quat_q30))
-                                    ? 1 : -1];
+/* The cffi block spells these sizes as numbers. */
+RM_NODE_CHECK(ik, sizeof(rm_ik_node_t) <= sizeof(((rm_node_t *)0)->ik_storage));
+RM_NODE_CHECK(queue, sizeof(((rm_node_t *)0)->queue.buf) == RM_NODE_QUEUE * RM_LINK_PAYLOAD_MAX);
+RM_NODE_CHECK(upload, sizeof(((rm_node_t *)0)->upload.temp_c_q8)
+                          == RM_CALIB_MAX_POINTS * sizeof(int16_t));
+
+/*
+ * Payloads are read and written in place at the generated wire offsets (rm_msgs.h), not
+ * decoded into an rm_msg_t and encoded back: no message struct on the receive path's
+ * stack, and the image links only rm_msg_check (the length check), not the generic codec.
+ * The layouts the code below relies on beyond the offsets it names:
+ */
+#define DST_AT 1  /* routed messages: dst u16, */
+#define HOPS_AT 3 /* hops u8, */
+#define NODE_AT 4 /* and in every reply the replying node's index u16 */
+#define POSE_AT 1 /* the IK messages: quat i32[4] then pos i32[3] right after the id */
+RM_NODE_CHECK(routed, RM_MSG_PING_DST_AT == DST_AT && RM_MSG_PING_HOPS_AT == HOPS_AT);
+RM_NODE_CHECK(reply_node, RM_MSG_PONG_NODE_AT == NODE_AT && RM_MSG_ERROR_NODE_AT == NODE_AT
+                              && RM_MSG_VERSION_REPORT_NODE_AT == NODE_AT
+                              && RM_MSG_IK_STATUS_NODE_AT == NODE_AT
+                              && RM_MSG_TELEMETRY_NODE_AT == NODE_AT
+                              && RM_MSG_FAULT_REPORT_NODE_AT == NODE_AT
+                              && RM_MSG_CALIB_DATA_NODE_AT == NODE_AT);
+RM_NODE_CHECK(pose, RM_MSG_IK_GOAL_QUAT_AT == POSE_AT && RM_MSG_IK_PREFIX_QUAT_AT == POSE_AT
+                        && RM_MSG_IK_SUFFIX_QUAT_AT == POSE_AT
+                        && RM_MSG_IK_GOAL_POS_AT == POSE_AT + 16
+                        && RM_MSG_IK_PREFIX_POS_AT == POSE_AT + 16
+                        && RM_MSG_IK_SUFFIX_POS_AT == POSE_AT + 16);
+/* The IK's structs hold as many pairs as the messages carry at most (rm_msg_check limits
+ * the count), so a checked payload always fits. */
+RM_NODE_CHECK(pairs, RM_MSG_IK_PREFIX_MAX_ITEMS == 2 && RM_MSG_IK_SUFFIX_MAX_ITEMS == 2
+                         && RM_MSG_IK_PREFIX_ITEM_SIZE == 8 && RM_MSG_IK_SUFFIX_ITEM_SIZE == 8
+                         && sizeof(((rm_ik_prefix_msg_t *)0)->window) == 2 * sizeof(rm_ik_pair_t)
+                         && sizeof(((rm_ik_suffix_msg_t *)0)->ahead) == 2 * sizeof(rm_ik_pair_t));
+/* send_small: the one-field neighbour messages (field at byte 1, BOOT's is a u8). */
+RM_NODE_CHECK(small, RM_MSG_BOOT_SIZE == 2 && RM_MSG_HEARTBEAT_SIZE == 3
+                         && RM_MSG_ENUM_ASSIGN_SIZE == 3 && RM_MSG_ENUM_COUNT_SIZE == 3);
+/* send_summary: STATUS_SUMMARY is seven u16/i16 after the id, in enum summary's order. */
+RM_NODE_CHECK(summary, RM_MSG_STATUS_SUMMARY_SIZE == 15 && RM_MSG_STATUS_SUMMARY_TOKEN_AT == 1
+                           && RM_MSG_STATUS_SUMMARY_NODES_AT == 3
+                           && RM_MSG_STATUS_SUMMARY_HEATING_AT == 5
+                           && RM_MSG_STATUS_SUMMARY_REACHED_AT == 7
+                           && RM_MSG_STATUS_SUMMARY_FAULTED_AT == 9
+                           && RM_MSG_STATUS_SUMMARY_TEMP_MIN_AT == 11
+                           && RM_MSG_STATUS_SUMMARY_TEMP_MAX_AT == 13);
 
 /* Keeps a handler's frame off the deeper call paths (GCC would merge the frames of the
  * functions it inlines into their caller's) and keeps one copy of code used twice. */
@@ -64,6 +90,67 @@ static int is_tip(const rm_node_t *node)
     return node->n != 0u && node->index != RM_NODE_INDEX_NONE && node->index + 1u == node->n;
 }
 
+/* -------------------------------------------------------------------- payload bytes */
+
+/* The little-endian integer of `width` (1, 2 or 4) bytes at p. A signed field is cast
+ * back by the caller (two's complement on the wire). */
+static RM_NODE_NOINLINE uint32_t get_le(const uint8_t *p, uint8_t width)
+{
+    uint32_t v = 0;
+    while (width > 0u) {
+        width--;
+        v = v << 8 | p[width];
+    }
+    return v;
+}
+
+/* The low `width` bytes of v at p, little-endian. */
+static RM_NODE_NOINLINE void put_le(uint8_t *p, uint32_t v, uint8_t width)
+{
+    for (; width > 0u; width--, v >>= 8) *p++ = (uint8_t)v;
+}
+
+/* n consecutive i32 fields at p <-> an int32 array. */
+static void get_words(int32_t *dst, const uint8_t *p, uint8_t n)
+{
+    for (; n > 0u; n--, p += 4) *dst++ = (int32_t)get_le(p, 4);
+}
+
+static void put_words(uint8_t *p, const int32_t *src, uint8_t n)
+{
+    for (; n > 0u; n--, p += 4) put_le(p, (uint32_t)*src++, 4);
+}
+
+/* The pose every IK message starts with (POSE_AT). */
+static RM_NODE_NOINLINE void get_pose(int32_t *quat, int32_t *pos, const uint8_t *p)
+{
+    get_words(quat, &p[POSE_AT], 4);
+    get_words(pos, &p[POSE_AT + 16], 3);
+}
+
+static RM_NODE_NOINLINE void put_pose(uint8_t *p, const int32_t *quat, const int32_t *pos)
+{
+    put_words(&p[POSE_AT], quat, 4);
+    put_words(&p[POSE_AT + 16], pos, 3);
+}
+
+/* `count` ik_pair items at p (IK_PREFIX / IK_SUFFIX). */
+static void get_pairs(rm_ik_pair_t *dst, const uint8_t *p, uint8_t count)
+{
+    for (; count > 0u; count--, dst++, p += RM_MSG_IK_PREFIX_ITEM_SIZE) {
+        dst->kappa_q16 = (q16_16_t)get_le(&p[RM_ITEM_IK_PAIR_KAPPA_AT], 4);
+        dst->tau_q16 = (q16_16_t)get_le(&p[RM_ITEM_IK_PAIR_TAU_AT], 4);
+    }
+}
+
+static void put_pairs(uint8_t *p, const rm_ik_pair_t *src, uint8_t count)
+{
+    for (; count > 0u; count--, src++, p += RM_MSG_IK_PREFIX_ITEM_SIZE) {
+        put_le(&p[RM_ITEM_IK_PAIR_KAPPA_AT], (uint32_t)src->kappa_q16, 4);
+        put_le(&p[RM_ITEM_IK_PAIR_TAU_AT], (uint32_t)src->tau_q16, 4);
+    }
+}
+
 /* ------------------------------------------------------------------------ sending */
 
 static int queued_for(const rm_node_t *node, uint8_t port)
@@ -92,7 +179,8 @@ static RM_NODE_NOINLINE void count_sent(rm_node_t *node, uint8_t port, const uin
  * (order per port is kept). A port that never heard from a neighbour gets nothing queued:
  * its window is full of frames nobody will ever ack (the tip's tip port).
  */
-static void send_raw(rm_node_t *node, uint8_t port, const uint8_t *payload, uint16_t len)
+static RM_NODE_NOINLINE void send_raw(rm_node_t *node, uint8_t port, const uint8_t *payload,
+                                      uint16_t len)
 {
     rm_node_queue_t *q = &node->queue;
     uint32_t now_us = now_of(node);
@@ -121,12 +209,11 @@ static void flush_queue(rm_node_t *node)
         uint8_t port = q->port[i];
         if (!(blocked & (1u << port))
             && rm_link_send(&node->link[port], q->buf[i], q->len[i], now_us) == RM_OK) {
+            uint8_t after = (uint8_t)(q->count - i - 1u); /* entries behind it move up */
             count_sent(node, port, q->buf[i], q->len[i], now_us);
-            for (uint8_t k = (uint8_t)(i + 1u); k < q->count; k++) {
-                memcpy(q->buf[k - 1u], q->buf[k], q->len[k]);
-                q->len[k - 1u] = q->len[k];
-                q->port[k - 1u] = q->port[k];
-            }
+            memmove(q->buf[i], q->buf[i + 1u], (size_t)after * sizeof(q->buf[0]));
+            memmove(&q->len[i], &q->len[i + 1u], after);
+            memmove(&q->port[i], &q->port[i + 1u], after);
             q->count--;
             continue;
         }
@@ -135,62 +222,40 @@ static void flush_queue(rm_node_t *node)
     }
 }
 
-/* Encode and send; a routed message gets dst (bytes 1..2) and hops 0 (byte 3) patched in,
- * so callers fill only the body. (RM_NODE_INDEX_NONE equals RM_DST_BROADCAST, hence the
- * separate `routed` flag.) */
-static void send_encoded(rm_node_t *node, uint8_t port, const rm_msg_t *msg, int routed,
-                         uint16_t dst)
-{
-    uint8_t buf[RM_LINK_PAYLOAD_MAX];
-    int32_t len = rm_msg_encode(msg, buf, sizeof(buf));
-    if (len <= 0) {
-        node->stats.dropped++;
-        return;
-    }
-    if (routed && len >= 4 && rm_msg_is_routed(buf[0]) == 1) {
-        rm_put_le16(&buf[1], dst);
-        buf[3] = 0;
-    }
-    send_raw(node, port, buf, (uint16_t)len);
-}
-
-static void send_msg(rm_node_t *node, uint8_t port, const rm_msg_t *msg)
-{
-    send_encoded(node, port, msg, 0, 0);
-}
-
-/* The one-field neighbour messages (BOOT's u8 travels as a u16 here). Out of line: one
- * message frame for all of them, off rm_node_tick's frame. */
+/* The one-field neighbour messages (BOOT's u8 travels as a u16 here: one byte shorter). */
 static RM_NODE_NOINLINE void send_small(rm_node_t *node, uint8_t port, uint8_t id, uint16_t v)
 {
-    rm_msg_t m;
-    m.id = id;
-    if (id == RM_MSG_BOOT) {
-        m.u.boot.protocol = (uint8_t)v;
-    } else if (id == RM_MSG_HEARTBEAT) {
-        m.u.heartbeat.index = v;
-    } else if (id == RM_MSG_ENUM_COUNT) {
-        m.u.enum_count.count = v;
-    } else {
-        m.u.enum_assign.index = v;
-    }
-    send_msg(node, port, &m);
+    uint8_t buf[3];
+    buf[0] = id;
+    put_le(&buf[1], v, 2);
+    send_raw(node, port, buf, id == RM_MSG_BOOT ? RM_MSG_BOOT_SIZE : 3u);
 }
 
-/* Routed replies all go to the host, out of the base port. */
-static void reply(rm_node_t *node, const rm_msg_t *msg)
+/* A routed reply: buf[NODE_AT + 2 .. len) holds the body; the header (id, dst = host,
+ * hops 0, this node's index) goes in here. Replies all go out of the base port. */
+static RM_NODE_NOINLINE void reply(rm_node_t *node, uint8_t *buf, uint8_t id, uint16_t len)
 {
-    send_encoded(node, RM_PORT_BASE, msg, 1, RM_DST_HOST);
+    buf[0] = id;
+    put_le(&buf[DST_AT], RM_DST_HOST, 2);
+    buf[HOPS_AT] = 0;
+    put_le(&buf[NODE_AT], node->index, 2);
+    send_raw(node, RM_PORT_BASE, buf, len);
 }
 
-static void reply_error(rm_node_t *node, uint8_t request, int32_t code)
+static RM_NODE_NOINLINE void reply_error(rm_node_t *node, uint8_t request, int32_t code)
 {
-    rm_msg_t m;
-    m.id = RM_MSG_ERROR;
-    m.u.error.node = node->index;
-    m.u.error.request = request;
-    m.u.error.code = (int8_t)code;
-    reply(node, &m);
+    uint8_t buf[RM_MSG_ERROR_SIZE];
+    buf[RM_MSG_ERROR_REQUEST_AT] = request;
+    buf[RM_MSG_ERROR_CODE_AT] = (uint8_t)code;
+    reply(node, buf, RM_MSG_ERROR, sizeof(buf));
+}
+
+static RM_NODE_NOINLINE void report_fault(rm_node_t *node, uint8_t code, int32_t value)
+{
+    uint8_t buf[RM_MSG_FAULT_REPORT_SIZE];
+    buf[RM_MSG_FAULT_REPORT_CODE_AT] = code;
+    put_le(&buf[RM_MSG_FAULT_REPORT_VALUE_AT], (uint32_t)value, 4);
+    reply(node, buf, RM_MSG_FAULT_REPORT, sizeof(buf));
 }
 
 /* ------------------------------------------------------------------------- faults */
@@ -202,15 +267,13 @@ static void heater_off(rm_node_t *node)
 
 static RM_NODE_NOINLINE void ik_finish(rm_node_t *node, uint8_t status)
 {
-    rm_msg_t m;
+    uint8_t buf[RM_MSG_IK_STATUS_SIZE];
     node->ik_status = status;
     node->state = RM_NODE_READY;
-    m.id = RM_MSG_IK_STATUS;
-    m.u.ik_status.node = node->index;
-    m.u.ik_status.status = status;
-    m.u.ik_status.sweeps = node->ik_sweeps;
-    m.u.ik_status.error = node->ik_error_q24;
-    reply(node, &m);
+    buf[RM_MSG_IK_STATUS_STATUS_AT] = status;
+    put_le(&buf[RM_MSG_IK_STATUS_SWEEPS_AT], node->ik_sweeps, 2);
+    put_le(&buf[RM_MSG_IK_STATUS_ERROR_AT], node->ik_error_q24, 4);
+    reply(node, buf, RM_MSG_IK_STATUS, sizeof(buf));
 }
 
 static void ik_abort(rm_node_t *node)
@@ -226,7 +289,6 @@ static void ik_abort(rm_node_t *node)
  */
 static void neighbour_event(rm_node_t *node, uint8_t port, uint8_t code)
 {
-    rm_msg_t m;
     uint16_t who = RM_NODE_INDEX_NONE;
     if (node->index != RM_NODE_INDEX_NONE) {
         who = (uint16_t)(port == RM_PORT_BASE ? node->index - 1u : node->index + 1u);
@@ -234,15 +296,12 @@ static void neighbour_event(rm_node_t *node, uint8_t port, uint8_t code)
     node->node_faults |= (uint16_t)(1u << code);
     heater_off(node);
     ik_abort(node);
-    m.id = RM_MSG_FAULT_REPORT;
-    m.u.fault_report.node = node->index;
-    m.u.fault_report.code = code;
-    m.u.fault_report.value = who;
-    reply(node, &m);
+    report_fault(node, code, who);
     if (port == RM_PORT_BASE && node->peer[RM_PORT_TIP].seen && !is_tip(node)) {
-        m.id = RM_MSG_SHAPE_PHASE;
-        m.u.shape_phase.phase = RM_SHAPE_PHASE_HOLD;
-        send_encoded(node, RM_PORT_TIP, &m, 1, RM_DST_BROADCAST);
+        static const uint8_t hold[RM_MSG_SHAPE_PHASE_SIZE] = {
+            RM_MSG_SHAPE_PHASE, RM_DST_BROADCAST & 0xFFu, RM_DST_BROADCAST >> 8, 0,
+            RM_SHAPE_PHASE_HOLD};
+        send_raw(node, RM_PORT_TIP, hold, sizeof(hold));
     }
 }
 
@@ -258,34 +317,36 @@ static RM_NODE_NOINLINE void commit_value(rm_node_t *node)
     node->setpoint_q16 = v.kappa_q16;
 }
 
+#define SUFFIX_MAX (RM_MSG_IK_SUFFIX_SIZE + 2 * RM_MSG_IK_SUFFIX_ITEM_SIZE)
+
 static RM_NODE_NOINLINE void send_suffix(rm_node_t *node, uint32_t error_q24, uint8_t done,
                                           uint16_t sweep)
 {
     rm_ik_suffix_msg_t s;
-    rm_msg_t m;
+    uint8_t buf[SUFFIX_MAX];
     rm_ik_make_suffix(ik_of(node), error_q24, done, sweep, &s);
-    m.id = RM_MSG_IK_SUFFIX;
-    memcpy(m.u.ik_suffix.quat, s.quat_q30, sizeof(s.quat_q30));
-    memcpy(m.u.ik_suffix.pos, s.position_q16, sizeof(s.position_q16));
-    m.u.ik_suffix.error = s.error_q24;
-    m.u.ik_suffix.sweep = s.sweep;
-    m.u.ik_suffix.flags = s.done ? 1u : 0u;
-    m.u.ik_suffix.count = s.ahead_count;
-    memcpy(m.u.ik_suffix.pairs, s.ahead, sizeof(s.ahead));
-    send_msg(node, RM_PORT_BASE, &m);
+    buf[0] = RM_MSG_IK_SUFFIX;
+    put_pose(buf, s.quat_q30, s.position_q16);
+    put_le(&buf[RM_MSG_IK_SUFFIX_ERROR_AT], s.error_q24, 4);
+    put_le(&buf[RM_MSG_IK_SUFFIX_SWEEP_AT], s.sweep, 2);
+    buf[RM_MSG_IK_SUFFIX_FLAGS_AT] = s.done ? 1u : 0u;
+    buf[RM_MSG_IK_SUFFIX_COUNT_AT] = s.ahead_count;
+    put_pairs(&buf[RM_MSG_IK_SUFFIX_PAIRS_AT], s.ahead, s.ahead_count);
+    send_raw(node, RM_PORT_BASE, buf,
+             (uint16_t)(RM_MSG_IK_SUFFIX_SIZE + RM_MSG_IK_SUFFIX_ITEM_SIZE * s.ahead_count));
 }
 
 /* Not inlined: its message would otherwise sit in base_sweep's frame under the IK step. */
 static RM_NODE_NOINLINE void send_prefix(rm_node_t *node, const rm_ik_prefix_msg_t *p)
 {
-    rm_msg_t m;
-    m.id = RM_MSG_IK_PREFIX;
-    memcpy(m.u.ik_prefix.quat, p->quat_q30, sizeof(p->quat_q30));
-    memcpy(m.u.ik_prefix.pos, p->position_q16, sizeof(p->position_q16));
-    m.u.ik_prefix.sweep = p->sweep;
-    m.u.ik_prefix.count = p->window_count;
-    memcpy(m.u.ik_prefix.pairs, p->window, sizeof(p->window));
-    send_msg(node, RM_PORT_TIP, &m);
+    uint8_t buf[RM_MSG_IK_PREFIX_SIZE + 2 * RM_MSG_IK_PREFIX_ITEM_SIZE];
+    buf[0] = RM_MSG_IK_PREFIX;
+    put_pose(buf, p->quat_q30, p->position_q16);
+    put_le(&buf[RM_MSG_IK_PREFIX_SWEEP_AT], p->sweep, 2);
+    buf[RM_MSG_IK_PREFIX_COUNT_AT] = p->window_count;
+    put_pairs(&buf[RM_MSG_IK_PREFIX_PAIRS_AT], p->window, p->window_count);
+    send_raw(node, RM_PORT_TIP, buf,
+             (uint16_t)(RM_MSG_IK_PREFIX_SIZE + RM_MSG_IK_PREFIX_ITEM_SIZE * p->window_count));
 }
 
 /*
@@ -341,7 +402,8 @@ static RM_NODE_NOINLINE void base_sweep(rm_node_t *node)
     }
 }
 
-static int32_t ik_start(rm_node_t *node, const rm_msg_ik_goal_t *g)
+/* IK_GOAL `p` (checked): set up this node's IK for it. */
+static int32_t ik_start(rm_node_t *node, const uint8_t *p)
 {
     rm_ik_goal_msg_t goal;
     rm_ik_pair_t start;
@@ -355,23 +417,22 @@ static int32_t ik_start(rm_node_t *node, const rm_msg_ik_goal_t *g)
     err = rm_ik_node_init(ik_of(node), node->index, node->n, window, node->length_m_q30, start,
                           &node->ik_opts);
     if (err) return err;
-    memcpy(goal.quat_q30, g->quat, sizeof(goal.quat_q30));
-    memcpy(goal.position_q16, g->pos, sizeof(goal.position_q16));
-    goal.flags = g->flags;
+    get_pose(goal.quat_q30, goal.position_q16, p);
+    goal.flags = p[RM_MSG_IK_GOAL_FLAGS_AT];
     err = rm_ik_set_goal(ik_of(node), &goal);
     if (err) return err;
     node->ik_ready = 1;
     return RM_OK;
 }
 
-static void on_goal(rm_node_t *node, const rm_msg_t *m, const uint8_t *raw, uint16_t len)
+static void on_goal(rm_node_t *node, const uint8_t *raw, uint16_t len)
 {
     int32_t err;
     if (node->index == 0u && node->state == RM_NODE_IK) {
         reply_error(node, RM_MSG_IK_GOAL, RM_ERR_FULL); /* one solve at a time */
         return;
     }
-    err = ik_start(node, &m->u.ik_goal);
+    err = ik_start(node, raw);
     if (err) {
         node->ik_ready = 0;
         if (node->index == 0u) reply_error(node, RM_MSG_IK_GOAL, err);
@@ -397,49 +458,22 @@ static void on_goal(rm_node_t *node, const rm_msg_t *m, const uint8_t *raw, uint
 }
 
 /*
- * IK_PREFIX / IK_SUFFIX run from rm_node_rx after on_payload returned (node->ik_pending), so
- * on_payload's decoded message is not on the stack under the IK step; they are decoded a
- * second time here (on_payload checked them), into rm_ik's structs, in a frame that is gone
- * before the step runs: into *in for IK_PREFIX, *s for IK_SUFFIX (the other one 0). RM_OK,
- * or RM_ERR_INVAL for another message or what the IK cannot take (more than two pairs).
+ * IK_PREFIX / IK_SUFFIX run from rm_node_rx after on_payload returned (node->ik_pending),
+ * with the payload still in the link's buffer and already checked by on_payload; they
+ * read it into rm_ik's structs here.
  */
-static RM_NODE_NOINLINE int32_t ik_decode(const uint8_t *p, uint16_t len,
-                                          rm_ik_prefix_msg_t *in, rm_ik_suffix_msg_t *s)
-{
-    rm_msg_t m;
-    if (rm_msg_decode(&m, p, len) != RM_OK) return RM_ERR_INVAL;
-    if (in != 0 && m.id == RM_MSG_IK_PREFIX) {
-        const rm_msg_ik_prefix_t *q = &m.u.ik_prefix;
-        if (q->count > 2u) return RM_ERR_INVAL;
-        memcpy(in->quat_q30, q->quat, sizeof(in->quat_q30));
-        memcpy(in->position_q16, q->pos, sizeof(in->position_q16));
-        in->sweep = q->sweep;
-        in->window_count = q->count;
-        memcpy(in->window, q->pairs, sizeof(in->window));
-    } else if (s != 0 && m.id == RM_MSG_IK_SUFFIX) {
-        const rm_msg_ik_suffix_t *q = &m.u.ik_suffix;
-        if (q->count > 2u) return RM_ERR_INVAL;
-        memcpy(s->quat_q30, q->quat, sizeof(s->quat_q30));
-        memcpy(s->position_q16, q->pos, sizeof(s->position_q16));
-        s->error_q24 = q->error;
-        s->done = (uint8_t)(q->flags & 1u);
-        s->sweep = q->sweep;
-        s->ahead_count = q->count;
-        memcpy(s->ahead, q->pairs, sizeof(s->ahead));
-    } else {
-        return RM_ERR_INVAL;
-    }
-    return RM_OK;
-}
-
-static RM_NODE_NOINLINE void on_prefix(rm_node_t *node, const uint8_t *p, uint16_t len)
+static RM_NODE_NOINLINE void on_prefix(rm_node_t *node, const uint8_t *p)
 {
     /* The message in and out lives in the IK node's scratch, not in this frame under the
      * window solve (the M0's 1 KiB stack); the sweep is kept before the solve reuses it. */
     rm_ik_prefix_msg_t *in = rm_ik_prefix_scratch(ik_of(node));
     uint32_t err_q24 = 0;
     uint8_t done = 0;
-    if (!node->ik_ready || ik_decode(p, len, in, 0) != RM_OK) return;
+    if (!node->ik_ready) return;
+    get_pose(in->quat_q30, in->position_q16, p);
+    in->sweep = (uint16_t)get_le(&p[RM_MSG_IK_PREFIX_SWEEP_AT], 2);
+    in->window_count = p[RM_MSG_IK_PREFIX_COUNT_AT];
+    get_pairs(in->window, &p[RM_MSG_IK_PREFIX_PAIRS_AT], in->window_count);
     uint16_t sweep = in->sweep;
     int32_t rc = rm_ik_on_prefix(ik_of(node), in, in, &err_q24, &done);
     if (rc < 0) return;
@@ -451,10 +485,16 @@ static RM_NODE_NOINLINE void on_prefix(rm_node_t *node, const uint8_t *p, uint16
     }
 }
 
-static RM_NODE_NOINLINE void on_suffix(rm_node_t *node, const uint8_t *p, uint16_t len)
+static RM_NODE_NOINLINE void on_suffix(rm_node_t *node, const uint8_t *p)
 {
     rm_ik_suffix_msg_t s;
-    if (!node->ik_ready || ik_decode(p, len, 0, &s) != RM_OK) return;
+    if (!node->ik_ready) return;
+    get_pose(s.quat_q30, s.position_q16, p);
+    s.error_q24 = get_le(&p[RM_MSG_IK_SUFFIX_ERROR_AT], 4);
+    s.sweep = (uint16_t)get_le(&p[RM_MSG_IK_SUFFIX_SWEEP_AT], 2);
+    s.done = (uint8_t)(p[RM_MSG_IK_SUFFIX_FLAGS_AT] & 1u);
+    s.ahead_count = p[RM_MSG_IK_SUFFIX_COUNT_AT];
+    get_pairs(s.ahead, &p[RM_MSG_IK_SUFFIX_PAIRS_AT], s.ahead_count);
     if (rm_ik_on_suffix(ik_of(node), &s) != RM_OK) return;
     if (node->index != 0u) {
         send_suffix(node, s.error_q24, s.done, s.sweep);
@@ -468,36 +508,69 @@ static RM_NODE_NOINLINE void on_suffix(rm_node_t *node, const uint8_t *p, uint16
 
 /* ------------------------------------------------------------------ routed requests */
 
-static void on_calib(rm_node_t *node, const rm_msg_t *m, int unicast)
+#define CALIB_DATA_MAX (RM_MSG_CALIB_DATA_SIZE \
+                        + RM_MSG_CALIB_DATA_MAX_ITEMS * RM_MSG_CALIB_DATA_ITEM_SIZE)
+
+/* CALIB_READ: a chunk of the active table of direction `dir` (checked) as CALIB_DATA. */
+static RM_NODE_NOINLINE void send_calib_data(rm_node_t *node, uint8_t dir, uint8_t start,
+                                             uint8_t count)
+{
+    uint8_t buf[CALIB_DATA_MAX];
+    const rm_calib_curve_t *curve = &node->calib.dir[dir];
+    uint8_t *item = &buf[RM_MSG_CALIB_DATA_POINTS_AT];
+    if (count > RM_MSG_CALIB_DATA_MAX_ITEMS) count = RM_MSG_CALIB_DATA_MAX_ITEMS;
+    if (start >= curve->count) count = 0;
+    else if (count > curve->count - start) count = (uint8_t)(curve->count - start);
+    buf[RM_MSG_CALIB_DATA_DIRECTION_AT] = dir;
+    buf[RM_MSG_CALIB_DATA_TOTAL_AT] = curve->count;
+    buf[RM_MSG_CALIB_DATA_START_AT] = start;
+    buf[RM_MSG_CALIB_DATA_COUNT_AT] = count;
+    for (uint8_t i = 0; i < count; i++, item += RM_MSG_CALIB_DATA_ITEM_SIZE) {
+        put_le(&item[RM_ITEM_CALIB_POINT_TEMP_C_AT], (uint16_t)curve->temp_c_q8[start + i], 2);
+        put_le(&item[RM_ITEM_CALIB_POINT_KAPPA_AT],
+               (uint32_t)((q16_16_t)curve->kappa_q10[start + i] * 64), 4);
+    }
+    reply(node, buf, RM_MSG_CALIB_DATA,
+          (uint16_t)(RM_MSG_CALIB_DATA_SIZE + RM_MSG_CALIB_DATA_ITEM_SIZE * count));
+}
+
+/* The CALIB_* requests (checked; they share direction at the same offset). */
+RM_NODE_CHECK(calib, RM_MSG_CALIB_BEGIN_DIRECTION_AT == 4 && RM_MSG_CALIB_POINTS_DIRECTION_AT == 4
+                         && RM_MSG_CALIB_COMMIT_DIRECTION_AT == 4
+                         && RM_MSG_CALIB_READ_DIRECTION_AT == 4);
+
+static void on_calib(rm_node_t *node, const uint8_t *p, int unicast)
 {
     rm_node_upload_t *up = &node->upload;
-    rm_msg_t r;
+    uint8_t dir = p[RM_MSG_CALIB_BEGIN_DIRECTION_AT];
     int32_t code;
-    switch (m->id) {
+    switch (p[0]) {
     case RM_MSG_CALIB_BEGIN:
         memset(up, 0, sizeof(*up));
-        up->direction = m->u.calib_begin.direction;
-        up->points = m->u.calib_begin.points;
+        up->direction = dir;
+        up->points = p[RM_MSG_CALIB_BEGIN_POINTS_AT];
         if (up->direction >= RM_CALIB_DIR_COUNT || up->points < 2u
             || up->points > RM_CALIB_MAX_POINTS) {
             up->points = 0; /* nothing open: the commit answers RM_ERR_INVAL */
         }
         break;
     case RM_MSG_CALIB_POINTS: {
-        const rm_msg_calib_points_t *c = &m->u.calib_points;
-        if (c->direction != up->direction || (uint16_t)c->start + c->count > up->points) {
+        uint8_t start = p[RM_MSG_CALIB_POINTS_START_AT];
+        uint8_t count = p[RM_MSG_CALIB_POINTS_COUNT_AT];
+        const uint8_t *item = &p[RM_MSG_CALIB_POINTS_POINTS_AT];
+        if (dir != up->direction || (uint16_t)start + count > up->points) {
             up->bad = 1;
             break;
         }
-        for (uint8_t i = 0; i < c->count; i++) {
-            q16_16_t k = c->points[i].kappa;
-            uint8_t at = (uint8_t)(c->start + i);
+        for (uint8_t i = 0; i < count; i++, item += RM_MSG_CALIB_POINTS_ITEM_SIZE) {
+            q16_16_t k = (q16_16_t)get_le(&item[RM_ITEM_CALIB_POINT_KAPPA_AT], 4);
+            uint8_t at = (uint8_t)(start + i);
             /* Q16.16 -> Q5.10 rounded; beyond +-32 1/m it cannot be valid anyway */
             if (k > (32 << 16) - 64 || k < -(32 << 16)) {
                 up->bad = 1;
                 continue;
             }
-            up->temp_c_q8[at] = c->points[i].temp_c;
+            up->temp_c_q8[at] = (int16_t)get_le(&item[RM_ITEM_CALIB_POINT_TEMP_C_AT], 2);
             up->kappa_q10[at] = (int16_t)((k + 32) >> 6);
             up->received |= (uint16_t)(1u << at);
         }
@@ -505,9 +578,8 @@ static void on_calib(rm_node_t *node, const rm_msg_t *m, int unicast)
     }
     case RM_MSG_CALIB_COMMIT:
         code = RM_OK;
-        if (up->points == 0u || m->u.calib_commit.points != up->points
-            || m->u.calib_commit.direction != up->direction
-            || up->received != (uint16_t)((1u << up->points) - 1u)) {
+        if (up->points == 0u || p[RM_MSG_CALIB_COMMIT_POINTS_AT] != up->points
+            || dir != up->direction || up->received != (uint16_t)((1u << up->points) - 1u)) {
             code = RM_ERR_INVAL;
         } else if (up->bad) {
             code = RM_ERR_RANGE;
@@ -518,32 +590,12 @@ static void on_calib(rm_node_t *node, const rm_msg_t *m, int unicast)
         up->points = 0;
         if (unicast) reply_error(node, RM_MSG_CALIB_COMMIT, code);
         break;
-    case RM_MSG_CALIB_READ: {
-        const rm_msg_calib_read_t *q = &m->u.calib_read;
-        const rm_calib_curve_t *curve;
-        uint8_t count = q->count;
-        if (q->direction >= RM_CALIB_DIR_COUNT) {
+    default: /* RM_MSG_CALIB_READ */
+        if (dir >= RM_CALIB_DIR_COUNT) {
             if (unicast) reply_error(node, RM_MSG_CALIB_READ, RM_ERR_INVAL);
             break;
         }
-        curve = &node->calib.dir[q->direction];
-        if (count > RM_MSG_CALIB_DATA_MAX_ITEMS) count = RM_MSG_CALIB_DATA_MAX_ITEMS;
-        if (q->start >= curve->count) count = 0;
-        else if (count > curve->count - q->start) count = (uint8_t)(curve->count - q->start);
-        r.id = RM_MSG_CALIB_DATA;
-        r.u.calib_data.node = node->index;
-        r.u.calib_data.direction = q->direction;
-        r.u.calib_data.total = curve->count;
-        r.u.calib_data.start = q->start;
-        r.u.calib_data.count = count;
-        for (uint8_t i = 0; i < count; i++) {
-            r.u.calib_data.points[i].temp_c = curve->temp_c_q8[q->start + i];
-            r.u.calib_data.points[i].kappa = (q16_16_t)curve->kappa_q10[q->start + i] * 64;
-        }
-        reply(node, &r);
-        break;
-    }
-    default:
+        send_calib_data(node, dir, p[RM_MSG_CALIB_READ_START_AT], p[RM_MSG_CALIB_READ_COUNT_AT]);
         break;
     }
 }
@@ -554,66 +606,82 @@ static RM_NODE_NOINLINE uint16_t fault_bits(const rm_node_t *node)
     return (uint16_t)(node->node_faults | (f ? (1u << f) : 0u));
 }
 
-static void send_telemetry(rm_node_t *node)
+static RM_NODE_NOINLINE void send_telemetry(rm_node_t *node)
 {
-    rm_msg_t m;
-    m.id = RM_MSG_TELEMETRY;
-    m.u.telemetry.node = node->index;
-    m.u.telemetry.temp_c = rm_heater_temp_c_q8(&node->heater);
-    m.u.telemetry.kind = node->setpoint_kind;
-    m.u.telemetry.setpoint = node->setpoint_q16;
-    m.u.telemetry.temp_target_c = node->temp_target_c_q8;
-    m.u.telemetry.duty = rm_node_duty_q15(node);
-    m.u.telemetry.kappa_target = node->kappa_target_q16;
-    m.u.telemetry.faults = fault_bits(node);
-    m.u.telemetry.state = (uint8_t)(node->state | (node->phase << 4) | (node->reached << 6));
-    reply(node, &m);
+    uint8_t buf[RM_MSG_TELEMETRY_SIZE];
+    put_le(&buf[RM_MSG_TELEMETRY_TEMP_C_AT], (uint16_t)rm_heater_temp_c_q8(&node->heater), 2);
+    buf[RM_MSG_TELEMETRY_KIND_AT] = node->setpoint_kind;
+    put_le(&buf[RM_MSG_TELEMETRY_SETPOINT_AT], (uint32_t)node->setpoint_q16, 4);
+    put_le(&buf[RM_MSG_TELEMETRY_TEMP_TARGET_C_AT], (uint16_t)node->temp_target_c_q8, 2);
+    put_le(&buf[RM_MSG_TELEMETRY_DUTY_AT], (uint16_t)node->duty_q15, 2);
+    put_le(&buf[RM_MSG_TELEMETRY_KAPPA_TARGET_AT], (uint32_t)node->kappa_target_q16, 4);
+    put_le(&buf[RM_MSG_TELEMETRY_FAULTS_AT], fault_bits(node), 2);
+    buf[RM_MSG_TELEMETRY_STATE_AT] =
+        (uint8_t)(node->state | (node->phase << 4) | (node->reached << 6));
+    reply(node, buf, RM_MSG_TELEMETRY, sizeof(buf));
 }
 
-static void on_request(rm_node_t *node, const rm_msg_t *m, int unicast)
+/* SETPOINT `p` (checked): RM_OK, RM_ERR_INVAL (kind) or RM_ERR_RANGE (temperature). */
+static int32_t set_point(rm_node_t *node, const uint8_t *p)
 {
-    rm_msg_t r;
-    int32_t code;
-    switch (m->id) {
-    case RM_MSG_PING:
-        r.id = RM_MSG_PONG;
-        r.u.pong.node = node->index;
-        r.u.pong.token = m->u.ping.token;
-        reply(node, &r);
-        break;
-    case RM_MSG_VERSION_REQUEST:
-        r.id = RM_MSG_VERSION_REPORT;
-        r.u.version_report.node = node->index;
-        r.u.version_report.major = RM_FW_VERSION_MAJOR;
-        r.u.version_report.minor = RM_FW_VERSION_MINOR;
-        r.u.version_report.patch = RM_FW_VERSION_PATCH;
-        r.u.version_report.build_id = RM_FW_BUILD_ID;
-        r.u.version_report.protocol = RM_PROTOCOL_VERSION;
-        reply(node, &r);
-        break;
-    case RM_MSG_SETPOINT: {
-        uint8_t kind = m->u.setpoint.kind;
-        q16_16_t v = m->u.setpoint.value;
-        code = RM_OK;
-        if (kind > RM_SETPOINT_KIND_TEMP) {
-            code = RM_ERR_INVAL;
-        } else if (kind == RM_SETPOINT_KIND_TEMP
-                   && (v < 0 || (v >> 8) > node->heater.cfg.max_target_c_q8)) {
-            code = RM_ERR_RANGE;
-        } else {
-            node->setpoint_kind = kind;
-            node->setpoint_q16 = kind == RM_SETPOINT_KIND_OFF ? 0 : v;
-            if (kind == RM_SETPOINT_KIND_KAPPA) node->kappa_target_q16 = v;
-        }
-        if (unicast) reply_error(node, RM_MSG_SETPOINT, code);
-        break;
+    uint8_t kind = p[RM_MSG_SETPOINT_KIND_AT];
+    q16_16_t v = (q16_16_t)get_le(&p[RM_MSG_SETPOINT_VALUE_AT], 4);
+    if (kind > RM_SETPOINT_KIND_TEMP) return RM_ERR_INVAL;
+    if (kind == RM_SETPOINT_KIND_TEMP && (v < 0 || (v >> 8) > node->heater.cfg.max_target_c_q8)) {
+        return RM_ERR_RANGE;
     }
-    case RM_MSG_SHAPE_PHASE:
-        if (m->u.shape_phase.phase <= RM_SHAPE_PHASE_DIRECT) node->phase = m->u.shape_phase.phase;
+    node->setpoint_kind = kind;
+    node->setpoint_q16 = kind == RM_SETPOINT_KIND_OFF ? 0 : v;
+    if (kind == RM_SETPOINT_KIND_KAPPA) node->kappa_target_q16 = v;
+    return RM_OK;
+}
+
+/* IK_CONFIG `p` (checked). */
+static void ik_config(rm_node_t *node, const uint8_t *p)
+{
+    rm_ik_options_t *o = &node->ik_opts;
+    node->length_m_q30 = (q2_30_t)get_le(&p[RM_MSG_IK_CONFIG_LENGTH_AT], 4);
+    node->ik_window = p[RM_MSG_IK_CONFIG_WINDOW_AT];
+    node->ik_max_sweeps = (uint16_t)get_le(&p[RM_MSG_IK_CONFIG_MAX_SWEEPS_AT], 2);
+    node->ik_stall_sweeps = (uint16_t)get_le(&p[RM_MSG_IK_CONFIG_STALL_SWEEPS_AT], 2);
+    o->local_iterations = p[RM_MSG_IK_CONFIG_LOCAL_ITERATIONS_AT];
+    o->theta_max_rad_q28 = (q4_28_t)get_le(&p[RM_MSG_IK_CONFIG_THETA_MAX_AT], 4);
+    o->max_step_rad_q28 = (q4_28_t)get_le(&p[RM_MSG_IK_CONFIG_MAX_STEP_AT], 4);
+    o->damping_q24 = get_le(&p[RM_MSG_IK_CONFIG_DAMPING_AT], 4);
+    o->orientation_tolerance_rad_q28 =
+        (q4_28_t)get_le(&p[RM_MSG_IK_CONFIG_ORIENTATION_TOLERANCE_AT], 4);
+    o->position_tolerance_m_q32 = (int64_t)get_le(&p[RM_MSG_IK_CONFIG_POSITION_TOLERANCE_AT], 4);
+}
+
+/* A routed request `p` (checked) addressed to this node (unicast) or to all. */
+static void on_request(rm_node_t *node, const uint8_t *p, int unicast)
+{
+    uint8_t buf[RM_MSG_VERSION_REPORT_SIZE]; /* the largest of the replies built here */
+    int32_t code;
+    switch (p[0]) {
+    case RM_MSG_PING:
+        put_le(&buf[RM_MSG_PONG_TOKEN_AT], get_le(&p[RM_MSG_PING_TOKEN_AT], 4), 4);
+        reply(node, buf, RM_MSG_PONG, RM_MSG_PONG_SIZE);
+        return;
+    case RM_MSG_VERSION_REQUEST:
+        buf[RM_MSG_VERSION_REPORT_MAJOR_AT] = RM_FW_VERSION_MAJOR;
+        buf[RM_MSG_VERSION_REPORT_MINOR_AT] = RM_FW_VERSION_MINOR;
+        buf[RM_MSG_VERSION_REPORT_PATCH_AT] = RM_FW_VERSION_PATCH;
+        put_le(&buf[RM_MSG_VERSION_REPORT_BUILD_ID_AT], RM_FW_BUILD_ID, 4);
+        buf[RM_MSG_VERSION_REPORT_PROTOCOL_AT] = RM_PROTOCOL_VERSION;
+        reply(node, buf, RM_MSG_VERSION_REPORT, RM_MSG_VERSION_REPORT_SIZE);
+        return;
+    case RM_MSG_SETPOINT:
+        code = set_point(node, p);
         break;
+    case RM_MSG_SHAPE_PHASE:
+        if (p[RM_MSG_SHAPE_PHASE_PHASE_AT] <= RM_SHAPE_PHASE_DIRECT) {
+            node->phase = p[RM_MSG_SHAPE_PHASE_PHASE_AT];
+        }
+        return;
     case RM_MSG_TELEMETRY_REQUEST:
         send_telemetry(node);
-        break;
+        return;
     case RM_MSG_FAULT_CLEAR:
         code = rm_heater_clear(&node->heater, now_of(node));
         if (code == RM_OK) {
@@ -623,52 +691,41 @@ static void on_request(rm_node_t *node, const rm_msg_t *m, int unicast)
             node->temp_target_c_q8 = 0;
             node->reached = 0;
         }
-        if (unicast) reply_error(node, RM_MSG_FAULT_CLEAR, code);
         break;
-    case RM_MSG_IK_CONFIG: {
-        const rm_msg_ik_config_t *c = &m->u.ik_config;
-        node->length_m_q30 = c->length;
-        node->ik_window = c->window;
-        node->ik_max_sweeps = c->max_sweeps;
-        node->ik_stall_sweeps = c->stall_sweeps;
-        node->ik_opts.local_iterations = c->local_iterations;
-        node->ik_opts.theta_max_rad_q28 = c->theta_max;
-        node->ik_opts.max_step_rad_q28 = c->max_step;
-        node->ik_opts.damping_q24 = c->damping;
-        node->ik_opts.orientation_tolerance_rad_q28 = c->orientation_tolerance;
-        node->ik_opts.position_tolerance_m_q32 = (int64_t)c->position_tolerance;
-        break;
-    }
+    case RM_MSG_IK_CONFIG:
+        ik_config(node, p);
+        return;
     case RM_MSG_CALIB_BEGIN:
     case RM_MSG_CALIB_POINTS:
     case RM_MSG_CALIB_COMMIT:
     case RM_MSG_CALIB_READ:
-        on_calib(node, m, unicast);
-        break;
+        on_calib(node, p, unicast);
+        return;
     default:
-        break; /* replies addressed to a node, or unknown: nothing to do */
+        return; /* replies addressed to a node, or unknown: nothing to do */
     }
+    /* SETPOINT and FAULT_CLEAR answer a unicast request with ERROR(code) */
+    if (unicast) reply_error(node, p[0], code);
 }
 
 static void forward(rm_node_t *node, uint8_t port, const uint8_t *raw, uint16_t len)
 {
     uint8_t buf[RM_LINK_PAYLOAD_MAX];
     memcpy(buf, raw, len);
-    if (buf[3] < 0xFFu) buf[3]++;
+    if (buf[HOPS_AT] < 0xFFu) buf[HOPS_AT]++;
     node->stats.forwarded++;
     send_raw(node, port, buf, len);
 }
 
-/* `m` is `raw` decoded (routed, so len >= 4). */
-static void on_routed(rm_node_t *node, uint8_t port, const rm_msg_t *m, const uint8_t *raw,
-                      uint16_t len)
+/* A routed payload (checked, so len >= 4). */
+static void on_routed(rm_node_t *node, uint8_t port, const uint8_t *raw, uint16_t len)
 {
-    uint16_t dst = rm_get_le16(&raw[1]);
+    uint16_t dst = (uint16_t)get_le(&raw[DST_AT], 2);
     if (dst == RM_DST_HOST) {
         if (port != RM_PORT_TIP) return;
-        if (m->id == RM_MSG_FAULT_REPORT
-            && (m->u.fault_report.code == RM_NODE_FAULT_NEIGHBOUR_LOST
-                || m->u.fault_report.code == RM_NODE_FAULT_NEIGHBOUR_RESET)) {
+        if (raw[0] == RM_MSG_FAULT_REPORT
+            && (raw[RM_MSG_FAULT_REPORT_CODE_AT] == RM_NODE_FAULT_NEIGHBOUR_LOST
+                || raw[RM_MSG_FAULT_REPORT_CODE_AT] == RM_NODE_FAULT_NEIGHBOUR_RESET)) {
             /* the chain broke beyond this node: stop heating, node 0 abandons the solve */
             heater_off(node);
             if (node->index == 0u) ik_abort(node);
@@ -677,7 +734,7 @@ static void on_routed(rm_node_t *node, uint8_t port, const rm_msg_t *m, const ui
         return;
     }
     if (dst == RM_DST_BROADCAST) {
-        on_request(node, m, 0);
+        on_request(node, raw, 0);
         uint8_t out = other_port(port);
         if (out == RM_PORT_TIP ? !is_tip(node) && node->peer[RM_PORT_TIP].seen
                                : node->index != 0u) {
@@ -690,7 +747,7 @@ static void on_routed(rm_node_t *node, uint8_t port, const rm_msg_t *m, const ui
         return;
     }
     if (dst == node->index) {
-        on_request(node, m, 1);
+        on_request(node, raw, 1);
     } else if (dst > node->index) {
         if (!is_tip(node)) forward(node, RM_PORT_TIP, raw, len);
     } else if (node->index != 0u) {
@@ -700,100 +757,109 @@ static void on_routed(rm_node_t *node, uint8_t port, const rm_msg_t *m, const ui
 
 /* ---------------------------------------------------------------- neighbour messages */
 
-static void send_summary(rm_node_t *node, const rm_msg_status_summary_t *in, uint16_t token)
+/* STATUS_SUMMARY's fields, in wire order (RM_NODE_CHECK summary). */
+enum summary { SUM_TOKEN, SUM_NODES, SUM_HEATING, SUM_REACHED, SUM_FAULTED, SUM_TEMP_MIN,
+               SUM_TEMP_MAX, SUM_FIELDS };
+
+/* The summary from the tip side (`in`, checked) or a new one (in = 0, for `token`), with
+ * this node added, toward the base. */
+static RM_NODE_NOINLINE void send_summary(rm_node_t *node, const uint8_t *in, uint16_t token)
 {
-    rm_msg_t m;
-    rm_msg_status_summary_t *s = &m.u.status_summary;
+    uint16_t s[SUM_FIELDS];
+    uint8_t buf[RM_MSG_STATUS_SUMMARY_SIZE];
     int16_t t = rm_heater_temp_c_q8(&node->heater);
     int heating = node->temp_target_c_q8 > 0;
-    m.id = RM_MSG_STATUS_SUMMARY;
-    if (in) {
-        *s = *in;
-        if (t < s->temp_min) s->temp_min = t;
-        if (t > s->temp_max) s->temp_max = t;
-    } else {
-        memset(s, 0, sizeof(*s));
-        s->token = token;
-        s->temp_min = t;
-        s->temp_max = t;
+    uint8_t i;
+    for (i = 0; i < SUM_FIELDS; i++) s[i] = in ? (uint16_t)get_le(&in[1u + 2u * i], 2) : 0u;
+    if (!in) {
+        s[SUM_TOKEN] = token;
+        s[SUM_TEMP_MIN] = (uint16_t)t;
+        s[SUM_TEMP_MAX] = (uint16_t)t;
     }
-    s->nodes++;
-    if (heating) s->heating++;
-    if (heating && node->reached) s->reached++;
-    if (fault_bits(node)) s->faulted++;
-    send_msg(node, RM_PORT_BASE, &m);
+    if (t < (int16_t)s[SUM_TEMP_MIN]) s[SUM_TEMP_MIN] = (uint16_t)t;
+    if (t > (int16_t)s[SUM_TEMP_MAX]) s[SUM_TEMP_MAX] = (uint16_t)t;
+    s[SUM_NODES]++;
+    if (heating) s[SUM_HEATING]++;
+    if (heating && node->reached) s[SUM_REACHED]++;
+    if (fault_bits(node)) s[SUM_FAULTED]++;
+    buf[0] = RM_MSG_STATUS_SUMMARY;
+    for (i = 0; i < SUM_FIELDS; i++) put_le(&buf[1u + 2u * i], s[i], 2);
+    send_raw(node, RM_PORT_BASE, buf, sizeof(buf));
 }
 
-/* One payload. Not inlined: its decoded message is the largest local on the receive path,
- * and the IK steps (ik_pending) run only once this frame is gone. */
+/* ENUM_ASSIGN from the base side: take index `index`, pass index + 1 on. */
+static void on_assign(rm_node_t *node, uint16_t index, uint32_t now_us)
+{
+    rm_link_t *tip = &node->link[RM_PORT_TIP];
+    ik_abort(node); /* re-enumeration ends a solve in progress */
+    node->index = index;
+    node->n = 0;
+    node->state = RM_NODE_ASSIGNING;
+    node->assign_us = now_us;
+    node->node_faults = 0;
+    node->ik_ready = 0;
+    node->enum_state = ENUM_NONE;
+    if (!queued_for(node, RM_PORT_TIP) && rm_link_in_flight(tip) < RM_LINK_WINDOW) {
+        node->enum_seq = tip->tx_next;
+        node->enum_state = ENUM_SENT;
+    }
+    send_small(node, RM_PORT_TIP, RM_MSG_ENUM_ASSIGN, (uint16_t)(index + 1u));
+}
+
+/* One payload. Not inlined: the IK steps (ik_pending) run only once this frame is gone. */
 static RM_NODE_NOINLINE void on_payload(rm_node_t *node, uint8_t port, const uint8_t *p,
                                         uint16_t len, uint32_t now_us)
 {
     rm_node_peer_t *peer = &node->peer[port];
     uint8_t was_seen = peer->seen;
-    int routed = rm_msg_is_routed(p[0]) == 1;
-    rm_msg_t m;
+    uint8_t from_base = port == RM_PORT_BASE;
     node->stats.rx_messages++;
     node->stats.rx_bytes += len;
     peer->seen = 1;
     peer->last_rx_us = now_us;
     peer->lost = 0;
-    if ((routed && len < 4u) || rm_msg_decode(&m, p, len) != RM_OK) {
+    if (rm_msg_check(p, len) != RM_OK) {
         node->stats.dropped++;
         return;
     }
-    if (routed) {
-        on_routed(node, port, &m, p, len);
+    if (rm_msg_is_routed(p[0])) {
+        on_routed(node, port, p, len);
         return;
     }
-    switch (m.id) {
+    switch (p[0]) {
     case RM_MSG_BOOT:
         if (was_seen) neighbour_event(node, port, RM_NODE_FAULT_NEIGHBOUR_RESET);
         break;
     case RM_MSG_ENUM_ASSIGN:
-        if (port != RM_PORT_BASE) break;
-        {
-            rm_link_t *tip = &node->link[RM_PORT_TIP];
-            ik_abort(node); /* re-enumeration ends a solve in progress */
-            node->index = m.u.enum_assign.index;
-            node->n = 0;
-            node->state = RM_NODE_ASSIGNING;
-            node->assign_us = now_us;
-            node->node_faults = 0;
-            node->ik_ready = 0;
-            node->enum_state = ENUM_NONE;
-            if (!queued_for(node, RM_PORT_TIP) && rm_link_in_flight(tip) < RM_LINK_WINDOW) {
-                node->enum_seq = tip->tx_next;
-                node->enum_state = ENUM_SENT;
-            }
-            send_small(node, RM_PORT_TIP, RM_MSG_ENUM_ASSIGN, (uint16_t)(node->index + 1u));
+        if (from_base) {
+            on_assign(node, (uint16_t)get_le(&p[RM_MSG_ENUM_ASSIGN_INDEX_AT], 2), now_us);
         }
         break;
     case RM_MSG_ENUM_COUNT:
-        if (port != RM_PORT_TIP) break;
-        node->n = m.u.enum_count.count;
+        if (from_base) break;
+        node->n = (uint16_t)get_le(&p[RM_MSG_ENUM_COUNT_COUNT_AT], 2);
         if (node->state == RM_NODE_ASSIGNING) node->state = RM_NODE_READY;
         send_raw(node, RM_PORT_BASE, p, len);
         break;
     case RM_MSG_IK_GOAL:
-        if (port == RM_PORT_BASE) on_goal(node, &m, p, len);
+        if (from_base) on_goal(node, p, len);
         break;
     case RM_MSG_IK_PREFIX:
-        if (port == RM_PORT_BASE) node->ik_pending = RM_MSG_IK_PREFIX;
+        if (from_base) node->ik_pending = RM_MSG_IK_PREFIX;
         break;
     case RM_MSG_IK_SUFFIX:
-        if (port == RM_PORT_TIP) node->ik_pending = RM_MSG_IK_SUFFIX;
+        if (!from_base) node->ik_pending = RM_MSG_IK_SUFFIX;
         break;
     case RM_MSG_STATUS_REQUEST:
-        if (port != RM_PORT_BASE) break;
+        if (!from_base) break;
         if (is_tip(node) || !node->peer[RM_PORT_TIP].seen) {
-            send_summary(node, 0, m.u.status_request.token);
+            send_summary(node, 0, (uint16_t)get_le(&p[RM_MSG_STATUS_REQUEST_TOKEN_AT], 2));
         } else {
             send_raw(node, RM_PORT_TIP, p, len);
         }
         break;
     case RM_MSG_STATUS_SUMMARY:
-        if (port == RM_PORT_TIP) send_summary(node, &m.u.status_summary, 0);
+        if (!from_base) send_summary(node, p, 0);
         break;
     default:
         break; /* HEARTBEAT: its arrival (above) is all it carries */
@@ -802,12 +868,12 @@ static RM_NODE_NOINLINE void on_payload(rm_node_t *node, uint8_t port, const uin
 
 /* The IK step on_payload left for after its return: always its handler's last action, so
  * running it here, with the payload still in the link's buffer, keeps the order. */
-static void ik_pending(rm_node_t *node, const uint8_t *p, uint16_t len)
+static void ik_pending(rm_node_t *node, const uint8_t *p)
 {
     uint8_t what = node->ik_pending;
     node->ik_pending = 0;
-    if (what == RM_MSG_IK_PREFIX) on_prefix(node, p, len);
-    if (what == RM_MSG_IK_SUFFIX) on_suffix(node, p, len);
+    if (what == RM_MSG_IK_PREFIX) on_prefix(node, p);
+    if (what == RM_MSG_IK_SUFFIX) on_suffix(node, p);
     if (what == IK_SWEEP || node->ik_pending == IK_SWEEP) {
         node->ik_pending = 0;
         base_sweep(node);
@@ -876,7 +942,7 @@ void rm_node_rx(rm_node_t *node, uint8_t port, const uint8_t *data, uint16_t len
             /* Handled in place: the payload stays valid until the next rm_link_rx on this
              * link, and handling only sends (the HAL's uart_write never calls back). */
             on_payload(node, port, p, (uint16_t)plen, now_us);
-            ik_pending(node, p, (uint16_t)plen);
+            ik_pending(node, p);
         } else if (len == 0u) {
             break;
         }
@@ -925,16 +991,11 @@ static void control(rm_node_t *node, uint32_t now_us)
     }
     uint8_t fault = rm_heater_fault(&node->heater);
     if (fault && !node->fault_reported) {
-        rm_msg_t m;
         node->fault_reported = 1;
-        m.id = RM_MSG_FAULT_REPORT;
-        m.u.fault_report.node = node->index;
-        m.u.fault_report.code = fault;
-        m.u.fault_report.value = (fault == RM_HEATER_FAULT_SENSOR_OPEN
-                                  || fault == RM_HEATER_FAULT_SENSOR_SHORT)
-                                     ? (int32_t)node->heater.adc_counts
-                                     : (int32_t)rm_heater_temp_c_q8(&node->heater) * 256;
-        reply(node, &m);
+        report_fault(node, fault,
+                     (fault == RM_HEATER_FAULT_SENSOR_OPEN || fault == RM_HEATER_FAULT_SENSOR_SHORT)
+                         ? (int32_t)node->heater.adc_counts
+                         : (int32_t)rm_heater_temp_c_q8(&node->heater) * 256);
     }
 }
 
