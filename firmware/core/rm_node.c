@@ -12,7 +12,8 @@
 
 /* The cffi block spells these sizes as numbers. */
 RM_NODE_CHECK(ik, sizeof(rm_ik_node_t) <= sizeof(((rm_node_t *)0)->ik_storage));
-RM_NODE_CHECK(queue, sizeof(((rm_node_t *)0)->queue.buf) == RM_NODE_QUEUE * RM_LINK_PAYLOAD_MAX);
+RM_NODE_CHECK(queue, sizeof(((rm_node_t *)0)->queue.item) / sizeof(rm_node_queued_t) == RM_NODE_QUEUE
+                         && sizeof(((rm_node_queued_t *)0)->buf) == RM_LINK_PAYLOAD_MAX);
 RM_NODE_CHECK(upload, sizeof(((rm_node_t *)0)->upload.temp_c_q8)
                           == RM_CALIB_MAX_POINTS * sizeof(int16_t));
 
@@ -92,33 +93,28 @@ static int is_tip(const rm_node_t *node)
 
 /* -------------------------------------------------------------------- payload bytes */
 
-/* The little-endian integer of `width` (1, 2 or 4) bytes at p. A signed field is cast
+/* The i32 / u32 field at p, little-endian (16-bit fields: rm_get_le16 / rm_put_le16,
+ * inline; these two are called often enough to stay out of line). A signed field is cast
  * back by the caller (two's complement on the wire). */
-static RM_NODE_NOINLINE uint32_t get_le(const uint8_t *p, uint8_t width)
+static RM_NODE_NOINLINE uint32_t get32(const uint8_t *p)
 {
-    uint32_t v = 0;
-    while (width > 0u) {
-        width--;
-        v = v << 8 | p[width];
-    }
-    return v;
+    return rm_get_le32(p);
 }
 
-/* The low `width` bytes of v at p, little-endian. */
-static RM_NODE_NOINLINE void put_le(uint8_t *p, uint32_t v, uint8_t width)
+static RM_NODE_NOINLINE void put32(uint8_t *p, uint32_t v)
 {
-    for (; width > 0u; width--, v >>= 8) *p++ = (uint8_t)v;
+    rm_put_le32(p, v);
 }
 
 /* n consecutive i32 fields at p <-> an int32 array. */
 static void get_words(int32_t *dst, const uint8_t *p, uint8_t n)
 {
-    for (; n > 0u; n--, p += 4) *dst++ = (int32_t)get_le(p, 4);
+    for (; n > 0u; n--, p += 4) *dst++ = (int32_t)get32(p);
 }
 
 static void put_words(uint8_t *p, const int32_t *src, uint8_t n)
 {
-    for (; n > 0u; n--, p += 4) put_le(p, (uint32_t)*src++, 4);
+    for (; n > 0u; n--, p += 4) put32(p, (uint32_t)*src++);
 }
 
 /* The pose every IK message starts with (POSE_AT). */
@@ -138,16 +134,16 @@ static RM_NODE_NOINLINE void put_pose(uint8_t *p, const int32_t *quat, const int
 static void get_pairs(rm_ik_pair_t *dst, const uint8_t *p, uint8_t count)
 {
     for (; count > 0u; count--, dst++, p += RM_MSG_IK_PREFIX_ITEM_SIZE) {
-        dst->kappa_q16 = (q16_16_t)get_le(&p[RM_ITEM_IK_PAIR_KAPPA_AT], 4);
-        dst->tau_q16 = (q16_16_t)get_le(&p[RM_ITEM_IK_PAIR_TAU_AT], 4);
+        dst->kappa_q16 = (q16_16_t)get32(&p[RM_ITEM_IK_PAIR_KAPPA_AT]);
+        dst->tau_q16 = (q16_16_t)get32(&p[RM_ITEM_IK_PAIR_TAU_AT]);
     }
 }
 
 static void put_pairs(uint8_t *p, const rm_ik_pair_t *src, uint8_t count)
 {
     for (; count > 0u; count--, src++, p += RM_MSG_IK_PREFIX_ITEM_SIZE) {
-        put_le(&p[RM_ITEM_IK_PAIR_KAPPA_AT], (uint32_t)src->kappa_q16, 4);
-        put_le(&p[RM_ITEM_IK_PAIR_TAU_AT], (uint32_t)src->tau_q16, 4);
+        put32(&p[RM_ITEM_IK_PAIR_KAPPA_AT], (uint32_t)src->kappa_q16);
+        put32(&p[RM_ITEM_IK_PAIR_TAU_AT], (uint32_t)src->tau_q16);
     }
 }
 
@@ -156,7 +152,7 @@ static void put_pairs(uint8_t *p, const rm_ik_pair_t *src, uint8_t count)
 static int queued_for(const rm_node_t *node, uint8_t port)
 {
     for (uint8_t i = 0; i < node->queue.count; i++) {
-        if (node->queue.port[i] == port) return 1;
+        if (node->queue.item[i].port == port) return 1;
     }
     return 0;
 }
@@ -193,10 +189,10 @@ static RM_NODE_NOINLINE void send_raw(rm_node_t *node, uint8_t port, const uint8
         node->stats.dropped++;
         return;
     }
-    memcpy(q->buf[q->count], payload, len);
-    q->len[q->count] = (uint8_t)len;
-    q->port[q->count] = port;
-    q->count++;
+    rm_node_queued_t *e = &q->item[q->count++];
+    memcpy(e->buf, payload, len);
+    e->len = (uint8_t)len;
+    e->port = port;
 }
 
 static void flush_queue(rm_node_t *node)
@@ -206,15 +202,13 @@ static void flush_queue(rm_node_t *node)
     uint8_t blocked = 0;
     uint8_t i = 0;
     while (i < q->count) {
-        uint8_t port = q->port[i];
+        rm_node_queued_t *e = &q->item[i];
+        uint8_t port = e->port;
         if (!(blocked & (1u << port))
-            && rm_link_send(&node->link[port], q->buf[i], q->len[i], now_us) == RM_OK) {
-            uint8_t after = (uint8_t)(q->count - i - 1u); /* entries behind it move up */
-            count_sent(node, port, q->buf[i], q->len[i], now_us);
-            memmove(q->buf[i], q->buf[i + 1u], (size_t)after * sizeof(q->buf[0]));
-            memmove(&q->len[i], &q->len[i + 1u], after);
-            memmove(&q->port[i], &q->port[i + 1u], after);
+            && rm_link_send(&node->link[port], e->buf, e->len, now_us) == RM_OK) {
+            count_sent(node, port, e->buf, e->len, now_us);
             q->count--;
+            memmove(e, e + 1, (size_t)(q->count - i) * sizeof(*e)); /* the rest move up */
             continue;
         }
         blocked |= (uint8_t)(1u << port);
@@ -227,7 +221,7 @@ static RM_NODE_NOINLINE void send_small(rm_node_t *node, uint8_t port, uint8_t i
 {
     uint8_t buf[3];
     buf[0] = id;
-    put_le(&buf[1], v, 2);
+    rm_put_le16(&buf[1], v);
     send_raw(node, port, buf, id == RM_MSG_BOOT ? RM_MSG_BOOT_SIZE : 3u);
 }
 
@@ -236,9 +230,9 @@ static RM_NODE_NOINLINE void send_small(rm_node_t *node, uint8_t port, uint8_t i
 static RM_NODE_NOINLINE void reply(rm_node_t *node, uint8_t *buf, uint8_t id, uint16_t len)
 {
     buf[0] = id;
-    put_le(&buf[DST_AT], RM_DST_HOST, 2);
+    rm_put_le16(&buf[DST_AT], RM_DST_HOST);
     buf[HOPS_AT] = 0;
-    put_le(&buf[NODE_AT], node->index, 2);
+    rm_put_le16(&buf[NODE_AT], node->index);
     send_raw(node, RM_PORT_BASE, buf, len);
 }
 
@@ -254,7 +248,7 @@ static RM_NODE_NOINLINE void report_fault(rm_node_t *node, uint8_t code, int32_t
 {
     uint8_t buf[RM_MSG_FAULT_REPORT_SIZE];
     buf[RM_MSG_FAULT_REPORT_CODE_AT] = code;
-    put_le(&buf[RM_MSG_FAULT_REPORT_VALUE_AT], (uint32_t)value, 4);
+    put32(&buf[RM_MSG_FAULT_REPORT_VALUE_AT], (uint32_t)value);
     reply(node, buf, RM_MSG_FAULT_REPORT, sizeof(buf));
 }
 
@@ -271,8 +265,8 @@ static RM_NODE_NOINLINE void ik_finish(rm_node_t *node, uint8_t status)
     node->ik_status = status;
     node->state = RM_NODE_READY;
     buf[RM_MSG_IK_STATUS_STATUS_AT] = status;
-    put_le(&buf[RM_MSG_IK_STATUS_SWEEPS_AT], node->ik_sweeps, 2);
-    put_le(&buf[RM_MSG_IK_STATUS_ERROR_AT], node->ik_error_q24, 4);
+    rm_put_le16(&buf[RM_MSG_IK_STATUS_SWEEPS_AT], node->ik_sweeps);
+    put32(&buf[RM_MSG_IK_STATUS_ERROR_AT], node->ik_error_q24);
     reply(node, buf, RM_MSG_IK_STATUS, sizeof(buf));
 }
 
@@ -327,8 +321,8 @@ static RM_NODE_NOINLINE void send_suffix(rm_node_t *node, uint32_t error_q24, ui
     rm_ik_make_suffix(ik_of(node), error_q24, done, sweep, &s);
     buf[0] = RM_MSG_IK_SUFFIX;
     put_pose(buf, s.quat_q30, s.position_q16);
-    put_le(&buf[RM_MSG_IK_SUFFIX_ERROR_AT], s.error_q24, 4);
-    put_le(&buf[RM_MSG_IK_SUFFIX_SWEEP_AT], s.sweep, 2);
+    put32(&buf[RM_MSG_IK_SUFFIX_ERROR_AT], s.error_q24);
+    rm_put_le16(&buf[RM_MSG_IK_SUFFIX_SWEEP_AT], s.sweep);
     buf[RM_MSG_IK_SUFFIX_FLAGS_AT] = s.done ? 1u : 0u;
     buf[RM_MSG_IK_SUFFIX_COUNT_AT] = s.ahead_count;
     put_pairs(&buf[RM_MSG_IK_SUFFIX_PAIRS_AT], s.ahead, s.ahead_count);
@@ -342,7 +336,7 @@ static RM_NODE_NOINLINE void send_prefix(rm_node_t *node, const rm_ik_prefix_msg
     uint8_t buf[RM_MSG_IK_PREFIX_SIZE + 2 * RM_MSG_IK_PREFIX_ITEM_SIZE];
     buf[0] = RM_MSG_IK_PREFIX;
     put_pose(buf, p->quat_q30, p->position_q16);
-    put_le(&buf[RM_MSG_IK_PREFIX_SWEEP_AT], p->sweep, 2);
+    rm_put_le16(&buf[RM_MSG_IK_PREFIX_SWEEP_AT], p->sweep);
     buf[RM_MSG_IK_PREFIX_COUNT_AT] = p->window_count;
     put_pairs(&buf[RM_MSG_IK_PREFIX_PAIRS_AT], p->window, p->window_count);
     send_raw(node, RM_PORT_TIP, buf,
@@ -471,7 +465,7 @@ static RM_NODE_NOINLINE void on_prefix(rm_node_t *node, const uint8_t *p)
     uint8_t done = 0;
     if (!node->ik_ready) return;
     get_pose(in->quat_q30, in->position_q16, p);
-    in->sweep = (uint16_t)get_le(&p[RM_MSG_IK_PREFIX_SWEEP_AT], 2);
+    in->sweep = (uint16_t)rm_get_le16(&p[RM_MSG_IK_PREFIX_SWEEP_AT]);
     in->window_count = p[RM_MSG_IK_PREFIX_COUNT_AT];
     get_pairs(in->window, &p[RM_MSG_IK_PREFIX_PAIRS_AT], in->window_count);
     uint16_t sweep = in->sweep;
@@ -490,8 +484,8 @@ static RM_NODE_NOINLINE void on_suffix(rm_node_t *node, const uint8_t *p)
     rm_ik_suffix_msg_t s;
     if (!node->ik_ready) return;
     get_pose(s.quat_q30, s.position_q16, p);
-    s.error_q24 = get_le(&p[RM_MSG_IK_SUFFIX_ERROR_AT], 4);
-    s.sweep = (uint16_t)get_le(&p[RM_MSG_IK_SUFFIX_SWEEP_AT], 2);
+    s.error_q24 = get32(&p[RM_MSG_IK_SUFFIX_ERROR_AT]);
+    s.sweep = (uint16_t)rm_get_le16(&p[RM_MSG_IK_SUFFIX_SWEEP_AT]);
     s.done = (uint8_t)(p[RM_MSG_IK_SUFFIX_FLAGS_AT] & 1u);
     s.ahead_count = p[RM_MSG_IK_SUFFIX_COUNT_AT];
     get_pairs(s.ahead, &p[RM_MSG_IK_SUFFIX_PAIRS_AT], s.ahead_count);
@@ -526,9 +520,9 @@ static RM_NODE_NOINLINE void send_calib_data(rm_node_t *node, uint8_t dir, uint8
     buf[RM_MSG_CALIB_DATA_START_AT] = start;
     buf[RM_MSG_CALIB_DATA_COUNT_AT] = count;
     for (uint8_t i = 0; i < count; i++, item += RM_MSG_CALIB_DATA_ITEM_SIZE) {
-        put_le(&item[RM_ITEM_CALIB_POINT_TEMP_C_AT], (uint16_t)curve->temp_c_q8[start + i], 2);
-        put_le(&item[RM_ITEM_CALIB_POINT_KAPPA_AT],
-               (uint32_t)((q16_16_t)curve->kappa_q10[start + i] * 64), 4);
+        rm_put_le16(&item[RM_ITEM_CALIB_POINT_TEMP_C_AT], (uint16_t)curve->temp_c_q8[start + i]);
+        put32(&item[RM_ITEM_CALIB_POINT_KAPPA_AT],
+              (uint32_t)((q16_16_t)curve->kappa_q10[start + i] * 64));
     }
     reply(node, buf, RM_MSG_CALIB_DATA,
           (uint16_t)(RM_MSG_CALIB_DATA_SIZE + RM_MSG_CALIB_DATA_ITEM_SIZE * count));
@@ -563,14 +557,14 @@ static void on_calib(rm_node_t *node, const uint8_t *p, int unicast)
             break;
         }
         for (uint8_t i = 0; i < count; i++, item += RM_MSG_CALIB_POINTS_ITEM_SIZE) {
-            q16_16_t k = (q16_16_t)get_le(&item[RM_ITEM_CALIB_POINT_KAPPA_AT], 4);
+            q16_16_t k = (q16_16_t)get32(&item[RM_ITEM_CALIB_POINT_KAPPA_AT]);
             uint8_t at = (uint8_t)(start + i);
             /* Q16.16 -> Q5.10 rounded; beyond +-32 1/m it cannot be valid anyway */
             if (k > (32 << 16) - 64 || k < -(32 << 16)) {
                 up->bad = 1;
                 continue;
             }
-            up->temp_c_q8[at] = (int16_t)get_le(&item[RM_ITEM_CALIB_POINT_TEMP_C_AT], 2);
+            up->temp_c_q8[at] = (int16_t)rm_get_le16(&item[RM_ITEM_CALIB_POINT_TEMP_C_AT]);
             up->kappa_q10[at] = (int16_t)((k + 32) >> 6);
             up->received |= (uint16_t)(1u << at);
         }
@@ -609,13 +603,13 @@ static RM_NODE_NOINLINE uint16_t fault_bits(const rm_node_t *node)
 static RM_NODE_NOINLINE void send_telemetry(rm_node_t *node)
 {
     uint8_t buf[RM_MSG_TELEMETRY_SIZE];
-    put_le(&buf[RM_MSG_TELEMETRY_TEMP_C_AT], (uint16_t)rm_heater_temp_c_q8(&node->heater), 2);
+    rm_put_le16(&buf[RM_MSG_TELEMETRY_TEMP_C_AT], (uint16_t)rm_heater_temp_c_q8(&node->heater));
     buf[RM_MSG_TELEMETRY_KIND_AT] = node->setpoint_kind;
-    put_le(&buf[RM_MSG_TELEMETRY_SETPOINT_AT], (uint32_t)node->setpoint_q16, 4);
-    put_le(&buf[RM_MSG_TELEMETRY_TEMP_TARGET_C_AT], (uint16_t)node->temp_target_c_q8, 2);
-    put_le(&buf[RM_MSG_TELEMETRY_DUTY_AT], (uint16_t)node->duty_q15, 2);
-    put_le(&buf[RM_MSG_TELEMETRY_KAPPA_TARGET_AT], (uint32_t)node->kappa_target_q16, 4);
-    put_le(&buf[RM_MSG_TELEMETRY_FAULTS_AT], fault_bits(node), 2);
+    put32(&buf[RM_MSG_TELEMETRY_SETPOINT_AT], (uint32_t)node->setpoint_q16);
+    rm_put_le16(&buf[RM_MSG_TELEMETRY_TEMP_TARGET_C_AT], (uint16_t)node->temp_target_c_q8);
+    rm_put_le16(&buf[RM_MSG_TELEMETRY_DUTY_AT], (uint16_t)node->duty_q15);
+    put32(&buf[RM_MSG_TELEMETRY_KAPPA_TARGET_AT], (uint32_t)node->kappa_target_q16);
+    rm_put_le16(&buf[RM_MSG_TELEMETRY_FAULTS_AT], fault_bits(node));
     buf[RM_MSG_TELEMETRY_STATE_AT] =
         (uint8_t)(node->state | (node->phase << 4) | (node->reached << 6));
     reply(node, buf, RM_MSG_TELEMETRY, sizeof(buf));
@@ -625,7 +619,7 @@ static RM_NODE_NOINLINE void send_telemetry(rm_node_t *node)
 static int32_t set_point(rm_node_t *node, const uint8_t *p)
 {
     uint8_t kind = p[RM_MSG_SETPOINT_KIND_AT];
-    q16_16_t v = (q16_16_t)get_le(&p[RM_MSG_SETPOINT_VALUE_AT], 4);
+    q16_16_t v = (q16_16_t)get32(&p[RM_MSG_SETPOINT_VALUE_AT]);
     if (kind > RM_SETPOINT_KIND_TEMP) return RM_ERR_INVAL;
     if (kind == RM_SETPOINT_KIND_TEMP && (v < 0 || (v >> 8) > node->heater.cfg.max_target_c_q8)) {
         return RM_ERR_RANGE;
@@ -640,17 +634,17 @@ static int32_t set_point(rm_node_t *node, const uint8_t *p)
 static void ik_config(rm_node_t *node, const uint8_t *p)
 {
     rm_ik_options_t *o = &node->ik_opts;
-    node->length_m_q30 = (q2_30_t)get_le(&p[RM_MSG_IK_CONFIG_LENGTH_AT], 4);
+    node->length_m_q30 = (q2_30_t)get32(&p[RM_MSG_IK_CONFIG_LENGTH_AT]);
     node->ik_window = p[RM_MSG_IK_CONFIG_WINDOW_AT];
-    node->ik_max_sweeps = (uint16_t)get_le(&p[RM_MSG_IK_CONFIG_MAX_SWEEPS_AT], 2);
-    node->ik_stall_sweeps = (uint16_t)get_le(&p[RM_MSG_IK_CONFIG_STALL_SWEEPS_AT], 2);
+    node->ik_max_sweeps = (uint16_t)rm_get_le16(&p[RM_MSG_IK_CONFIG_MAX_SWEEPS_AT]);
+    node->ik_stall_sweeps = (uint16_t)rm_get_le16(&p[RM_MSG_IK_CONFIG_STALL_SWEEPS_AT]);
     o->local_iterations = p[RM_MSG_IK_CONFIG_LOCAL_ITERATIONS_AT];
-    o->theta_max_rad_q28 = (q4_28_t)get_le(&p[RM_MSG_IK_CONFIG_THETA_MAX_AT], 4);
-    o->max_step_rad_q28 = (q4_28_t)get_le(&p[RM_MSG_IK_CONFIG_MAX_STEP_AT], 4);
-    o->damping_q24 = get_le(&p[RM_MSG_IK_CONFIG_DAMPING_AT], 4);
+    o->theta_max_rad_q28 = (q4_28_t)get32(&p[RM_MSG_IK_CONFIG_THETA_MAX_AT]);
+    o->max_step_rad_q28 = (q4_28_t)get32(&p[RM_MSG_IK_CONFIG_MAX_STEP_AT]);
+    o->damping_q24 = get32(&p[RM_MSG_IK_CONFIG_DAMPING_AT]);
     o->orientation_tolerance_rad_q28 =
-        (q4_28_t)get_le(&p[RM_MSG_IK_CONFIG_ORIENTATION_TOLERANCE_AT], 4);
-    o->position_tolerance_m_q32 = (int64_t)get_le(&p[RM_MSG_IK_CONFIG_POSITION_TOLERANCE_AT], 4);
+        (q4_28_t)get32(&p[RM_MSG_IK_CONFIG_ORIENTATION_TOLERANCE_AT]);
+    o->position_tolerance_m_q32 = (int64_t)get32(&p[RM_MSG_IK_CONFIG_POSITION_TOLERANCE_AT]);
 }
 
 /* A routed request `p` (checked) addressed to this node (unicast) or to all. */
@@ -660,14 +654,14 @@ static void on_request(rm_node_t *node, const uint8_t *p, int unicast)
     int32_t code;
     switch (p[0]) {
     case RM_MSG_PING:
-        put_le(&buf[RM_MSG_PONG_TOKEN_AT], get_le(&p[RM_MSG_PING_TOKEN_AT], 4), 4);
+        put32(&buf[RM_MSG_PONG_TOKEN_AT], get32(&p[RM_MSG_PING_TOKEN_AT]));
         reply(node, buf, RM_MSG_PONG, RM_MSG_PONG_SIZE);
         return;
     case RM_MSG_VERSION_REQUEST:
         buf[RM_MSG_VERSION_REPORT_MAJOR_AT] = RM_FW_VERSION_MAJOR;
         buf[RM_MSG_VERSION_REPORT_MINOR_AT] = RM_FW_VERSION_MINOR;
         buf[RM_MSG_VERSION_REPORT_PATCH_AT] = RM_FW_VERSION_PATCH;
-        put_le(&buf[RM_MSG_VERSION_REPORT_BUILD_ID_AT], RM_FW_BUILD_ID, 4);
+        put32(&buf[RM_MSG_VERSION_REPORT_BUILD_ID_AT], RM_FW_BUILD_ID);
         buf[RM_MSG_VERSION_REPORT_PROTOCOL_AT] = RM_PROTOCOL_VERSION;
         reply(node, buf, RM_MSG_VERSION_REPORT, RM_MSG_VERSION_REPORT_SIZE);
         return;
@@ -720,7 +714,7 @@ static void forward(rm_node_t *node, uint8_t port, const uint8_t *raw, uint16_t 
 /* A routed payload (checked, so len >= 4). */
 static void on_routed(rm_node_t *node, uint8_t port, const uint8_t *raw, uint16_t len)
 {
-    uint16_t dst = (uint16_t)get_le(&raw[DST_AT], 2);
+    uint16_t dst = (uint16_t)rm_get_le16(&raw[DST_AT]);
     if (dst == RM_DST_HOST) {
         if (port != RM_PORT_TIP) return;
         if (raw[0] == RM_MSG_FAULT_REPORT
@@ -770,7 +764,7 @@ static RM_NODE_NOINLINE void send_summary(rm_node_t *node, const uint8_t *in, ui
     int16_t t = rm_heater_temp_c_q8(&node->heater);
     int heating = node->temp_target_c_q8 > 0;
     uint8_t i;
-    for (i = 0; i < SUM_FIELDS; i++) s[i] = in ? (uint16_t)get_le(&in[1u + 2u * i], 2) : 0u;
+    for (i = 0; i < SUM_FIELDS; i++) s[i] = in ? (uint16_t)rm_get_le16(&in[1u + 2u * i]) : 0u;
     if (!in) {
         s[SUM_TOKEN] = token;
         s[SUM_TEMP_MIN] = (uint16_t)t;
@@ -783,7 +777,7 @@ static RM_NODE_NOINLINE void send_summary(rm_node_t *node, const uint8_t *in, ui
     if (heating && node->reached) s[SUM_REACHED]++;
     if (fault_bits(node)) s[SUM_FAULTED]++;
     buf[0] = RM_MSG_STATUS_SUMMARY;
-    for (i = 0; i < SUM_FIELDS; i++) put_le(&buf[1u + 2u * i], s[i], 2);
+    for (i = 0; i < SUM_FIELDS; i++) rm_put_le16(&buf[1u + 2u * i], s[i]);
     send_raw(node, RM_PORT_BASE, buf, sizeof(buf));
 }
 
@@ -832,12 +826,12 @@ static RM_NODE_NOINLINE void on_payload(rm_node_t *node, uint8_t port, const uin
         break;
     case RM_MSG_ENUM_ASSIGN:
         if (from_base) {
-            on_assign(node, (uint16_t)get_le(&p[RM_MSG_ENUM_ASSIGN_INDEX_AT], 2), now_us);
+            on_assign(node, (uint16_t)rm_get_le16(&p[RM_MSG_ENUM_ASSIGN_INDEX_AT]), now_us);
         }
         break;
     case RM_MSG_ENUM_COUNT:
         if (from_base) break;
-        node->n = (uint16_t)get_le(&p[RM_MSG_ENUM_COUNT_COUNT_AT], 2);
+        node->n = (uint16_t)rm_get_le16(&p[RM_MSG_ENUM_COUNT_COUNT_AT]);
         if (node->state == RM_NODE_ASSIGNING) node->state = RM_NODE_READY;
         send_raw(node, RM_PORT_BASE, p, len);
         break;
@@ -853,7 +847,7 @@ static RM_NODE_NOINLINE void on_payload(rm_node_t *node, uint8_t port, const uin
     case RM_MSG_STATUS_REQUEST:
         if (!from_base) break;
         if (is_tip(node) || !node->peer[RM_PORT_TIP].seen) {
-            send_summary(node, 0, (uint16_t)get_le(&p[RM_MSG_STATUS_REQUEST_TOKEN_AT], 2));
+            send_summary(node, 0, (uint16_t)rm_get_le16(&p[RM_MSG_STATUS_REQUEST_TOKEN_AT]));
         } else {
             send_raw(node, RM_PORT_TIP, p, len);
         }

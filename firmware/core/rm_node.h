@@ -74,10 +74,14 @@ typedef struct rm_node_stats {
 
 /* Payloads rm_link_send refused (RM_ERR_FULL): one FIFO for both ports; each port keeps its
  * order (a payload never overtakes an older one of the same port). */
+typedef struct rm_node_queued {
+    uint8_t len;
+    uint8_t port;
+    uint8_t buf[59];        /* RM_LINK_PAYLOAD_MAX */
+} rm_node_queued_t;
+
 typedef struct rm_node_queue {
-    uint8_t buf[2][59];     /* RM_NODE_QUEUE x RM_LINK_PAYLOAD_MAX */
-    uint8_t len[2];
-    uint8_t port[2];
+    rm_node_queued_t item[2]; /* RM_NODE_QUEUE, oldest first */
     uint8_t count;
 } rm_node_queue_t;
 
