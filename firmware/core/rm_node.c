@@ -14,6 +14,7 @@
 RM_NODE_CHECK(ik, sizeof(rm_ik_node_t) <= sizeof(((rm_node_t *)0)->ik_storage));
 RM_NODE_CHECK(queue, sizeof(((rm_node_t *)0)->queue.item) / sizeof(rm_node_queued_t) == RM_NODE_QUEUE
                          && sizeof(((rm_node_queued_t *)0)->buf) == RM_LINK_PAYLOAD_MAX);
+RM_NODE_CHECK(zero_init, RM_NODE_UNASSIGNED == 0 && RM_SHAPE_PHASE_HOLD == 0);
 RM_NODE_CHECK(upload, sizeof(((rm_node_t *)0)->upload.temp_c_q8)
                           == RM_CALIB_MAX_POINTS * sizeof(int16_t));
 
@@ -45,6 +46,7 @@ RM_NODE_CHECK(pairs, RM_MSG_IK_PREFIX_MAX_ITEMS == 2 && RM_MSG_IK_SUFFIX_MAX_ITE
                          && RM_MSG_IK_PREFIX_ITEM_SIZE == 8 && RM_MSG_IK_SUFFIX_ITEM_SIZE == 8
                          && sizeof(((rm_ik_prefix_msg_t *)0)->window) == 2 * sizeof(rm_ik_pair_t)
                          && sizeof(((rm_ik_suffix_msg_t *)0)->ahead) == 2 * sizeof(rm_ik_pair_t));
+RM_NODE_CHECK(ik_ids, RM_MSG_IK_PREFIX == RM_MSG_IK_GOAL + 1 && RM_MSG_IK_SUFFIX == RM_MSG_IK_GOAL + 2);
 /* send_small: the one-field neighbour messages (field at byte 1, BOOT's is a u8). */
 RM_NODE_CHECK(small, RM_MSG_BOOT_SIZE == 2 && RM_MSG_HEARTBEAT_SIZE == 3
                          && RM_MSG_ENUM_ASSIGN_SIZE == 3 && RM_MSG_ENUM_COUNT_SIZE == 3);
@@ -163,8 +165,7 @@ static RM_NODE_NOINLINE void count_sent(rm_node_t *node, uint8_t port, const uin
     node->stats.tx_messages++;
     node->stats.tx_bytes += len;
     node->peer[port].last_tx_us = now_us;
-    if (payload[0] == RM_MSG_IK_GOAL || payload[0] == RM_MSG_IK_PREFIX
-        || payload[0] == RM_MSG_IK_SUFFIX) {
+    if (payload[0] >= RM_MSG_IK_GOAL && payload[0] <= RM_MSG_IK_SUFFIX) { /* RM_NODE_CHECK ik_ids */
         node->stats.ik_messages++;
         node->stats.ik_bytes += len;
     }
@@ -891,9 +892,8 @@ int32_t rm_node_init(rm_node_t *node, const rm_hal_t *hal)
     memset(node, 0, sizeof(*node));
     node->hal = hal;
     now_us = hal->now_us(hal->context);
+    /* the memset left state UNASSIGNED, phase HOLD, heater target off, BOOT not sent */
     node->index = RM_NODE_INDEX_NONE;
-    node->state = RM_NODE_UNASSIGNED;
-    node->phase = RM_SHAPE_PHASE_HOLD;
     node->ik_status = RM_IK_STATUS_RUNNING;
     node->ik_window = RM_IK_WINDOW_MAX;
     node->ik_max_sweeps = 100;
@@ -914,7 +914,6 @@ int32_t rm_node_init(rm_node_t *node, const rm_hal_t *hal)
     err = rm_pid_init(&node->pid, &pcfg);
     if (err) return err;
     rm_calib_init(&node->calib);
-    node->booted = 0;
     return RM_OK;
 }
 
@@ -976,11 +975,10 @@ static void control(rm_node_t *node, uint32_t now_us)
         node->temp_target_c_q8 = target;
         node->reached = 0;
     }
-    q1_15_t duty = rm_pid_update(&node->pid, rm_heater_target_c_q8(&node->heater),
-                                 rm_heater_temp_c_q8(&node->heater));
+    int16_t temp = rm_heater_temp_c_q8(&node->heater); /* this step's sample */
+    q1_15_t duty = rm_pid_update(&node->pid, rm_heater_target_c_q8(&node->heater), temp);
     (void)rm_heater_update(&node->heater, duty, now_us);
-    if (node->temp_target_c_q8 > 0
-        && rm_heater_temp_c_q8(&node->heater) >= node->temp_target_c_q8 - RM_NODE_REACHED_C_Q8) {
+    if (node->temp_target_c_q8 > 0 && temp >= node->temp_target_c_q8 - RM_NODE_REACHED_C_Q8) {
         node->reached = 1;
     }
     uint8_t fault = rm_heater_fault(&node->heater);
@@ -989,7 +987,7 @@ static void control(rm_node_t *node, uint32_t now_us)
         report_fault(node, fault,
                      (fault == RM_HEATER_FAULT_SENSOR_OPEN || fault == RM_HEATER_FAULT_SENSOR_SHORT)
                          ? (int32_t)node->heater.adc_counts
-                         : (int32_t)rm_heater_temp_c_q8(&node->heater) * 256);
+                         : (int32_t)temp * 256);
     }
 }
 
@@ -1019,12 +1017,11 @@ void rm_node_tick(rm_node_t *node)
     if (node == 0 || node->hal == 0) return;
     now_us = now_of(node);
     node->ticks++;
-    if (!node->booted) {
-        node->booted = 1;
-        send_small(node, RM_PORT_BASE, RM_MSG_BOOT, RM_PROTOCOL_VERSION);
-        send_small(node, RM_PORT_TIP, RM_MSG_BOOT, RM_PROTOCOL_VERSION);
+    for (uint8_t port = 0; port < RM_PORT_COUNT; port++) {
+        if (!node->booted) send_small(node, port, RM_MSG_BOOT, RM_PROTOCOL_VERSION);
+        rm_link_poll(&node->link[port], now_us);
     }
-    for (uint8_t port = 0; port < RM_PORT_COUNT; port++) rm_link_poll(&node->link[port], now_us);
+    node->booted = 1;
     if (node->state == RM_NODE_ASSIGNING && node->enum_state != ENUM_ACKED
         && (int32_t)(now_us - node->assign_us) >= (int32_t)RM_NODE_TIP_TIMEOUT_US) {
         const rm_link_t *tip = &node->link[RM_PORT_TIP];
