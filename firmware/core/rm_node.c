@@ -1,6 +1,7 @@
 /* rm_node.c - the element's main loop (contract in rm_node.h, message flow in docs/node.md). */
 #include "rm_node.h"
 
+#include <stddef.h>
 #include <string.h>
 
 #include "rm_err.h"
@@ -47,6 +48,11 @@ RM_NODE_CHECK(pairs, RM_MSG_IK_PREFIX_MAX_ITEMS == 2 && RM_MSG_IK_SUFFIX_MAX_ITE
                          && sizeof(((rm_ik_prefix_msg_t *)0)->window) == 2 * sizeof(rm_ik_pair_t)
                          && sizeof(((rm_ik_suffix_msg_t *)0)->ahead) == 2 * sizeof(rm_ik_pair_t));
 RM_NODE_CHECK(ik_ids, RM_MSG_IK_PREFIX == RM_MSG_IK_GOAL + 1 && RM_MSG_IK_SUFFIX == RM_MSG_IK_GOAL + 2);
+#define RM_NODE_POSE_RUN(t) (offsetof(t, quat_q30) == 0 && offsetof(t, position_q16) == 16)
+RM_NODE_CHECK(ik_runs, RM_NODE_POSE_RUN(rm_ik_prefix_msg_t) && RM_NODE_POSE_RUN(rm_ik_suffix_msg_t)
+                           && RM_NODE_POSE_RUN(rm_ik_goal_msg_t)
+                           && sizeof(rm_ik_pair_t) == 8 && offsetof(rm_ik_pair_t, tau_q16) == 4
+                           && RM_ITEM_IK_PAIR_KAPPA_AT == 0 && RM_ITEM_IK_PAIR_TAU_AT == 4);
 /* send_small: the one-field neighbour messages (field at byte 1, BOOT's is a u8). */
 RM_NODE_CHECK(small, RM_MSG_BOOT_SIZE == 2 && RM_MSG_HEARTBEAT_SIZE == 3
                          && RM_MSG_ENUM_ASSIGN_SIZE == 3 && RM_MSG_ENUM_COUNT_SIZE == 3);
@@ -108,46 +114,34 @@ static RM_NODE_NOINLINE void put32(uint8_t *p, uint32_t v)
     rm_put_le32(p, v);
 }
 
-/* n consecutive i32 fields at p <-> an int32 array. */
-static void get_words(int32_t *dst, const uint8_t *p, uint8_t n)
+/*
+ * Runs of int32 members of rm_ik's message structs <-> runs of i32 wire fields. A run is
+ * members that sit back to back (quat then position, the pair array: RM_NODE_CHECK
+ * ik_runs), reached through their bytes (`mem`), so one loop copies each run.
+ */
+static RM_NODE_NOINLINE void words_in(uint8_t *mem, const uint8_t *wire, uint8_t n)
 {
-    for (; n > 0u; n--, p += 4) *dst++ = (int32_t)get32(p);
-}
-
-static void put_words(uint8_t *p, const int32_t *src, uint8_t n)
-{
-    for (; n > 0u; n--, p += 4) put32(p, (uint32_t)*src++);
-}
-
-/* The pose every IK message starts with (POSE_AT). */
-static RM_NODE_NOINLINE void get_pose(int32_t *quat, int32_t *pos, const uint8_t *p)
-{
-    get_words(quat, &p[POSE_AT], 4);
-    get_words(pos, &p[POSE_AT + 16], 3);
-}
-
-static RM_NODE_NOINLINE void put_pose(uint8_t *p, const int32_t *quat, const int32_t *pos)
-{
-    put_words(&p[POSE_AT], quat, 4);
-    put_words(&p[POSE_AT + 16], pos, 3);
-}
-
-/* `count` ik_pair items at p (IK_PREFIX / IK_SUFFIX). */
-static void get_pairs(rm_ik_pair_t *dst, const uint8_t *p, uint8_t count)
-{
-    for (; count > 0u; count--, dst++, p += RM_MSG_IK_PREFIX_ITEM_SIZE) {
-        dst->kappa_q16 = (q16_16_t)get32(&p[RM_ITEM_IK_PAIR_KAPPA_AT]);
-        dst->tau_q16 = (q16_16_t)get32(&p[RM_ITEM_IK_PAIR_TAU_AT]);
+    for (; n > 0u; n--, mem += 4, wire += 4) {
+        uint32_t v = get32(wire);
+        memcpy(mem, &v, sizeof(v));
     }
 }
 
-static void put_pairs(uint8_t *p, const rm_ik_pair_t *src, uint8_t count)
+static RM_NODE_NOINLINE void words_out(uint8_t *wire, const uint8_t *mem, uint8_t n)
 {
-    for (; count > 0u; count--, src++, p += RM_MSG_IK_PREFIX_ITEM_SIZE) {
-        put32(&p[RM_ITEM_IK_PAIR_KAPPA_AT], (uint32_t)src->kappa_q16);
-        put32(&p[RM_ITEM_IK_PAIR_TAU_AT], (uint32_t)src->tau_q16);
+    for (; n > 0u; n--, mem += 4, wire += 4) {
+        uint32_t v;
+        memcpy(&v, mem, sizeof(v));
+        put32(wire, v);
     }
 }
+
+/* The pose run (quat_q30 is each struct's first member) and the pair runs. */
+#define POSE_WORDS 7u
+#define POSE_IN(s) ((uint8_t *)(void *)(s))
+#define POSE_OUT(s) ((const uint8_t *)(const void *)(s))
+#define PAIRS_IN(a) ((uint8_t *)(void *)(a))
+#define PAIRS_OUT(a) ((const uint8_t *)(const void *)(a))
 
 /* ------------------------------------------------------------------------ sending */
 
@@ -321,12 +315,12 @@ static RM_NODE_NOINLINE void send_suffix(rm_node_t *node, uint32_t error_q24, ui
     uint8_t buf[SUFFIX_MAX];
     rm_ik_make_suffix(ik_of(node), error_q24, done, sweep, &s);
     buf[0] = RM_MSG_IK_SUFFIX;
-    put_pose(buf, s.quat_q30, s.position_q16);
+    words_out(&buf[POSE_AT], POSE_OUT(&s), POSE_WORDS);
     put32(&buf[RM_MSG_IK_SUFFIX_ERROR_AT], s.error_q24);
     rm_put_le16(&buf[RM_MSG_IK_SUFFIX_SWEEP_AT], s.sweep);
     buf[RM_MSG_IK_SUFFIX_FLAGS_AT] = s.done ? 1u : 0u;
     buf[RM_MSG_IK_SUFFIX_COUNT_AT] = s.ahead_count;
-    put_pairs(&buf[RM_MSG_IK_SUFFIX_PAIRS_AT], s.ahead, s.ahead_count);
+    words_out(&buf[RM_MSG_IK_SUFFIX_PAIRS_AT], PAIRS_OUT(s.ahead), (uint8_t)(2u * s.ahead_count));
     send_raw(node, RM_PORT_BASE, buf,
              (uint16_t)(RM_MSG_IK_SUFFIX_SIZE + RM_MSG_IK_SUFFIX_ITEM_SIZE * s.ahead_count));
 }
@@ -336,10 +330,11 @@ static RM_NODE_NOINLINE void send_prefix(rm_node_t *node, const rm_ik_prefix_msg
 {
     uint8_t buf[RM_MSG_IK_PREFIX_SIZE + 2 * RM_MSG_IK_PREFIX_ITEM_SIZE];
     buf[0] = RM_MSG_IK_PREFIX;
-    put_pose(buf, p->quat_q30, p->position_q16);
+    words_out(&buf[POSE_AT], POSE_OUT(p), POSE_WORDS);
     rm_put_le16(&buf[RM_MSG_IK_PREFIX_SWEEP_AT], p->sweep);
     buf[RM_MSG_IK_PREFIX_COUNT_AT] = p->window_count;
-    put_pairs(&buf[RM_MSG_IK_PREFIX_PAIRS_AT], p->window, p->window_count);
+    words_out(&buf[RM_MSG_IK_PREFIX_PAIRS_AT], PAIRS_OUT(p->window),
+              (uint8_t)(2u * p->window_count));
     send_raw(node, RM_PORT_TIP, buf,
              (uint16_t)(RM_MSG_IK_PREFIX_SIZE + RM_MSG_IK_PREFIX_ITEM_SIZE * p->window_count));
 }
@@ -412,7 +407,7 @@ static int32_t ik_start(rm_node_t *node, const uint8_t *p)
     err = rm_ik_node_init(ik_of(node), node->index, node->n, window, node->length_m_q30, start,
                           &node->ik_opts);
     if (err) return err;
-    get_pose(goal.quat_q30, goal.position_q16, p);
+    words_in(POSE_IN(&goal), &p[POSE_AT], POSE_WORDS);
     goal.flags = p[RM_MSG_IK_GOAL_FLAGS_AT];
     err = rm_ik_set_goal(ik_of(node), &goal);
     if (err) return err;
@@ -465,10 +460,10 @@ static RM_NODE_NOINLINE void on_prefix(rm_node_t *node, const uint8_t *p)
     uint32_t err_q24 = 0;
     uint8_t done = 0;
     if (!node->ik_ready) return;
-    get_pose(in->quat_q30, in->position_q16, p);
+    words_in(POSE_IN(in), &p[POSE_AT], POSE_WORDS);
     in->sweep = (uint16_t)rm_get_le16(&p[RM_MSG_IK_PREFIX_SWEEP_AT]);
     in->window_count = p[RM_MSG_IK_PREFIX_COUNT_AT];
-    get_pairs(in->window, &p[RM_MSG_IK_PREFIX_PAIRS_AT], in->window_count);
+    words_in(PAIRS_IN(in->window), &p[RM_MSG_IK_PREFIX_PAIRS_AT], (uint8_t)(2u * in->window_count));
     uint16_t sweep = in->sweep;
     int32_t rc = rm_ik_on_prefix(ik_of(node), in, in, &err_q24, &done);
     if (rc < 0) return;
@@ -484,12 +479,12 @@ static RM_NODE_NOINLINE void on_suffix(rm_node_t *node, const uint8_t *p)
 {
     rm_ik_suffix_msg_t s;
     if (!node->ik_ready) return;
-    get_pose(s.quat_q30, s.position_q16, p);
+    words_in(POSE_IN(&s), &p[POSE_AT], POSE_WORDS);
     s.error_q24 = get32(&p[RM_MSG_IK_SUFFIX_ERROR_AT]);
     s.sweep = (uint16_t)rm_get_le16(&p[RM_MSG_IK_SUFFIX_SWEEP_AT]);
     s.done = (uint8_t)(p[RM_MSG_IK_SUFFIX_FLAGS_AT] & 1u);
     s.ahead_count = p[RM_MSG_IK_SUFFIX_COUNT_AT];
-    get_pairs(s.ahead, &p[RM_MSG_IK_SUFFIX_PAIRS_AT], s.ahead_count);
+    words_in(PAIRS_IN(s.ahead), &p[RM_MSG_IK_SUFFIX_PAIRS_AT], (uint8_t)(2u * s.ahead_count));
     if (rm_ik_on_suffix(ik_of(node), &s) != RM_OK) return;
     if (node->index != 0u) {
         send_suffix(node, s.error_q24, s.done, s.sweep);
