@@ -135,9 +135,10 @@ def gen_header() -> str:
         "int32_t rm_msg_is_routed(uint8_t id);",
         "int32_t rm_msg_encode(const rm_msg_t *msg, uint8_t *buf, uint16_t cap);",
         "int32_t rm_msg_decode(rm_msg_t *msg, const uint8_t *buf, uint16_t len);",
-        "/* RM_OK if buf[0 .. len) has a known id and exactly its layout's length (item count",
-        " * within its maximum): what rm_msg_decode checks, without a struct. RM_ERR_UNSUPPORTED",
-        " * (unknown id), RM_ERR_RANGE (item count over its maximum) or RM_ERR_FRAME. */",
+        "/* What rm_msg_decode checks, without a struct: buf[0 .. len) has a known id and exactly",
+        " * its layout's length (item count within its maximum). Then 1 if the message is routed",
+        " * (as rm_msg_is_routed), else 0; or RM_ERR_UNSUPPORTED (unknown id), RM_ERR_RANGE (item",
+        " * count over its maximum), RM_ERR_FRAME (length). */",
         "int32_t rm_msg_check(const uint8_t *buf, uint16_t len);",
         "/* cffi:end */",
         "",
@@ -227,6 +228,7 @@ def gen_tables(layouts: list[P.Layout]) -> list[str]:
     fields: list[str] = []
     descs: dict[int, str] = {}
     wires: dict[int, str] = {}
+    witems: list[str] = []
 
     def add(struct: str, fs: tuple[P.Field, ...]) -> tuple[int, int]:
         first = len(fields)
@@ -249,30 +251,31 @@ def gen_tables(layouts: list[P.Layout]) -> list[str]:
                      f"{ifirst}, {inum}")
             count_at = 1 + sum(f.size for f in lay.all_fields[:[f.name for f in lay.all_fields]
                                                                 .index(lay.items.count_field)])
-            witems = f"{count_at}, {lay.items.item_size}, {lay.items.max}"
+            witems.append(f"    {{{lay.id}, {count_at}, {lay.items.item_size}, {lay.items.max}}},"
+                          f" /* {lay.name} */")
         else:
             items = "0, 0, 0, 0, 0"
-            witems = "0, 0, 0"
         descs[lay.id] = f"    {{{first}, {n}, {items}}}, /* {lay.name} */"
-        wires[lay.id] = f"    {{{lay.fixed_size}, {witems}}}, /* {lay.name} */"
+        wires[lay.id] = f"    {lay.fixed_size}, /* {lay.name} */"
     top = max(descs)
     routed_bits = [0] * (top // 8 + 1)
     for lay in layouts:
         if lay.routed:
             routed_bits[lay.id // 8] |= 1 << (lay.id % 8)
     out = ["#ifdef RM_MSGS_IMPLEMENTATION", "", "#include <stddef.h>", "",
-           "/* The wire facts of one message id. */",
-           "typedef struct rm_msg_wire {",
-           "    uint8_t fixed_size;  /* payload bytes without items, id included; 0: no message */",
-           "    uint8_t count_at;    /* items (item_max > 0): wire offset of the u8 count */",
-           "    uint8_t item_wire;   /* wire bytes per item */",
-           "    uint8_t item_max;",
-           "} rm_msg_wire_t;", "",
-           f"/* Indexed by message id (0..{top}). */",
-           "static const rm_msg_wire_t rm_msg_wires[] = {"]
+           "/* Payload bytes of each message id without items, id included; 0: no message. */",
+           f"static const uint8_t rm_msg_sizes[] = {{ /* ids 0..{top} */"]
     for i in range(top + 1):
-        out.append(wires.get(i, "    {0, 0, 0, 0},"))
+        out.append(wires.get(i, "    0,"))
     out += ["};", "",
+            "/* The messages with items: the wire facts of their item array. */",
+            "typedef struct rm_msg_items {",
+            "    uint8_t id;",
+            "    uint8_t count_at;    /* wire offset of the u8 count */",
+            "    uint8_t item_wire;   /* wire bytes per item */",
+            "    uint8_t item_max;",
+            "} rm_msg_items_t;", "",
+            "static const rm_msg_items_t rm_msg_items[] = {", *witems, "};", "",
             "/* Bit id % 8 of byte id / 8: message id has the routing header. */",
             "static const uint8_t rm_msg_routed[] = {"
             + ", ".join(f"0x{b:02x}" for b in routed_bits) + "};", "",
@@ -291,17 +294,25 @@ def gen_tables(layouts: list[P.Layout]) -> list[str]:
             "    uint8_t item_nfields;",
             "} rm_msg_desc_t;", "",
             "static const rm_msg_field_t rm_msg_fields[] = {", *fields, "};", "",
-            f"/* Indexed by message id (0..{top}), like rm_msg_wires. */",
+            f"/* Indexed by message id (0..{top}), like rm_msg_sizes. */",
             "static const rm_msg_desc_t rm_msg_descs[] = {"]
     for i in range(top + 1):
         out.append(descs.get(i, "    {0, 0, 0, 0, 0, 0, 0},"))
     out += [
         "};", "",
-        "/* The wire facts of message `id`, or 0 for an unknown id. */",
-        "static const rm_msg_wire_t *rm_msg_wire(uint8_t id)",
+        "/* Payload bytes of message `id` without items (0: unknown id). */",
+        "static uint8_t rm_msg_fixed(uint8_t id)",
         "{",
-        "    if (id >= sizeof(rm_msg_wires) / sizeof(rm_msg_wires[0])) return 0;",
-        "    return rm_msg_wires[id].fixed_size != 0u ? &rm_msg_wires[id] : 0;",
+        "    return id < sizeof(rm_msg_sizes) ? rm_msg_sizes[id] : 0u;",
+        "}", "",
+        "/* The item array of message `id`, or 0 if it has none. */",
+        "static const rm_msg_items_t *rm_msg_items_of(uint8_t id)",
+        "{",
+        "    uint8_t i;",
+        "    for (i = 0; i < sizeof(rm_msg_items) / sizeof(rm_msg_items[0]); i++) {",
+        "        if (rm_msg_items[i].id == id) return &rm_msg_items[i];",
+        "    }",
+        "    return 0;",
         "}", "",
         "/* Struct members <-> little-endian bytes, one walker for both directions: to_wire,",
         " * src is the struct and dst the wire bytes, else the other way round. Returns the",
@@ -351,58 +362,58 @@ def gen_tables(layouts: list[P.Layout]) -> list[str]:
         "}", "",
         "int32_t rm_msg_size(uint8_t id, uint8_t count)",
         "{",
-        "    const rm_msg_wire_t *w = rm_msg_wire(id);",
-        "    if (!w) return RM_ERR_UNSUPPORTED;",
-        "    if (count > w->item_max) return RM_ERR_RANGE;",
-        "    return w->fixed_size + (int32_t)w->item_wire * count;",
+        "    const rm_msg_items_t *it = rm_msg_items_of(id);",
+        "    if (!rm_msg_fixed(id)) return RM_ERR_UNSUPPORTED;",
+        "    if (count > (it ? it->item_max : 0u)) return RM_ERR_RANGE;",
+        "    return rm_msg_fixed(id) + (it ? (int32_t)it->item_wire * count : 0);",
         "}", "",
         "int32_t rm_msg_is_routed(uint8_t id)",
         "{",
-        "    if (!rm_msg_wire(id)) return 0;",
+        "    if (!rm_msg_fixed(id)) return 0;",
         "    return (rm_msg_routed[id >> 3] >> (id & 7u)) & 1u;",
         "}", "",
         "int32_t rm_msg_check(const uint8_t *buf, uint16_t len)",
         "{",
-        "    const rm_msg_wire_t *w;",
-        "    uint8_t count = 0;",
+        "    const rm_msg_items_t *it;",
+        "    uint16_t size;",
         "    if (!buf || len < 1u) return RM_ERR_FRAME;",
-        "    w = rm_msg_wire(buf[0]);",
-        "    if (!w) return RM_ERR_UNSUPPORTED;",
-        "    if (len < w->fixed_size) return RM_ERR_FRAME;",
-        "    if (w->item_max) {",
-        "        count = buf[w->count_at];",
-        "        if (count > w->item_max) return RM_ERR_RANGE;",
+        "    size = rm_msg_fixed(buf[0]);",
+        "    if (!size) return RM_ERR_UNSUPPORTED;",
+        "    if (len < size) return RM_ERR_FRAME;",
+        "    it = rm_msg_items_of(buf[0]);",
+        "    if (it) {",
+        "        if (buf[it->count_at] > it->item_max) return RM_ERR_RANGE;",
+        "        size = (uint16_t)(size + it->item_wire * buf[it->count_at]);",
         "    }",
-        "    if (len != w->fixed_size + w->item_wire * count) return RM_ERR_FRAME;",
-        "    return RM_OK;",
+        "    if (len != size) return RM_ERR_FRAME;",
+        "    return (rm_msg_routed[buf[0] >> 3] >> (buf[0] & 7u)) & 1u;",
         "}", "",
         "int32_t rm_msg_encode_body(uint8_t id, const void *msg_body, uint8_t *buf, uint16_t cap)",
         "{",
-        "    const rm_msg_wire_t *w = rm_msg_wire(id);",
+        "    const rm_msg_items_t *it = rm_msg_items_of(id);",
         "    const uint8_t *body = (const uint8_t *)msg_body;",
         "    uint8_t count = 0;",
-        "    uint16_t n;",
-        "    if (!w) return RM_ERR_UNSUPPORTED;",
-        "    if (w->item_max) {",
+        "    uint16_t n = rm_msg_fixed(id);",
+        "    if (!n) return RM_ERR_UNSUPPORTED;",
+        "    if (it) {",
         "        count = body[rm_msg_descs[id].count_offset];",
-        "        if (count > w->item_max) return RM_ERR_INVAL;",
+        "        if (count > it->item_max) return RM_ERR_INVAL;",
+        "        n = (uint16_t)(n + it->item_wire * count);",
         "    }",
-        "    n = (uint16_t)(w->fixed_size + w->item_wire * count);",
         "    if (!buf || cap < n) return RM_ERR_FULL;",
         "    buf[0] = id;",
         "    return 1 + rm_msg_walk_all(id, count, body, &buf[1], 1);",
         "}", "",
         "int32_t rm_msg_decode_body(uint8_t id, void *msg_body, const uint8_t *buf, uint16_t len)",
         "{",
-        "    const rm_msg_wire_t *w = rm_msg_wire(id);",
+        "    const rm_msg_items_t *it = rm_msg_items_of(id);",
         "    int32_t err;",
-        "    if (!w) return RM_ERR_UNSUPPORTED;",
+        "    if (!rm_msg_fixed(id)) return RM_ERR_UNSUPPORTED;",
         "    if (!buf || len < 1u) return RM_ERR_FRAME;",
         "    if (buf[0] != id) return RM_ERR_INVAL;",
         "    err = rm_msg_check(buf, len);",
-        "    if (err) return err;",
-        "    (void)rm_msg_walk_all(id, w->item_max ? buf[w->count_at] : 0u, &buf[1],",
-        "                          (uint8_t *)msg_body, 0);",
+        "    if (err < 0) return err;",
+        "    (void)rm_msg_walk_all(id, it ? buf[it->count_at] : 0u, &buf[1], (uint8_t *)msg_body, 0);",
         "    return RM_OK;",
         "}", "",
         "int32_t rm_msg_encode(const rm_msg_t *msg, uint8_t *buf, uint16_t cap)",

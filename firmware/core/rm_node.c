@@ -803,16 +803,18 @@ static RM_NODE_NOINLINE void on_payload(rm_node_t *node, uint8_t port, const uin
     rm_node_peer_t *peer = &node->peer[port];
     uint8_t was_seen = peer->seen;
     uint8_t from_base = port == RM_PORT_BASE;
+    int32_t routed;
     node->stats.rx_messages++;
     node->stats.rx_bytes += len;
     peer->seen = 1;
     peer->last_rx_us = now_us;
     peer->lost = 0;
-    if (rm_msg_check(p, len) != RM_OK) {
+    routed = rm_msg_check(p, len); /* 1 routed, 0 neighbour, < 0 not a valid payload */
+    if (routed < 0) {
         node->stats.dropped++;
         return;
     }
-    if (rm_msg_is_routed(p[0])) {
+    if (routed) {
         on_routed(node, port, p, len);
         return;
     }
