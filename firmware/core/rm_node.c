@@ -346,11 +346,19 @@ static RM_NODE_NOINLINE void send_prefix(rm_node_t *node, const rm_ik_prefix_msg
  * solve goes on. The reference starts `best` from the start configuration's error, which
  * no node measures: here the first sweep's error is the first best (see docs/node.md).
  */
+RM_NODE_CHECK(progress, RM_IK_PROGRESS_RELATIVE_Q26 > 0 && RM_IK_PROGRESS_RELATIVE_Q26 < 65536);
+
 static int base_decide(rm_node_t *node, uint32_t error_q24, uint8_t done)
 {
-    uint64_t margin = ((uint64_t)node->ik_best_q24 * (uint64_t)RM_IK_PROGRESS_RELATIVE_Q26) >> 26;
+    /* margin = best * RM_IK_PROGRESS_RELATIVE_Q26 >> 26 (Q8.24 times Q6.26 -> Q8.24, always
+     * < best), exactly, without a 64-bit product: with best = hi * 2^16 + lo, both halves
+     * times the constant (< 2^16) fit 32 bits, and floor((a * 2^16 + b) / 2^26) equals
+     * floor((a + floor(b / 2^16)) / 2^10). */
+    uint32_t best = node->ik_best_q24;
+    uint32_t margin = ((best >> 16) * RM_IK_PROGRESS_RELATIVE_Q26
+                       + (((best & 0xFFFFu) * RM_IK_PROGRESS_RELATIVE_Q26) >> 16)) >> 10;
     node->ik_error_q24 = error_q24;
-    if ((uint64_t)error_q24 < (uint64_t)node->ik_best_q24 - margin) {
+    if (error_q24 < best - margin) {
         node->ik_best_q24 = error_q24;
         node->ik_best_at = node->ik_sweeps;
     }
