@@ -510,8 +510,7 @@ static RM_NODE_NOINLINE void on_suffix(rm_node_t *node, const uint8_t *p)
                         + RM_MSG_CALIB_DATA_MAX_ITEMS * RM_MSG_CALIB_DATA_ITEM_SIZE)
 
 /* CALIB_READ: a chunk of the active table of direction `dir` (checked) as CALIB_DATA. */
-static RM_NODE_NOINLINE void send_calib_data(rm_node_t *node, uint8_t dir, uint8_t start,
-                                             uint8_t count)
+static void send_calib_data(rm_node_t *node, uint8_t dir, uint8_t start, uint8_t count)
 {
     uint8_t buf[CALIB_DATA_MAX];
     const rm_calib_curve_t *curve = &node->calib.dir[dir];
@@ -604,7 +603,7 @@ static RM_NODE_NOINLINE uint16_t fault_bits(const rm_node_t *node)
     return (uint16_t)(node->node_faults | (f ? (1u << f) : 0u));
 }
 
-static RM_NODE_NOINLINE void send_telemetry(rm_node_t *node)
+static void send_telemetry(rm_node_t *node)
 {
     uint8_t buf[RM_MSG_TELEMETRY_SIZE];
     rm_put_le16(&buf[RM_MSG_TELEMETRY_TEMP_C_AT], (uint16_t)rm_heater_temp_c_q8(&node->heater));
