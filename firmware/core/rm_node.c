@@ -13,7 +13,8 @@
 
 /* The cffi block spells these sizes as numbers. */
 RM_NODE_CHECK(ik, sizeof(rm_ik_node_t) <= sizeof(((rm_node_t *)0)->ik_storage));
-RM_NODE_CHECK(queue, sizeof(((rm_node_t *)0)->queue.item) / sizeof(rm_node_queued_t) == RM_NODE_QUEUE
+RM_NODE_CHECK(queue, sizeof(((rm_node_t *)0)->queue.item)
+                             == RM_NODE_QUEUE * sizeof(rm_node_queued_t)
                          && sizeof(((rm_node_queued_t *)0)->buf) == RM_LINK_PAYLOAD_MAX);
 RM_NODE_CHECK(zero_init, RM_NODE_UNASSIGNED == 0 && RM_SHAPE_PHASE_HOLD == 0);
 RM_NODE_CHECK(upload, sizeof(((rm_node_t *)0)->upload.temp_c_q8)
@@ -47,7 +48,9 @@ RM_NODE_CHECK(pairs, RM_MSG_IK_PREFIX_MAX_ITEMS == 2 && RM_MSG_IK_SUFFIX_MAX_ITE
                          && RM_MSG_IK_PREFIX_ITEM_SIZE == 8 && RM_MSG_IK_SUFFIX_ITEM_SIZE == 8
                          && sizeof(((rm_ik_prefix_msg_t *)0)->window) == 2 * sizeof(rm_ik_pair_t)
                          && sizeof(((rm_ik_suffix_msg_t *)0)->ahead) == 2 * sizeof(rm_ik_pair_t));
-RM_NODE_CHECK(ik_ids, RM_MSG_IK_PREFIX == RM_MSG_IK_GOAL + 1 && RM_MSG_IK_SUFFIX == RM_MSG_IK_GOAL + 2);
+/* count_sent: the IK messages are the ids IK_GOAL .. IK_SUFFIX */
+RM_NODE_CHECK(ik_ids, RM_MSG_IK_PREFIX == RM_MSG_IK_GOAL + 1
+                          && RM_MSG_IK_SUFFIX == RM_MSG_IK_GOAL + 2);
 #define RM_NODE_POSE_RUN(t) (offsetof(t, quat_q30) == 0 && offsetof(t, position_q16) == 16)
 RM_NODE_CHECK(ik_runs, RM_NODE_POSE_RUN(rm_ik_prefix_msg_t) && RM_NODE_POSE_RUN(rm_ik_suffix_msg_t)
                            && RM_NODE_POSE_RUN(rm_ik_goal_msg_t)
@@ -180,7 +183,7 @@ static RM_NODE_NOINLINE void send_raw(rm_node_t *node, uint8_t port, const uint8
         count_sent(node, port, payload, len, now_us);
         return;
     }
-    if (q->count >= RM_NODE_QUEUE || !node->peer[port].seen || len > RM_LINK_PAYLOAD_MAX) {
+    if (q->count >= RM_NODE_QUEUE || !node->seen[port] || len > RM_LINK_PAYLOAD_MAX) {
         node->stats.dropped++;
         return;
     }
@@ -286,7 +289,7 @@ static void neighbour_event(rm_node_t *node, uint8_t port, uint8_t code)
     heater_off(node);
     ik_abort(node);
     report_fault(node, code, who);
-    if (port == RM_PORT_BASE && node->peer[RM_PORT_TIP].seen && !is_tip(node)) {
+    if (port == RM_PORT_BASE && node->seen[RM_PORT_TIP] && !is_tip(node)) {
         static const uint8_t hold[RM_MSG_SHAPE_PHASE_SIZE] = {
             RM_MSG_SHAPE_PHASE, RM_DST_BROADCAST & 0xFFu, RM_DST_BROADCAST >> 8, 0,
             RM_SHAPE_PHASE_HOLD};
@@ -733,7 +736,7 @@ static void on_routed(rm_node_t *node, uint8_t port, const uint8_t *raw, uint16_
     if (dst == RM_DST_BROADCAST) {
         on_request(node, raw, 0);
         uint8_t out = other_port(port);
-        if (out == RM_PORT_TIP ? !is_tip(node) && node->peer[RM_PORT_TIP].seen
+        if (out == RM_PORT_TIP ? !is_tip(node) && node->seen[RM_PORT_TIP]
                                : node->index != 0u) {
             forward(node, out, raw, len);
         }
@@ -808,14 +811,14 @@ static RM_NODE_NOINLINE void on_payload(rm_node_t *node, uint8_t port, const uin
                                         uint16_t len, uint32_t now_us)
 {
     rm_node_peer_t *peer = &node->peer[port];
-    uint8_t was_seen = peer->seen;
+    uint8_t was_seen = node->seen[port];
     uint8_t from_base = port == RM_PORT_BASE;
     int32_t routed;
     node->stats.rx_messages++;
     node->stats.rx_bytes += len;
-    peer->seen = 1;
+    node->seen[port] = 1;
     peer->last_rx_us = now_us;
-    peer->lost = 0;
+    node->lost[port] = 0;
     routed = rm_msg_check(p, len); /* 1 routed, 0 neighbour, < 0 not a valid payload */
     if (routed < 0) {
         node->stats.dropped++;
@@ -851,7 +854,7 @@ static RM_NODE_NOINLINE void on_payload(rm_node_t *node, uint8_t port, const uin
         break;
     case RM_MSG_STATUS_REQUEST:
         if (!from_base) break;
-        if (is_tip(node) || !node->peer[RM_PORT_TIP].seen) {
+        if (is_tip(node) || !node->seen[RM_PORT_TIP]) {
             send_summary(node, 0, (uint16_t)rm_get_le16(&p[RM_MSG_STATUS_REQUEST_TOKEN_AT]));
         } else {
             send_raw(node, RM_PORT_TIP, p, len);
@@ -946,7 +949,7 @@ void rm_node_rx(rm_node_t *node, uint8_t port, const uint8_t *data, uint16_t len
     }
     if (link->stats.rx_frames != node->peer[port].rx_frames_mark) {
         node->peer[port].rx_frames_mark = link->stats.rx_frames;
-        node->peer[port].timeouts_mark = link->stats.timeouts;
+        node->timeouts_mark[port] = link->stats.timeouts;
     }
     flush_queue(node);
 }
@@ -1002,14 +1005,17 @@ static void liveness(rm_node_t *node, uint32_t now_us)
         rm_node_peer_t *peer = &node->peer[port];
         const rm_link_t *link = &node->link[port];
         int lost;
-        if (!peer->seen || peer->lost || (port == RM_PORT_BASE && node->index == 0u)) continue;
-        lost = (uint16_t)(link->stats.timeouts - peer->timeouts_mark) >= RM_NODE_LOST_TIMEOUTS;
+        if (!node->seen[port] || node->lost[port] || (port == RM_PORT_BASE && node->index == 0u)) {
+            continue;
+        }
+        lost = (uint16_t)(link->stats.timeouts - node->timeouts_mark[port])
+               >= RM_NODE_LOST_TIMEOUTS;
         if (port == RM_PORT_BASE && node->index != RM_NODE_INDEX_NONE
             && (int32_t)(now_us - peer->last_rx_us) >= (int32_t)RM_NODE_SILENCE_US) {
             lost = 1;
         }
         if (lost) {
-            peer->lost = 1;
+            node->lost[port] = 1;
             neighbour_event(node, port, RM_NODE_FAULT_NEIGHBOUR_LOST);
         }
     }
@@ -1041,7 +1047,7 @@ void rm_node_tick(rm_node_t *node)
             node->enum_state = ENUM_ACKED;
         }
     }
-    if (node->peer[RM_PORT_TIP].seen && !is_tip(node) && !node->peer[RM_PORT_TIP].lost
+    if (node->seen[RM_PORT_TIP] && !is_tip(node) && !node->lost[RM_PORT_TIP]
         && rm_link_in_flight(&node->link[RM_PORT_TIP]) == 0u
         && (int32_t)(now_us - node->peer[RM_PORT_TIP].last_tx_us)
                >= (int32_t)RM_NODE_HEARTBEAT_US) {

@@ -99,10 +99,7 @@ typedef struct rm_node_upload {
 typedef struct rm_node_peer {
     uint32_t last_rx_us;    /* last payload from this port */
     uint32_t last_tx_us;    /* last payload to this port */
-    uint32_t rx_frames_mark;  /* link rx_frames when timeouts_mark was taken */
-    uint16_t timeouts_mark;   /* link timeouts at the last frame received */
-    uint8_t seen;           /* a payload arrived since init: there is a neighbour */
-    uint8_t lost;           /* reported lost; cleared by the next payload */
+    uint32_t rx_frames_mark;  /* link rx_frames when rm_node_t.timeouts_mark was taken */
 } rm_node_peer_t;
 
 typedef struct rm_node {
@@ -123,6 +120,8 @@ typedef struct rm_node {
     uint8_t enum_seq;       /* its link sequence number */
     uint8_t booted;         /* BOOT went out (first tick) */
     uint8_t ik_pending;     /* IK step left for after the payload's handler (rm_node.c) */
+    uint8_t seen[2];        /* per port: a payload arrived since init: there is a neighbour */
+    uint8_t lost[2];        /* per port: reported lost; cleared by the next payload */
     uint16_t index;         /* RM_NODE_INDEX_NONE before enumeration */
     uint16_t n;             /* nodes in the chain, 0 = unknown */
     uint16_t ik_sweeps;     /* sweeps of the last or running solve */
@@ -130,6 +129,7 @@ typedef struct rm_node {
     uint16_t ik_max_sweeps;
     uint16_t ik_stall_sweeps;
     uint16_t ik_best_at;    /* node 0: sweep of the best error */
+    uint16_t timeouts_mark[2]; /* per port: link timeouts at the last frame received */
     int16_t temp_target_c_q8;  /* temperature target handed to the heater (0 = off) */
     q1_15_t duty_q15;       /* duty given to pwm_set at the last tick */
     const rm_hal_t *hal;
