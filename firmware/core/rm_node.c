@@ -156,9 +156,12 @@ static int queued_for(const rm_node_t *node, uint8_t port)
     return 0;
 }
 
-static RM_NODE_NOINLINE void count_sent(rm_node_t *node, uint8_t port, const uint8_t *payload,
-                                        uint16_t len, uint32_t now_us)
+/* Offer a payload to the port's link; 1 and counted if it took it, else 0. */
+static RM_NODE_NOINLINE int link_send(rm_node_t *node, uint8_t port, const uint8_t *payload,
+                                      uint16_t len)
 {
+    uint32_t now_us = now_of(node);
+    if (rm_link_send(&node->link[port], payload, len, now_us) != RM_OK) return 0;
     node->stats.tx_messages++;
     node->stats.tx_bytes += len;
     node->peer[port].last_tx_us = now_us;
@@ -166,6 +169,7 @@ static RM_NODE_NOINLINE void count_sent(rm_node_t *node, uint8_t port, const uin
         node->stats.ik_messages++;
         node->stats.ik_bytes += len;
     }
+    return 1;
 }
 
 /*
@@ -177,12 +181,7 @@ static RM_NODE_NOINLINE void send_raw(rm_node_t *node, uint8_t port, const uint8
                                       uint16_t len)
 {
     rm_node_queue_t *q = &node->queue;
-    uint32_t now_us = now_of(node);
-    if (!queued_for(node, port)
-        && rm_link_send(&node->link[port], payload, len, now_us) == RM_OK) {
-        count_sent(node, port, payload, len, now_us);
-        return;
-    }
+    if (!queued_for(node, port) && link_send(node, port, payload, len)) return;
     if (q->count >= RM_NODE_QUEUE || !node->seen[port] || len > RM_LINK_PAYLOAD_MAX) {
         node->stats.dropped++;
         return;
@@ -193,23 +192,21 @@ static RM_NODE_NOINLINE void send_raw(rm_node_t *node, uint8_t port, const uint8
     e->port = port;
 }
 
+/* Offer the queued payloads again, oldest first; one the link refuses blocks the later
+ * ones of its port (their order), not those of the other port. */
 static void flush_queue(rm_node_t *node)
 {
     rm_node_queue_t *q = &node->queue;
-    uint32_t now_us = now_of(node);
     uint8_t blocked = 0;
     uint8_t i = 0;
     while (i < q->count) {
         rm_node_queued_t *e = &q->item[i];
-        uint8_t port = e->port;
-        if (!(blocked & (1u << port))
-            && rm_link_send(&node->link[port], e->buf, e->len, now_us) == RM_OK) {
-            count_sent(node, port, e->buf, e->len, now_us);
+        if (!(blocked & (1u << e->port)) && link_send(node, e->port, e->buf, e->len)) {
             q->count--;
             memmove(e, e + 1, (size_t)(q->count - i) * sizeof(*e)); /* the rest move up */
             continue;
         }
-        blocked |= (uint8_t)(1u << port);
+        blocked |= (uint8_t)(1u << e->port);
         i++;
     }
 }
