@@ -16,6 +16,7 @@ RM_NODE_CHECK(ik, sizeof(rm_ik_node_t) <= sizeof(((rm_node_t *)0)->ik_storage));
 RM_NODE_CHECK(queue, sizeof(((rm_node_t *)0)->queue.item)
                              == RM_NODE_QUEUE * sizeof(rm_node_queued_t)
                          && sizeof(((rm_node_queued_t *)0)->buf) == RM_LINK_PAYLOAD_MAX);
+RM_NODE_CHECK(index_none, RM_NODE_INDEX_NONE == 0xFFFF); /* is_tip */
 RM_NODE_CHECK(zero_init, RM_NODE_UNASSIGNED == 0 && RM_SHAPE_PHASE_HOLD == 0);
 RM_NODE_CHECK(upload, sizeof(((rm_node_t *)0)->upload.temp_c_q8)
                           == RM_CALIB_MAX_POINTS * sizeof(int16_t));
@@ -97,9 +98,11 @@ static uint8_t other_port(uint8_t port)
     return port == RM_PORT_BASE ? (uint8_t)RM_PORT_TIP : (uint8_t)RM_PORT_BASE;
 }
 
+/* index + 1 == n, in unsigned int: never true while n is unknown (0) or the index is
+ * (RM_NODE_INDEX_NONE + 1 is 65536, beyond any n). */
 static int is_tip(const rm_node_t *node)
 {
-    return node->n != 0u && node->index != RM_NODE_INDEX_NONE && node->index + 1u == node->n;
+    return node->index + 1u == node->n;
 }
 
 /* -------------------------------------------------------------------- payload bytes */
