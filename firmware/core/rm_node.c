@@ -328,7 +328,7 @@ static RM_NODE_NOINLINE void send_suffix(rm_node_t *node, uint32_t error_q24, ui
              (uint16_t)(RM_MSG_IK_SUFFIX_SIZE + RM_MSG_IK_SUFFIX_ITEM_SIZE * s.ahead_count));
 }
 
-/* Not inlined: its message would otherwise sit in base_sweep's frame under the IK step. */
+/* Not inlined: its message would otherwise sit in ik_forward's frame under the IK step. */
 static RM_NODE_NOINLINE void send_prefix(rm_node_t *node, const rm_ik_prefix_msg_t *p)
 {
     uint8_t buf[RM_MSG_IK_PREFIX_SIZE + 2 * RM_MSG_IK_PREFIX_ITEM_SIZE];
@@ -378,29 +378,6 @@ static int base_decide(rm_node_t *node, uint32_t error_q24, uint8_t done)
         return 0;
     }
     return 1;
-}
-
-/* Node 0 starts a forward pass. With n = 1 the node is its own tip: all sweeps here. */
-static RM_NODE_NOINLINE void base_sweep(rm_node_t *node)
-{
-    rm_ik_prefix_msg_t *out = rm_ik_prefix_scratch(ik_of(node)); /* off the stack */
-    uint32_t err_q24 = 0;
-    uint8_t done = 0;
-    for (;;) {
-        node->ik_sweeps++;
-        int32_t rc = rm_ik_on_prefix(ik_of(node), 0, out, &err_q24, &done);
-        if (rc < 0) {
-            ik_finish(node, RM_IK_STATUS_ABORTED);
-            return;
-        }
-        commit_value(node);
-        if (rc == 1) {
-            out->sweep = node->ik_sweeps;
-            send_prefix(node, out);
-            return;
-        }
-        if (!base_decide(node, err_q24, done)) return;
-    }
 }
 
 /* IK_GOAL `p` (checked): set up this node's IK for it. */
@@ -462,27 +439,45 @@ static void on_goal(rm_node_t *node, const uint8_t *raw, uint16_t len)
  * IK_PREFIX / IK_SUFFIX run from rm_node_rx after on_payload returned (node->ik_pending),
  * with the payload still in the link's buffer and already checked by on_payload; they
  * read it into rm_ik's structs here.
+ *
+ * ik_forward is the forward step: p = an IK_PREFIX payload, or p = 0 for node 0 starting
+ * the next sweep from its own prefix (with n = 1 the node is its own tip: every sweep of
+ * the solve runs in this loop). The message in and out lives in the IK node's scratch,
+ * not in this frame under the window solve (the M0's 1 KiB stack); the solve reuses it,
+ * so the tip reads the sweep number from the payload again.
  */
-static RM_NODE_NOINLINE void on_prefix(rm_node_t *node, const uint8_t *p)
+static RM_NODE_NOINLINE void ik_forward(rm_node_t *node, const uint8_t *p)
 {
-    /* The message in and out lives in the IK node's scratch, not in this frame under the
-     * window solve (the M0's 1 KiB stack); the sweep is kept before the solve reuses it. */
-    rm_ik_prefix_msg_t *in = rm_ik_prefix_scratch(ik_of(node));
+    rm_ik_node_t *ik = ik_of(node);
+    rm_ik_prefix_msg_t *msg = rm_ik_prefix_scratch(ik);
     uint32_t err_q24 = 0;
     uint8_t done = 0;
-    if (!node->ik_ready) return;
-    words_in(POSE_IN(in), &p[POSE_AT], POSE_WORDS);
-    in->sweep = (uint16_t)rm_get_le16(&p[RM_MSG_IK_PREFIX_SWEEP_AT]);
-    in->window_count = p[RM_MSG_IK_PREFIX_COUNT_AT];
-    words_in(PAIRS_IN(in->window), &p[RM_MSG_IK_PREFIX_PAIRS_AT], (uint8_t)(2u * in->window_count));
-    uint16_t sweep = in->sweep;
-    int32_t rc = rm_ik_on_prefix(ik_of(node), in, in, &err_q24, &done);
-    if (rc < 0) return;
-    commit_value(node);
-    if (rc == 1) {
-        send_prefix(node, in);
-    } else {
-        send_suffix(node, err_q24, done, sweep);
+    if (p) {
+        if (!node->ik_ready) return;
+        words_in(POSE_IN(msg), &p[POSE_AT], POSE_WORDS);
+        msg->sweep = rm_get_le16(&p[RM_MSG_IK_PREFIX_SWEEP_AT]);
+        msg->window_count = p[RM_MSG_IK_PREFIX_COUNT_AT];
+        words_in(PAIRS_IN(msg->window), &p[RM_MSG_IK_PREFIX_PAIRS_AT],
+                 (uint8_t)(2u * msg->window_count));
+    }
+    for (;;) {
+        if (!p) node->ik_sweeps++;
+        int32_t rc = rm_ik_on_prefix(ik, p ? msg : 0, msg, &err_q24, &done);
+        if (rc < 0) {
+            if (!p) ik_finish(node, RM_IK_STATUS_ABORTED);
+            return;
+        }
+        commit_value(node);
+        if (rc == 1) { /* pass the prefix on */
+            if (!p) msg->sweep = node->ik_sweeps;
+            send_prefix(node, msg);
+            return;
+        }
+        if (p) { /* the tip: the backward pass starts with the measured error */
+            send_suffix(node, err_q24, done, rm_get_le16(&p[RM_MSG_IK_PREFIX_SWEEP_AT]));
+            return;
+        }
+        if (!base_decide(node, err_q24, done)) return;
     }
 }
 
@@ -808,8 +803,9 @@ static void on_assign(rm_node_t *node, uint16_t index, uint32_t now_us)
 
 /* One payload. Not inlined: the IK steps (ik_pending) run only once this frame is gone. */
 static RM_NODE_NOINLINE void on_payload(rm_node_t *node, uint8_t port, const uint8_t *p,
-                                        uint16_t len, uint32_t now_us)
+                                        uint16_t len)
 {
+    uint32_t now_us = now_of(node);
     rm_node_peer_t *peer = &node->peer[port];
     uint8_t was_seen = node->seen[port];
     uint8_t from_base = port == RM_PORT_BASE;
@@ -874,11 +870,11 @@ static void ik_pending(rm_node_t *node, const uint8_t *p)
 {
     uint8_t what = node->ik_pending;
     node->ik_pending = 0;
-    if (what == RM_MSG_IK_PREFIX) on_prefix(node, p);
+    if (what == RM_MSG_IK_PREFIX) ik_forward(node, p);
     if (what == RM_MSG_IK_SUFFIX) on_suffix(node, p);
     if (what == IK_SWEEP || node->ik_pending == IK_SWEEP) {
         node->ik_pending = 0;
-        base_sweep(node);
+        ik_forward(node, 0);
     }
 }
 
@@ -941,7 +937,7 @@ void rm_node_rx(rm_node_t *node, uint8_t port, const uint8_t *data, uint16_t len
         if (plen > 0) {
             /* Handled in place: the payload stays valid until the next rm_link_rx on this
              * link, and handling only sends (the HAL's uart_write never calls back). */
-            on_payload(node, port, p, (uint16_t)plen, now_us);
+            on_payload(node, port, p, (uint16_t)plen);
             ik_pending(node, p);
         } else if (len == 0u) {
             break;
