@@ -801,6 +801,14 @@ static void on_assign(rm_node_t *node, uint16_t index, uint32_t now_us)
     send_small(node, RM_PORT_TIP, RM_MSG_ENUM_ASSIGN, (uint16_t)(index + 1u));
 }
 
+/* Neighbour messages by the way they travel (bit = message id): base -> tip ones arrive
+ * on the base port, tip -> base ones on the tip port; BOOT and HEARTBEAT either way. */
+#define TOWARD_TIP ((1ul << RM_MSG_ENUM_ASSIGN) | (1ul << RM_MSG_IK_GOAL) \
+                    | (1ul << RM_MSG_IK_PREFIX) | (1ul << RM_MSG_STATUS_REQUEST))
+#define TOWARD_BASE ((1ul << RM_MSG_ENUM_COUNT) | (1ul << RM_MSG_IK_SUFFIX) \
+                     | (1ul << RM_MSG_STATUS_SUMMARY))
+RM_NODE_CHECK(toward, RM_MSG_STATUS_REQUEST < 32 && RM_MSG_STATUS_SUMMARY < 32);
+
 /* One payload. Not inlined: the IK steps (ik_pending) run only once this frame is gone. */
 static RM_NODE_NOINLINE void on_payload(rm_node_t *node, uint8_t port, const uint8_t *p,
                                         uint16_t len)
@@ -824,40 +832,36 @@ static RM_NODE_NOINLINE void on_payload(rm_node_t *node, uint8_t port, const uin
         on_routed(node, port, p, len);
         return;
     }
+    /* a neighbour message travelling the other way than its kind does is ignored */
+    if ((from_base ? TOWARD_BASE : TOWARD_TIP) >> p[0] & 1u) return;
     switch (p[0]) {
     case RM_MSG_BOOT:
         if (was_seen) neighbour_event(node, port, RM_NODE_FAULT_NEIGHBOUR_RESET);
         break;
     case RM_MSG_ENUM_ASSIGN:
-        if (from_base) {
-            on_assign(node, (uint16_t)rm_get_le16(&p[RM_MSG_ENUM_ASSIGN_INDEX_AT]), now_us);
-        }
+        on_assign(node, rm_get_le16(&p[RM_MSG_ENUM_ASSIGN_INDEX_AT]), now_us);
         break;
     case RM_MSG_ENUM_COUNT:
-        if (from_base) break;
-        node->n = (uint16_t)rm_get_le16(&p[RM_MSG_ENUM_COUNT_COUNT_AT]);
+        node->n = rm_get_le16(&p[RM_MSG_ENUM_COUNT_COUNT_AT]);
         if (node->state == RM_NODE_ASSIGNING) node->state = RM_NODE_READY;
         send_raw(node, RM_PORT_BASE, p, len);
         break;
     case RM_MSG_IK_GOAL:
-        if (from_base) on_goal(node, p, len);
+        on_goal(node, p, len);
         break;
     case RM_MSG_IK_PREFIX:
-        if (from_base) node->ik_pending = RM_MSG_IK_PREFIX;
-        break;
     case RM_MSG_IK_SUFFIX:
-        if (!from_base) node->ik_pending = RM_MSG_IK_SUFFIX;
+        node->ik_pending = p[0];
         break;
     case RM_MSG_STATUS_REQUEST:
-        if (!from_base) break;
         if (is_tip(node) || !node->seen[RM_PORT_TIP]) {
-            send_summary(node, 0, (uint16_t)rm_get_le16(&p[RM_MSG_STATUS_REQUEST_TOKEN_AT]));
+            send_summary(node, 0, rm_get_le16(&p[RM_MSG_STATUS_REQUEST_TOKEN_AT]));
         } else {
             send_raw(node, RM_PORT_TIP, p, len);
         }
         break;
     case RM_MSG_STATUS_SUMMARY:
-        if (!from_base) send_summary(node, p, 0);
+        send_summary(node, p, 0);
         break;
     default:
         break; /* HEARTBEAT: its arrival (above) is all it carries */
