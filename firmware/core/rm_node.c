@@ -529,70 +529,61 @@ static void send_calib_data(rm_node_t *node, uint8_t dir, uint8_t start, uint8_t
           (uint16_t)(RM_MSG_CALIB_DATA_SIZE + RM_MSG_CALIB_DATA_ITEM_SIZE * count));
 }
 
-/* The CALIB_* requests (checked; they share direction at the same offset). */
-RM_NODE_CHECK(calib, RM_MSG_CALIB_BEGIN_DIRECTION_AT == 4 && RM_MSG_CALIB_POINTS_DIRECTION_AT == 4
-                         && RM_MSG_CALIB_COMMIT_DIRECTION_AT == 4
-                         && RM_MSG_CALIB_READ_DIRECTION_AT == 4);
-
-static void on_calib(rm_node_t *node, const uint8_t *p, int unicast)
+/* The CALIB_* requests (checked). */
+static void calib_begin(rm_node_t *node, const uint8_t *p)
 {
     rm_node_upload_t *up = &node->upload;
-    uint8_t dir = p[RM_MSG_CALIB_BEGIN_DIRECTION_AT];
-    int32_t code;
-    switch (p[0]) {
-    case RM_MSG_CALIB_BEGIN:
-        memset(up, 0, sizeof(*up));
-        up->direction = dir;
-        up->points = p[RM_MSG_CALIB_BEGIN_POINTS_AT];
-        if (up->direction >= RM_CALIB_DIR_COUNT || up->points < 2u
-            || up->points > RM_CALIB_MAX_POINTS) {
-            up->points = 0; /* nothing open: the commit answers RM_ERR_INVAL */
-        }
-        break;
-    case RM_MSG_CALIB_POINTS: {
-        uint8_t start = p[RM_MSG_CALIB_POINTS_START_AT];
-        uint8_t count = p[RM_MSG_CALIB_POINTS_COUNT_AT];
-        const uint8_t *item = &p[RM_MSG_CALIB_POINTS_POINTS_AT];
-        if (dir != up->direction || (uint16_t)start + count > up->points) {
+    memset(up, 0, sizeof(*up));
+    up->direction = p[RM_MSG_CALIB_BEGIN_DIRECTION_AT];
+    up->points = p[RM_MSG_CALIB_BEGIN_POINTS_AT];
+    if (up->direction >= RM_CALIB_DIR_COUNT || up->points < 2u
+        || up->points > RM_CALIB_MAX_POINTS) {
+        up->points = 0; /* nothing open: the commit answers RM_ERR_INVAL */
+    }
+}
+
+static void calib_points(rm_node_t *node, const uint8_t *p)
+{
+    rm_node_upload_t *up = &node->upload;
+    uint8_t start = p[RM_MSG_CALIB_POINTS_START_AT];
+    uint8_t count = p[RM_MSG_CALIB_POINTS_COUNT_AT];
+    const uint8_t *item = &p[RM_MSG_CALIB_POINTS_POINTS_AT];
+    if (p[RM_MSG_CALIB_POINTS_DIRECTION_AT] != up->direction
+        || (uint16_t)start + count > up->points) {
+        up->bad = 1;
+        return;
+    }
+    for (uint8_t i = 0; i < count; i++, item += RM_MSG_CALIB_POINTS_ITEM_SIZE) {
+        q16_16_t k = (q16_16_t)get32(&item[RM_ITEM_CALIB_POINT_KAPPA_AT]);
+        uint8_t at = (uint8_t)(start + i);
+        /* Q16.16 -> Q5.10 rounded; beyond +-32 1/m it cannot be valid anyway */
+        if (k > (32 << 16) - 64 || k < -(32 << 16)) {
             up->bad = 1;
-            break;
+            continue;
         }
-        for (uint8_t i = 0; i < count; i++, item += RM_MSG_CALIB_POINTS_ITEM_SIZE) {
-            q16_16_t k = (q16_16_t)get32(&item[RM_ITEM_CALIB_POINT_KAPPA_AT]);
-            uint8_t at = (uint8_t)(start + i);
-            /* Q16.16 -> Q5.10 rounded; beyond +-32 1/m it cannot be valid anyway */
-            if (k > (32 << 16) - 64 || k < -(32 << 16)) {
-                up->bad = 1;
-                continue;
-            }
-            up->temp_c_q8[at] = (int16_t)rm_get_le16(&item[RM_ITEM_CALIB_POINT_TEMP_C_AT]);
-            up->kappa_q10[at] = (int16_t)((k + 32) >> 6);
-            up->received |= (uint16_t)(1u << at);
-        }
-        break;
+        up->temp_c_q8[at] = (int16_t)rm_get_le16(&item[RM_ITEM_CALIB_POINT_TEMP_C_AT]);
+        up->kappa_q10[at] = (int16_t)((k + 32) >> 6);
+        up->received |= (uint16_t)(1u << at);
     }
-    case RM_MSG_CALIB_COMMIT:
-        code = RM_OK;
-        if (up->points == 0u || p[RM_MSG_CALIB_COMMIT_POINTS_AT] != up->points
-            || dir != up->direction || up->received != (uint16_t)((1u << up->points) - 1u)) {
-            code = RM_ERR_INVAL;
-        } else if (up->bad) {
-            code = RM_ERR_RANGE;
-        } else {
-            code = rm_calib_load(&node->calib, up->direction, up->temp_c_q8, up->kappa_q10,
-                                 up->points);
-        }
-        up->points = 0;
-        if (unicast) reply_error(node, RM_MSG_CALIB_COMMIT, code);
-        break;
-    default: /* RM_MSG_CALIB_READ */
-        if (dir >= RM_CALIB_DIR_COUNT) {
-            if (unicast) reply_error(node, RM_MSG_CALIB_READ, RM_ERR_INVAL);
-            break;
-        }
-        send_calib_data(node, dir, p[RM_MSG_CALIB_READ_START_AT], p[RM_MSG_CALIB_READ_COUNT_AT]);
-        break;
+}
+
+/* CALIB_COMMIT: the code its ERROR answers (the upload is closed either way). */
+static int32_t calib_commit(rm_node_t *node, const uint8_t *p)
+{
+    rm_node_upload_t *up = &node->upload;
+    int32_t code;
+    if (up->points == 0u || p[RM_MSG_CALIB_COMMIT_POINTS_AT] != up->points
+        || p[RM_MSG_CALIB_COMMIT_DIRECTION_AT] != up->direction
+        || up->received != (uint16_t)((1u << up->points) - 1u)) {
+        code = RM_ERR_INVAL;
+    } else if (up->bad) {
+        code = RM_ERR_RANGE;
+    } else {
+        code = rm_calib_load(&node->calib, up->direction, up->temp_c_q8, up->kappa_q10,
+                             up->points);
     }
+    up->points = 0;
+    return code;
 }
 
 static RM_NODE_NOINLINE uint16_t fault_bits(const rm_node_t *node)
@@ -691,15 +682,27 @@ static void on_request(rm_node_t *node, const uint8_t *p, int unicast)
         ik_config(node, p);
         return;
     case RM_MSG_CALIB_BEGIN:
+        calib_begin(node, p);
+        return;
     case RM_MSG_CALIB_POINTS:
+        calib_points(node, p);
+        return;
     case RM_MSG_CALIB_COMMIT:
+        code = calib_commit(node, p);
+        break;
     case RM_MSG_CALIB_READ:
-        on_calib(node, p, unicast);
+        if (p[RM_MSG_CALIB_READ_DIRECTION_AT] >= RM_CALIB_DIR_COUNT) {
+            code = RM_ERR_INVAL;
+            break;
+        }
+        send_calib_data(node, p[RM_MSG_CALIB_READ_DIRECTION_AT], p[RM_MSG_CALIB_READ_START_AT],
+                        p[RM_MSG_CALIB_READ_COUNT_AT]);
         return;
     default:
         return; /* replies addressed to a node, or unknown: nothing to do */
     }
-    /* SETPOINT and FAULT_CLEAR answer a unicast request with ERROR(code) */
+    /* SETPOINT, FAULT_CLEAR, CALIB_COMMIT and a bad CALIB_READ answer a unicast request
+     * with ERROR(code) */
     if (unicast) reply_error(node, p[0], code);
 }
 
