@@ -299,7 +299,7 @@ static void neighbour_event(rm_node_t *node, uint8_t port, uint8_t code)
 
 /* ---------------------------------------------------------------------- IK passes */
 
-static RM_NODE_NOINLINE void commit_value(rm_node_t *node)
+static void commit_value(rm_node_t *node)
 {
     rm_ik_pair_t v = rm_ik_node_value(ik_of(node));
     node->kappa_q16 = v.kappa_q16;
