@@ -107,18 +107,9 @@ static int is_tip(const rm_node_t *node)
 
 /* -------------------------------------------------------------------- payload bytes */
 
-/* The i32 / u32 field at p, little-endian (16-bit fields: rm_get_le16 / rm_put_le16,
- * inline; these two are called often enough to stay out of line). A signed field is cast
- * back by the caller (two's complement on the wire). */
-static RM_NODE_NOINLINE uint32_t get32(const uint8_t *p)
-{
-    return rm_get_le32(p);
-}
-
-static RM_NODE_NOINLINE void put32(uint8_t *p, uint32_t v)
-{
-    rm_put_le32(p, v);
-}
+/* Fields are read and written with rm_msgs.h's rm_get_le16/32 and rm_put_le16/32 (inline:
+ * with the constant offsets that is smaller here than a call). A signed field is cast back
+ * by the caller (two's complement on the wire). */
 
 /*
  * Runs of int32 members of rm_ik's message structs <-> runs of i32 wire fields. A run is
@@ -128,7 +119,7 @@ static RM_NODE_NOINLINE void put32(uint8_t *p, uint32_t v)
 static RM_NODE_NOINLINE void words_in(uint8_t *mem, const uint8_t *wire, uint8_t n)
 {
     for (; n > 0u; n--, mem += 4, wire += 4) {
-        uint32_t v = get32(wire);
+        uint32_t v = rm_get_le32(wire);
         memcpy(mem, &v, sizeof(v));
     }
 }
@@ -138,7 +129,7 @@ static RM_NODE_NOINLINE void words_out(uint8_t *wire, const uint8_t *mem, uint8_
     for (; n > 0u; n--, mem += 4, wire += 4) {
         uint32_t v;
         memcpy(&v, mem, sizeof(v));
-        put32(wire, v);
+        rm_put_le32(wire, v);
     }
 }
 
@@ -234,7 +225,7 @@ static RM_NODE_NOINLINE void reply(rm_node_t *node, uint8_t *buf, uint8_t id, ui
     send_raw(node, RM_PORT_BASE, buf, len);
 }
 
-static RM_NODE_NOINLINE void reply_error(rm_node_t *node, uint8_t request, int32_t code)
+static void reply_error(rm_node_t *node, uint8_t request, int32_t code)
 {
     uint8_t buf[RM_MSG_ERROR_SIZE];
     buf[RM_MSG_ERROR_REQUEST_AT] = request;
@@ -242,11 +233,11 @@ static RM_NODE_NOINLINE void reply_error(rm_node_t *node, uint8_t request, int32
     reply(node, buf, RM_MSG_ERROR, sizeof(buf));
 }
 
-static RM_NODE_NOINLINE void report_fault(rm_node_t *node, uint8_t code, int32_t value)
+static void report_fault(rm_node_t *node, uint8_t code, int32_t value)
 {
     uint8_t buf[RM_MSG_FAULT_REPORT_SIZE];
     buf[RM_MSG_FAULT_REPORT_CODE_AT] = code;
-    put32(&buf[RM_MSG_FAULT_REPORT_VALUE_AT], (uint32_t)value);
+    rm_put_le32(&buf[RM_MSG_FAULT_REPORT_VALUE_AT], (uint32_t)value);
     reply(node, buf, RM_MSG_FAULT_REPORT, sizeof(buf));
 }
 
@@ -264,7 +255,7 @@ static RM_NODE_NOINLINE void ik_finish(rm_node_t *node, uint8_t status)
     node->state = RM_NODE_READY;
     buf[RM_MSG_IK_STATUS_STATUS_AT] = status;
     rm_put_le16(&buf[RM_MSG_IK_STATUS_SWEEPS_AT], node->ik_sweeps);
-    put32(&buf[RM_MSG_IK_STATUS_ERROR_AT], node->ik_error_q24);
+    rm_put_le32(&buf[RM_MSG_IK_STATUS_ERROR_AT], node->ik_error_q24);
     reply(node, buf, RM_MSG_IK_STATUS, sizeof(buf));
 }
 
@@ -319,7 +310,7 @@ static RM_NODE_NOINLINE void send_suffix(rm_node_t *node, uint32_t error_q24, ui
     rm_ik_make_suffix(ik_of(node), error_q24, done, sweep, &s);
     buf[0] = RM_MSG_IK_SUFFIX;
     words_out(&buf[POSE_AT], POSE_OUT(&s), POSE_WORDS);
-    put32(&buf[RM_MSG_IK_SUFFIX_ERROR_AT], s.error_q24);
+    rm_put_le32(&buf[RM_MSG_IK_SUFFIX_ERROR_AT], s.error_q24);
     rm_put_le16(&buf[RM_MSG_IK_SUFFIX_SWEEP_AT], s.sweep);
     buf[RM_MSG_IK_SUFFIX_FLAGS_AT] = s.done ? 1u : 0u;
     buf[RM_MSG_IK_SUFFIX_COUNT_AT] = s.ahead_count;
@@ -486,7 +477,7 @@ static RM_NODE_NOINLINE void on_suffix(rm_node_t *node, const uint8_t *p)
     rm_ik_suffix_msg_t s;
     if (!node->ik_ready) return;
     words_in(POSE_IN(&s), &p[POSE_AT], POSE_WORDS);
-    s.error_q24 = get32(&p[RM_MSG_IK_SUFFIX_ERROR_AT]);
+    s.error_q24 = rm_get_le32(&p[RM_MSG_IK_SUFFIX_ERROR_AT]);
     s.sweep = (uint16_t)rm_get_le16(&p[RM_MSG_IK_SUFFIX_SWEEP_AT]);
     s.done = (uint8_t)(p[RM_MSG_IK_SUFFIX_FLAGS_AT] & 1u);
     s.ahead_count = p[RM_MSG_IK_SUFFIX_COUNT_AT];
@@ -522,7 +513,7 @@ static void send_calib_data(rm_node_t *node, uint8_t dir, uint8_t start, uint8_t
     buf[RM_MSG_CALIB_DATA_COUNT_AT] = count;
     for (uint8_t i = 0; i < count; i++, item += RM_MSG_CALIB_DATA_ITEM_SIZE) {
         rm_put_le16(&item[RM_ITEM_CALIB_POINT_TEMP_C_AT], (uint16_t)curve->temp_c_q8[start + i]);
-        put32(&item[RM_ITEM_CALIB_POINT_KAPPA_AT],
+        rm_put_le32(&item[RM_ITEM_CALIB_POINT_KAPPA_AT],
               (uint32_t)((q16_16_t)curve->kappa_q10[start + i] * 64));
     }
     reply(node, buf, RM_MSG_CALIB_DATA,
@@ -554,7 +545,7 @@ static void calib_points(rm_node_t *node, const uint8_t *p)
         return;
     }
     for (uint8_t i = 0; i < count; i++, item += RM_MSG_CALIB_POINTS_ITEM_SIZE) {
-        q16_16_t k = (q16_16_t)get32(&item[RM_ITEM_CALIB_POINT_KAPPA_AT]);
+        q16_16_t k = (q16_16_t)rm_get_le32(&item[RM_ITEM_CALIB_POINT_KAPPA_AT]);
         uint8_t at = (uint8_t)(start + i);
         /* Q16.16 -> Q5.10 rounded; beyond +-32 1/m it cannot be valid anyway */
         if (k > (32 << 16) - 64 || k < -(32 << 16)) {
@@ -597,10 +588,10 @@ static void send_telemetry(rm_node_t *node)
     uint8_t buf[RM_MSG_TELEMETRY_SIZE];
     rm_put_le16(&buf[RM_MSG_TELEMETRY_TEMP_C_AT], (uint16_t)rm_heater_temp_c_q8(&node->heater));
     buf[RM_MSG_TELEMETRY_KIND_AT] = node->setpoint_kind;
-    put32(&buf[RM_MSG_TELEMETRY_SETPOINT_AT], (uint32_t)node->setpoint_q16);
+    rm_put_le32(&buf[RM_MSG_TELEMETRY_SETPOINT_AT], (uint32_t)node->setpoint_q16);
     rm_put_le16(&buf[RM_MSG_TELEMETRY_TEMP_TARGET_C_AT], (uint16_t)node->temp_target_c_q8);
     rm_put_le16(&buf[RM_MSG_TELEMETRY_DUTY_AT], (uint16_t)node->duty_q15);
-    put32(&buf[RM_MSG_TELEMETRY_KAPPA_TARGET_AT], (uint32_t)node->kappa_target_q16);
+    rm_put_le32(&buf[RM_MSG_TELEMETRY_KAPPA_TARGET_AT], (uint32_t)node->kappa_target_q16);
     rm_put_le16(&buf[RM_MSG_TELEMETRY_FAULTS_AT], fault_bits(node));
     buf[RM_MSG_TELEMETRY_STATE_AT] =
         (uint8_t)(node->state | (node->phase << 4) | (node->reached << 6));
@@ -611,7 +602,7 @@ static void send_telemetry(rm_node_t *node)
 static int32_t set_point(rm_node_t *node, const uint8_t *p)
 {
     uint8_t kind = p[RM_MSG_SETPOINT_KIND_AT];
-    q16_16_t v = (q16_16_t)get32(&p[RM_MSG_SETPOINT_VALUE_AT]);
+    q16_16_t v = (q16_16_t)rm_get_le32(&p[RM_MSG_SETPOINT_VALUE_AT]);
     if (kind > RM_SETPOINT_KIND_TEMP) return RM_ERR_INVAL;
     if (kind == RM_SETPOINT_KIND_TEMP && (v < 0 || (v >> 8) > node->heater.cfg.max_target_c_q8)) {
         return RM_ERR_RANGE;
@@ -626,17 +617,17 @@ static int32_t set_point(rm_node_t *node, const uint8_t *p)
 static void ik_config(rm_node_t *node, const uint8_t *p)
 {
     rm_ik_options_t *o = &node->ik_opts;
-    node->length_m_q30 = (q2_30_t)get32(&p[RM_MSG_IK_CONFIG_LENGTH_AT]);
+    node->length_m_q30 = (q2_30_t)rm_get_le32(&p[RM_MSG_IK_CONFIG_LENGTH_AT]);
     node->ik_window = p[RM_MSG_IK_CONFIG_WINDOW_AT];
     node->ik_max_sweeps = (uint16_t)rm_get_le16(&p[RM_MSG_IK_CONFIG_MAX_SWEEPS_AT]);
     node->ik_stall_sweeps = (uint16_t)rm_get_le16(&p[RM_MSG_IK_CONFIG_STALL_SWEEPS_AT]);
     o->local_iterations = p[RM_MSG_IK_CONFIG_LOCAL_ITERATIONS_AT];
-    o->theta_max_rad_q28 = (q4_28_t)get32(&p[RM_MSG_IK_CONFIG_THETA_MAX_AT]);
-    o->max_step_rad_q28 = (q4_28_t)get32(&p[RM_MSG_IK_CONFIG_MAX_STEP_AT]);
-    o->damping_q24 = get32(&p[RM_MSG_IK_CONFIG_DAMPING_AT]);
+    o->theta_max_rad_q28 = (q4_28_t)rm_get_le32(&p[RM_MSG_IK_CONFIG_THETA_MAX_AT]);
+    o->max_step_rad_q28 = (q4_28_t)rm_get_le32(&p[RM_MSG_IK_CONFIG_MAX_STEP_AT]);
+    o->damping_q24 = rm_get_le32(&p[RM_MSG_IK_CONFIG_DAMPING_AT]);
     o->orientation_tolerance_rad_q28 =
-        (q4_28_t)get32(&p[RM_MSG_IK_CONFIG_ORIENTATION_TOLERANCE_AT]);
-    o->position_tolerance_m_q32 = (int64_t)get32(&p[RM_MSG_IK_CONFIG_POSITION_TOLERANCE_AT]);
+        (q4_28_t)rm_get_le32(&p[RM_MSG_IK_CONFIG_ORIENTATION_TOLERANCE_AT]);
+    o->position_tolerance_m_q32 = (int64_t)rm_get_le32(&p[RM_MSG_IK_CONFIG_POSITION_TOLERANCE_AT]);
 }
 
 /* A routed request `p` (checked) addressed to this node (unicast) or to all. */
@@ -646,14 +637,14 @@ static void on_request(rm_node_t *node, const uint8_t *p, int unicast)
     int32_t code;
     switch (p[0]) {
     case RM_MSG_PING:
-        put32(&buf[RM_MSG_PONG_TOKEN_AT], get32(&p[RM_MSG_PING_TOKEN_AT]));
+        rm_put_le32(&buf[RM_MSG_PONG_TOKEN_AT], rm_get_le32(&p[RM_MSG_PING_TOKEN_AT]));
         reply(node, buf, RM_MSG_PONG, RM_MSG_PONG_SIZE);
         return;
     case RM_MSG_VERSION_REQUEST:
         buf[RM_MSG_VERSION_REPORT_MAJOR_AT] = RM_FW_VERSION_MAJOR;
         buf[RM_MSG_VERSION_REPORT_MINOR_AT] = RM_FW_VERSION_MINOR;
         buf[RM_MSG_VERSION_REPORT_PATCH_AT] = RM_FW_VERSION_PATCH;
-        put32(&buf[RM_MSG_VERSION_REPORT_BUILD_ID_AT], RM_FW_BUILD_ID);
+        rm_put_le32(&buf[RM_MSG_VERSION_REPORT_BUILD_ID_AT], RM_FW_BUILD_ID);
         buf[RM_MSG_VERSION_REPORT_PROTOCOL_AT] = RM_PROTOCOL_VERSION;
         reply(node, buf, RM_MSG_VERSION_REPORT, RM_MSG_VERSION_REPORT_SIZE);
         return;
