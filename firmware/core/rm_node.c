@@ -113,23 +113,18 @@ static int is_tip(const rm_node_t *node)
 
 /*
  * Runs of int32 members of rm_ik's message structs <-> runs of i32 wire fields. A run is
- * members that sit back to back (quat then position, the pair array: RM_NODE_CHECK
- * ik_runs), reached through their bytes (`mem`), so one loop copies each run.
+ * int32 members that sit back to back (quat then position, the pair array: RM_NODE_CHECK
+ * ik_runs), stepped through by their bytes (`mem`, 4-aligned), so one loop copies each run.
  */
 static RM_NODE_NOINLINE void words_in(uint8_t *mem, const uint8_t *wire, uint8_t n)
 {
-    for (; n > 0u; n--, mem += 4, wire += 4) {
-        uint32_t v = rm_get_le32(wire);
-        memcpy(mem, &v, sizeof(v));
-    }
+    for (; n > 0u; n--, mem += 4, wire += 4) *(int32_t *)(void *)mem = (int32_t)rm_get_le32(wire);
 }
 
 static RM_NODE_NOINLINE void words_out(uint8_t *wire, const uint8_t *mem, uint8_t n)
 {
     for (; n > 0u; n--, mem += 4, wire += 4) {
-        uint32_t v;
-        memcpy(&v, mem, sizeof(v));
-        rm_put_le32(wire, v);
+        rm_put_le32(wire, (uint32_t)*(const int32_t *)(const void *)mem);
     }
 }
 
