@@ -1016,11 +1016,12 @@ void rm_node_tick(rm_node_t *node)
     if (node == 0 || node->hal == 0) return;
     now_us = now_of(node);
     node->ticks++;
-    for (uint8_t port = 0; port < RM_PORT_COUNT; port++) {
-        if (!node->booted) send_small(node, port, RM_MSG_BOOT, RM_PROTOCOL_VERSION);
-        rm_link_poll(&node->link[port], now_us);
+    if (!node->booted) {
+        node->booted = 1;
+        send_small(node, RM_PORT_BASE, RM_MSG_BOOT, RM_PROTOCOL_VERSION);
+        send_small(node, RM_PORT_TIP, RM_MSG_BOOT, RM_PROTOCOL_VERSION);
     }
-    node->booted = 1;
+    for (uint8_t port = 0; port < RM_PORT_COUNT; port++) rm_link_poll(&node->link[port], now_us);
     if (node->state == RM_NODE_ASSIGNING && node->enum_state != ENUM_ACKED
         && (int32_t)(now_us - node->assign_us) >= (int32_t)RM_NODE_TIP_TIMEOUT_US) {
         const rm_link_t *tip = &node->link[RM_PORT_TIP];
