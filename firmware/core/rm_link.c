@@ -10,6 +10,7 @@
 
 #define RM_FRAME_HUNTING 0x01u /* discarding bytes until the next sync */
 #define RM_FRAME_READY 0x02u   /* buf[0..pos) holds a valid frame handed out */
+#define RM_FRAME_ERROR 0x04u   /* an error was counted (the link clears it before a feed) */
 
 #define RM_LINK_SYNCED 0x01u   /* the peer acked our SYN: DATA may flow */
 #define RM_LINK_NAK_SENT 0x02u /* NAKed the current gap already */
@@ -86,67 +87,32 @@ void rm_frame_parser_init(rm_frame_parser_t *p)
 /*
  * After an error on the frame buf[0..pos): restart after its first inner sync byte. The
  * bytes after that sync and the queued re-scan bytes buf[rd..end) are moved to the front
- * and become the new re-scan queue. Each error shrinks the queue by at least two bytes, so
- * this terminates; no byte is read twice except through a re-scan.
+ * and become the new re-scan queue (forward byte copies: the destination never passes the
+ * source, as pos <= rd). Each error shrinks the queue by at least two bytes, so this
+ * terminates; no byte is read twice except through a re-scan.
  */
 static void parser_error(rm_frame_parser_t *p, uint16_t *counter)
 {
     uint8_t k;
-    uint8_t tail;
-    uint8_t queued = (uint8_t)(p->end - p->rd);
+    uint8_t n = 0;
     *counter = (uint16_t)(*counter + 1u);
-    for (k = 1; k < p->pos; k++) {
-        if (p->buf[k] == RM_LINK_SYNC) break;
+    p->flags |= RM_FRAME_ERROR;
+    for (k = 1; k < p->pos && p->buf[k] != RM_LINK_SYNC; k++) {
     }
-    if (k >= p->pos) {
-        p->flags |= RM_FRAME_HUNTING;
-        tail = 0;
-    } else {
-        tail = (uint8_t)(p->pos - k - 1u);
-        memmove(p->buf, &p->buf[k + 1u], tail);
-    }
-    memmove(&p->buf[tail], &p->buf[p->rd], queued);
+    if (k >= p->pos) p->flags |= RM_FRAME_HUNTING;
+    for (k++; k < p->pos; k++) p->buf[n++] = p->buf[k];
+    for (k = p->rd; k < p->end; k++) p->buf[n++] = p->buf[k];
     p->pos = 0;
     p->rd = 0;
-    p->end = (uint8_t)(tail + queued);
+    p->end = n;
 }
 
 /*
- * One byte. Returns 1 when buf[0..pos) is a complete valid frame. While the re-scan queue
- * buf[rd..end) is not empty, pos <= rd: the byte just read is written at or below it.
+ * While the re-scan queue buf[rd..end) is not empty, pos <= rd: the byte just read is
+ * written at or below it. The CRC check runs the CRC over the CRC bytes too: for
+ * CRC-16/CCITT-FALSE (no reflection, no final xor) a frame whose big-endian CRC is right
+ * leaves exactly 0.
  */
-static int parser_byte(rm_frame_parser_t *p, uint8_t b)
-{
-    uint16_t crc;
-    if (p->flags & RM_FRAME_HUNTING) {
-        if (b == RM_LINK_SYNC) p->flags &= (uint8_t)~RM_FRAME_HUNTING;
-        return 0;
-    }
-    if (p->pos == 0u) {
-        if (b == RM_LINK_SYNC) return 0; /* idle fill */
-        if (b < RM_LINK_FRAME_MIN || b > RM_LINK_FRAME_MAX) {
-            p->buf[0] = b;
-            p->pos = 1;
-            parser_error(p, &p->length_errors);
-            return 0;
-        }
-    }
-    p->buf[p->pos++] = b;
-    if (p->pos < p->buf[0]) return 0;
-    if (b != RM_LINK_SYNC) {
-        parser_error(p, &p->sync_errors);
-        return 0;
-    }
-    crc = rm_crc16(0xFFFFu, p->buf, (uint16_t)(p->pos - 3u));
-    if (((uint16_t)p->buf[p->pos - 3u] << 8 | p->buf[p->pos - 2u]) != crc) {
-        parser_error(p, &p->crc_errors);
-        return 0;
-    }
-    p->frames++;
-    p->flags |= RM_FRAME_READY;
-    return 1;
-}
-
 uint16_t rm_frame_feed(rm_frame_parser_t *p, const uint8_t *data, uint16_t len,
                        uint8_t *frame_len)
 {
@@ -158,6 +124,7 @@ uint16_t rm_frame_feed(rm_frame_parser_t *p, const uint8_t *data, uint16_t len,
     }
     for (;;) {
         uint8_t b;
+        uint16_t *counter;
         if (p->rd < p->end) {
             b = p->buf[p->rd++]; /* re-scan queue first: it precedes data in the stream */
         } else if (used < len) {
@@ -165,43 +132,65 @@ uint16_t rm_frame_feed(rm_frame_parser_t *p, const uint8_t *data, uint16_t len,
         } else {
             return used;
         }
-        if (parser_byte(p, b)) {
+        if (p->flags & RM_FRAME_HUNTING) {
+            if (b == RM_LINK_SYNC) p->flags &= (uint8_t)~RM_FRAME_HUNTING;
+            continue;
+        }
+        if (p->pos == 0u && b == RM_LINK_SYNC) continue; /* idle fill */
+        p->buf[p->pos++] = b;
+        if (p->pos == 1u && (uint8_t)(b - RM_LINK_FRAME_MIN)
+                                > RM_LINK_FRAME_MAX - RM_LINK_FRAME_MIN) {
+            counter = &p->length_errors;
+        } else if (p->pos < p->buf[0]) {
+            continue;
+        } else if (b != RM_LINK_SYNC) {
+            counter = &p->sync_errors;
+        } else if (rm_crc16(0xFFFFu, p->buf, (uint16_t)(p->pos - 1u)) != 0u) {
+            counter = &p->crc_errors;
+        } else {
+            p->frames++;
+            p->flags |= RM_FRAME_READY;
             *frame_len = p->pos;
             return used;
         }
+        parser_error(p, counter);
     }
 }
 
 /* ------------------------------------------------------------------------- link */
 
-static void link_write(rm_link_t *link, const uint8_t *frame, uint8_t len, int control)
+/*
+ * Every frame the link sends: header, payload copied from the ring (len 0 for control
+ * frames; a DATA payload may wrap around the ring's end), CRC and sync. A short write of
+ * an ACK/NAK is resent by rm_link_poll; a lost SYN or SYNREQ is sent again by the timer or
+ * by the next DATA frame, a lost DATA frame by the retransmission timer.
+ */
+static void send_frame(rm_link_t *link, uint8_t head, uint8_t len)
 {
-    int32_t n = link->hal->uart_write(link->hal->context, link->port, frame, len);
-    if (n != (int32_t)len) {
+    uint8_t frame[RM_LINK_FRAME_MAX];
+    uint8_t off = link->tx_off[SLOT(head)];
+    uint8_t total = (uint8_t)(len + RM_LINK_FRAME_MIN);
+    uint8_t i;
+    uint16_t crc;
+    frame[0] = total;
+    frame[1] = head;
+    for (i = 0; i < len; i++) frame[2u + i] = link->tx_ring[(off + i) & RING_MASK];
+    crc = rm_crc16(0xFFFFu, frame, (uint16_t)(len + 2u));
+    frame[len + 2u] = (uint8_t)(crc >> 8);
+    frame[len + 3u] = (uint8_t)crc;
+    frame[len + 4u] = RM_LINK_SYNC;
+    if (link->hal->uart_write(link->hal->context, link->port, frame, total) != (int32_t)total) {
         link->stats.tx_short++;
-        if (control) link->flags |= RM_LINK_ACK_DUE;
+        /* ACK (0x2n) or NAK (0x3n) */
+        if ((uint8_t)(head - RM_LINK_KIND_ACK) < 0x20u) link->flags |= RM_LINK_ACK_DUE;
     }
 }
 
-/*
- * ACK/NAK carry rx_next (a short write of one is resent by rm_link_poll); SYN carries tx_una
- * ("my next DATA is this number"); SYNREQ carries 0. A lost SYN or SYNREQ is sent again
- * by the timer or by the next DATA frame.
- */
-static void send_control(rm_link_t *link, uint8_t kind)
+/* ACK or NAK: both carry rx_next, the number we expect next. */
+static void send_ack(rm_link_t *link, uint8_t kind)
 {
-    uint8_t frame[RM_LINK_FRAME_MIN];
-    int ack = (kind == RM_LINK_KIND_ACK || kind == RM_LINK_KIND_NAK);
-    uint8_t seq = ack ? link->rx_next : (kind == RM_LINK_KIND_SYN) ? link->tx_una : 0u;
-    uint16_t crc;
-    if (ack) link->flags &= (uint8_t)~RM_LINK_ACK_DUE;
-    frame[0] = RM_LINK_FRAME_MIN;
-    frame[1] = (uint8_t)(kind | seq);
-    crc = rm_crc16(0xFFFFu, frame, 2u);
-    frame[2] = (uint8_t)(crc >> 8);
-    frame[3] = (uint8_t)crc;
-    frame[4] = RM_LINK_SYNC;
-    link_write(link, frame, RM_LINK_FRAME_MIN, ack);
+    link->flags &= (uint8_t)~RM_LINK_ACK_DUE;
+    send_frame(link, (uint8_t)(kind | link->rx_next), 0u);
 }
 
 static void nak_once(rm_link_t *link)
@@ -212,27 +201,15 @@ static void nak_once(rm_link_t *link)
     if (link->flags & RM_LINK_NAK_SENT) return;
     link->flags |= RM_LINK_NAK_SENT;
     link->stats.naks_sent++;
-    send_control(link, RM_LINK_KIND_NAK);
+    send_ack(link, RM_LINK_KIND_NAK);
 }
 
-/* One DATA frame straight from the ring (the payload may wrap around its end). */
+/* One DATA frame straight from the ring. */
 static void send_slot(rm_link_t *link, uint8_t seq, uint32_t now_us)
 {
-    uint8_t frame[RM_LINK_FRAME_MAX];
     uint8_t s = SLOT(seq);
-    uint8_t len = link->tx_len[s];
-    uint8_t off = link->tx_off[s];
-    uint8_t i;
-    uint16_t crc;
-    frame[0] = (uint8_t)(len + RM_LINK_FRAME_MIN);
-    frame[1] = (uint8_t)(RM_LINK_KIND_DATA | seq);
-    for (i = 0; i < len; i++) frame[2u + i] = link->tx_ring[(off + i) & RING_MASK];
-    crc = rm_crc16(0xFFFFu, frame, (uint16_t)(len + 2u));
-    frame[len + 2u] = (uint8_t)(crc >> 8);
-    frame[len + 3u] = (uint8_t)crc;
-    frame[len + 4u] = RM_LINK_SYNC;
     link->tx_sent_us[s] = now_us;
-    link_write(link, frame, (uint8_t)(len + RM_LINK_FRAME_MIN), 0);
+    send_frame(link, (uint8_t)(RM_LINK_KIND_DATA | seq), link->tx_len[s]);
 }
 
 static void arm_timer(rm_link_t *link, uint32_t now_us)
@@ -241,11 +218,20 @@ static void arm_timer(rm_link_t *link, uint32_t now_us)
     link->flags |= RM_LINK_TIMER;
 }
 
+/* SYN carries tx_una: "my next DATA is this number". */
 static void send_syn(rm_link_t *link, uint32_t now_us)
 {
     link->flags |= RM_LINK_SYN_SENT;
-    send_control(link, RM_LINK_KIND_SYN);
+    send_frame(link, (uint8_t)(RM_LINK_KIND_SYN | link->tx_una), 0u);
     arm_timer(link, now_us);
+}
+
+/* Our side reopens: the peer lost our numbering. The unacked frames follow the SYN's ack. */
+static void rehandshake(rm_link_t *link, uint32_t now_us)
+{
+    link->flags &= (uint8_t)~RM_LINK_SYNCED;
+    link->stats.rehandshakes++;
+    send_syn(link, now_us);
 }
 
 uint8_t rm_link_in_flight(const rm_link_t *link)
@@ -257,11 +243,10 @@ int32_t rm_link_init(rm_link_t *link, const rm_hal_t *hal, uint8_t port, uint32_
 {
     (void)now_us;
     if (!link || !hal || !hal->uart_write || port >= RM_PORT_COUNT) return RM_ERR_INVAL;
-    memset(link, 0, sizeof(*link));
+    memset(link, 0, sizeof(*link)); /* the parser too: all zero is its initial state */
     link->hal = hal;
     link->port = port;
     link->rto_us = RM_LINK_RTO_INIT_US;
-    rm_frame_parser_init(&link->parser);
     return RM_OK;
 }
 
@@ -296,16 +281,24 @@ int32_t rm_link_send(rm_link_t *link, const uint8_t *payload, uint16_t len, uint
     return RM_OK;
 }
 
-/* Go-back-N: every unacked frame again, marked so that it gives no RTT sample (Karn). */
-static void retransmit(rm_link_t *link, uint32_t now_us)
+/*
+ * Every unacked frame (again), then the timer: armed while frames are in flight, else off.
+ * While SYNCED the timer runs exactly when frames are in flight, so a retransmission
+ * (which only happens with frames in flight) always re-arms it.
+ * retx: go-back-N retransmission, each frame marked so that it gives no RTT sample (Karn).
+ */
+static void send_unacked(rm_link_t *link, uint32_t now_us, int retx)
 {
     uint8_t seq;
     for (seq = link->tx_una; seq != link->tx_next; seq = (uint8_t)((seq + 1u) & SEQ_MASK)) {
-        link->retx_mask |= (uint8_t)(1u << SLOT(seq));
+        if (retx) {
+            link->retx_mask |= (uint8_t)(1u << SLOT(seq));
+            link->stats.retransmits++;
+        }
         send_slot(link, seq, now_us);
-        link->stats.retransmits++;
     }
-    arm_timer(link, now_us);
+    if (rm_link_in_flight(link)) arm_timer(link, now_us);
+    else link->flags &= (uint8_t)~RM_LINK_TIMER;
 }
 
 /*
@@ -335,19 +328,6 @@ static void rtt_sample(rm_link_t *link, uint32_t rtt_us)
     link->rto_us = rto;
 }
 
-/* The peer has no numbering for us (it restarted): open the link again. While our SYN is
- * out already, further SYNREQs (one per DATA frame it got before the SYN) are ignored. */
-static void on_synreq(rm_link_t *link, uint32_t now_us)
-{
-    if (link->flags & RM_LINK_SYNCED) {
-        link->flags &= (uint8_t)~RM_LINK_SYNCED;
-        link->stats.rehandshakes++;
-        send_syn(link, now_us);
-    } else if (!(link->flags & RM_LINK_SYN_SENT)) {
-        send_syn(link, now_us);
-    }
-}
-
 static void on_ack(rm_link_t *link, uint8_t ack, int nak, uint32_t now_us)
 {
     uint8_t advance = (uint8_t)((ack - link->tx_una) & SEQ_MASK);
@@ -358,20 +338,14 @@ static void on_ack(rm_link_t *link, uint8_t ack, int nak, uint32_t now_us)
             return;
         }
         link->flags = (uint8_t)((link->flags | RM_LINK_SYNCED) & ~RM_LINK_SYN_SENT);
-        link->flags &= (uint8_t)~RM_LINK_TIMER;
-        for (ack = link->tx_una; ack != link->tx_next; ack = (uint8_t)((ack + 1u) & SEQ_MASK)) {
-            send_slot(link, ack, now_us);
-        }
-        if (rm_link_in_flight(link)) arm_timer(link, now_us);
+        send_unacked(link, now_us, 0);
         return;
     }
     if (advance > rm_link_in_flight(link)) {
         /* acknowledges frames never sent: the peer lost our numbering (it restarted, or a
-         * stale ack): handshake again, the unacked frames follow the SYN's ack */
+         * stale ack): handshake again */
         link->stats.acks_ignored++;
-        link->stats.rehandshakes++;
-        link->flags &= (uint8_t)~RM_LINK_SYNCED;
-        send_syn(link, now_us);
+        rehandshake(link, now_us);
         return;
     }
     if (advance) {
@@ -386,7 +360,7 @@ static void on_ack(rm_link_t *link, uint8_t ack, int nak, uint32_t now_us)
     }
     if (nak) {
         link->stats.naks_received++;
-        if (rm_link_in_flight(link)) retransmit(link, now_us);
+        if (rm_link_in_flight(link)) send_unacked(link, now_us, 1);
     }
 }
 
@@ -395,13 +369,10 @@ static int on_frame(rm_link_t *link, const uint8_t *f, uint8_t flen, uint32_t no
 {
     uint8_t kind = (uint8_t)(f[1] & 0xF0u);
     uint8_t seq = (uint8_t)(f[1] & SEQ_MASK);
-    uint8_t plen = (uint8_t)(flen - RM_LINK_FRAME_MIN);
     uint8_t diff;
-    if (kind == RM_LINK_KIND_DATA ? plen == 0u
-                                  : (plen != 0u || (kind != RM_LINK_KIND_ACK
-                                                    && kind != RM_LINK_KIND_NAK
-                                                    && kind != RM_LINK_KIND_SYN
-                                                    && kind != RM_LINK_KIND_SYNREQ))) {
+    /* kinds 0x10..0x50; DATA carries a payload, the control frames none */
+    if ((uint8_t)(kind - RM_LINK_KIND_DATA) > RM_LINK_KIND_SYNREQ - RM_LINK_KIND_DATA
+        || (kind == RM_LINK_KIND_DATA) != (flen > RM_LINK_FRAME_MIN)) {
         link->stats.header_errors++;
         nak_once(link);
         return 0;
@@ -412,7 +383,11 @@ static int on_frame(rm_link_t *link, const uint8_t *f, uint8_t flen, uint32_t no
         return 0;
     }
     if (kind == RM_LINK_KIND_SYNREQ) {
-        on_synreq(link, now_us);
+        /* The peer has no numbering for us (it restarted): open the link again. While our
+         * SYN is out already, further SYNREQs (one per DATA frame it got before the SYN)
+         * are ignored. */
+        if (link->flags & RM_LINK_SYNCED) rehandshake(link, now_us);
+        else if (!(link->flags & RM_LINK_SYN_SENT)) send_syn(link, now_us);
         return 0;
     }
     if (kind == RM_LINK_KIND_SYN) {
@@ -420,49 +395,49 @@ static int on_frame(rm_link_t *link, const uint8_t *f, uint8_t flen, uint32_t no
         if (link->rx_next != seq) link->stats.resyncs++;
         link->rx_next = seq;
         link->flags = (uint8_t)((link->flags | RM_LINK_RX_STARTED) & ~RM_LINK_NAK_SENT);
-        send_control(link, RM_LINK_KIND_ACK);
+        send_ack(link, RM_LINK_KIND_ACK);
         return 0;
     }
     if (!(link->flags & RM_LINK_RX_STARTED)) {
         /* DATA before any SYN: we restarted, the peer did not; ask it to reopen */
         link->stats.syn_requests++;
-        send_control(link, RM_LINK_KIND_SYNREQ);
+        send_frame(link, RM_LINK_KIND_SYNREQ, 0u);
         return 0;
     }
     diff = (uint8_t)((link->rx_next - seq) & SEQ_MASK);
-    if (diff == 0u) {
-        link->rx_next = (uint8_t)((seq + 1u) & SEQ_MASK);
-        link->flags &= (uint8_t)~RM_LINK_NAK_SENT;
-        send_control(link, RM_LINK_KIND_ACK);
-        return 1;
-    }
-    if (diff <= RM_LINK_WINDOW) {
-        link->stats.duplicates++;
-        send_control(link, RM_LINK_KIND_ACK);
-    } else {
+    if (diff > RM_LINK_WINDOW) {
         link->stats.out_of_order++;
         nak_once(link);
+        return 0;
     }
-    return 0;
+    if (diff) {
+        link->stats.duplicates++;
+    } else {
+        link->rx_next = (uint8_t)((seq + 1u) & SEQ_MASK);
+        link->flags &= (uint8_t)~RM_LINK_NAK_SENT;
+    }
+    send_ack(link, RM_LINK_KIND_ACK);
+    return diff == 0u;
 }
 
 uint16_t rm_link_rx(rm_link_t *link, const uint8_t *data, uint16_t len, uint32_t now_us)
 {
+    rm_frame_parser_t *p = &link->parser;
     uint16_t used = 0;
     link->flags &= (uint8_t)~RM_LINK_DELIVER;
     for (;;) {
-        rm_frame_parser_t *p = &link->parser;
-        uint16_t crc = p->crc_errors, length = p->length_errors, sync = p->sync_errors;
         uint8_t flen;
         const uint8_t *rest;
         /* no arithmetic on data when it may be NULL (len 0: finish the re-scan queue) */
         rest = (used < len) ? data + used : data;
+        p->flags &= (uint8_t)~RM_FRAME_ERROR;
         used = (uint16_t)(used + rm_frame_feed(p, rest, (uint16_t)(len - used), &flen));
-        if (crc != p->crc_errors || length != p->length_errors || sync != p->sync_errors) {
-            link->stats.crc_errors = (uint16_t)(link->stats.crc_errors + p->crc_errors - crc);
-            link->stats.length_errors =
-                (uint16_t)(link->stats.length_errors + p->length_errors - length);
-            link->stats.sync_errors = (uint16_t)(link->stats.sync_errors + p->sync_errors - sync);
+        if (p->flags & RM_FRAME_ERROR) {
+            /* The link's counters start at 0 with the parser's (rm_link_init) and only
+             * the parser counts: a copy keeps them equal. */
+            link->stats.crc_errors = p->crc_errors;
+            link->stats.length_errors = p->length_errors;
+            link->stats.sync_errors = p->sync_errors;
             nak_once(link);
         }
         if (flen == 0u) return used;
@@ -484,8 +459,7 @@ int32_t rm_link_recv(rm_link_t *link, const uint8_t **payload)
 void rm_link_poll(rm_link_t *link, uint32_t now_us)
 {
     if (link->flags & RM_LINK_ACK_DUE) {
-        send_control(link, (link->flags & RM_LINK_NAK_SENT) ? RM_LINK_KIND_NAK
-                                                            : RM_LINK_KIND_ACK);
+        send_ack(link, (link->flags & RM_LINK_NAK_SENT) ? RM_LINK_KIND_NAK : RM_LINK_KIND_ACK);
     }
     if (!(link->flags & (RM_LINK_SYNCED | RM_LINK_SYN_SENT))) {
         send_syn(link, now_us); /* open the link as soon as the node runs */
@@ -495,7 +469,7 @@ void rm_link_poll(rm_link_t *link, uint32_t now_us)
         link->stats.timeouts++;
         link->rto_us = (link->rto_us >= RM_LINK_RTO_MAX_US / 2u) ? RM_LINK_RTO_MAX_US
                                                                  : link->rto_us << 1;
-        if (link->flags & RM_LINK_SYNCED) retransmit(link, now_us);
+        if (link->flags & RM_LINK_SYNCED) send_unacked(link, now_us, 1);
         else send_syn(link, now_us);
     }
 }

@@ -108,17 +108,21 @@ typedef struct rm_link_stats {
     uint16_t tx_short;       /* uart_write took less than a whole frame */
 } rm_link_stats_t;
 
-/* Streaming frame parser (usable alone: the fuzz target and the host codec do). */
+/*
+ * Streaming frame parser (usable alone: the fuzz target and the host codec do). The small
+ * fields come first in both structs: Thumb-1 loads reach bytes only within 31 bytes of
+ * the pointer, halfwords within 62 and words within 124; the buffers go last.
+ */
 typedef struct rm_frame_parser {
-    uint8_t buf[64];   /* frame being assembled at buf[0..pos); bytes to re-scan at [rd..end) */
     uint8_t pos;
     uint8_t rd;
     uint8_t end;
-    uint8_t flags;     /* RM_FRAME_HUNTING, RM_FRAME_READY */
+    uint8_t flags;     /* RM_FRAME_HUNTING, RM_FRAME_READY, RM_FRAME_ERROR */
+    uint16_t crc_errors;
     uint16_t length_errors;
     uint16_t sync_errors;
-    uint16_t crc_errors;
     uint32_t frames;
+    uint8_t buf[64];   /* frame being assembled at buf[0..pos); bytes to re-scan at [rd..end) */
 } rm_frame_parser_t;
 
 typedef struct rm_link {
@@ -133,14 +137,14 @@ typedef struct rm_link {
     uint8_t tx_len[4];       /* payload bytes of each slot */
     uint8_t tx_head;         /* next free ring offset */
     uint8_t tx_used;         /* ring bytes held by unacked payloads */
-    uint8_t tx_ring[128];    /* RM_LINK_TX_BYTES */
+    rm_link_stats_t stats;
     uint32_t tx_sent_us[4];  /* last transmission of each slot */
     uint32_t srtt_us8;       /* smoothed RTT * 8 [us] */
     uint32_t rttvar_us4;     /* RTT variation * 4 [us] */
     uint32_t rto_us;         /* current retransmission timeout [us] */
     uint32_t deadline_us;    /* when the oldest unacked frame times out (if TIMER) */
     rm_frame_parser_t parser;
-    rm_link_stats_t stats;
+    uint8_t tx_ring[128];    /* RM_LINK_TX_BYTES */
 } rm_link_t;
 
 /* CRC-16/CCITT-FALSE of data[0..len) continuing from `crc` (start with 0xFFFF). */
