@@ -36,18 +36,18 @@ typedef char rm_link_check_ring[(sizeof(((rm_link_t *)0)->tx_ring) == RM_LINK_TX
 
 /* ------------------------------------------------------------------------- CRC */
 
-/* CRC-16/CCITT-FALSE, four bits at a time: a 32-byte table instead of 512 bytes. */
-static const uint16_t crc_nibble[16] = {
-    0x0000, 0x1021, 0x2042, 0x3063, 0x4084, 0x50A5, 0x60C6, 0x70E7,
-    0x8108, 0x9129, 0xA14A, 0xB16B, 0xC18C, 0xD1AD, 0xE1CE, 0xF1EF,
-};
-
+/*
+ * CRC-16/CCITT-FALSE a byte at a time without a table: with x = the byte xor the CRC's
+ * high byte, and then x ^= x >> 4 (which folds the feedback of the high nibble into the
+ * low one), the polynomial 0x1021 = x^12 + x^5 + 1 contributes x << 12, x << 5 and x.
+ */
 uint16_t rm_crc16(uint16_t crc, const uint8_t *data, uint16_t len)
 {
     uint16_t i;
     for (i = 0; i < len; i++) {
-        crc = (uint16_t)((crc << 4) ^ crc_nibble[((crc >> 12) ^ (data[i] >> 4)) & 0x0Fu]);
-        crc = (uint16_t)((crc << 4) ^ crc_nibble[((crc >> 12) ^ data[i]) & 0x0Fu]);
+        uint32_t x = ((uint32_t)crc >> 8 ^ data[i]) & 0xFFu;
+        x ^= x >> 4;
+        crc = (uint16_t)((uint32_t)crc << 8 ^ x << 12 ^ x << 5 ^ x);
     }
     return crc;
 }

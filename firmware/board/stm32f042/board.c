@@ -22,49 +22,12 @@ typedef char rm_board_ring_pow2_check[
 #define AF1 1u
 
 /* Busy-wait for (reg & mask) == want, at most `spins` reads; returns 0 on success. */
-/* Init helpers called several times: one copy each (GCC inlines every call at -Os, about
- * 350 B of repeated read-modify-write sequences in rm_board_init). */
-#define BOARD_NOINLINE __attribute__((noinline))
-
 static int wait_bits(volatile uint32_t *reg, uint32_t mask, uint32_t want, uint32_t spins)
 {
     while (spins-- > 0u) {
         if ((*reg & mask) == want) return 0;
     }
     return -1;
-}
-
-static BOARD_NOINLINE void gpio_mode(unsigned pin, uint32_t mode)
-{
-    GPIOA_MODER = (GPIOA_MODER & ~(3u << (2u * pin))) | (mode << (2u * pin));
-}
-
-static BOARD_NOINLINE void gpio_pull(unsigned pin, uint32_t pupd)
-{
-    GPIOA_PUPDR = (GPIOA_PUPDR & ~(3u << (2u * pin))) | (pupd << (2u * pin));
-}
-
-static BOARD_NOINLINE void gpio_af(unsigned pin, uint32_t af)
-{
-    if (pin < 8u) {
-        GPIOA_AFRL = (GPIOA_AFRL & ~(0xFu << (4u * pin))) | (af << (4u * pin));
-    } else {
-        GPIOA_AFRH = (GPIOA_AFRH & ~(0xFu << (4u * (pin - 8u)))) | (af << (4u * (pin - 8u)));
-    }
-    gpio_mode(pin, GPIO_MODE_AF);
-}
-
-static BOARD_NOINLINE void uart_setup(rm_board_uart_t *uart, uint32_t base)
-{
-    uart->base = base;
-    uart->rx_in = uart->rx_out = 0;
-    uart->tx_in = uart->tx_out = 0;
-    uart->rx_dropped = uart->rx_errors = 0;
-    /* 8N1, oversampling by 16: BRR = f_PCLK / baud, rounded. */
-    USART_BRR(base) = (RM_BOARD_SYSCLK_HZ + RM_BOARD_UART_BAUD / 2u) / RM_BOARD_UART_BAUD;
-    USART_CR2(base) = 0;
-    USART_CR3(base) = 0;
-    USART_CR1(base) = USART_CR1_UE | USART_CR1_RE | USART_CR1_TE | USART_CR1_RXNEIE;
 }
 
 static void uart_isr(rm_board_uart_t *uart)
@@ -125,26 +88,25 @@ static int32_t board_uart_write(void *context, uint8_t port, const uint8_t *data
     rm_board_t *board = context;
     rm_board_uart_t *uart;
     uint16_t in;
-    uint16_t accepted = 0;
+    uint16_t space;
+    uint16_t i;
 
     if (port >= RM_PORT_COUNT || (data == 0 && len != 0)) return RM_ERR_INVAL;
     uart = &board->uart[port];
     in = uart->tx_in;
+    space = (uint16_t)(RM_BOARD_TX_BYTES - (uint16_t)(in - uart->tx_out));
     /* All or nothing (as the host board): a frame cut short on the wire is garbage, a
      * refused one is retransmitted by the link. Longer than the ring: a prefix. */
-    if (len <= RM_BOARD_TX_BYTES
-        && len > RM_BOARD_TX_BYTES - (uint16_t)(in - uart->tx_out)) {
-        return 0;
+    if (len > space) {
+        if (len <= RM_BOARD_TX_BYTES) return 0;
+        len = space;
     }
-    while (accepted < len && (uint16_t)(in - uart->tx_out) < RM_BOARD_TX_BYTES) {
-        uart->tx[in & TX_MASK] = data[accepted++];
-        in++;
-    }
-    uart->tx_in = in;
+    for (i = 0; i < len; i++) uart->tx[(uint16_t)(in + i) & TX_MASK] = data[i];
+    uart->tx_in = (uint16_t)(in + len);
     /* Read-modify-write of CR1 races only with the ISR clearing TXEIE when the ring ran
      * empty; setting it again here is exactly what we want in that case. */
-    if (accepted > 0u) USART_CR1(uart->base) |= USART_CR1_TXEIE;
-    return accepted;
+    if (len > 0u) USART_CR1(uart->base) |= USART_CR1_TXEIE;
+    return len;
 }
 
 static uint16_t board_adc_read(void *context)
@@ -175,42 +137,118 @@ static uint32_t board_now_us(void *context)
     return TIM_CNT(TIM2_BASE);
 }
 
-static void clocks_enable(void)
+/* The HAL is a constant: its context is the one board. */
+static const rm_hal_t board_hal = {
+    &board_state, board_uart_write, board_adc_read, board_pwm_set, board_now_us,
+};
+
+/* One register write of the init sequence (plain stores; the read-modify-writes are code). */
+typedef struct board_reg_write {
+    volatile uint32_t *reg;
+    uint32_t value;
+} board_reg_write_t;
+
+#define W(reg, value) { &(reg), (value) }
+
+/*
+ * Before the pins are switched over: the heater PWM (TIM3 CH1) with compare 0, so the gate
+ * never sees a pulse once PA6 is handed to the timer; the microsecond clock (TIM2, 32 bits
+ * wide: at 1 MHz it wraps at 2^32 us, exactly the HAL's contract); the ADC clock and its
+ * calibration start (PCLK/4 = 12 MHz <= 14 MHz; CKMODE may only change while the ADC is
+ * disabled).
+ */
+static const board_reg_write_t board_init_timers[] = {
+    W(TIM_CCR1(TIM3_BASE), 0),
+    W(TIM_PSC(TIM3_BASE), 0),
+    W(TIM_ARR(TIM3_BASE), RM_BOARD_PWM_TOP),
+    W(TIM_CCMR1(TIM3_BASE), TIM_CCMR1_OC1M_PWM1 | TIM_CCMR1_OC1PE),
+    W(TIM_CCER(TIM3_BASE), TIM_CCER_CC1E),
+    W(TIM_EGR(TIM3_BASE), TIM_EGR_UG),
+    W(TIM_CR1(TIM3_BASE), TIM_CR1_ARPE | TIM_CR1_CEN),
+    W(TIM_PSC(TIM2_BASE), RM_BOARD_SYSCLK_HZ / 1000000u - 1u),
+    W(TIM_ARR(TIM2_BASE), 0xFFFFFFFFu),
+    W(TIM_EGR(TIM2_BASE), TIM_EGR_UG),
+    W(TIM_CR1(TIM2_BASE), TIM_CR1_CEN),
+};
+
+/* Once the ADC is enabled: continuous 12-bit right-aligned conversions of IN0 with a
+ * 239.5-cycle sample (the divider's source impedance is kilo-ohms); SysTick at
+ * RM_BOARD_SYSTICK_HZ (479999 < 2^24) and the UART interrupts last, after the board
+ * state they use. */
+static const board_reg_write_t board_init_start[] = {
+    W(ADC_CFGR1, ADC_CFGR1_CONT | ADC_CFGR1_OVRMOD),
+    W(ADC_SMPR, ADC_SMPR_239_5),
+    W(ADC_CHSELR, 1u << PIN_NTC),
+    W(ADC_CR, ADC_CR_ADEN | ADC_CR_ADSTART),
+    W(SYST_RVR, RM_BOARD_SYSCLK_HZ / RM_BOARD_SYSTICK_HZ - 1u),
+    W(SYST_CVR, 0),
+    W(SYST_CSR, SYST_CSR_ENABLE | SYST_CSR_TICKINT | SYST_CSR_CLKSOURCE),
+    W(NVIC_ISER, (1u << IRQ_USART1) | (1u << IRQ_USART2)),
+};
+
+#undef W
+
+static void board_reg_writes(const board_reg_write_t *w, unsigned count)
 {
+    for (; count > 0u; count--, w++) *w->reg = w->value;
+}
+
+/* 8N1, oversampling by 16: BRR = f_PCLK / baud, rounded. Out of line: GCC would unroll
+ * the two ports into separate register addresses (about 40 B more). */
+static __attribute__((noinline)) void uart_setup(rm_board_uart_t *uart, uint32_t base)
+{
+    uart->base = base;
+    USART_BRR(base) = (RM_BOARD_SYSCLK_HZ + RM_BOARD_UART_BAUD / 2u) / RM_BOARD_UART_BAUD;
+    USART_CR2(base) = 0;
+    USART_CR3(base) = 0;
+    USART_CR1(base) = USART_CR1_UE | USART_CR1_RE | USART_CR1_TE | USART_CR1_RXNEIE;
+}
+
+/* The GPIOA fields of a pin: 2 bits in MODER and PUPDR, 4 bits in AFRL (pins 0..7) or
+ * AFRH (8..15). */
+#define F2(pin, v) ((uint32_t)(v) << (2u * (pin)))
+#define F4(pin, v) ((uint32_t)(v) << (4u * ((pin) & 7u)))
+#define PINS_MODER_MASK (F2(PIN_NTC, 3) | F2(PIN_TIP_TX, 3) | F2(PIN_TIP_RX, 3) \
+                         | F2(PIN_HEATER, 3) | F2(PIN_BASE_TX, 3) | F2(PIN_BASE_RX, 3))
+#define PINS_MODER (F2(PIN_NTC, GPIO_MODE_ANALOG) | F2(PIN_TIP_TX, GPIO_MODE_AF) \
+                    | F2(PIN_TIP_RX, GPIO_MODE_AF) | F2(PIN_HEATER, GPIO_MODE_AF) \
+                    | F2(PIN_BASE_TX, GPIO_MODE_AF) | F2(PIN_BASE_RX, GPIO_MODE_AF))
+#define PINS_PUPDR_MASK (F2(PIN_NTC, 3) | F2(PIN_TIP_TX, 3) | F2(PIN_TIP_RX, 3) \
+                         | F2(PIN_HEATER, 3) | F2(PIN_BASE_TX, 3) | F2(PIN_BASE_RX, 3))
+/* RX pulled up: an unplugged neighbour reads as idle; the gate pulled down. */
+#define PINS_PUPDR (F2(PIN_TIP_RX, GPIO_PUPD_UP) | F2(PIN_HEATER, GPIO_PUPD_DOWN) \
+                    | F2(PIN_BASE_RX, GPIO_PUPD_UP))
+#define PINS_AFRL_MASK (F4(PIN_TIP_TX, 0xF) | F4(PIN_TIP_RX, 0xF) | F4(PIN_HEATER, 0xF))
+#define PINS_AFRL (F4(PIN_TIP_TX, AF1) | F4(PIN_TIP_RX, AF1) | F4(PIN_HEATER, AF1))
+#define PINS_AFRH_MASK (F4(PIN_BASE_TX, 0xF) | F4(PIN_BASE_RX, 0xF))
+#define PINS_AFRH (F4(PIN_BASE_TX, AF1) | F4(PIN_BASE_RX, AF1))
+
+/*
+ * The order matters where the comments say so: clocks first; the heater timer before its
+ * pin; PA0 analog before the ADC converts; each USART configured (8N1, oversampling by 16,
+ * BRR = f_PCLK / baud rounded) before its pins leave input mode; SysTick and the
+ * interrupts last. The pins of every function are switched in one read-modify-write per
+ * GPIO register (PA13/PA14, SWD, keep their reset configuration).
+ */
+rm_board_t *rm_board_init(void)
+{
+    rm_board_t *board = &board_state;
+    uint32_t spins;
+
+    board->reset_by_watchdog = (RCC_CSR & RCC_CSR_IWDGRSTF) ? 1u : 0u;
+    RCC_CSR |= RCC_CSR_RMVF;
     RCC_AHBENR |= RCC_AHBENR_IOPAEN;
     RCC_APB2ENR |= RCC_APB2ENR_ADCEN | RCC_APB2ENR_USART1EN;
     RCC_APB1ENR |= RCC_APB1ENR_TIM2EN | RCC_APB1ENR_TIM3EN | RCC_APB1ENR_USART2EN;
-}
+    board_reg_writes(board_init_timers, sizeof(board_init_timers) / sizeof(board_init_timers[0]));
 
-static void heater_pwm_setup(void)
-{
-    /* Compare 0 before the pin is handed to the timer: the gate never sees a pulse. */
-    TIM_CCR1(TIM3_BASE) = 0;
-    TIM_PSC(TIM3_BASE) = 0;
-    TIM_ARR(TIM3_BASE) = RM_BOARD_PWM_TOP;
-    TIM_CCMR1(TIM3_BASE) = TIM_CCMR1_OC1M_PWM1 | TIM_CCMR1_OC1PE;
-    TIM_CCER(TIM3_BASE) = TIM_CCER_CC1E;
-    TIM_EGR(TIM3_BASE) = TIM_EGR_UG;
-    TIM_CR1(TIM3_BASE) = TIM_CR1_ARPE | TIM_CR1_CEN;
-    gpio_pull(PIN_HEATER, GPIO_PUPD_DOWN);
-    gpio_af(PIN_HEATER, AF1);
-}
+    uart_setup(&board->uart[RM_PORT_BASE], USART1_BASE);  /* the ROM bootloader's port */
+    uart_setup(&board->uart[RM_PORT_TIP], USART2_BASE);
+    GPIOA_PUPDR = (GPIOA_PUPDR & ~PINS_PUPDR_MASK) | PINS_PUPDR;
+    GPIOA_AFRL = (GPIOA_AFRL & ~PINS_AFRL_MASK) | PINS_AFRL;
+    GPIOA_AFRH = (GPIOA_AFRH & ~PINS_AFRH_MASK) | PINS_AFRH;
+    GPIOA_MODER = (GPIOA_MODER & ~PINS_MODER_MASK) | PINS_MODER;
 
-static void clock_us_setup(void)
-{
-    /* TIM2 is 32 bits wide: at 1 MHz it wraps at 2^32 us, exactly the HAL's contract. */
-    TIM_PSC(TIM2_BASE) = RM_BOARD_SYSCLK_HZ / 1000000u - 1u;
-    TIM_ARR(TIM2_BASE) = 0xFFFFFFFFu;
-    TIM_EGR(TIM2_BASE) = TIM_EGR_UG;
-    TIM_CR1(TIM2_BASE) = TIM_CR1_CEN;
-}
-
-static void adc_setup(void)
-{
-    uint32_t spins;
-
-    gpio_mode(PIN_NTC, GPIO_MODE_ANALOG);
-    /* PCLK/4 = 12 MHz (<= 14 MHz); CKMODE may only change while the ADC is disabled. */
     ADC_CFGR2 = ADC_CFGR2_CKMODE_PCLK_DIV4;
     ADC_CR = ADC_CR_ADCAL;
     /* A failed calibration or enable leaves DR at 0: the core reads that as a shorted
@@ -221,52 +259,16 @@ static void adc_setup(void)
     for (spins = 0; spins < 100000u && (ADC_ISR & ADC_ISR_ADRDY) == 0u; spins++) {
         ADC_CR = ADC_CR_ADEN;
     }
-    ADC_CFGR1 = ADC_CFGR1_CONT | ADC_CFGR1_OVRMOD;  /* 12-bit, right-aligned */
-    /* 239.5 cycles: the divider's source impedance (kilo-ohms) needs a long sample. */
-    ADC_SMPR = ADC_SMPR_239_5;
-    ADC_CHSELR = 1u << PIN_NTC;
-    ADC_CR = ADC_CR_ADEN | ADC_CR_ADSTART;
-}
 
-rm_board_t *rm_board_init(void)
-{
-    rm_board_t *board = &board_state;
-
-    board->reset_by_watchdog = (RCC_CSR & RCC_CSR_IWDGRSTF) ? 1u : 0u;
-    RCC_CSR |= RCC_CSR_RMVF;
-    clocks_enable();
-    heater_pwm_setup();
-    clock_us_setup();
-    adc_setup();
-
-    uart_setup(&board->uart[RM_PORT_BASE], USART1_BASE);
-    uart_setup(&board->uart[RM_PORT_TIP], USART2_BASE);
-    gpio_pull(PIN_BASE_RX, GPIO_PUPD_UP);  /* an unplugged neighbour reads as idle */
-    gpio_pull(PIN_TIP_RX, GPIO_PUPD_UP);
-    gpio_af(PIN_BASE_TX, AF1);
-    gpio_af(PIN_BASE_RX, AF1);
-    gpio_af(PIN_TIP_TX, AF1);
-    gpio_af(PIN_TIP_RX, AF1);
-
-    board->hal.context = board;
-    board->hal.uart_write = board_uart_write;
-    board->hal.adc_read = board_adc_read;
-    board->hal.pwm_set = board_pwm_set;
-    board->hal.now_us = board_now_us;
-    board->heater_forced_off = 0;
-    board->heater_trips = 0;
     board->loop_alive_us = TIM_CNT(TIM2_BASE);
-
-    SYST_RVR = RM_BOARD_SYSCLK_HZ / RM_BOARD_SYSTICK_HZ - 1u;  /* 479999 < 2^24 */
-    SYST_CVR = 0;
-    SYST_CSR = SYST_CSR_ENABLE | SYST_CSR_TICKINT | SYST_CSR_CLKSOURCE;
-    NVIC_ISER = (1u << IRQ_USART1) | (1u << IRQ_USART2);
+    board_reg_writes(board_init_start, sizeof(board_init_start) / sizeof(board_init_start[0]));
     return board;
 }
 
 const rm_hal_t *rm_board_hal(rm_board_t *board)
 {
-    return &board->hal;
+    (void)board;
+    return &board_hal;
 }
 
 uint16_t rm_board_rx_take(rm_board_t *board, uint8_t port, uint8_t *out, uint16_t max)

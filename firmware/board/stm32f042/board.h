@@ -40,25 +40,28 @@
 #define RM_BOARD_IWDG_PRESCALER_CODE 4u
 #define RM_BOARD_IWDG_RELOAD 312u
 
+/* Small fields first (Thumb-1 loads reach halfwords within 62 bytes of the pointer), the
+ * rings last. */
 typedef struct rm_board_uart {
     uint32_t base;                      /* USART1_BASE or USART2_BASE */
-    uint8_t rx[RM_BOARD_RX_BYTES];
-    uint8_t tx[RM_BOARD_TX_BYTES];
     volatile uint16_t rx_in;            /* written by the ISR */
     volatile uint16_t rx_out;           /* written by the main loop */
     volatile uint16_t tx_in;            /* written by the main loop */
     volatile uint16_t tx_out;           /* written by the ISR */
     volatile uint16_t rx_dropped;       /* bytes lost because the RX ring was full */
     volatile uint16_t rx_errors;        /* overrun, framing, noise, parity events */
+    uint8_t rx[RM_BOARD_RX_BYTES];
+    uint8_t tx[RM_BOARD_TX_BYTES];
 } rm_board_uart_t;
 
+/* Starts as .bss zeros (rm_board_init runs once, after reset); the HAL, whose context is
+ * this board, is a constant in flash (rm_board_hal). */
 typedef struct rm_board {
-    rm_board_uart_t uart[RM_PORT_COUNT];  /* [RM_PORT_BASE] = USART1, [RM_PORT_TIP] = USART2 */
-    rm_hal_t hal;                         /* context = this board */
     volatile uint32_t loop_alive_us;      /* TIM2 time of the last completed tick */
-    volatile uint8_t heater_forced_off;   /* set by SysTick, cleared by rm_board_loop_alive */
     volatile uint16_t heater_trips;       /* times the deadline forced the heater off */
+    volatile uint8_t heater_forced_off;   /* set by SysTick, cleared by rm_board_loop_alive */
     uint8_t reset_by_watchdog;            /* the last reset came from the IWDG */
+    rm_board_uart_t uart[RM_PORT_COUNT];  /* [RM_PORT_BASE] = USART1, [RM_PORT_TIP] = USART2 */
 } rm_board_t;
 
 /* Configure every peripheral (clocks are already up, see startup.c); heater off. */
