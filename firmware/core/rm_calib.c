@@ -1,6 +1,8 @@
 /* rm_calib.c - see rm_calib.h. */
 #include "rm_calib.h"
 
+#include <string.h>
+
 #include "rm_err.h"
 
 #define RM_CALIB_TEMP_MIN_C_Q8 ((int32_t)RM_CALIB_TEMP_MIN_C * 256)
@@ -25,8 +27,6 @@ static uint32_t rm_calib_div_round(uint32_t num, uint32_t den)
     return q;
 }
 
-static int32_t rm_calib_abs(int32_t x) { return x < 0 ? -x : x; }
-
 /* y0 + (y1 - y0) * (x - x0) / (x1 - x0) for x0 <= x <= x1, x0 < x1, rounded. The spans
  * are below 2^15 and 2^16 here, so the product stays below 2^31. */
 static int32_t rm_calib_lerp(int32_t x0, int32_t x1, int32_t y0, int32_t y1, int32_t x)
@@ -37,40 +37,58 @@ static int32_t rm_calib_lerp(int32_t x0, int32_t x1, int32_t y0, int32_t y1, int
     return y0 - (int32_t)rm_calib_div_round((uint32_t)(y0 - y1) * num, den);
 }
 
+/* +1 for RM_CALIB_DIR_POS, -1 for NEG: sign * kappa = |kappa| on a valid curve. */
+static int32_t rm_calib_sign(uint8_t dir) { return dir == RM_CALIB_DIR_NEG ? -1 : 1; }
+
+/*
+ * Both lookups: x against the points xs[i] * sign (non-decreasing; strictly for the
+ * temperatures), y from ys. At or below the first point: ys[0] (CLAMPED_LOW below it);
+ * beyond the last: ys[last] (CLAMPED_HIGH); else the first segment whose end reaches x,
+ * interpolated (so a flat stretch of xs resolves to its first point, and x on a point
+ * gives exactly its y). count >= 2.
+ */
+static int32_t rm_calib_lookup(const int16_t *xs, const int16_t *ys, uint8_t count,
+                               int32_t sign, int32_t x, int16_t *y)
+{
+    int32_t x0 = xs[0] * sign;
+    uint8_t i;
+    if (x <= x0) {
+        *y = ys[0];
+        return x < x0 ? RM_CALIB_CLAMPED_LOW : RM_CALIB_EXACT;
+    }
+    if (x > xs[count - 1u] * sign) {
+        *y = ys[count - 1u];
+        return RM_CALIB_CLAMPED_HIGH;
+    }
+    for (i = 1u; xs[i] * sign < x; ++i) {
+    }
+    /* xs[i - 1] * sign < x <= xs[i] * sign: the span is > 0 */
+    *y = (int16_t)rm_calib_lerp(xs[i - 1u] * sign, xs[i] * sign, ys[i - 1u], ys[i], x);
+    return RM_CALIB_EXACT;
+}
+
 void rm_calib_init(rm_calib_t *calib)
 {
-    uint8_t d;
-    uint8_t i;
-    for (d = 0u; d < RM_CALIB_DIR_COUNT; ++d) {
-        for (i = 0u; i < RM_CALIB_MAX_POINTS; ++i) {
-            calib->dir[d].temp_c_q8[i] = 0;
-            calib->dir[d].kappa_q10[i] = 0;
-        }
-        calib->dir[d].count = 0u;
-    }
+    memset(calib, 0, sizeof(*calib));
 }
 
 int32_t rm_calib_validate(uint8_t dir, const int16_t *temp_c_q8, const int16_t *kappa_q10,
                           uint8_t count)
 {
+    int32_t sign = rm_calib_sign(dir);
     uint8_t i;
     if (dir >= RM_CALIB_DIR_COUNT || count < 2u || count > RM_CALIB_MAX_POINTS) {
         return RM_ERR_INVAL;
     }
     for (i = 0u; i < count; ++i) {
         int32_t t = temp_c_q8[i];
-        int32_t k = kappa_q10[i];
+        int32_t k = kappa_q10[i] * sign; /* |kappa| if the sign is the direction's */
         if (t < RM_CALIB_TEMP_MIN_C_Q8 || t > RM_CALIB_TEMP_MAX_C_Q8) return RM_ERR_RANGE;
-        if (rm_calib_abs(k) > RM_CALIB_KAPPA_MAX_Q10) return RM_ERR_RANGE;
-        if ((dir == RM_CALIB_DIR_POS && k < 0) || (dir == RM_CALIB_DIR_NEG && k > 0)) {
-            return RM_ERR_RANGE;
-        }
+        if (k < 0 || k > RM_CALIB_KAPPA_MAX_Q10) return RM_ERR_RANGE;
     }
     for (i = 1u; i < count; ++i) {
         if (temp_c_q8[i] <= temp_c_q8[i - 1u]) return RM_ERR_NOT_MONOTONE;
-        if (rm_calib_abs(kappa_q10[i]) < rm_calib_abs(kappa_q10[i - 1u])) {
-            return RM_ERR_NOT_MONOTONE;
-        }
+        if (kappa_q10[i] * sign < kappa_q10[i - 1u] * sign) return RM_ERR_NOT_MONOTONE;
     }
     return RM_OK;
 }
@@ -83,9 +101,10 @@ int32_t rm_calib_load(rm_calib_t *calib, uint8_t dir, const int16_t *temp_c_q8,
     int32_t err = rm_calib_validate(dir, temp_c_q8, kappa_q10, count);
     if (err) return err;
     curve = &calib->dir[dir];
-    for (i = 0u; i < RM_CALIB_MAX_POINTS; ++i) {
-        curve->temp_c_q8[i] = i < count ? temp_c_q8[i] : 0;
-        curve->kappa_q10[i] = i < count ? kappa_q10[i] : 0;
+    memset(curve, 0, sizeof(*curve)); /* unused points read 0 */
+    for (i = 0u; i < count; ++i) {
+        curve->temp_c_q8[i] = temp_c_q8[i];
+        curve->kappa_q10[i] = kappa_q10[i];
     }
     curve->count = count;
     return RM_OK;
@@ -95,52 +114,21 @@ int32_t rm_calib_kappa_at(const rm_calib_t *calib, uint8_t dir, int16_t temp_c_q
                           int16_t *kappa_q10)
 {
     const rm_calib_curve_t *c;
-    uint8_t i;
-    uint8_t last;
     if (dir >= RM_CALIB_DIR_COUNT || calib->dir[dir].count < 2u) return RM_ERR_INVAL;
     c = &calib->dir[dir];
-    last = (uint8_t)(c->count - 1u);
-    if (temp_c_q8 <= c->temp_c_q8[0]) {
-        *kappa_q10 = c->kappa_q10[0];
-        return temp_c_q8 < c->temp_c_q8[0] ? RM_CALIB_CLAMPED_LOW : RM_CALIB_EXACT;
-    }
-    if (temp_c_q8 >= c->temp_c_q8[last]) {
-        *kappa_q10 = c->kappa_q10[last];
-        return temp_c_q8 > c->temp_c_q8[last] ? RM_CALIB_CLAMPED_HIGH : RM_CALIB_EXACT;
-    }
-    for (i = 1u; i < last && temp_c_q8 > c->temp_c_q8[i]; ++i) {
-    }
-    /* c->temp_c_q8[i - 1] < temp_c_q8 <= c->temp_c_q8[i] */
-    *kappa_q10 = (int16_t)rm_calib_lerp(c->temp_c_q8[i - 1u], c->temp_c_q8[i],
-                                        c->kappa_q10[i - 1u], c->kappa_q10[i], temp_c_q8);
-    return RM_CALIB_EXACT;
+    return rm_calib_lookup(c->temp_c_q8, c->kappa_q10, c->count, 1, temp_c_q8, kappa_q10);
 }
 
 int32_t rm_calib_temp_for(const rm_calib_t *calib, int16_t kappa_q10, int16_t *temp_c_q8)
 {
     uint8_t dir = kappa_q10 < 0 ? RM_CALIB_DIR_NEG : RM_CALIB_DIR_POS;
+    int32_t sign;
     const rm_calib_curve_t *c;
-    int32_t want = rm_calib_abs(kappa_q10);
-    uint8_t i;
-    uint8_t last;
     /* Straight (0) belongs to both directions: the POS curve if there is one. */
     if (kappa_q10 == 0 && calib->dir[RM_CALIB_DIR_POS].count < 2u) dir = RM_CALIB_DIR_NEG;
     c = &calib->dir[dir];
     if (c->count < 2u) return RM_ERR_INVAL;
-    last = (uint8_t)(c->count - 1u);
-    if (want <= rm_calib_abs(c->kappa_q10[0])) {
-        *temp_c_q8 = c->temp_c_q8[0];
-        return want < rm_calib_abs(c->kappa_q10[0]) ? RM_CALIB_CLAMPED_LOW : RM_CALIB_EXACT;
-    }
-    if (want > rm_calib_abs(c->kappa_q10[last])) {
-        *temp_c_q8 = c->temp_c_q8[last];
-        return RM_CALIB_CLAMPED_HIGH;
-    }
-    for (i = 1u; rm_calib_abs(c->kappa_q10[i]) < want; ++i) {
-    }
-    /* |k[i - 1]| < want <= |k[i]|: the first segment reaching want; its span is > 0 */
-    *temp_c_q8 = (int16_t)rm_calib_lerp(rm_calib_abs(c->kappa_q10[i - 1u]),
-                                        rm_calib_abs(c->kappa_q10[i]), c->temp_c_q8[i - 1u],
-                                        c->temp_c_q8[i], want);
-    return RM_CALIB_EXACT;
+    sign = rm_calib_sign(dir);
+    return rm_calib_lookup(c->kappa_q10, c->temp_c_q8, c->count, sign, kappa_q10 * sign,
+                           temp_c_q8);
 }
