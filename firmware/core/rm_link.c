@@ -86,25 +86,24 @@ void rm_frame_parser_init(rm_frame_parser_t *p)
 
 /*
  * After an error on the frame buf[0..pos): restart after its first inner sync byte. The
- * bytes after that sync and the queued re-scan bytes buf[rd..end) are moved to the front
- * and become the new re-scan queue (forward byte copies: the destination never passes the
- * source, as pos <= rd). Each error shrinks the queue by at least two bytes, so this
- * terminates; no byte is read twice except through a re-scan.
+ * bytes after that sync go to the front of the re-scan queue buf[rd..end): moved up to end
+ * right below rd (the queue, when not empty, starts at or above pos), or, when the queue is
+ * empty, they already are the new queue in place. Each error shrinks the bytes still to
+ * scan by at least two, so this terminates; no byte is read twice except through a re-scan.
  */
 static void parser_error(rm_frame_parser_t *p, uint16_t *counter)
 {
+    uint8_t i = p->pos;
     uint8_t k;
-    uint8_t n = 0;
     *counter = (uint16_t)(*counter + 1u);
     p->flags |= RM_FRAME_ERROR;
-    for (k = 1; k < p->pos && p->buf[k] != RM_LINK_SYNC; k++) {
+    for (k = 1; k < i && p->buf[k] != RM_LINK_SYNC; k++) {
     }
-    if (k >= p->pos) p->flags |= RM_FRAME_HUNTING;
-    for (k++; k < p->pos; k++) p->buf[n++] = p->buf[k];
-    for (k = p->rd; k < p->end; k++) p->buf[n++] = p->buf[k];
+    if (k < i) k++;                          /* keep buf[k + 1..pos) */
+    else p->flags |= RM_FRAME_HUNTING;       /* no inner sync: keep nothing, hunt */
+    if (p->rd >= p->end) p->rd = p->end = i;
+    while (i > k) p->buf[--p->rd] = p->buf[--i];
     p->pos = 0;
-    p->rd = 0;
-    p->end = n;
 }
 
 /*
