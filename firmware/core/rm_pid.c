@@ -69,10 +69,19 @@ static RM_PID_NOINLINE int32_t rm_pid_sub(int32_t a, int32_t b)
     return (int32_t)s;
 }
 
-/* rm_mul_shift out of line: (a * b + 2^(shift-1)) >> shift, saturated to int32. */
+/*
+ * rm_mul_shift out of line: (a * b + 2^(shift-1)) >> shift, saturated to int32, for shift
+ * 1..31. Bit for bit rm_mul_shift, with the 64-bit shift done on the two halves (no libgcc
+ * shift calls): p >> shift fits int32 iff bits shift+31..63 of p, which are
+ * hi >> (shift - 1), are all equal. |a * b| <= 2^62, so the rounding cannot overflow.
+ */
 static RM_PID_NOINLINE int32_t rm_pid_mul(int32_t a, int32_t b, unsigned shift)
 {
-    return rm_mul_shift(a, b, shift);
+    int64_t p = (int64_t)a * b + (int64_t)((uint32_t)1 << (shift - 1u));
+    int32_t hi = (int32_t)(p >> 32);
+    int32_t top = hi >> (shift - 1u);
+    if (top != 0 && top != -1) return hi < 0 ? INT32_MIN : INT32_MAX;
+    return (int32_t)(((uint32_t)p >> shift) | ((uint32_t)hi << (32u - shift)));
 }
 
 static int32_t rm_pid_clamp(int32_t x, int32_t lo, int32_t hi)

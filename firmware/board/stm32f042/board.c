@@ -91,7 +91,9 @@ static int32_t board_uart_write(void *context, uint8_t port, const uint8_t *data
     uint16_t space;
     uint16_t i;
 
-    if (port >= RM_PORT_COUNT || (data == 0 && len != 0)) return RM_ERR_INVAL;
+    if (port >= RM_PORT_COUNT) return RM_ERR_INVAL;
+    if (len == 0u) return 0;
+    if (data == 0) return RM_ERR_INVAL;
     uart = &board->uart[port];
     in = uart->tx_in;
     space = (uint16_t)(RM_BOARD_TX_BYTES - (uint16_t)(in - uart->tx_out));
