@@ -2,8 +2,8 @@
  * startup.c - vector table and reset handler of the STM32F042 board, in C.
  *
  * The Cortex-M0 loads SP from word 0 and jumps to word 1, so the reset handler runs in
- * plain C: copy .data, zero .bss (word loops; the board is built with -ffreestanding and
- * -fno-tree-loop-distribute-patterns, so GCC keeps them loops instead of calling a memcpy
+ * plain C: copy .data, zero .bss (one word loop; the board is built with -ffreestanding and
+ * -fno-tree-loop-distribute-patterns, so GCC keeps it a loop instead of calling a memcpy
  * we do not link), run SYSCLK at 48 MHz from the internal 8 MHz RC and the PLL, map
  * flash at address 0 and call main().
  */
@@ -16,7 +16,6 @@
 extern uint32_t _sidata;
 extern uint32_t _sdata;
 extern uint32_t _edata;
-extern uint32_t _sbss;
 extern uint32_t _ebss;
 extern uint32_t _estack;
 
@@ -106,8 +105,9 @@ void Reset_Handler(void)
     const uint32_t *src = &_sidata;
     uint32_t *dst;
 
-    for (dst = &_sdata; dst < &_edata; dst++) *dst = *src++;
-    for (dst = &_sbss; dst < &_ebss; dst++) *dst = 0;
+    /* .bss follows .data directly (the linker script asserts _edata == _sbss): one loop
+     * copies the first part and zeroes the rest. */
+    for (dst = &_sdata; dst < &_ebss; dst++) *dst = (dst < &_edata) ? *src++ : 0u;
 
     /* After the ROM bootloader's Go command (stm32flash -g) system memory may still be
      * mapped at 0 and the M0 has no VTOR: map flash, or interrupts would vector into ROM. */

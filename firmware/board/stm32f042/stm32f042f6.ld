@@ -67,6 +67,7 @@ SECTIONS
 ASSERT(SIZEOF(.isr_vector) == 0xC0, "vector table must be 48 words (16 system + 32 IRQs)")
 ASSERT(ADDR(.rm_version) == 0x080000C0, "version record must sit at 0x080000C0")
 ASSERT(SIZEOF(.rm_version) == 16, "version record must be 16 bytes")
+ASSERT(_sbss == _edata, "startup.c: .bss must follow .data directly (one copy/zero loop)")
 ASSERT(_ebss + RM_STACK_RESERVE <= _estack, "RAM: .data + .bss + 1 KiB stack exceed 6 KiB")
 
 /* No float or double anywhere: any soft-float helper pulled from libgcc fails the link. */
