@@ -43,9 +43,9 @@ enum rm_calib_status {
 };
 
 typedef struct rm_calib_curve {
+    uint8_t count; /* 0: no table yet (first: Thumb-1 reaches bytes within 31 bytes only) */
     int16_t temp_c_q8[RM_CALIB_MAX_POINTS];
     int16_t kappa_q10[RM_CALIB_MAX_POINTS];
-    uint8_t count; /* 0: no table yet */
 } rm_calib_curve_t;
 
 typedef struct rm_calib {
