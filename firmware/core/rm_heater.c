@@ -101,20 +101,25 @@ int32_t rm_heater_set_target(rm_heater_t *h, int16_t target_c_q8, uint32_t now_u
     return RM_OK;
 }
 
+/* The fault the last sample shows by itself: the raw limits first, then MAXTEMP. */
+static uint8_t rm_heater_sample_fault(const rm_heater_t *h)
+{
+    int32_t status = rm_ntc_check(h->adc_counts);
+    if (status == RM_NTC_OPEN) return RM_HEATER_FAULT_SENSOR_OPEN;
+    if (status == RM_NTC_SHORTED) return RM_HEATER_FAULT_SENSOR_SHORT;
+    if (h->temp_c_q8 >= h->cfg.maxtemp_c_q8) return RM_HEATER_FAULT_MAXTEMP;
+    return RM_HEATER_FAULT_NONE;
+}
+
 int32_t rm_heater_sample(rm_heater_t *h, uint16_t adc_counts, uint32_t now_us)
 {
-    int32_t status = rm_ntc_check(adc_counts);
+    uint8_t fault;
     h->adc_counts = adc_counts;
     h->temp_c_q8 = rm_ntc_temp_c_q8(adc_counts);
     h->last_sample_us = now_us;
     h->has_sample = 1;
-    if (status == RM_NTC_OPEN) {
-        rm_heater_trip(h, RM_HEATER_FAULT_SENSOR_OPEN);
-    } else if (status == RM_NTC_SHORTED) {
-        rm_heater_trip(h, RM_HEATER_FAULT_SENSOR_SHORT);
-    } else if (h->temp_c_q8 >= h->cfg.maxtemp_c_q8) {
-        rm_heater_trip(h, RM_HEATER_FAULT_MAXTEMP);
-    }
+    fault = rm_heater_sample_fault(h);
+    if (fault != RM_HEATER_FAULT_NONE) rm_heater_trip(h, fault);
     return h->fault;
 }
 
@@ -192,8 +197,7 @@ q1_15_t rm_heater_pwm_tick(rm_heater_t *h, uint32_t now_us)
 int32_t rm_heater_clear(rm_heater_t *h, uint32_t now_us)
 {
     if (h->fault == RM_HEATER_FAULT_NONE && !h->deadline_tripped) return RM_OK;
-    if (!rm_heater_sample_fresh(h, now_us) || rm_ntc_check(h->adc_counts) != RM_NTC_OK
-        || h->temp_c_q8 >= h->cfg.maxtemp_c_q8) {
+    if (!rm_heater_sample_fresh(h, now_us) || rm_heater_sample_fault(h) != RM_HEATER_FAULT_NONE) {
         return RM_ERR_FAULT;
     }
     h->fault = RM_HEATER_FAULT_NONE;

@@ -280,6 +280,13 @@ int32_t rm_link_send(rm_link_t *link, const uint8_t *payload, uint16_t len, uint
     return RM_OK;
 }
 
+/* The retransmission timer runs while frames are in flight. */
+static void restart_timer(rm_link_t *link, uint32_t now_us)
+{
+    if (rm_link_in_flight(link)) arm_timer(link, now_us);
+    else link->flags &= (uint8_t)~RM_LINK_TIMER;
+}
+
 /*
  * Every unacked frame (again), then the timer: armed while frames are in flight, else off.
  * While SYNCED the timer runs exactly when frames are in flight, so a retransmission
@@ -296,8 +303,7 @@ static void send_unacked(rm_link_t *link, uint32_t now_us, int retx)
         }
         send_slot(link, seq, now_us);
     }
-    if (rm_link_in_flight(link)) arm_timer(link, now_us);
-    else link->flags &= (uint8_t)~RM_LINK_TIMER;
+    restart_timer(link, now_us);
 }
 
 /*
@@ -354,8 +360,7 @@ static void on_ack(rm_link_t *link, uint8_t ack, int nak, uint32_t now_us)
             link->tx_used = (uint8_t)(link->tx_used - link->tx_len[SLOT(link->tx_una)]);
             link->tx_una = (uint8_t)((link->tx_una + 1u) & SEQ_MASK);
         }
-        if (rm_link_in_flight(link)) arm_timer(link, now_us);
-        else link->flags &= (uint8_t)~RM_LINK_TIMER;
+        restart_timer(link, now_us);
     }
     if (nak) {
         link->stats.naks_received++;

@@ -119,17 +119,15 @@ q1_15_t rm_pid_update(rm_pid_t *pid, int16_t target_c_q8, int16_t temp_c_q8)
     pid->primed = 1;
 
     err_c_q8 = (int32_t)target_c_q8 - (int32_t)temp_c_q8;
-    if (target_c_q8 <= 0 || (cfg->band_c_q8 > 0 && err_c_q8 < -(int32_t)cfg->band_c_q8)) {
+    if (target_c_q8 <= 0
+        || (cfg->band_c_q8 > 0
+            && (err_c_q8 < -(int32_t)cfg->band_c_q8 || err_c_q8 > cfg->band_c_q8))) {
+        /* off, or bang-bang: full allowed power below the band, none above it */
+        int32_t p_q24 = (target_c_q8 > 0 && err_c_q8 > 0) ? max_q24 : 0;
         pid->in_band = 0;
-        pid->p_duty_q24 = 0;
+        pid->p_duty_q24 = p_q24;
         pid->d_duty_q24 = 0;
-        return 0;
-    }
-    if (cfg->band_c_q8 > 0 && err_c_q8 > cfg->band_c_q8) {
-        pid->in_band = 0;
-        pid->p_duty_q24 = max_q24;
-        pid->d_duty_q24 = 0;
-        return cfg->duty_max_q15;
+        return (q1_15_t)(p_q24 >> 9); /* duty_max_q15 or 0 */
     }
     if (!pid->in_band) {
         pid->i_duty_q24 = 0;
