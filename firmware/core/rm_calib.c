@@ -97,15 +97,12 @@ int32_t rm_calib_load(rm_calib_t *calib, uint8_t dir, const int16_t *temp_c_q8,
                       const int16_t *kappa_q10, uint8_t count)
 {
     rm_calib_curve_t *curve;
-    uint8_t i;
     int32_t err = rm_calib_validate(dir, temp_c_q8, kappa_q10, count);
     if (err) return err;
     curve = &calib->dir[dir];
     memset(curve, 0, sizeof(*curve)); /* unused points read 0 */
-    for (i = 0u; i < count; ++i) {
-        curve->temp_c_q8[i] = temp_c_q8[i];
-        curve->kappa_q10[i] = kappa_q10[i];
-    }
+    memcpy(curve->temp_c_q8, temp_c_q8, count * sizeof(int16_t));
+    memcpy(curve->kappa_q10, kappa_q10, count * sizeof(int16_t));
     curve->count = count;
     return RM_OK;
 }
