@@ -259,13 +259,17 @@ int32_t rm_link_send(rm_link_t *link, const uint8_t *payload, uint16_t len, uint
 {
     uint8_t seq = link->tx_next;
     uint8_t s = SLOT(seq);
+    uint8_t head = link->tx_head;
     uint8_t i;
     if (len < 1u || len > RM_LINK_PAYLOAD_MAX || !payload) return RM_ERR_INVAL;
     if (!rm_link_can_send(link, len)) return RM_ERR_FULL;
-    link->tx_off[s] = link->tx_head;
+    link->tx_off[s] = head;
     link->tx_len[s] = (uint8_t)len;
-    for (i = 0; i < len; i++) link->tx_ring[(link->tx_head + i) & RING_MASK] = payload[i];
-    link->tx_head = (uint8_t)((link->tx_head + len) & RING_MASK);
+    for (i = 0; i < len; i++) {
+        link->tx_ring[head] = payload[i];
+        head = (uint8_t)((head + 1u) & RING_MASK);
+    }
+    link->tx_head = head;
     link->tx_used = (uint8_t)(link->tx_used + len);
     link->retx_mask &= (uint8_t)~(1u << s);
     link->tx_next = (uint8_t)((seq + 1u) & SEQ_MASK);
