@@ -155,9 +155,7 @@ typedef struct board_reg_write {
 /*
  * Before the pins are switched over: the heater PWM (TIM3 CH1) with compare 0, so the gate
  * never sees a pulse once PA6 is handed to the timer; the microsecond clock (TIM2, 32 bits
- * wide: at 1 MHz it wraps at 2^32 us, exactly the HAL's contract); the ADC clock and its
- * calibration start (PCLK/4 = 12 MHz <= 14 MHz; CKMODE may only change while the ADC is
- * disabled).
+ * wide: at 1 MHz it wraps at 2^32 us, exactly the HAL's contract).
  */
 static const board_reg_write_t board_init_timers[] = {
     W(TIM_CCR1(TIM3_BASE), 0),
@@ -215,9 +213,9 @@ static __attribute__((noinline)) void uart_setup(rm_board_uart_t *uart, uint32_t
 #define PINS_MODER (F2(PIN_NTC, GPIO_MODE_ANALOG) | F2(PIN_TIP_TX, GPIO_MODE_AF) \
                     | F2(PIN_TIP_RX, GPIO_MODE_AF) | F2(PIN_HEATER, GPIO_MODE_AF) \
                     | F2(PIN_BASE_TX, GPIO_MODE_AF) | F2(PIN_BASE_RX, GPIO_MODE_AF))
-#define PINS_PUPDR_MASK (F2(PIN_NTC, 3) | F2(PIN_TIP_TX, 3) | F2(PIN_TIP_RX, 3) \
-                         | F2(PIN_HEATER, 3) | F2(PIN_BASE_TX, 3) | F2(PIN_BASE_RX, 3))
-/* RX pulled up: an unplugged neighbour reads as idle; the gate pulled down. */
+/* RX pulled up: an unplugged neighbour reads as idle; the gate pulled down (the other pins'
+ * pulls are left as they are). */
+#define PINS_PUPDR_MASK (F2(PIN_TIP_RX, 3) | F2(PIN_HEATER, 3) | F2(PIN_BASE_RX, 3))
 #define PINS_PUPDR (F2(PIN_TIP_RX, GPIO_PUPD_UP) | F2(PIN_HEATER, GPIO_PUPD_DOWN) \
                     | F2(PIN_BASE_RX, GPIO_PUPD_UP))
 #define PINS_AFRL_MASK (F4(PIN_TIP_TX, 0xF) | F4(PIN_TIP_RX, 0xF) | F4(PIN_HEATER, 0xF))
@@ -251,6 +249,7 @@ rm_board_t *rm_board_init(void)
     GPIOA_AFRH = (GPIOA_AFRH & ~PINS_AFRH_MASK) | PINS_AFRH;
     GPIOA_MODER = (GPIOA_MODER & ~PINS_MODER_MASK) | PINS_MODER;
 
+    /* PCLK/4 = 12 MHz (<= 14 MHz); CKMODE may only change while the ADC is disabled. */
     ADC_CFGR2 = ADC_CFGR2_CKMODE_PCLK_DIV4;
     ADC_CR = ADC_CR_ADCAL;
     /* A failed calibration or enable leaves DR at 0: the core reads that as a shorted
