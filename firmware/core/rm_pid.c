@@ -91,10 +91,11 @@ static int32_t rm_pid_clamp(int32_t x, int32_t lo, int32_t hi)
     return x;
 }
 
-/* Q8.24 duty fraction -> Q1.15, rounded, for x in [0, 2^24]. */
+/* Q8.24 duty fraction -> Q1.15, rounded, for x in [0, Q1_15_MAX << 9] (the result is then
+ * within 0..Q1_15_MAX: no clamp needed). */
 static q1_15_t rm_pid_q24_to_q15(int32_t duty_q24)
 {
-    return (q1_15_t)rm_pid_clamp((duty_q24 + 256) >> 9, 0, Q1_15_MAX);
+    return (q1_15_t)((duty_q24 + 256) >> 9);
 }
 
 q1_15_t rm_pid_update(rm_pid_t *pid, int16_t target_c_q8, int16_t temp_c_q8)
@@ -109,8 +110,8 @@ q1_15_t rm_pid_update(rm_pid_t *pid, int16_t target_c_q8, int16_t temp_c_q8)
      * << 16 to Q24 saturates only beyond +-128 C per sample (a sensor fault). */
     if (pid->primed) {
         int32_t step_c_q8 = (int32_t)temp_c_q8 - pid->last_temp_c_q8;
-        int32_t raw_q24 = step_c_q8 > 32767 ? INT32_MAX
-                          : step_c_q8 < -32768 ? INT32_MIN : step_c_q8 * 65536;
+        /* Q8 -> Q24 saturated: (step * 2^24 + 2^7) >> 8 is exactly step * 2^16 */
+        int32_t raw_q24 = rm_pid_mul(step_c_q8, (int32_t)1 << 24, 8u);
         int32_t diff_q24 = rm_pid_sub(raw_q24, pid->rate_c_q24);
         pid->rate_c_q24 = rm_pid_add(pid->rate_c_q24,
                                      rm_pid_mul(diff_q24, cfg->d_alpha_q15, 15u));
@@ -144,5 +145,6 @@ q1_15_t rm_pid_update(rm_pid_t *pid, int16_t target_c_q8, int16_t temp_c_q8)
         pid->i_duty_q24 = rm_pid_clamp(rm_pid_add(pid->i_duty_q24, step_q24), 0, max_q24);
         out_q24 = rm_pid_sub(rm_pid_add(pid->p_duty_q24, pid->i_duty_q24), pid->d_duty_q24);
     }
+    /* max_q24 = duty_max_q15 << 9 <= Q1_15_MAX << 9 */
     return rm_pid_q24_to_q15(rm_pid_clamp(out_q24, 0, max_q24));
 }
