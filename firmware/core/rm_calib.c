@@ -118,14 +118,14 @@ int32_t rm_calib_kappa_at(const rm_calib_t *calib, uint8_t dir, int16_t temp_c_q
 
 int32_t rm_calib_temp_for(const rm_calib_t *calib, int16_t kappa_q10, int16_t *temp_c_q8)
 {
-    uint8_t dir = kappa_q10 < 0 ? RM_CALIB_DIR_NEG : RM_CALIB_DIR_POS;
-    int32_t sign;
-    const rm_calib_curve_t *c;
+    const rm_calib_curve_t *c = &calib->dir[RM_CALIB_DIR_POS];
+    int32_t sign = 1;
     /* Straight (0) belongs to both directions: the POS curve if there is one. */
-    if (kappa_q10 == 0 && calib->dir[RM_CALIB_DIR_POS].count < 2u) dir = RM_CALIB_DIR_NEG;
-    c = &calib->dir[dir];
+    if (kappa_q10 < 0 || (kappa_q10 == 0 && c->count < 2u)) {
+        c = &calib->dir[RM_CALIB_DIR_NEG];
+        sign = -1;
+    }
     if (c->count < 2u) return RM_ERR_INVAL;
-    sign = rm_calib_sign(dir);
     return rm_calib_lookup(c->kappa_q10, c->temp_c_q8, c->count, sign, kappa_q10 * sign,
                            temp_c_q8);
 }
