@@ -152,25 +152,6 @@ typedef struct board_reg_write {
 
 #define W(reg, value) { &(reg), (value) }
 
-/*
- * Before the pins are switched over: the heater PWM (TIM3 CH1) with compare 0, so the gate
- * never sees a pulse once PA6 is handed to the timer; the microsecond clock (TIM2, 32 bits
- * wide: at 1 MHz it wraps at 2^32 us, exactly the HAL's contract).
- */
-static const board_reg_write_t board_init_timers[] = {
-    W(TIM_CCR1(TIM3_BASE), 0),
-    W(TIM_PSC(TIM3_BASE), 0),
-    W(TIM_ARR(TIM3_BASE), RM_BOARD_PWM_TOP),
-    W(TIM_CCMR1(TIM3_BASE), TIM_CCMR1_OC1M_PWM1 | TIM_CCMR1_OC1PE),
-    W(TIM_CCER(TIM3_BASE), TIM_CCER_CC1E),
-    W(TIM_EGR(TIM3_BASE), TIM_EGR_UG),
-    W(TIM_CR1(TIM3_BASE), TIM_CR1_ARPE | TIM_CR1_CEN),
-    W(TIM_PSC(TIM2_BASE), RM_BOARD_SYSCLK_HZ / 1000000u - 1u),
-    W(TIM_ARR(TIM2_BASE), 0xFFFFFFFFu),
-    W(TIM_EGR(TIM2_BASE), TIM_EGR_UG),
-    W(TIM_CR1(TIM2_BASE), TIM_CR1_CEN),
-};
-
 /* Once the ADC is enabled: continuous 12-bit right-aligned conversions of IN0 with a
  * 239.5-cycle sample (the divider's source impedance is kilo-ohms); SysTick at
  * RM_BOARD_SYSTICK_HZ (479999 < 2^24) and the UART interrupts last, after the board
@@ -191,6 +172,18 @@ static const board_reg_write_t board_init_start[] = {
 static void board_reg_writes(const board_reg_write_t *w, unsigned count)
 {
     for (; count > 0u; count--, w++) *w->reg = w->value;
+}
+
+/* Prescaler, auto-reload, an update event to load them, then CR1 (which starts the
+ * counter). Out of line, like uart_setup, so that each timer's registers are reached from
+ * one base register. */
+static __attribute__((noinline)) void timer_start(uint32_t base, uint32_t psc, uint32_t arr,
+                                                  uint32_t cr1)
+{
+    TIM_PSC(base) = psc;
+    TIM_ARR(base) = arr;
+    TIM_EGR(base) = TIM_EGR_UG;
+    TIM_CR1(base) = cr1;
 }
 
 /* 8N1, oversampling by 16: BRR = f_PCLK / baud, rounded. Out of line: GCC would unroll
@@ -240,7 +233,15 @@ rm_board_t *rm_board_init(void)
     RCC_AHBENR |= RCC_AHBENR_IOPAEN;
     RCC_APB2ENR |= RCC_APB2ENR_ADCEN | RCC_APB2ENR_USART1EN;
     RCC_APB1ENR |= RCC_APB1ENR_TIM2EN | RCC_APB1ENR_TIM3EN | RCC_APB1ENR_USART2EN;
-    board_reg_writes(board_init_timers, sizeof(board_init_timers) / sizeof(board_init_timers[0]));
+    /* The heater PWM (TIM3 CH1) with compare 0 before anything else: the gate never sees a
+     * pulse once PA6 is handed to the timer. */
+    TIM_CCR1(TIM3_BASE) = 0;
+    TIM_CCMR1(TIM3_BASE) = TIM_CCMR1_OC1M_PWM1 | TIM_CCMR1_OC1PE;
+    TIM_CCER(TIM3_BASE) = TIM_CCER_CC1E;
+    timer_start(TIM3_BASE, 0, RM_BOARD_PWM_TOP, TIM_CR1_ARPE | TIM_CR1_CEN);
+    /* The microsecond clock: TIM2 is 32 bits wide, at 1 MHz it wraps at 2^32 us, exactly
+     * the HAL's contract. */
+    timer_start(TIM2_BASE, RM_BOARD_SYSCLK_HZ / 1000000u - 1u, 0xFFFFFFFFu, TIM_CR1_CEN);
 
     uart_setup(&board->uart[RM_PORT_BASE], USART1_BASE);  /* the ROM bootloader's port */
     uart_setup(&board->uart[RM_PORT_TIP], USART2_BASE);
