@@ -13,7 +13,16 @@
 
 #include <stdint.h>
 
-#define RM_REG32(addr) (*(volatile uint32_t *)(uintptr_t)(addr))
+/*
+ * Register `off` (bytes) of the peripheral at `base`. Spelled as a word of a struct rather
+ * than *(volatile uint32_t *)(base + off): GCC then keeps base + offset and reaches every
+ * register of a peripheral from one base register (Thumb-1 str/ldr take offsets up to
+ * 124), instead of loading each register's absolute address from its own literal.
+ */
+typedef struct rm_reg_block {
+    volatile uint32_t word[256];
+} rm_reg_block_t;
+#define RM_REG(base, off) (((rm_reg_block_t *)(uintptr_t)(base))->word[(off) / 4u])
 
 /* ---- Memory map (RM0091 2.2.2) ---- */
 #define FLASH_BASE_ADDR   0x08000000u
@@ -30,12 +39,12 @@
 #define GPIOA_BASE        0x48000000u
 
 /* ---- RCC (RM0091 6.4) ---- */
-#define RCC_CR            RM_REG32(RCC_BASE + 0x00u)
-#define RCC_CFGR          RM_REG32(RCC_BASE + 0x04u)
-#define RCC_AHBENR        RM_REG32(RCC_BASE + 0x14u)
-#define RCC_APB2ENR       RM_REG32(RCC_BASE + 0x18u)
-#define RCC_APB1ENR       RM_REG32(RCC_BASE + 0x1Cu)
-#define RCC_CSR           RM_REG32(RCC_BASE + 0x24u)
+#define RCC_CR            RM_REG(RCC_BASE, 0x00u)
+#define RCC_CFGR          RM_REG(RCC_BASE, 0x04u)
+#define RCC_AHBENR        RM_REG(RCC_BASE, 0x14u)
+#define RCC_APB2ENR       RM_REG(RCC_BASE, 0x18u)
+#define RCC_APB1ENR       RM_REG(RCC_BASE, 0x1Cu)
+#define RCC_CSR           RM_REG(RCC_BASE, 0x24u)
 
 #define RCC_CR_PLLON          (1u << 24)
 #define RCC_CR_PLLRDY         (1u << 25)
@@ -62,22 +71,22 @@
 #define RCC_APB1ENR_USART2EN  (1u << 17)
 
 /* ---- Flash interface (RM0091 3.5.1) ---- */
-#define FLASH_ACR             RM_REG32(FLASH_R_BASE + 0x00u)
+#define FLASH_ACR             RM_REG(FLASH_R_BASE, 0x00u)
 #define FLASH_ACR_LATENCY_1WS 0x1u        /* one wait state: 24 MHz < SYSCLK <= 48 MHz */
 #define FLASH_ACR_PRFTBE      (1u << 4)   /* prefetch buffer enable */
 
 /* ---- SYSCFG (RM0091 9.1.1) ---- */
-#define SYSCFG_CFGR1          RM_REG32(SYSCFG_BASE + 0x00u)
+#define SYSCFG_CFGR1          RM_REG(SYSCFG_BASE, 0x00u)
 #define SYSCFG_CFGR1_MEM_MODE_MASK 0x3u   /* 00: main flash mapped at 0x00000000 */
 
 /* ---- GPIOA (RM0091 8.4) ---- */
-#define GPIOA_MODER           RM_REG32(GPIOA_BASE + 0x00u)
-#define GPIOA_OTYPER          RM_REG32(GPIOA_BASE + 0x04u)
-#define GPIOA_OSPEEDR         RM_REG32(GPIOA_BASE + 0x08u)
-#define GPIOA_PUPDR           RM_REG32(GPIOA_BASE + 0x0Cu)
-#define GPIOA_BSRR            RM_REG32(GPIOA_BASE + 0x18u)
-#define GPIOA_AFRL            RM_REG32(GPIOA_BASE + 0x20u)
-#define GPIOA_AFRH            RM_REG32(GPIOA_BASE + 0x24u)
+#define GPIOA_MODER           RM_REG(GPIOA_BASE, 0x00u)
+#define GPIOA_OTYPER          RM_REG(GPIOA_BASE, 0x04u)
+#define GPIOA_OSPEEDR         RM_REG(GPIOA_BASE, 0x08u)
+#define GPIOA_PUPDR           RM_REG(GPIOA_BASE, 0x0Cu)
+#define GPIOA_BSRR            RM_REG(GPIOA_BASE, 0x18u)
+#define GPIOA_AFRL            RM_REG(GPIOA_BASE, 0x20u)
+#define GPIOA_AFRH            RM_REG(GPIOA_BASE, 0x24u)
 #define GPIO_MODE_INPUT       0x0u
 #define GPIO_MODE_OUTPUT      0x1u
 #define GPIO_MODE_AF          0x2u
@@ -86,14 +95,14 @@
 #define GPIO_PUPD_DOWN        0x2u
 
 /* ---- USART1 / USART2 (RM0091 27.8); same layout, base differs ---- */
-#define USART_CR1(base)       RM_REG32((base) + 0x00u)
-#define USART_CR2(base)       RM_REG32((base) + 0x04u)
-#define USART_CR3(base)       RM_REG32((base) + 0x08u)
-#define USART_BRR(base)       RM_REG32((base) + 0x0Cu)
-#define USART_ISR(base)       RM_REG32((base) + 0x1Cu)
-#define USART_ICR(base)       RM_REG32((base) + 0x20u)
-#define USART_RDR(base)       RM_REG32((base) + 0x24u)
-#define USART_TDR(base)       RM_REG32((base) + 0x28u)
+#define USART_CR1(base)       RM_REG(base, 0x00u)
+#define USART_CR2(base)       RM_REG(base, 0x04u)
+#define USART_CR3(base)       RM_REG(base, 0x08u)
+#define USART_BRR(base)       RM_REG(base, 0x0Cu)
+#define USART_ISR(base)       RM_REG(base, 0x1Cu)
+#define USART_ICR(base)       RM_REG(base, 0x20u)
+#define USART_RDR(base)       RM_REG(base, 0x24u)
+#define USART_TDR(base)       RM_REG(base, 0x28u)
 #define USART_CR1_UE          (1u << 0)
 #define USART_CR1_RE          (1u << 2)
 #define USART_CR1_TE          (1u << 3)
@@ -109,13 +118,13 @@
 #define USART_ICR_ERRORS      0xFu
 
 /* ---- ADC (RM0091 13.12) ---- */
-#define ADC_ISR               RM_REG32(ADC_BASE + 0x00u)
-#define ADC_CR                RM_REG32(ADC_BASE + 0x08u)
-#define ADC_CFGR1             RM_REG32(ADC_BASE + 0x0Cu)
-#define ADC_CFGR2             RM_REG32(ADC_BASE + 0x10u)
-#define ADC_SMPR              RM_REG32(ADC_BASE + 0x14u)
-#define ADC_CHSELR            RM_REG32(ADC_BASE + 0x28u)
-#define ADC_DR                RM_REG32(ADC_BASE + 0x40u)
+#define ADC_ISR               RM_REG(ADC_BASE, 0x00u)
+#define ADC_CR                RM_REG(ADC_BASE, 0x08u)
+#define ADC_CFGR1             RM_REG(ADC_BASE, 0x0Cu)
+#define ADC_CFGR2             RM_REG(ADC_BASE, 0x10u)
+#define ADC_SMPR              RM_REG(ADC_BASE, 0x14u)
+#define ADC_CHSELR            RM_REG(ADC_BASE, 0x28u)
+#define ADC_DR                RM_REG(ADC_BASE, 0x40u)
 #define ADC_ISR_ADRDY         (1u << 0)
 #define ADC_CR_ADEN           (1u << 0)
 #define ADC_CR_ADSTART        (1u << 2)
@@ -126,14 +135,14 @@
 #define ADC_SMPR_239_5        0x7u        /* 239.5 ADC clock cycles sampling time */
 
 /* ---- TIM2 (32-bit) and TIM3 (16-bit) general-purpose timers (RM0091 18.4) ---- */
-#define TIM_CR1(base)         RM_REG32((base) + 0x00u)
-#define TIM_EGR(base)         RM_REG32((base) + 0x14u)
-#define TIM_CCMR1(base)       RM_REG32((base) + 0x18u)
-#define TIM_CCER(base)        RM_REG32((base) + 0x20u)
-#define TIM_CNT(base)         RM_REG32((base) + 0x24u)
-#define TIM_PSC(base)         RM_REG32((base) + 0x28u)
-#define TIM_ARR(base)         RM_REG32((base) + 0x2Cu)
-#define TIM_CCR1(base)        RM_REG32((base) + 0x34u)
+#define TIM_CR1(base)         RM_REG(base, 0x00u)
+#define TIM_EGR(base)         RM_REG(base, 0x14u)
+#define TIM_CCMR1(base)       RM_REG(base, 0x18u)
+#define TIM_CCER(base)        RM_REG(base, 0x20u)
+#define TIM_CNT(base)         RM_REG(base, 0x24u)
+#define TIM_PSC(base)         RM_REG(base, 0x28u)
+#define TIM_ARR(base)         RM_REG(base, 0x2Cu)
+#define TIM_CCR1(base)        RM_REG(base, 0x34u)
 #define TIM_CR1_CEN           (1u << 0)
 #define TIM_CR1_ARPE          (1u << 7)
 #define TIM_EGR_UG            (1u << 0)
@@ -142,22 +151,23 @@
 #define TIM_CCER_CC1E         (1u << 0)
 
 /* ---- IWDG (RM0091 26.4), clocked by the ~40 kHz LSI (30..50 kHz) ---- */
-#define IWDG_KR               RM_REG32(IWDG_BASE + 0x00u)
-#define IWDG_PR               RM_REG32(IWDG_BASE + 0x04u)
-#define IWDG_RLR              RM_REG32(IWDG_BASE + 0x08u)
-#define IWDG_SR               RM_REG32(IWDG_BASE + 0x0Cu)
+#define IWDG_KR               RM_REG(IWDG_BASE, 0x00u)
+#define IWDG_PR               RM_REG(IWDG_BASE, 0x04u)
+#define IWDG_RLR              RM_REG(IWDG_BASE, 0x08u)
+#define IWDG_SR               RM_REG(IWDG_BASE, 0x0Cu)
 #define IWDG_KEY_START        0xCCCCu
 #define IWDG_KEY_REFRESH      0xAAAAu
 #define IWDG_KEY_UNLOCK       0x5555u
 
 /* ---- Cortex-M0 system control space (ARMv6-M ARM B3.3, B3.4) ---- */
-#define SYST_CSR              RM_REG32(0xE000E010u)
-#define SYST_RVR              RM_REG32(0xE000E014u)
-#define SYST_CVR              RM_REG32(0xE000E018u)
+#define SCS_BASE              0xE000E000u  /* system control space */
+#define SYST_CSR              RM_REG(SCS_BASE, 0x010u)
+#define SYST_RVR              RM_REG(SCS_BASE, 0x014u)
+#define SYST_CVR              RM_REG(SCS_BASE, 0x018u)
 #define SYST_CSR_ENABLE       (1u << 0)
 #define SYST_CSR_TICKINT      (1u << 1)
 #define SYST_CSR_CLKSOURCE    (1u << 2)   /* 1: processor clock */
-#define NVIC_ISER             RM_REG32(0xE000E100u)
+#define NVIC_ISER             RM_REG(SCS_BASE, 0x100u)
 
 /* IRQ numbers of the STM32F04x vector table (RM0091 table 37). */
 #define IRQ_USART1            27u
