@@ -144,41 +144,9 @@ static const rm_hal_t board_hal = {
     &board_state, board_uart_write, board_adc_read, board_pwm_set, board_now_us,
 };
 
-/* One register write of the init sequence (plain stores; the read-modify-writes are code). */
-typedef struct board_reg_write {
-    volatile uint32_t *reg;
-    uint32_t value;
-} board_reg_write_t;
-
-#define W(reg, value) { &(reg), (value) }
-
-/* Once the ADC is enabled: continuous 12-bit right-aligned conversions of IN0 with a
- * 239.5-cycle sample (the divider's source impedance is kilo-ohms); SysTick at
- * RM_BOARD_SYSTICK_HZ (479999 < 2^24) and the UART interrupts last, after the board
- * state they use. */
-static const board_reg_write_t board_init_start[] = {
-    W(ADC_CFGR1, ADC_CFGR1_CONT | ADC_CFGR1_OVRMOD),
-    W(ADC_SMPR, ADC_SMPR_239_5),
-    W(ADC_CHSELR, 1u << PIN_NTC),
-    W(ADC_CR, ADC_CR_ADEN | ADC_CR_ADSTART),
-    W(SYST_RVR, RM_BOARD_SYSCLK_HZ / RM_BOARD_SYSTICK_HZ - 1u),
-    W(SYST_CVR, 0),
-    W(SYST_CSR, SYST_CSR_ENABLE | SYST_CSR_TICKINT | SYST_CSR_CLKSOURCE),
-    W(NVIC_ISER, (1u << IRQ_USART1) | (1u << IRQ_USART2)),
-};
-
-#undef W
-
-static void board_reg_writes(const board_reg_write_t *w, unsigned count)
-{
-    for (; count > 0u; count--, w++) *w->reg = w->value;
-}
-
 /* Prescaler, auto-reload, an update event to load them, then CR1 (which starts the
- * counter). Out of line, like uart_setup, so that each timer's registers are reached from
- * one base register. */
-static __attribute__((noinline)) void timer_start(uint32_t base, uint32_t psc, uint32_t arr,
-                                                  uint32_t cr1)
+ * counter). */
+static void timer_start(uint32_t base, uint32_t psc, uint32_t arr, uint32_t cr1)
 {
     TIM_PSC(base) = psc;
     TIM_ARR(base) = arr;
@@ -186,9 +154,8 @@ static __attribute__((noinline)) void timer_start(uint32_t base, uint32_t psc, u
     TIM_CR1(base) = cr1;
 }
 
-/* 8N1, oversampling by 16: BRR = f_PCLK / baud, rounded. Out of line: GCC would unroll
- * the two ports into separate register addresses (about 40 B more). */
-static __attribute__((noinline)) void uart_setup(rm_board_uart_t *uart, uint32_t base)
+/* 8N1, oversampling by 16: BRR = f_PCLK / baud, rounded. */
+static void uart_setup(rm_board_uart_t *uart, uint32_t base)
 {
     uart->base = base;
     USART_BRR(base) = (RM_BOARD_SYSCLK_HZ + RM_BOARD_UART_BAUD / 2u) / RM_BOARD_UART_BAUD;
@@ -262,8 +229,19 @@ rm_board_t *rm_board_init(void)
         ADC_CR = ADC_CR_ADEN;
     }
 
+    /* Continuous 12-bit right-aligned conversions of IN0 with a 239.5-cycle sample (the
+     * divider's source impedance is kilo-ohms). */
+    ADC_CFGR1 = ADC_CFGR1_CONT | ADC_CFGR1_OVRMOD;
+    ADC_SMPR = ADC_SMPR_239_5;
+    ADC_CHSELR = 1u << PIN_NTC;
+    ADC_CR = ADC_CR_ADEN | ADC_CR_ADSTART;
+
+    /* SysTick and the UART interrupts last, after the board state they use. */
     board->loop_alive_us = TIM_CNT(TIM2_BASE);
-    board_reg_writes(board_init_start, sizeof(board_init_start) / sizeof(board_init_start[0]));
+    SYST_RVR = RM_BOARD_SYSCLK_HZ / RM_BOARD_SYSTICK_HZ - 1u;  /* 479999 < 2^24 */
+    SYST_CVR = 0;
+    SYST_CSR = SYST_CSR_ENABLE | SYST_CSR_TICKINT | SYST_CSR_CLKSOURCE;
+    NVIC_ISER = (1u << IRQ_USART1) | (1u << IRQ_USART2);
     return board;
 }
 
