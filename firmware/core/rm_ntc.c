@@ -6,7 +6,8 @@
 int16_t rm_ntc_temp_c_q8(uint16_t adc_counts)
 {
     const uint32_t step = (uint32_t)1 << RM_NTC_TABLE_SHIFT;
-    uint32_t counts = adc_counts > RM_NTC_ADC_MAX ? RM_NTC_ADC_MAX : adc_counts;
+    uint32_t counts = adc_counts;
+    if (counts > RM_NTC_ADC_MAX) counts = RM_NTC_ADC_MAX;
     uint32_t i = counts >> RM_NTC_TABLE_SHIFT;
     int32_t frac = (int32_t)(counts & (step - 1u));
     int32_t lo = rm_ntc_table_c_q8[i];
