@@ -272,6 +272,7 @@ void rm_board_loop_alive(rm_board_t *board)
 {
     board->loop_alive_us = TIM_CNT(TIM2_BASE);
     board->heater_forced_off = 0;
+    IWDG_KR = IWDG_KEY_REFRESH;
 }
 
 void rm_board_watchdog_start(void)
@@ -281,11 +282,6 @@ void rm_board_watchdog_start(void)
     IWDG_PR = RM_BOARD_IWDG_PRESCALER_CODE;
     IWDG_RLR = RM_BOARD_IWDG_RELOAD;
     (void)wait_bits(&IWDG_SR, 0x7u, 0, 100000u);  /* PVU/RVU/WVU: registers updated */
-    IWDG_KR = IWDG_KEY_REFRESH;
-}
-
-void rm_board_watchdog_refresh(void)
-{
     IWDG_KR = IWDG_KEY_REFRESH;
 }
 

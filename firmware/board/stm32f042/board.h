@@ -69,10 +69,9 @@ rm_board_t *rm_board_init(void);
 const rm_hal_t *rm_board_hal(rm_board_t *board);
 /* Move up to `max` received bytes of `port` to `out`; returns the count (main loop only). */
 uint16_t rm_board_rx_take(rm_board_t *board, uint8_t port, uint8_t *out, uint16_t max);
-/* The main loop completed a tick: re-arm the heater deadline. */
+/* The main loop completed a tick: re-arm the heater deadline and refresh the watchdog. */
 void rm_board_loop_alive(rm_board_t *board);
 void rm_board_watchdog_start(void);
-void rm_board_watchdog_refresh(void);
 /* Heater off by the shortest path (PA6 driven low as a GPIO), for fault handlers. */
 void rm_board_heater_kill(void);
 

@@ -53,8 +53,7 @@ int main(void)
             /* A tick that ran long: skip the missed ones rather than burst to catch up. */
             next_tick_us += RM_NODE_TICK_US;
             if ((int32_t)(now_us - next_tick_us) >= 0) next_tick_us = now_us + RM_NODE_TICK_US;
-            rm_board_loop_alive(board);
-            rm_board_watchdog_refresh();
+            rm_board_loop_alive(board);  /* heater deadline and watchdog */
         }
     }
 }
