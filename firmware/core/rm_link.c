@@ -475,8 +475,9 @@ void rm_link_poll(rm_link_t *link, uint32_t now_us)
     }
     if ((link->flags & RM_LINK_TIMER) && (int32_t)(now_us - link->deadline_us) >= 0) {
         link->stats.timeouts++;
-        link->rto_us = (link->rto_us >= RM_LINK_RTO_MAX_US / 2u) ? RM_LINK_RTO_MAX_US
-                                                                 : link->rto_us << 1;
+        /* doubling backoff; rto_us <= RTO_MAX, so the shift cannot overflow */
+        link->rto_us <<= 1;
+        if (link->rto_us > RM_LINK_RTO_MAX_US) link->rto_us = RM_LINK_RTO_MAX_US;
         if (link->flags & RM_LINK_SYNCED) send_unacked(link, now_us, 1);
         else send_syn(link, now_us);
     }
