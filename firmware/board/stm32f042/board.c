@@ -21,14 +21,8 @@ typedef char rm_board_ring_pow2_check[
 #define PIN_BASE_RX 10u
 #define AF1 1u
 
-/* Busy-wait for (reg & mask) == want, at most `spins` reads; returns 0 on success. */
-static int wait_bits(volatile uint32_t *reg, uint32_t mask, uint32_t want, uint32_t spins)
-{
-    while (spins-- > 0u) {
-        if ((*reg & mask) == want) return 0;
-    }
-    return -1;
-}
+/* Busy-waits are bounded: at most this many reads of the status register. */
+#define WAIT_SPINS 100000u
 
 static void uart_isr(rm_board_uart_t *uart)
 {
@@ -222,10 +216,11 @@ rm_board_t *rm_board_init(void)
     ADC_CR = ADC_CR_ADCAL;
     /* A failed calibration or enable leaves DR at 0: the core reads that as a shorted
      * sensor and keeps the heater off, so these waits are bounded, not fatal. */
-    (void)wait_bits(&ADC_CR, ADC_CR_ADCAL, 0, 100000u);
+    for (spins = 0; spins < WAIT_SPINS && (ADC_CR & ADC_CR_ADCAL) != 0u; spins++) {
+    }
     /* ADEN is ignored for 4 ADC clocks after ADCAL clears (RM0091 13.4.1): set it until
      * the ADC reports ready. */
-    for (spins = 0; spins < 100000u && (ADC_ISR & ADC_ISR_ADRDY) == 0u; spins++) {
+    for (spins = 0; spins < WAIT_SPINS && (ADC_ISR & ADC_ISR_ADRDY) == 0u; spins++) {
         ADC_CR = ADC_CR_ADEN;
     }
 
@@ -277,11 +272,15 @@ void rm_board_loop_alive(rm_board_t *board)
 
 void rm_board_watchdog_start(void)
 {
+    uint32_t spins;
+
     IWDG_KR = IWDG_KEY_START;  /* also starts the LSI */
     IWDG_KR = IWDG_KEY_UNLOCK;
     IWDG_PR = RM_BOARD_IWDG_PRESCALER_CODE;
     IWDG_RLR = RM_BOARD_IWDG_RELOAD;
-    (void)wait_bits(&IWDG_SR, 0x7u, 0, 100000u);  /* PVU/RVU/WVU: registers updated */
+    /* PVU/RVU/WVU clear: the prescaler and reload reached the IWDG's clock domain */
+    for (spins = 0; spins < WAIT_SPINS && (IWDG_SR & 0x7u) != 0u; spins++) {
+    }
     IWDG_KR = IWDG_KEY_REFRESH;
 }
 
