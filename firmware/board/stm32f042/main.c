@@ -13,7 +13,7 @@
 #include "rm_node.h"
 
 /* Bytes handed to rm_node_rx per call: small, so the chunk lives on the stack cheaply. */
-#define RX_CHUNK_BYTES 16u
+#define RX_CHUNK_BYTES 8u
 
 int main(void)
 {
