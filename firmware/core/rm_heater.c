@@ -20,15 +20,19 @@ static int32_t rm_heater_elapsed_us(uint32_t now_us, uint32_t then_us)
 
 void rm_heater_config_default(rm_heater_config_t *cfg)
 {
-    cfg->maxtemp_c_q8 = RM_HEATER_C_Q8(RM_HEATER_DEFAULT_MAXTEMP_C);
-    cfg->max_target_c_q8 = RM_HEATER_C_Q8(RM_HEATER_DEFAULT_MAX_TARGET_C);
-    cfg->watch_increase_c_q8 = RM_HEATER_C_Q8(RM_HEATER_DEFAULT_WATCH_INCREASE_C);
-    cfg->hysteresis_c_q8 = RM_HEATER_C_Q8(RM_HEATER_DEFAULT_HYSTERESIS_C);
-    cfg->duty_max_q15 = RM_PID_DUTY_MAX_1W_Q15;
-    cfg->watch_period_us = RM_HEATER_DEFAULT_WATCH_PERIOD_US;
-    cfg->runaway_period_us = RM_HEATER_DEFAULT_RUNAWAY_PERIOD_US;
-    cfg->stale_us = RM_HEATER_DEFAULT_STALE_US;
-    cfg->max_duration_us = RM_HEATER_DEFAULT_MAX_DURATION_US;
+    /* One struct copy from flash: smaller than nine stores of constants. */
+    static const rm_heater_config_t defaults = {
+        RM_HEATER_C_Q8(RM_HEATER_DEFAULT_MAXTEMP_C),
+        RM_HEATER_C_Q8(RM_HEATER_DEFAULT_MAX_TARGET_C),
+        RM_HEATER_C_Q8(RM_HEATER_DEFAULT_WATCH_INCREASE_C),
+        RM_HEATER_C_Q8(RM_HEATER_DEFAULT_HYSTERESIS_C),
+        RM_PID_DUTY_MAX_1W_Q15,
+        RM_HEATER_DEFAULT_WATCH_PERIOD_US,
+        RM_HEATER_DEFAULT_RUNAWAY_PERIOD_US,
+        RM_HEATER_DEFAULT_STALE_US,
+        RM_HEATER_DEFAULT_MAX_DURATION_US,
+    };
+    *cfg = defaults;
 }
 
 static int rm_heater_period_ok(uint32_t period_us)
@@ -101,20 +105,25 @@ int32_t rm_heater_set_target(rm_heater_t *h, int16_t target_c_q8, uint32_t now_u
     return RM_OK;
 }
 
+/* The fault the last sample shows by itself: the raw limits first, then MAXTEMP. */
+static uint8_t rm_heater_sample_fault(const rm_heater_t *h)
+{
+    int32_t status = rm_ntc_check(h->adc_counts);
+    if (status == RM_NTC_OPEN) return RM_HEATER_FAULT_SENSOR_OPEN;
+    if (status == RM_NTC_SHORTED) return RM_HEATER_FAULT_SENSOR_SHORT;
+    if (h->temp_c_q8 >= h->cfg.maxtemp_c_q8) return RM_HEATER_FAULT_MAXTEMP;
+    return RM_HEATER_FAULT_NONE;
+}
+
 int32_t rm_heater_sample(rm_heater_t *h, uint16_t adc_counts, uint32_t now_us)
 {
-    int32_t status = rm_ntc_check(adc_counts);
+    uint8_t fault;
     h->adc_counts = adc_counts;
     h->temp_c_q8 = rm_ntc_temp_c_q8(adc_counts);
     h->last_sample_us = now_us;
     h->has_sample = 1;
-    if (status == RM_NTC_OPEN) {
-        rm_heater_trip(h, RM_HEATER_FAULT_SENSOR_OPEN);
-    } else if (status == RM_NTC_SHORTED) {
-        rm_heater_trip(h, RM_HEATER_FAULT_SENSOR_SHORT);
-    } else if (h->temp_c_q8 >= h->cfg.maxtemp_c_q8) {
-        rm_heater_trip(h, RM_HEATER_FAULT_MAXTEMP);
-    }
+    fault = rm_heater_sample_fault(h);
+    if (fault != RM_HEATER_FAULT_NONE) rm_heater_trip(h, fault);
     return h->fault;
 }
 
@@ -192,8 +201,7 @@ q1_15_t rm_heater_pwm_tick(rm_heater_t *h, uint32_t now_us)
 int32_t rm_heater_clear(rm_heater_t *h, uint32_t now_us)
 {
     if (h->fault == RM_HEATER_FAULT_NONE && !h->deadline_tripped) return RM_OK;
-    if (!rm_heater_sample_fresh(h, now_us) || rm_ntc_check(h->adc_counts) != RM_NTC_OK
-        || h->temp_c_q8 >= h->cfg.maxtemp_c_q8) {
+    if (!rm_heater_sample_fresh(h, now_us) || rm_heater_sample_fault(h) != RM_HEATER_FAULT_NONE) {
         return RM_ERR_FAULT;
     }
     h->fault = RM_HEATER_FAULT_NONE;

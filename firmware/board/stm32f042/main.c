@@ -13,7 +13,7 @@
 #include "rm_node.h"
 
 /* Bytes handed to rm_node_rx per call: small, so the chunk lives on the stack cheaply. */
-#define RX_CHUNK_BYTES 16u
+#define RX_CHUNK_BYTES 8u
 
 int main(void)
 {
@@ -38,9 +38,12 @@ int main(void)
     for (;;) {
         uint32_t now_us;
 
-        for (port = 0; port < RM_PORT_COUNT; port++) {
-            uint16_t n;
-            while ((n = rm_board_rx_take(board, port, chunk, RX_CHUNK_BYTES)) > 0u) {
+        /* Every port until its ring is empty, one chunk at a time. */
+        for (port = 0; port < RM_PORT_COUNT;) {
+            uint16_t n = rm_board_rx_take(board, port, chunk, RX_CHUNK_BYTES);
+            if (n == 0u) {
+                port++;
+            } else {
                 rm_node_rx(&node, port, chunk, n);
             }
         }
@@ -50,8 +53,7 @@ int main(void)
             /* A tick that ran long: skip the missed ones rather than burst to catch up. */
             next_tick_us += RM_NODE_TICK_US;
             if ((int32_t)(now_us - next_tick_us) >= 0) next_tick_us = now_us + RM_NODE_TICK_US;
-            rm_board_loop_alive(board);
-            rm_board_watchdog_refresh();
+            rm_board_loop_alive(board);  /* heater deadline and watchdog */
         }
     }
 }
