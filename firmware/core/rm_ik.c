@@ -4,7 +4,6 @@
 #include "rm_err.h"
 
 #define ROWS_MAX 6
-#define TRI(i, j) (TRI_ROW[i] + (j)) /* packed lower triangle, j <= i */
 #define COLS_MAX (2 * RM_IK_WINDOW_MAX)
 #define J_LIMIT_Q28 (1 << 29)       /* |J| <= 2 keeps J J^T (6 terms of 2^58) in int64 */
 #define E_LIMIT_Q28 (1 << 30)       /* scaled errors saturate at +-4 */
@@ -12,26 +11,44 @@
 #define DEFAULT_POS_TOL_Q28 268435  /* 1e-3 of the beam length */
 #define TENTH_Q32 429496730         /* 1 / RM_IK_POSITION_WEIGHT */
 #define HUNDREDTH_Q32 42949673      /* 1 / RM_IK_POSITION_WEIGHT^2 */
-/* Keeps a helper's locals out of its caller's frame (the frames would add up). */
+/* Keeps a helper's locals out of its caller's frame (the frames would add up), or keeps
+ * one copy of a sequence used at many call sites. */
 #define RM_IK_NOINLINE __attribute__((noinline))
-
-/* Start of row i in the packed lower triangle: i (i + 1) / 2. */
-static const uint8_t TRI_ROW[ROWS_MAX] = {0, 1, 3, 6, 10, 15};
 
 /* d/dt sinc(t) = -t/3 + t^3/30 - t^5/840 + t^7/45360 (omitted term < 5e-10 at 0.5). */
 static const int32_t FZ_Q30[4] = {-357913941, 35791394, -1278264, 23672};
 
+/* The rows of the problem (rm_ik_node_t.flags = RM_IK_FLAG_*, 0..3): all six, or x, z and
+ * the rotation about y in planar mode; position-only keeps the position rows. */
+static const uint8_t ROWS[2][ROWS_MAX] = {{0, 1, 2, 3, 4, 5}, {0, 2, 4}};
+static const uint8_t NROWS[4] = {6, 3, 3, 2};
 
-static int32_t clamp32(int64_t x, int32_t limit)
+/* x saturated to [-limit, limit] (limit > 0). One copy: the 64-bit compares are long. */
+static RM_IK_NOINLINE int32_t clamp32(int64_t x, int32_t limit)
 {
     if (x > limit) return limit;
     if (x < -limit) return -limit;
     return (int32_t)x;
 }
 
-static int64_t abs64(int64_t x)
+/* round(a b 2^-shift) for any formats (rm_mul64x32_shift: shift 0..94), saturated to
+ * int32 (+-INT32_MAX): the file's one multiply-round-shift-saturate sequence. With b,
+ * shift from an rm_recip_t (b = r.m, shift = r.shift - extra) it is rm_recip_apply. */
+static RM_IK_NOINLINE int32_t mul_sat(int64_t a, int32_t b, int32_t shift)
 {
-    return x < 0 ? -x : x;
+    return clamp32(rm_mul64x32_shift(a, b, shift), INT32_MAX);
+}
+
+/* Entry (i, j) of a packed lower triangle, either order: row max(i, j) starts at
+ * max (max + 1) / 2. */
+static unsigned tri(unsigned i, unsigned j)
+{
+    if (j > i) {
+        unsigned t = i;
+        i = j;
+        j = t;
+    }
+    return i * (i + 1u) / 2u + j;
 }
 
 /* --------------------------------------------------------------------------- setup */
@@ -58,12 +75,19 @@ rm_ik_node_t *rm_ik_node_at(rm_ik_node_t *nodes, uint32_t index)
 
 rm_ik_pair_t rm_ik_node_value(const rm_ik_node_t *node)
 {
-    return node->value;
+    return node->q[0];
 }
 
 uint32_t rm_ik_node_local_solves(const rm_ik_node_t *node)
 {
     return node->local_solves;
+}
+
+/* Position difference [m] Q32.32 over the beam n l, Q4.28, saturated at +-4. */
+static RM_IK_NOINLINE int32_t scaled_q28(const rm_ik_node_t *node, int64_t p_q32)
+{
+    return clamp32(rm_mul64x32_shift(p_q32, node->inv_beam.m, node->inv_beam.shift - 28),
+                   E_LIMIT_Q28);
 }
 
 /*
@@ -74,12 +98,14 @@ uint32_t rm_ik_node_local_solves(const rm_ik_node_t *node)
 int32_t rm_ik_node_init(rm_ik_node_t *node, uint32_t index, uint32_t n, uint8_t window,
                         q2_30_t length_m_q30, rm_ik_pair_t value, const rm_ik_options_t *opts)
 {
-    if (node == 0 || n == 0 || index >= n) return RM_ERR_INVAL;
-    if (window < 1u || window > RM_IK_WINDOW_MAX || window > n) return RM_ERR_INVAL;
-    if (length_m_q30 <= 0) return RM_ERR_RANGE;
+    /* index < n also rules out n = 0 */
+    if (node == 0 || index >= n || window - 1u >= RM_IK_WINDOW_MAX || window > n) {
+        return RM_ERR_INVAL;
+    }
     /* The beam n l must fit the pose positions (Q32.32, +-2^31 m) with room for a goal
-     * beyond the tip: n l < 2^30 m. */
-    if (n >= (1u << 31) || (uint64_t)length_m_q30 * n >= (1ULL << 60)) return RM_ERR_RANGE;
+     * beyond the tip: n l < 2^30 m, n l 2^32 < 2^62 (no wrap: l 2^32 < 2^33, n < 2^31). */
+    uint64_t beam_q32 = (uint64_t)(uint32_t)length_m_q30 * 4u * n;
+    if (length_m_q30 <= 0 || n >= (1u << 31) || beam_q32 >= (1ULL << 62)) return RM_ERR_RANGE;
     if (opts != 0) {
         node->opts = *opts;
     } else {
@@ -98,24 +124,23 @@ int32_t rm_ik_node_init(rm_ik_node_t *node, uint32_t index, uint32_t n, uint8_t 
     node->flags = 0;
     node->has_goal = 0;
     node->length_m_q30 = length_m_q30;
-    node->value = value;
-    for (unsigned i = 0; i < RM_IK_WINDOW_MAX - 1u; i++) {
-        node->ahead[i].kappa_q16 = 0;
-        node->ahead[i].tau_q16 = 0;
+    for (unsigned i = 0; i < RM_IK_WINDOW_MAX; i++) {
+        node->q[i].kappa_q16 = 0;
+        node->q[i].tau_q16 = 0;
     }
+    node->q[0] = value;
     rm_pose_identity(&node->suffix);
     rm_pose_identity(&node->goal);
     /* Setup-time reciprocals (the only "divisions"): once per node, never in the solve. */
-    uint64_t beam_q32 = (uint64_t)length_m_q30 * 4u * n;
     node->inv_beam = rm_recip_u64(beam_q32);
     node->inv_length = rm_recip_u64((uint64_t)length_m_q30);
-    node->l_over_beam_q30 = rm_sat32(rm_recip_apply(Q2_30_ONE, rm_recip_u64(n), 0));
+    /* l / (n l) = 1 / n in Q30: l Q30 2^32 / (n l Q32) */
+    node->l_over_beam_q30 = mul_sat(length_m_q30, node->inv_beam.m, node->inv_beam.shift - 32);
     node->limit_slack_q28 = (length_m_q30 >> 19) + 1;
     node->pos_tol_scaled_q28 = DEFAULT_POS_TOL_Q28;
     if (node->opts.position_tolerance_m_q32 > 0) {
-        int64_t tol = rm_recip_apply(node->opts.position_tolerance_m_q32, node->inv_beam, 28);
-        node->pos_tol_scaled_q28 = clamp32(tol, E_LIMIT_Q28);
-        if (node->pos_tol_scaled_q28 < 1) node->pos_tol_scaled_q28 = 1;
+        int32_t tol = scaled_q28(node, node->opts.position_tolerance_m_q32);
+        node->pos_tol_scaled_q28 = tol < 1 ? 1 : tol;
     }
     node->local_solves = 0;
     return RM_OK;
@@ -155,57 +180,43 @@ int32_t rm_ik_set_goal(rm_ik_node_t *node, const rm_ik_goal_msg_t *goal)
 
 typedef rm_ik_tip_error_t tip_error_t;
 
-static int32_t scaled_q28(const rm_ik_node_t *node, int64_t p_q32)
-{
-    return clamp32(rm_recip_apply(p_q32, node->inv_beam, 28), E_LIMIT_Q28);
-}
-
-static unsigned problem_rows(uint8_t flags, uint8_t rows[ROWS_MAX])
-{
-    if (flags & RM_IK_FLAG_PLANAR) {
-        rows[0] = 0;
-        rows[1] = 2;
-        rows[2] = 4;
-        return (flags & RM_IK_FLAG_POSITION_ONLY) ? 2u : 3u;
-    }
-    for (uint8_t i = 0; i < ROWS_MAX; i++) rows[i] = i;
-    return (flags & RM_IK_FLAG_POSITION_ONLY) ? 3u : 6u;
-}
-
-/* _Problem.scaled_error, cost and done in one pass; rel: scratch for R* R^T. */
+/* _Problem.scaled_error, cost and done in one pass (and the tip position, for the next
+ * Jacobian); rel: scratch for R* R^T. */
 static RM_IK_NOINLINE void tip_error(const rm_ik_node_t *node, const rm_pose_t *tip,
                                      rm_pose_t *rel, tip_error_t *out)
 {
-    uint8_t rows[ROWS_MAX];
+    unsigned flags = node->flags;
+    const uint8_t *rows = ROWS[flags & RM_IK_FLAG_PLANAR];
     for (unsigned i = 0; i < 3u; i++) {
+        out->tip_p[i] = tip->p_q32[i];
         out->e[i] = scaled_q28(node, node->goal.p_q32[i] - tip->p_q32[i]);
+    }
+    for (unsigned i = 0; i < 3u; i++) {
         for (unsigned j = 0; j < 3u; j++) {
             rel->r[i][j] = rm_dot3_q30(node->goal.r[i], tip->r[j], 1u);
         }
-        rel->p_q32[i] = 0;
     }
-    q4_28_t angle = rm_rot_log_q28(&out->e[3], rel);
+    /* (rm_rot_log_q28 reads rel's rotation only) */
+    q4_28_t dw = rm_rot_log_q28(&out->e[3], rel);
     /* Out-of-plane parts of a planar goal cannot be reached; judge the in-plane ones. */
-    q4_28_t dw = node->flags & RM_IK_FLAG_PLANAR ? (out->e[4] < 0 ? -out->e[4] : out->e[4])
-                                                 : angle;
+    if (flags & RM_IK_FLAG_PLANAR) dw = out->e[4] < 0 ? -out->e[4] : out->e[4];
     /* ik.POSITION_WEIGHT: the float divides the position rows by L / 10; dividing the
      * rotation rows by 10 instead (and the damping, see dls_solve) gives the same steps
      * and the same accept decisions with a cost 100 times smaller, and keeps e and J in
      * Q4.28 (10 dp / L would saturate it for far goals). */
-    for (unsigned i = 3u; i < 6u; i++) out->e[i] = rm_mul_shift(out->e[i], TENTH_Q32, 32u);
-    /* The position rows of the problem (x, z in planar mode) are the ones done judges. */
-    unsigned nrows = problem_rows(node->flags, rows);
-    uint64_t dp2 = 0;
-    out->cost = 0;
-    for (unsigned k = 0; k < nrows; k++) {
+    for (unsigned i = 3u; i < 6u; i++) out->e[i] = mul_sat(out->e[i], TENTH_Q32, 32);
+    /* The position rows of the problem (x, z in planar mode) are the ones done judges:
+     * they come first in ROWS, so dp2 is the cost after the last of them. */
+    uint64_t dp2 = 0, cost = 0;
+    for (unsigned k = 0; k < NROWS[flags]; k++) {
         int64_t v = out->e[rows[k]];
-        uint64_t sq = (uint64_t)(v * v);
-        out->cost += sq;
-        if (rows[k] < 3u) dp2 += sq;
+        cost += (uint64_t)(v * v);
+        if (rows[k] < 3u) dp2 = cost;
     }
-    uint64_t tol2 = (uint64_t)((int64_t)node->pos_tol_scaled_q28 * node->pos_tol_scaled_q28);
-    out->done = dp2 <= tol2 && ((node->flags & RM_IK_FLAG_POSITION_ONLY)
-                                || dw <= node->opts.orientation_tolerance_rad_q28);
+    out->cost = cost;
+    int64_t tol = node->pos_tol_scaled_q28;
+    out->done = dp2 <= (uint64_t)(tol * tol) && ((flags & RM_IK_FLAG_POSITION_ONLY)
+                                                 || dw <= node->opts.orientation_tolerance_rad_q28);
 }
 
 /* The wire's Q8.24 error: the float's sqrt(|10 dp / L|^2 + |dw|^2), 10 sqrt(cost) here
@@ -237,13 +248,12 @@ typedef struct window {
 typedef struct solve {
     const rm_ik_node_t *node;
     const rm_pose_t *prefix;
+    const uint8_t *rows;            /* the problem's rows (ROWS) */
     window_t w;                     /* current values */
-    tip_error_t err;                /* of w */
-    int64_t tip_p[3];               /* tip position of w [m] Q32.32 */
+    tip_error_t err;                /* of w, with its tip position */
     uint32_t damping_q24;
     uint8_t m, nrows, ncols, planar;
     int8_t y_shift;                 /* dq = J^T y 2^-y_shift (the normalisation of A) */
-    uint8_t rows[ROWS_MAX];
     uint8_t frozen[COLS_MAX];
     rm_ik_scratch_t *a;             /* the node's scratch: Jacobian and y, or measurement */
     union {
@@ -253,7 +263,7 @@ typedef struct solve {
         } run;
         struct {
             int32_t l[ROWS_MAX * (ROWS_MAX + 1) / 2]; /* L(i, j); diagonal: m of 1/L(j, j) */
-            int8_t shift[ROWS_MAX];     /* 1/L(j, j) = l[TRI(j, j)] 2^-shift[j] */
+            int8_t shift[ROWS_MAX];     /* 1/L(j, j) = l[tri(j, j)] 2^-shift[j] */
         } chol;
     } b;
 } solve_t;
@@ -265,57 +275,57 @@ static q2_30_t arc_fz_q30(q4_28_t theta, const rm_kin_arc_t *arc)
     if (at <= FZ_SERIES_LIMIT_Q28) {
         int32_t t30 = theta * 4;
         int32_t u = rm_mul_q30r(t30, t30);
-        int32_t p = FZ_Q30[3];
-        p = FZ_Q30[2] + rm_mul_q30r(p, u);
-        p = FZ_Q30[1] + rm_mul_q30r(p, u);
-        p = FZ_Q30[0] + rm_mul_q30r(p, u);
+        int32_t p = 0;
+        for (unsigned k = 4u; k-- > 0;) p = FZ_Q30[k] + rm_mul_q30r(p, u); /* Horner */
         return rm_mul_q30r(p, t30);
     }
-    /* (cos t - sinc t) / t, well conditioned away from 0: one reciprocal. */
-    int64_t c = ((int64_t)arc->cos_half * arc->cos_half - (int64_t)arc->sin_half * arc->sin_half);
-    int64_t sinc_t = (int64_t)arc->sinc_half * arc->cos_half;
-    int64_t num = rm_rshift_round64(c - sinc_t, 30u); /* Q30 */
+    /* (cos t - sinc t) / t, well conditioned away from 0: one reciprocal. cos t =
+     * cos^2 h - sin^2 h and sinc t = sinc h cos h (Q30, three roundings): in (-2, 2). */
+    int32_t num = rm_mul_q30r(arc->cos_half, arc->cos_half)
+                  - rm_mul_q30r(arc->sin_half, arc->sin_half)
+                  - rm_mul_q30r(arc->sinc_half, arc->cos_half);
     if (theta < 0) num = -num;
-    return rm_sat32(rm_recip_apply(num, rm_recip_u64((uint64_t)at), 28));
+    rm_recip_t r = rm_recip_u64((uint64_t)at);
+    return mul_sat(num, r.m, r.shift - 28);
 }
 
 /*
- * One Jacobian column into js (selected rows, |J| <= 2): the scaled twist
- * [g x d + extra; g / 4] with d = (tip - p) / (n l), g Q30, extra Q28 (or NULL).
- */
-/*
  * Jacobian column `col` into js (selected rows, |J| <= 2): the scaled twist
  * [g x d + extra; g / 4] with d = (tip - p) / (n l), g Q30, extra Q28 (or NULL).
+ * Only the problem's rows are formed.
  */
 static RM_IK_NOINLINE void put_column(solve_t *s, unsigned col, const q2_30_t g[3],
                                       const int64_t p_q32[3], const int32_t *extra)
 {
-    int32_t d[3], v[6];
-    for (unsigned a = 0; a < 3u; a++) d[a] = scaled_q28(s->node, s->tip_p[a] - p_q32[a]);
-    for (unsigned i = 0; i < 3u; i++) {
-        unsigned j = i == 2u ? 0u : i + 1u, k = j == 2u ? 0u : j + 1u;
-        int64_t x = rm_rshift_round64((int64_t)g[j] * d[k] - (int64_t)g[k] * d[j], 30u);
-        v[i] = rm_sat32(extra == 0 ? x : x + extra[i]);
-        v[3u + i] = rm_mul_shift(g[i], TENTH_Q32, 34u); /* Q30 -> Q28, / POSITION_WEIGHT */
-    }
+    int32_t d[3];
+    for (unsigned a = 0; a < 3u; a++) d[a] = scaled_q28(s->node, s->err.tip_p[a] - p_q32[a]);
     for (unsigned k = 0; k < s->nrows; k++) {
-        s->a->step.js[k][col] = clamp32(v[s->rows[k]], J_LIMIT_Q28);
+        unsigned i = s->rows[k];
+        int32_t v;
+        if (i < 3u) {
+            /* (g x d)_i, Q30 x Q28 -> Q28: |g| <= 1 and |d| <= 4 keep it in int64 */
+            unsigned j = i == 2u ? 0u : i + 1u, h = j == 2u ? 0u : j + 1u;
+            int64_t x = rm_rshift_round64((int64_t)g[j] * d[h] - (int64_t)g[h] * d[j], 30u);
+            v = clamp32(extra == 0 ? x : x + extra[i], J_LIMIT_Q28);
+        } else {
+            v = mul_sat(g[i - 3u], TENTH_Q32, 34); /* Q30 -> Q28, / 4 / 10: |v| <= 1/40 */
+        }
+        s->a->step.js[k][col] = v;
     }
 }
 
 /* The bend column's own term (gx fx + gz fz) (l / (n l)), Q28, fx = sinc(h) (cos h -
- * sinc(h) / 2), fz = sinc'(theta). */
+ * sinc(h) / 2), fz = sinc'(theta): the factors scaled to Q28 first (|f| <= 1 / n, one
+ * rounding of 2^-29 each), then one rounded three-term product per row. */
 static RM_IK_NOINLINE void bend_term(const solve_t *s, q2_30_t g[3][3],
                                      const rm_kin_arc_t *arc, q4_28_t theta, int32_t out[3])
 {
-    q2_30_t fx = rm_mul_q30r(arc->sinc_half, arc->cos_half - arc->sinc_half / 2);
-    q2_30_t fz = arc_fz_q30(theta, arc);
-    q2_30_t fx_n = rm_mul_q30r(fx, s->node->l_over_beam_q30);
-    q2_30_t fz_n = rm_mul_q30r(fz, s->node->l_over_beam_q30);
-    for (unsigned a = 0; a < 3u; a++) {
-        int64_t v = (int64_t)g[0][a] * fx_n + (int64_t)g[2][a] * fz_n; /* Q60 */
-        out[a] = rm_sat32(rm_rshift_round64(v, 32u));
-    }
+    int32_t f[3]; /* Q28 factors of gx, gy, gz */
+    q2_30_t lob = s->node->l_over_beam_q30;
+    f[0] = mul_sat(rm_mul_q30r(arc->sinc_half, arc->cos_half - arc->sinc_half / 2), lob, 32);
+    f[1] = 0;
+    f[2] = mul_sat(arc_fz_q30(theta, arc), lob, 32);
+    for (unsigned a = 0; a < 3u; a++) out[a] = rm_dot3_q30(f, &g[0][a], 3u);
 }
 
 /*
@@ -326,7 +336,7 @@ static RM_IK_NOINLINE void bend_term(const solve_t *s, q2_30_t g[3][3],
 static RM_IK_NOINLINE void window_jacobian(solve_t *s)
 {
     rm_pose_t *f = &s->b.run.frame;
-    unsigned stride = s->planar ? 1u : 2u;
+    unsigned stride = 2u - s->planar;
     *f = *s->prefix;
     for (unsigned i = 0; i < s->m; i++) {
         q2_30_t g[3][3]; /* columns gx, gy, gz of F_i Rz(tau_i) */
@@ -357,16 +367,6 @@ static RM_IK_NOINLINE void window_error(solve_t *s, const window_t *w, tip_error
     tip_error(s->node, f, &s->a->eval.rel, out);
 }
 
-static unsigned bit_length64(uint64_t x)
-{
-    unsigned b = 0;
-    while (x != 0) {
-        x >>= 1;
-        b++;
-    }
-    return b;
-}
-
 /* (J J^T)_ij over the columns not frozen, Q56 -> Q32 (|J| <= 2: no overflow). */
 static RM_IK_NOINLINE int64_t a_entry_q32(const solve_t *s, unsigned i, unsigned j)
 {
@@ -375,14 +375,6 @@ static RM_IK_NOINLINE int64_t a_entry_q32(const solve_t *s, unsigned i, unsigned
         if (!s->frozen[k]) acc += (int64_t)s->a->step.js[i][k] * s->a->step.js[j][k];
     }
     return rm_rshift_round64(acc, 24u);
-}
-
-static rm_recip_t pivot_recip(const solve_t *s, unsigned j)
-{
-    rm_recip_t r;
-    r.m = s->b.chol.l[TRI(j, j)];
-    r.shift = s->b.chol.shift[j];
-    return r;
 }
 
 /*
@@ -397,51 +389,55 @@ static rm_recip_t pivot_recip(const solve_t *s, unsigned j)
 static RM_IK_NOINLINE void dls_solve(solve_t *s)
 {
     int32_t *l = s->b.chol.l;
+    int8_t *shift = s->b.chol.shift;
     int64_t *z = s->a->step.y;
     unsigned nrows = s->nrows;
     /* (lambda / POSITION_WEIGHT)^2 in Q32 (the rotation rows carry the weight) */
-    uint64_t lambda2_q32 = (uint64_t)rm_mul64x32_shift(
+    int64_t lambda2_q32 = rm_mul64x32_shift(
         (int64_t)(((uint64_t)s->damping_q24 * s->damping_q24) >> 16), HUNDREDTH_Q32, 32);
-    uint64_t maxdiag = 0;
+    int64_t maxdiag = 0;
     for (unsigned i = 0; i < nrows; i++) {
-        uint64_t d = (uint64_t)a_entry_q32(s, i, i) + lambda2_q32;
+        int64_t d = a_entry_q32(s, i, i) + lambda2_q32;
         if (d > maxdiag) maxdiag = d;
-        z[i] = 0;
+        z[i] = s->err.e[s->rows[i]];
     }
     s->y_shift = 28;
+    /* A = 0: every column left is zero (or frozen), so dq = J^T y = 0 whatever y is. */
     if (maxdiag == 0) return;
-    int32_t sh = (int32_t)bit_length64(maxdiag) - 30; /* A' = A 2^-sh in Q30 <=> A 2^(2-sh) */
+    int32_t sh = -30; /* A' = A 2^-sh in Q30 <=> A 2^(2-sh): sh = bit length - 30 */
+    while (maxdiag >> (sh + 30) != 0) sh++;
     for (unsigned j = 0; j < nrows; j++) {
         for (unsigned i = j; i < nrows; i++) {
             int64_t v = a_entry_q32(s, i, j);
-            if (i == j) v += (int64_t)lambda2_q32;
+            if (i == j) v += lambda2_q32;
             /* A' in Q60, exact: sh <= 8 (A <= 24 in Q32), and |v| <= maxdiag < 2^(30 + sh) */
             int64_t acc = v * ((int64_t)1 << (30 - sh));
-            for (unsigned k = 0; k < j; k++) acc -= (int64_t)l[TRI(i, k)] * l[TRI(j, k)];
+            for (unsigned k = 0; k < j; k++) acc -= (int64_t)l[tri(i, k)] * l[tri(j, k)];
             if (i == j) {
                 /* The pivot L(j, j) = sqrt(acc) is only ever divided by: keep 1/L(j, j)
                  * from one reciprocal square root. */
                 if (acc < 1) acc = 1;
                 rm_recip_t r = rm_rsqrt_u64((uint64_t)acc);
-                l[TRI(j, j)] = r.m;
-                s->b.chol.shift[j] = (int8_t)r.shift;
+                l[tri(j, j)] = r.m;
+                shift[j] = (int8_t)r.shift;
             } else {
-                l[TRI(i, j)] = rm_sat32(rm_recip_apply(acc, pivot_recip(s, j), 0));
+                l[tri(i, j)] = mul_sat(acc, l[tri(j, j)], shift[j]);
             }
         }
     }
-    /* L z = e, then L^T y = z (in place in z); values Q28 in int64. */
-    for (unsigned i = 0; i < nrows; i++) {
-        int64_t acc = s->err.e[s->rows[i]];
-        for (unsigned k = 0; k < i; k++) acc -= rm_mul64x32_shift(z[k], l[TRI(i, k)], 30);
-        z[i] = rm_recip_apply(acc, pivot_recip(s, i), 30);
-    }
-    for (unsigned ii = nrows; ii-- > 0;) {
-        int64_t acc = z[ii];
-        for (unsigned k = ii + 1u; k < nrows; k++) {
-            acc -= rm_mul64x32_shift(z[k], l[TRI(k, ii)], 30);
+    /* L z = e (pass 0, forward), then L^T y = z (pass 1, backward), in place in z; values
+     * Q28 in int64. Both use L(max(i, k), min(i, k)): the terms k < i, then k > i. */
+    for (unsigned pass = 0; pass < 2u; pass++) {
+        for (unsigned t = 0; t < nrows; t++) {
+            unsigned i = pass ? nrows - 1u - t : t;
+            int64_t acc = z[i];
+            for (unsigned k = 0; k < nrows; k++) {
+                if (k != i && (k > i) == (pass != 0)) {
+                    acc -= rm_mul64x32_shift(z[k], l[tri(i, k)], 30);
+                }
+            }
+            z[i] = rm_mul64x32_shift(acc, l[tri(i, i)], shift[i] - 30);
         }
-        z[ii] = rm_recip_apply(acc, pivot_recip(s, ii), 30);
     }
     /* y = z 2^(2-sh): the normalisation is undone in dq_of's shift. */
     s->y_shift = (int8_t)(26 + sh);
@@ -462,8 +458,9 @@ static int64_t dq_of(const solve_t *s, unsigned k)
  * formed column by column from y and J, never stored). */
 static RM_IK_NOINLINE void constrained_step(solve_t *s)
 {
-    unsigned stride = s->planar ? 1u : 2u;
-    q4_28_t limit = s->node->opts.theta_max_rad_q28;
+    const rm_ik_options_t *o = &s->node->opts;
+    unsigned stride = 2u - s->planar;
+    q4_28_t limit = o->theta_max_rad_q28;
     q4_28_t at_limit = limit - s->node->limit_slack_q28;
     for (unsigned k = 0; k < COLS_MAX; k++) s->frozen[k] = 0;
     dls_solve(s);
@@ -474,48 +471,49 @@ static RM_IK_NOINLINE void constrained_step(solve_t *s)
     for (unsigned pass = 0; pass < s->m; pass++) {
         unsigned pushing = 0;
         for (unsigned i = 0; i < s->m; i++) {
-            if (s->frozen[i * stride]) continue;
-            int64_t d_theta = dq_of(s, i * stride);
+            unsigned k = i * stride;
             q4_28_t th = s->w.theta[i];
-            int32_t ath = th < 0 ? -th : th;
-            if (ath >= at_limit && ((th > 0 && d_theta > 0) || (th < 0 && d_theta < 0))) {
-                s->frozen[i * stride] = 1;
+            if (s->frozen[k] || th == 0) continue;
+            int64_t d_theta = dq_of(s, k);
+            if ((th < 0 ? -th : th) >= at_limit && (th > 0 ? d_theta > 0 : d_theta < 0)) {
+                s->frozen[k] = 1;
                 pushing = 1;
             }
         }
         if (!pushing) break;
         dls_solve(s);
     }
-    int64_t biggest = 0;
+    uint64_t biggest = 0;
     for (unsigned k = 0; k < s->ncols; k++) {
-        int64_t d = abs64(dq_of(s, k));
-        if (d > biggest) biggest = d;
+        int64_t d = dq_of(s, k);
+        uint64_t ad = d < 0 ? 0u - (uint64_t)d : (uint64_t)d;
+        if (ad > biggest) biggest = ad;
     }
     int32_t f = Q2_30_ONE;
-    if (biggest > s->node->opts.max_step_rad_q28) {
+    if (biggest > (uint64_t)o->max_step_rad_q28) {
         /* factor = max_step / biggest < 1 (Q30): the one reciprocal of the step. */
-        f = rm_sat32(rm_recip_apply(s->node->opts.max_step_rad_q28,
-                                    rm_recip_u64((uint64_t)biggest), 30));
+        rm_recip_t r = rm_recip_u64(biggest);
+        f = mul_sat(o->max_step_rad_q28, r.m, r.shift - 30);
     }
-    for (unsigned i = 0; i < s->m; i++) {
-        int64_t dq[2] = {0, 0};
-        for (unsigned c = 0; c < stride; c++) {
-            dq[c] = dq_of(s, i * stride + c);
-            if (f != Q2_30_ONE) dq[c] = rm_mul64x32_shift(dq[c], f, 30);
+    /* The scaled step is within max_step <= 4 rad (clamped at it against the rounding):
+     * int32 Q4.28. tau + dq stays within pi + 4 < 8 (tau is wrapped), theta + dq within
+     * 4 + 4 (a start beyond the limit): summed in int64, then clipped. Column k is the
+     * bend (even k, or every k in planar mode) or the twist of element k / stride. */
+    s->b.run.trial = s->w;
+    for (unsigned k = 0; k < s->ncols; k++) {
+        unsigned i = k >> (stride - 1u);
+        int32_t d = clamp32(rm_mul64x32_shift(dq_of(s, k), f, 30), o->max_step_rad_q28);
+        if (k & (stride - 1u)) {
+            /* Wrapping here instead of at the end (ik wraps after the solve) keeps the
+             * twist in Q4.28's range; the transform is periodic, so nothing else changes. */
+            int32_t tw = s->b.run.trial.tau[i] + d;
+            if (tw >= Q4_28_PI) tw -= Q4_28_TWO_PI;
+            else if (tw < -Q4_28_PI) tw += Q4_28_TWO_PI;
+            s->b.run.trial.tau[i] = tw;
+        } else {
+            s->b.run.trial.theta[i] = clamp32((int64_t)s->b.run.trial.theta[i] + d, limit);
         }
-        s->b.run.trial.theta[i] = clamp32((int64_t)s->w.theta[i] + dq[0], limit);
-        /* Wrapping here instead of at the end (ik wraps after the solve) keeps the twist in
-         * Q4.28's range; the transform is periodic, so nothing else changes. */
-        int64_t tw = (int64_t)s->w.tau[i] + dq[1];
-        if (tw >= Q4_28_PI) tw -= Q4_28_TWO_PI;
-        else if (tw < -(int64_t)Q4_28_PI) tw += Q4_28_TWO_PI;
-        s->b.run.trial.tau[i] = (q4_28_t)tw;
     }
-}
-
-static void keep_tip(solve_t *s)
-{
-    for (unsigned a = 0; a < 3u; a++) s->tip_p[a] = s->b.run.frame.p_q32[a];
 }
 
 /*
@@ -532,36 +530,37 @@ static RM_IK_NOINLINE void solve_window(rm_ik_node_t *node, const rm_pose_t *pre
     s.a = &node->scratch;
     s.prefix = prefix;
     s.m = (uint8_t)m;
-    s.planar = (node->flags & RM_IK_FLAG_PLANAR) != 0u;
-    s.nrows = (uint8_t)problem_rows(node->flags, s.rows);
+    s.planar = node->flags & RM_IK_FLAG_PLANAR;
+    s.rows = ROWS[s.planar];
+    s.nrows = NROWS[node->flags];
     for (unsigned i = 0; i < m; i++) {
         (void)rm_kin_theta_q28(values[i].kappa_q16, node->length_m_q30, &s.w.theta[i]);
         s.w.tau[i] = rm_wrap_pi_q16_to_q28(values[i].tau_q16);
     }
     window_error(&s, &s.w, &s.err);
-    keep_tip(&s);
-    s.damping_q24 = node->opts.damping_q24;
-    for (unsigned it = 0; it < node->opts.local_iterations; it++) {
-        if (s.err.done) break;
+    uint32_t damping = node->opts.damping_q24;
+    for (unsigned it = 0; it < node->opts.local_iterations && !s.err.done; it++) {
+        s.damping_q24 = damping;
         window_jacobian(&s);
         constrained_step(&s);
         window_error(&s, &s.b.run.trial, &s.a->eval.err);
         if (s.a->eval.err.cost < s.err.cost) {
             s.w = s.b.run.trial;
             s.err = s.a->eval.err;
-            keep_tip(&s);
-            s.damping_q24 = s.damping_q24 / 2u < RM_IK_DAMPING_MIN_Q24
-                                ? (uint32_t)RM_IK_DAMPING_MIN_Q24 : s.damping_q24 / 2u;
+            damping /= 2u;
+            if (damping < RM_IK_DAMPING_MIN_Q24) damping = RM_IK_DAMPING_MIN_Q24;
         } else {
-            s.damping_q24 = s.damping_q24 > RM_IK_DAMPING_MAX_Q24 / 4u
-                                ? (uint32_t)RM_IK_DAMPING_MAX_Q24 : s.damping_q24 * 4u;
+            damping = damping > RM_IK_DAMPING_MAX_Q24 / 4u ? (uint32_t)RM_IK_DAMPING_MAX_Q24
+                                                           : damping * 4u;
         }
     }
     for (unsigned i = 0; i < m; i++) {
         /* kappa = theta / l: Q28 * 2^18 / Q30 -> Q16.16, by the setup reciprocal. */
-        values[i].kappa_q16 = rm_sat32(rm_recip_apply(s.w.theta[i], node->inv_length, 18));
-        /* [-pi, pi) in Q4.28 rounds into [-pi, pi) in Q16.16 (pi = 205887.4 LSB). */
-        values[i].tau_q16 = (q16_16_t)rm_rshift_round64(s.w.tau[i], 12u);
+        values[i].kappa_q16 = mul_sat(s.w.theta[i], node->inv_length.m,
+                                      node->inv_length.shift - 18);
+        /* [-pi, pi) in Q4.28 rounds into [-pi, pi) in Q16.16 (pi = 205887.4 LSB); no
+         * overflow: |tau| + 2^11 < 2^31. */
+        values[i].tau_q16 = (s.w.tau[i] + (1 << 11)) >> 12;
     }
 }
 
@@ -578,38 +577,38 @@ static RM_IK_NOINLINE void report_error(const rm_ik_node_t *node, const rm_pose_
     if (done != 0) *done = err.done;
 }
 
-static void element_of(const rm_ik_node_t *node, rm_ik_pair_t v, rm_pose_t *out)
+/* A message's value list: dst[0..count-1] = src[0..count-1], the rest zero. */
+static void put_pairs(rm_ik_pair_t dst[RM_IK_WINDOW_MAX - 1], const rm_ik_pair_t *src,
+                      unsigned count)
 {
-    (void)rm_kin_element_kappa(out, v.kappa_q16, v.tau_q16, node->length_m_q30);
+    for (unsigned i = 0; i < RM_IK_WINDOW_MAX - 1u; i++) {
+        if (i < count) {
+            dst[i] = src[i];
+        } else {
+            dst[i].kappa_q16 = 0;
+            dst[i].tau_q16 = 0;
+        }
+    }
 }
 
 /* Node.make_suffix: the backward message toward the base (node index - 1). */
 void rm_ik_make_suffix(const rm_ik_node_t *node, uint32_t error_q24, uint8_t done,
                        uint16_t sweep, rm_ik_suffix_msg_t *out)
 {
-    rm_ik_pair_t values[RM_IK_WINDOW_MAX];
     unsigned count = 1u + node->ahead_count, m = node->window;
     const rm_pose_t *suffix = &node->suffix;
     rm_pose_t t;
-    values[0] = node->value;
-    for (unsigned i = 0; i < node->ahead_count; i++) values[i + 1u] = node->ahead[i];
     /* Suffix for node j-1 = T_{j+m-1} (this node's suffix), when element j+m-1 exists;
      * formed in t itself (rm_pose_mul allows out == a): one pose less on the stack. */
     if (count == m) {
-        element_of(node, values[m - 1u], &t);
+        const rm_ik_pair_t *v = &node->q[m - 1u];
+        (void)rm_kin_element_kappa(&t, v->kappa_q16, v->tau_q16, node->length_m_q30);
         rm_pose_mul(&t, &t, &node->suffix);
         suffix = &t;
     }
     pose_to_msg(out->quat_q30, out->position_q16, suffix);
     out->ahead_count = (uint8_t)(count < m - 1u ? count : m - 1u);
-    for (unsigned i = 0; i < RM_IK_WINDOW_MAX - 1u; i++) {
-        if (i < out->ahead_count) {
-            out->ahead[i] = values[i];
-        } else {
-            out->ahead[i].kappa_q16 = 0;
-            out->ahead[i].tau_q16 = 0;
-        }
-    }
+    put_pairs(out->ahead, node->q, out->ahead_count);
     out->error_q24 = error_q24;
     out->done = done ? 1u : 0u;
     out->sweep = sweep;
@@ -622,7 +621,7 @@ int32_t rm_ik_on_suffix(rm_ik_node_t *node, const rm_ik_suffix_msg_t *msg)
     if (msg->ahead_count > node->window - 1u) return RM_ERR_INVAL;
     pose_from_msg(&node->suffix, msg->quat_q30, msg->position_q16);
     node->ahead_count = msg->ahead_count;
-    for (unsigned i = 0; i < msg->ahead_count; i++) node->ahead[i] = msg->ahead[i];
+    for (unsigned i = 0; i < msg->ahead_count; i++) node->q[i + 1u] = msg->ahead[i];
     return RM_OK;
 }
 
@@ -636,28 +635,27 @@ int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg,
 {
     rm_pose_t prefix;
     rm_ik_pair_t *values; /* in the scratch: read before the solve, written after it */
-    unsigned m = node == 0 ? 0u : node->window;
     if (node == 0 || !node->has_goal) return RM_ERR_INVAL;
+    unsigned m = node->window;
     if (msg != 0 && msg->window_count > m - 1u) return RM_ERR_INVAL;
     values = node->scratch.io.values;
     unsigned count = 1u + node->ahead_count;
     uint16_t sweep = 0;
-    values[0] = node->value;
-    for (unsigned i = 0; i < node->ahead_count; i++) values[i + 1u] = node->ahead[i];
+    /* own value and the ones ahead (the entries beyond count are never read) */
+    for (unsigned i = 0; i < RM_IK_WINDOW_MAX; i++) values[i] = node->q[i];
+    rm_pose_identity(&prefix);
     if (msg != 0) {
         pose_from_msg(&prefix, msg->quat_q30, msg->position_q16);
         sweep = msg->sweep;
         for (unsigned i = 0; i < msg->window_count; i++) values[i] = msg->window[i];
         if (msg->window_count > count) count = msg->window_count;
-    } else {
-        rm_pose_identity(&prefix);
     }
     if (node->index + m <= node->n) {
         solve_window(node, &prefix, values, count);
         node->local_solves++;
     }
-    node->value = values[0];
-    (void)rm_kin_advance_kappa(&prefix, node->value.kappa_q16, node->value.tau_q16,
+    node->q[0] = values[0];
+    (void)rm_kin_advance_kappa(&prefix, values[0].kappa_q16, values[0].tau_q16,
                                node->length_m_q30);
     if (node->index == node->n - 1u) {
         report_error(node, &prefix, tip_error_q24, tip_done);
@@ -665,16 +663,8 @@ int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg,
     }
     if (out == 0) return RM_ERR_INVAL;
     pose_to_msg(out->quat_q30, out->position_q16, &prefix);
-    unsigned handed = count - 1u < m - 1u ? count - 1u : m - 1u;
-    out->window_count = (uint8_t)handed;
-    for (unsigned i = 0; i < RM_IK_WINDOW_MAX - 1u; i++) {
-        if (i < handed) {
-            out->window[i] = values[i + 1u];
-        } else {
-            out->window[i].kappa_q16 = 0;
-            out->window[i].tau_q16 = 0;
-        }
-    }
+    out->window_count = (uint8_t)(count - 1u < m - 1u ? count - 1u : m - 1u);
+    put_pairs(out->window, values + 1, out->window_count);
     out->sweep = sweep;
     return 1;
 }
@@ -695,7 +685,7 @@ int32_t rm_ik_chain_error(const rm_ik_node_t *nodes, uint32_t n, uint32_t *error
     if (nodes == 0 || n == 0) return RM_ERR_INVAL;
     rm_pose_identity(&tip);
     for (uint32_t i = 0; i < n; i++) {
-        (void)rm_kin_advance_kappa(&tip, nodes[i].value.kappa_q16, nodes[i].value.tau_q16,
+        (void)rm_kin_advance_kappa(&tip, nodes[i].q[0].kappa_q16, nodes[i].q[0].tau_q16,
                                    nodes[0].length_m_q30);
         if ((i + 1u) % RM_KIN_ORTHO_EVERY == 0u) rm_pose_orthonormalise(&tip);
     }

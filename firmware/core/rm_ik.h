@@ -118,6 +118,7 @@ int32_t rm_ik_chain_solve(rm_ik_node_t *nodes, uint32_t n, const rm_ik_goal_msg_
 typedef struct rm_ik_tip_error {
     q4_28_t e[6];   /* scaled twist error [dp / L; log(R* R^T)] */
     uint64_t cost;  /* sum of e^2 over the problem's rows, Q56 */
+    int64_t tip_p[3]; /* the tip position measured [m] Q32.32 (the Jacobian's reference) */
     uint8_t done;
 } rm_ik_tip_error_t;
 
@@ -154,8 +155,7 @@ struct rm_ik_node {
     uint8_t has_goal;
     q2_30_t length_m_q30;
     rm_ik_options_t opts;
-    rm_ik_pair_t value;
-    rm_ik_pair_t ahead[RM_IK_WINDOW_MAX - 1];
+    rm_ik_pair_t q[RM_IK_WINDOW_MAX]; /* own value q[0], then the ahead_count values ahead */
     rm_pose_t suffix;
     rm_pose_t goal;
     /* Derived at init / set_goal (the only divisions, as reciprocals). */
