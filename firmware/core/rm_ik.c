@@ -39,18 +39,6 @@ static RM_IK_NOINLINE int32_t mul_sat(int64_t a, int32_t b, int32_t shift)
     return clamp32(rm_mul64x32_shift(a, b, shift), INT32_MAX);
 }
 
-/* Entry (i, j) of a packed lower triangle, either order: row max(i, j) starts at
- * max (max + 1) / 2. */
-static unsigned tri(unsigned i, unsigned j)
-{
-    if (j > i) {
-        unsigned t = i;
-        i = j;
-        j = t;
-    }
-    return i * (i + 1u) / 2u + j;
-}
-
 /* --------------------------------------------------------------------------- setup */
 
 void rm_ik_options_default(rm_ik_options_t *opts)
@@ -251,7 +239,7 @@ typedef struct solve {
     const uint8_t *rows;            /* the problem's rows (ROWS) */
     window_t w;                     /* current values */
     tip_error_t err;                /* of w, with its tip position */
-    uint32_t damping_q24;
+    int64_t lambda2_q32;            /* (lambda / POSITION_WEIGHT)^2, Q32 */
     uint8_t m, nrows, ncols, planar;
     int8_t y_shift;                 /* dq = J^T y 2^-y_shift (the normalisation of A) */
     uint8_t frozen[COLS_MAX];
@@ -263,7 +251,7 @@ typedef struct solve {
         } run;
         struct {
             int32_t l[ROWS_MAX * (ROWS_MAX + 1) / 2]; /* L(i, j); diagonal: m of 1/L(j, j) */
-            int8_t shift[ROWS_MAX];     /* 1/L(j, j) = l[tri(j, j)] 2^-shift[j] */
+            int8_t shift[ROWS_MAX];     /* 1/L(j, j) = (diagonal entry) 2^-shift[j] */
         } chol;
     } b;
 } solve_t;
@@ -367,14 +355,15 @@ static RM_IK_NOINLINE void window_error(solve_t *s, const window_t *w, tip_error
     tip_error(s->node, f, &s->a->eval.rel, out);
 }
 
-/* (J J^T)_ij over the columns not frozen, Q56 -> Q32 (|J| <= 2: no overflow). */
+/* (J J^T + lambda^2 I)_ij over the columns not frozen, Q56 -> Q32 (|J| <= 2: no
+ * overflow; lambda^2 <= 2^16 / 100 in Q32). */
 static RM_IK_NOINLINE int64_t a_entry_q32(const solve_t *s, unsigned i, unsigned j)
 {
     int64_t acc = 0;
     for (unsigned k = 0; k < s->ncols; k++) {
         if (!s->frozen[k]) acc += (int64_t)s->a->step.js[i][k] * s->a->step.js[j][k];
     }
-    return rm_rshift_round64(acc, 24u);
+    return rm_rshift_round64(acc, 24u) + (i == j ? s->lambda2_q32 : 0);
 }
 
 /*
@@ -383,21 +372,19 @@ static RM_IK_NOINLINE int64_t a_entry_q32(const solve_t *s, unsigned i, unsigned
  * exactly in int64 (Q56 -> Q32) entry by entry, block-normalised so its largest diagonal
  * entry lies in [0.5, 1) as Q2.30: the factor entries are then bounded by 1, and the
  * smallest pivot (>= lambda^2 / max diag) keeps ~20 significant bits. One reciprocal
- * square root per pivot, kept in the packed factor's diagonal.
+ * square root per pivot, kept in the packed factor's diagonal. The factor is packed by
+ * rows (row i: L(i, 0..i)) and every loop walks a row, so no index arithmetic.
  * Columns marked in s->frozen are treated as absent.
  */
 static RM_IK_NOINLINE void dls_solve(solve_t *s)
 {
-    int32_t *l = s->b.chol.l;
+    int32_t *l = s->b.chol.l, *li;
     int8_t *shift = s->b.chol.shift;
     int64_t *z = s->a->step.y;
     unsigned nrows = s->nrows;
-    /* (lambda / POSITION_WEIGHT)^2 in Q32 (the rotation rows carry the weight) */
-    int64_t lambda2_q32 = rm_mul64x32_shift(
-        (int64_t)(((uint64_t)s->damping_q24 * s->damping_q24) >> 16), HUNDREDTH_Q32, 32);
     int64_t maxdiag = 0;
     for (unsigned i = 0; i < nrows; i++) {
-        int64_t d = a_entry_q32(s, i, i) + lambda2_q32;
+        int64_t d = a_entry_q32(s, i, i);
         if (d > maxdiag) maxdiag = d;
         z[i] = s->err.e[s->rows[i]];
     }
@@ -406,38 +393,41 @@ static RM_IK_NOINLINE void dls_solve(solve_t *s)
     if (maxdiag == 0) return;
     int32_t sh = -30; /* A' = A 2^-sh in Q30 <=> A 2^(2-sh): sh = bit length - 30 */
     while (maxdiag >> (sh + 30) != 0) sh++;
-    for (unsigned j = 0; j < nrows; j++) {
-        for (unsigned i = j; i < nrows; i++) {
-            int64_t v = a_entry_q32(s, i, j);
-            if (i == j) v += lambda2_q32;
-            /* A' in Q60, exact: sh <= 8 (A <= 24 in Q32), and |v| <= maxdiag < 2^(30 + sh) */
-            int64_t acc = v * ((int64_t)1 << (30 - sh));
-            for (unsigned k = 0; k < j; k++) acc -= (int64_t)l[tri(i, k)] * l[tri(j, k)];
-            if (i == j) {
-                /* The pivot L(j, j) = sqrt(acc) is only ever divided by: keep 1/L(j, j)
-                 * from one reciprocal square root. */
+    /* Row by row (Cholesky-Banachiewicz): L(i, j) = (A'(i, j) - sum_k<j L(i, k) L(j, k))
+     * / L(j, j); the pivot L(i, i) = sqrt(...) is only ever divided by, so it is kept as
+     * 1/L(i, i) from one reciprocal square root. */
+    li = l;
+    for (unsigned i = 0; i < nrows; i++) {
+        const int32_t *lj = l;
+        for (unsigned j = 0; j <= i; j++) {
+            /* A' in Q60, exact: sh <= 8 (A <= 24 in Q32), and |A| <= maxdiag < 2^(30 + sh) */
+            int64_t acc = a_entry_q32(s, i, j) * ((int64_t)1 << (30 - sh));
+            for (unsigned k = 0; k < j; k++) acc -= (int64_t)li[k] * lj[k];
+            if (j < i) {
+                li[j] = mul_sat(acc, lj[j], shift[j]);
+            } else {
                 if (acc < 1) acc = 1;
                 rm_recip_t r = rm_rsqrt_u64((uint64_t)acc);
-                l[tri(j, j)] = r.m;
-                shift[j] = (int8_t)r.shift;
-            } else {
-                l[tri(i, j)] = mul_sat(acc, l[tri(j, j)], shift[j]);
+                li[i] = r.m;
+                shift[i] = (int8_t)r.shift;
             }
+            lj += j + 1u;
         }
+        li += i + 1u;
     }
-    /* L z = e (pass 0, forward), then L^T y = z (pass 1, backward), in place in z; values
-     * Q28 in int64. Both use L(max(i, k), min(i, k)): the terms k < i, then k > i. */
-    for (unsigned pass = 0; pass < 2u; pass++) {
-        for (unsigned t = 0; t < nrows; t++) {
-            unsigned i = pass ? nrows - 1u - t : t;
-            int64_t acc = z[i];
-            for (unsigned k = 0; k < nrows; k++) {
-                if (k != i && (k > i) == (pass != 0)) {
-                    acc -= rm_mul64x32_shift(z[k], l[tri(i, k)], 30);
-                }
-            }
-            z[i] = rm_mul64x32_shift(acc, l[tri(i, i)], shift[i] - 30);
-        }
+    /* L z = e forward (z in place; values Q28 in int64), then L^T y = z backward, by
+     * columns of L^T = rows of L: y(i) = z(i) / L(i, i), then z(k) -= L(i, k) y(i). */
+    li = l;
+    for (unsigned i = 0; i < nrows; i++) {
+        int64_t acc = z[i];
+        for (unsigned k = 0; k < i; k++) acc -= rm_mul64x32_shift(z[k], li[k], 30);
+        z[i] = rm_mul64x32_shift(acc, li[i], shift[i] - 30);
+        li += i + 1u;
+    }
+    for (unsigned i = nrows; i-- > 0;) {
+        li -= i + 1u;
+        z[i] = rm_mul64x32_shift(z[i], li[i], shift[i] - 30);
+        for (unsigned k = 0; k < i; k++) z[k] -= rm_mul64x32_shift(z[i], li[k], 30);
     }
     /* y = z 2^(2-sh): the normalisation is undone in dq_of's shift. */
     s->y_shift = (int8_t)(26 + sh);
@@ -540,7 +530,9 @@ static RM_IK_NOINLINE void solve_window(rm_ik_node_t *node, const rm_pose_t *pre
     window_error(&s, &s.w, &s.err);
     uint32_t damping = node->opts.damping_q24;
     for (unsigned it = 0; it < node->opts.local_iterations && !s.err.done; it++) {
-        s.damping_q24 = damping;
+        /* (lambda / POSITION_WEIGHT)^2 in Q32 (the rotation rows carry the weight) */
+        s.lambda2_q32 = rm_mul64x32_shift((int64_t)(((uint64_t)damping * damping) >> 16),
+                                          HUNDREDTH_Q32, 32);
         window_jacobian(&s);
         constrained_step(&s);
         window_error(&s, &s.b.run.trial, &s.a->eval.err);
