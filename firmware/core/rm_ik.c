@@ -1,6 +1,9 @@
 /* rm_ik.c - the distributed IK node step (mirrors robomat.ik.Node; formats in rm_ik.h). */
 #include "rm_ik.h"
 
+#include <stddef.h>
+#include <string.h>
+
 #include "rm_err.h"
 
 #define ROWS_MAX 6
@@ -134,31 +137,36 @@ int32_t rm_ik_node_init(rm_ik_node_t *node, uint32_t index, uint32_t n, uint8_t 
     return RM_OK;
 }
 
-/* A pose from / to a message's wire fields (the layout of rm_wire_pose_t), in frames of
- * their own. */
-static RM_IK_NOINLINE void pose_from_msg(rm_pose_t *out, const q2_30_t quat_q30[4],
-                                         const q16_16_t position_q16[3])
+/* Every message (prefix, suffix, goal) starts with the pose in rm_wire_pose_t's layout:
+ * quat_q30[4], then position_q16[3]. */
+#define RM_IK_WIRE_FIRST(T)                                                              \
+    (offsetof(T, quat_q30) == offsetof(rm_wire_pose_t, quat_q30)                         \
+     && offsetof(T, position_q16) == offsetof(rm_wire_pose_t, position_q16))
+typedef char rm_ik_check_wire[(RM_IK_WIRE_FIRST(rm_ik_prefix_msg_t)
+                               && RM_IK_WIRE_FIRST(rm_ik_suffix_msg_t)
+                               && RM_IK_WIRE_FIRST(rm_ik_goal_msg_t)) ? 1 : -1];
+
+/* A pose from / to a message's leading wire pose (msg: any of the three messages), in
+ * frames of their own. */
+static RM_IK_NOINLINE void pose_from_msg(rm_pose_t *out, const void *msg)
 {
     rm_wire_pose_t wire;
-    for (unsigned i = 0; i < 4u; i++) wire.quat_q30[i] = quat_q30[i];
-    for (unsigned i = 0; i < 3u; i++) wire.position_q16[i] = position_q16[i];
+    memcpy(&wire, msg, sizeof wire);
     rm_pose_from_wire(out, &wire);
 }
 
-static RM_IK_NOINLINE void pose_to_msg(q2_30_t quat_q30[4], q16_16_t position_q16[3],
-                                       const rm_pose_t *pose)
+static RM_IK_NOINLINE void pose_to_msg(void *msg, const rm_pose_t *pose)
 {
     rm_wire_pose_t wire;
     rm_pose_to_wire(&wire, pose);
-    for (unsigned i = 0; i < 4u; i++) quat_q30[i] = wire.quat_q30[i];
-    for (unsigned i = 0; i < 3u; i++) position_q16[i] = wire.position_q16[i];
+    memcpy(msg, &wire, sizeof wire);
 }
 
 int32_t rm_ik_set_goal(rm_ik_node_t *node, const rm_ik_goal_msg_t *goal)
 {
     if (node == 0 || goal == 0) return RM_ERR_INVAL;
     if ((goal->flags & ~(RM_IK_FLAG_PLANAR | RM_IK_FLAG_POSITION_ONLY)) != 0) return RM_ERR_INVAL;
-    pose_from_msg(&node->goal, goal->quat_q30, goal->position_q16);
+    pose_from_msg(&node->goal, goal);
     node->flags = goal->flags;
     node->has_goal = 1;
     return RM_OK;
@@ -277,9 +285,15 @@ static q2_30_t arc_fz_q30(q4_28_t theta, const rm_kin_arc_t *arc)
     return mul_sat(num, r.m, r.shift - 28);
 }
 
+/* round((a b - c d) 2^-30) for |a|, |c| <= 2^30 (exact in int64), saturated to int32. */
+static RM_IK_NOINLINE int32_t cross2_q30(int32_t a, int32_t b, int32_t c, int32_t d)
+{
+    return clamp32(rm_rshift_round64((int64_t)a * b - (int64_t)c * d, 30u), INT32_MAX);
+}
+
 /*
  * Jacobian column `col` into js (selected rows, |J| <= 2): the scaled twist
- * [g x d + extra; g / 4] with d = (tip - p) / (n l), g Q30, extra Q28 (or NULL).
+ * [g x d + extra; g / 4] with d = (tip - p) / (n l), g Q30, extra Q28.
  * Only the problem's rows are formed.
  */
 static RM_IK_NOINLINE void put_column(solve_t *s, unsigned col, const q2_30_t g[3],
@@ -291,10 +305,10 @@ static RM_IK_NOINLINE void put_column(solve_t *s, unsigned col, const q2_30_t g[
         unsigned i = s->rows[k];
         int32_t v;
         if (i < 3u) {
-            /* (g x d)_i, Q30 x Q28 -> Q28: |g| <= 1 and |d| <= 4 keep it in int64 */
+            /* (g x d)_i, Q30 x Q28 -> Q28, |.| <= 4 sqrt(2) (|g| <= 1, |d| <= 4), plus
+             * |extra| <= sqrt(2): < 8, no int32 overflow. */
             unsigned j = i == 2u ? 0u : i + 1u, h = j == 2u ? 0u : j + 1u;
-            int64_t x = rm_rshift_round64((int64_t)g[j] * d[h] - (int64_t)g[h] * d[j], 30u);
-            v = clamp32(extra == 0 ? x : x + extra[i], J_LIMIT_Q28);
+            v = clamp32(cross2_q30(g[j], d[h], g[h], d[j]) + extra[i], J_LIMIT_Q28);
         } else {
             v = mul_sat(g[i - 3u], TENTH_Q32, 34); /* Q30 -> Q28, / 4 / 10: |v| <= 1/40 */
         }
@@ -333,8 +347,11 @@ static RM_IK_NOINLINE void window_jacobian(solve_t *s)
         if (!s->planar) {
             /* The twist turns about F_i's z axis through F_i's origin (gz is that axis:
              * Rz leaves it alone), so its column comes before the frame moves on. */
-            for (unsigned a = 0; a < 3u; a++) g[2][a] = f->r[a][2];
-            put_column(s, i * stride + 1u, g[2], f->p_q32, 0);
+            for (unsigned a = 0; a < 3u; a++) {
+                g[2][a] = f->r[a][2];
+                extra[a] = 0;
+            }
+            put_column(s, i * stride + 1u, g[2], f->p_q32, extra);
         }
         rm_kin_advance(f, s->w.theta[i], s->w.tau[i], s->node->length_m_q30, &arc, g);
         bend_term(s, g, &arc, s->w.theta[i], extra);
@@ -452,32 +469,29 @@ static RM_IK_NOINLINE void constrained_step(solve_t *s)
     unsigned stride = 2u - s->planar;
     q4_28_t limit = o->theta_max_rad_q28;
     q4_28_t at_limit = limit - s->node->limit_slack_q28;
+    uint64_t biggest;
     for (unsigned k = 0; k < COLS_MAX; k++) s->frozen[k] = 0;
-    dls_solve(s);
-    /* Freeze the elements at the bend limit whose step pushes further out and solve again,
-     * until none does: each pass freezes at least one, so at most m more solves. One pass
-     * was not enough at the workspace's extremes (every element at the limit), where
-     * freezing some makes the next ones push out. */
-    for (unsigned pass = 0; pass < s->m; pass++) {
+    /* Solve; freeze the elements at the bend limit whose step pushes further out and solve
+     * again, until none does: each pass freezes at least one, so at most m more solves.
+     * One pass was not enough at the workspace's extremes (every element at the limit),
+     * where freezing some makes the next ones push out. The same walk over the columns
+     * finds the largest |dq| (a frozen column's is 0: it is never frozen twice). */
+    for (unsigned pass = 0;; pass++) {
         unsigned pushing = 0;
-        for (unsigned i = 0; i < s->m; i++) {
-            unsigned k = i * stride;
-            q4_28_t th = s->w.theta[i];
-            if (s->frozen[k] || th == 0) continue;
-            int64_t d_theta = dq_of(s, k);
-            if ((th < 0 ? -th : th) >= at_limit && (th > 0 ? d_theta > 0 : d_theta < 0)) {
+        dls_solve(s);
+        biggest = 0;
+        for (unsigned k = 0; k < s->ncols; k++) {
+            int64_t d = dq_of(s, k);
+            q4_28_t th = s->w.theta[k >> (stride - 1u)];
+            if (pass < s->m && !(k & (stride - 1u)) && (th < 0 ? -th : th) >= at_limit
+                && ((th > 0 && d > 0) || (th < 0 && d < 0))) {
                 s->frozen[k] = 1;
                 pushing = 1;
             }
+            uint64_t ad = d < 0 ? 0u - (uint64_t)d : (uint64_t)d;
+            if (ad > biggest) biggest = ad;
         }
         if (!pushing) break;
-        dls_solve(s);
-    }
-    uint64_t biggest = 0;
-    for (unsigned k = 0; k < s->ncols; k++) {
-        int64_t d = dq_of(s, k);
-        uint64_t ad = d < 0 ? 0u - (uint64_t)d : (uint64_t)d;
-        if (ad > biggest) biggest = ad;
     }
     int32_t f = Q2_30_ONE;
     if (biggest > (uint64_t)o->max_step_rad_q28) {
@@ -598,7 +612,7 @@ void rm_ik_make_suffix(const rm_ik_node_t *node, uint32_t error_q24, uint8_t don
         rm_pose_mul(&t, &t, &node->suffix);
         suffix = &t;
     }
-    pose_to_msg(out->quat_q30, out->position_q16, suffix);
+    pose_to_msg(out, suffix);
     out->ahead_count = (uint8_t)(count < m - 1u ? count : m - 1u);
     put_pairs(out->ahead, node->q, out->ahead_count);
     out->error_q24 = error_q24;
@@ -611,7 +625,7 @@ int32_t rm_ik_on_suffix(rm_ik_node_t *node, const rm_ik_suffix_msg_t *msg)
 {
     if (node == 0 || msg == 0) return RM_ERR_INVAL;
     if (msg->ahead_count > node->window - 1u) return RM_ERR_INVAL;
-    pose_from_msg(&node->suffix, msg->quat_q30, msg->position_q16);
+    pose_from_msg(&node->suffix, msg);
     node->ahead_count = msg->ahead_count;
     for (unsigned i = 0; i < msg->ahead_count; i++) node->q[i + 1u] = msg->ahead[i];
     return RM_OK;
@@ -637,7 +651,7 @@ int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg,
     for (unsigned i = 0; i < RM_IK_WINDOW_MAX; i++) values[i] = node->q[i];
     rm_pose_identity(&prefix);
     if (msg != 0) {
-        pose_from_msg(&prefix, msg->quat_q30, msg->position_q16);
+        pose_from_msg(&prefix, msg);
         sweep = msg->sweep;
         for (unsigned i = 0; i < msg->window_count; i++) values[i] = msg->window[i];
         if (msg->window_count > count) count = msg->window_count;
@@ -654,7 +668,7 @@ int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg,
         return 0;
     }
     if (out == 0) return RM_ERR_INVAL;
-    pose_to_msg(out->quat_q30, out->position_q16, &prefix);
+    pose_to_msg(out, &prefix);
     out->window_count = (uint8_t)(count - 1u < m - 1u ? count - 1u : m - 1u);
     put_pairs(out->window, values + 1, out->window_count);
     out->sweep = sweep;
