@@ -242,16 +242,17 @@ typedef struct window {
  * in place).
  */
 typedef struct solve {
+    /* the pointers and bytes first: Thumb-1 byte loads reach 31 bytes in */
     const rm_ik_node_t *node;
     const rm_pose_t *prefix;
     const uint8_t *rows;            /* the problem's rows (ROWS) */
-    window_t w;                     /* current values */
-    tip_error_t err;                /* of w, with its tip position */
-    int64_t lambda2_q32;            /* (lambda / POSITION_WEIGHT)^2, Q32 */
+    rm_ik_scratch_t *a;             /* the node's scratch: Jacobian and y, or measurement */
     uint8_t m, nrows, ncols, planar;
     int8_t y_shift;                 /* dq = J^T y 2^-y_shift (the normalisation of A) */
     uint8_t frozen[COLS_MAX];
-    rm_ik_scratch_t *a;             /* the node's scratch: Jacobian and y, or measurement */
+    int64_t lambda2_q32;            /* (lambda / POSITION_WEIGHT)^2, Q32 */
+    window_t w;                     /* current values */
+    tip_error_t err;                /* of w, with its tip position */
     union {
         struct {
             rm_pose_t frame;            /* prefix T_0 ... T_i */

@@ -156,15 +156,16 @@ struct rm_ik_node {
     q2_30_t length_m_q30;
     rm_ik_options_t opts;
     rm_ik_pair_t q[RM_IK_WINDOW_MAX]; /* own value q[0], then the ahead_count values ahead */
-    rm_pose_t suffix;
-    rm_pose_t goal;
-    /* Derived at init / set_goal (the only divisions, as reciprocals). */
+    /* Derived at init / set_goal (the only divisions, as reciprocals). Before the poses:
+     * Thumb-1 loads reach 124 bytes into a struct without an extra add. */
     rm_recip_t inv_beam;          /* 1 / (n l), l and n l in Q32 */
     rm_recip_t inv_length;        /* 1 / l, l in Q30 */
     q2_30_t l_over_beam_q30;      /* 1 / n */
     q4_28_t pos_tol_scaled_q28;   /* position tolerance / (n l) */
     q4_28_t limit_slack_q28;      /* one kappa LSB in theta: "at the limit" slack */
     uint32_t local_solves;
+    rm_pose_t suffix;
+    rm_pose_t goal;
     rm_ik_scratch_t scratch;      /* rm_ik_on_prefix's window solve only */
 };
 
