@@ -219,16 +219,17 @@ static RM_IK_NOINLINE void tip_error(const rm_ik_node_t *node, const rm_pose_t *
  * (RM_IK_ERROR_UNMEASURED is never produced). */
 static uint32_t error_q24(uint64_t cost_q56)
 {
+    /* norm < 2^32 (Q28): 10 norm / 16 < 2^32 - 1, so never RM_IK_ERROR_UNMEASURED */
     uint64_t norm_q28 = rm_isqrt_u64(cost_q56);
-    uint64_t e = (norm_q28 * RM_IK_POSITION_WEIGHT + 8u) >> 4;
-    return e >= RM_IK_ERROR_UNMEASURED ? RM_IK_ERROR_UNMEASURED - 1u : (uint32_t)e;
+    return (uint32_t)((norm_q28 * RM_IK_POSITION_WEIGHT + 8u) >> 4);
 }
 
 /* --------------------------------------------------------------------- window solve */
 
+/* The window's unknowns in the Jacobian's column order: q[2 i] = theta_i (bend), q[2 i + 1]
+ * = tau_i (twist), rad Q4.28. */
 typedef struct window {
-    q4_28_t theta[RM_IK_WINDOW_MAX];
-    q4_28_t tau[RM_IK_WINDOW_MAX];
+    q4_28_t q[COLS_MAX];
 } window_t;
 
 /*
@@ -249,7 +250,7 @@ typedef struct solve {
     rm_ik_scratch_t *a;             /* the node's scratch: Jacobian and y, or measurement */
     uint8_t m, nrows, ncols, planar;
     int8_t y_shift;                 /* dq = J^T y 2^-y_shift (the normalisation of A) */
-    uint8_t frozen[COLS_MAX];
+    uint8_t frozen[COLS_MAX];       /* columns left out: at the bend limit, or planar twists */
     int64_t lambda2_q32;            /* (lambda / POSITION_WEIGHT)^2, Q32 */
     window_t w;                     /* current values */
     tip_error_t err;                /* of w, with its tip position */
@@ -265,6 +266,12 @@ typedef struct solve {
     } b;
 } solve_t;
 
+/* round((a b - c d) 2^-30) for |a|, |c| <= 2^30 (exact in int64), saturated to int32. */
+static RM_IK_NOINLINE int32_t cross2_q30(int32_t a, int32_t b, int32_t c, int32_t d)
+{
+    return clamp32(rm_rshift_round64((int64_t)a * b - (int64_t)c * d, 30u), INT32_MAX);
+}
+
 /* d/dtheta of sin(theta)/theta (kinematics._arc_velocity_factors' fz), Q2.30. */
 static q2_30_t arc_fz_q30(q4_28_t theta, const rm_kin_arc_t *arc)
 {
@@ -278,18 +285,11 @@ static q2_30_t arc_fz_q30(q4_28_t theta, const rm_kin_arc_t *arc)
     }
     /* (cos t - sinc t) / t, well conditioned away from 0: one reciprocal. cos t =
      * cos^2 h - sin^2 h and sinc t = sinc h cos h (Q30, three roundings): in (-2, 2). */
-    int32_t num = rm_mul_q30r(arc->cos_half, arc->cos_half)
-                  - rm_mul_q30r(arc->sin_half, arc->sin_half)
+    int32_t num = cross2_q30(arc->cos_half, arc->cos_half, arc->sin_half, arc->sin_half)
                   - rm_mul_q30r(arc->sinc_half, arc->cos_half);
     if (theta < 0) num = -num;
     rm_recip_t r = rm_recip_u64((uint64_t)at);
     return mul_sat(num, r.m, r.shift - 28);
-}
-
-/* round((a b - c d) 2^-30) for |a|, |c| <= 2^30 (exact in int64), saturated to int32. */
-static RM_IK_NOINLINE int32_t cross2_q30(int32_t a, int32_t b, int32_t c, int32_t d)
-{
-    return clamp32(rm_rshift_round64((int64_t)a * b - (int64_t)c * d, 30u), INT32_MAX);
 }
 
 /*
@@ -319,27 +319,25 @@ static RM_IK_NOINLINE void put_column(solve_t *s, unsigned col, const q2_30_t g[
 
 /* The bend column's own term (gx fx + gz fz) (l / (n l)), Q28, fx = sinc(h) (cos h -
  * sinc(h) / 2), fz = sinc'(theta): the factors scaled to Q28 first (|f| <= 1 / n, one
- * rounding of 2^-29 each), then one rounded three-term product per row. */
+ * rounding of 2^-29 each), then one rounded two-term product per row. */
 static RM_IK_NOINLINE void bend_term(const solve_t *s, q2_30_t g[3][3],
                                      const rm_kin_arc_t *arc, q4_28_t theta, int32_t out[3])
 {
-    int32_t f[3]; /* Q28 factors of gx, gy, gz */
     q2_30_t lob = s->node->l_over_beam_q30;
-    f[0] = mul_sat(rm_mul_q30r(arc->sinc_half, arc->cos_half - arc->sinc_half / 2), lob, 32);
-    f[1] = 0;
-    f[2] = mul_sat(arc_fz_q30(theta, arc), lob, 32);
-    for (unsigned a = 0; a < 3u; a++) out[a] = rm_dot3_q30(f, &g[0][a], 3u);
+    int32_t fx = mul_sat(rm_mul_q30r(arc->sinc_half, arc->cos_half - arc->sinc_half / 2), lob, 32);
+    int32_t fz = mul_sat(arc_fz_q30(theta, arc), lob, 32);
+    for (unsigned a = 0; a < 3u; a++) out[a] = cross2_q30(g[0][a], fx, -g[2][a], fz);
 }
 
 /*
  * kinematics.jacobian_from_frames scaled as _Problem.scaled_jacobian (position rows /
- * (n l), kappa columns / l: the unknown is theta; rows selected; tau columns dropped in
- * planar mode) at s->w, with the frames recomputed from the prefix on the way.
+ * (n l), kappa columns / l: the unknown is theta; rows selected) at s->w, with the frames
+ * recomputed from the prefix on the way. In planar mode the tau columns are not formed:
+ * they are frozen (constrained_step), so nothing reads them.
  */
 static RM_IK_NOINLINE void window_jacobian(solve_t *s)
 {
     rm_pose_t *f = &s->b.run.frame;
-    unsigned stride = 2u - s->planar;
     *f = *s->prefix;
     for (unsigned i = 0; i < s->m; i++) {
         q2_30_t g[3][3]; /* columns gx, gy, gz of F_i Rz(tau_i) */
@@ -352,13 +350,12 @@ static RM_IK_NOINLINE void window_jacobian(solve_t *s)
                 g[2][a] = f->r[a][2];
                 extra[a] = 0;
             }
-            put_column(s, i * stride + 1u, g[2], f->p_q32, extra);
+            put_column(s, 2u * i + 1u, g[2], f->p_q32, extra);
         }
-        rm_kin_advance(f, s->w.theta[i], s->w.tau[i], s->node->length_m_q30, &arc, g);
-        bend_term(s, g, &arc, s->w.theta[i], extra);
-        put_column(s, i * stride, g[1], f->p_q32, extra);
+        rm_kin_advance(f, s->w.q[2u * i], s->w.q[2u * i + 1u], s->node->length_m_q30, &arc, g);
+        bend_term(s, g, &arc, s->w.q[2u * i], extra);
+        put_column(s, 2u * i, g[1], f->p_q32, extra);
     }
-    s->ncols = (uint8_t)(s->m * stride);
 }
 
 /* Evaluate values w: frame = prefix T_0 .. T_{m-1} suffix (the tip), and its error. */
@@ -367,7 +364,7 @@ static RM_IK_NOINLINE void window_error(solve_t *s, const window_t *w, tip_error
     rm_pose_t *f = &s->b.run.frame;
     *f = *s->prefix;
     for (unsigned i = 0; i < s->m; i++) {
-        rm_kin_advance(f, w->theta[i], w->tau[i], s->node->length_m_q30, 0, 0);
+        rm_kin_advance(f, w->q[2u * i], w->q[2u * i + 1u], s->node->length_m_q30, 0, 0);
     }
     rm_pose_mul(f, f, &s->node->suffix);
     tip_error(s->node, f, &s->a->eval.rel, out);
@@ -394,7 +391,7 @@ static RM_IK_NOINLINE int64_t a_entry_q32(const solve_t *s, unsigned i, unsigned
  * rows (row i: L(i, 0..i)) and every loop walks a row, so no index arithmetic.
  * Columns marked in s->frozen are treated as absent.
  */
-static RM_IK_NOINLINE void dls_solve(solve_t *s)
+static void dls_solve(solve_t *s)
 {
     int32_t *l = s->b.chol.l, *li;
     int8_t *shift = s->b.chol.shift;
@@ -467,11 +464,11 @@ static int64_t dq_of(const solve_t *s, unsigned k)
 static RM_IK_NOINLINE void constrained_step(solve_t *s)
 {
     const rm_ik_options_t *o = &s->node->opts;
-    unsigned stride = 2u - s->planar;
     q4_28_t limit = o->theta_max_rad_q28;
     q4_28_t at_limit = limit - s->node->limit_slack_q28;
     uint64_t biggest;
-    for (unsigned k = 0; k < COLS_MAX; k++) s->frozen[k] = 0;
+    /* planar: the twists (odd columns) stay out of the problem (dq = 0 keeps tau) */
+    for (unsigned k = 0; k < COLS_MAX; k++) s->frozen[k] = (uint8_t)(k & s->planar);
     /* Solve; freeze the elements at the bend limit whose step pushes further out and solve
      * again, until none does: each pass freezes at least one, so at most m more solves.
      * One pass was not enough at the workspace's extremes (every element at the limit),
@@ -483,8 +480,8 @@ static RM_IK_NOINLINE void constrained_step(solve_t *s)
         biggest = 0;
         for (unsigned k = 0; k < s->ncols; k++) {
             int64_t d = dq_of(s, k);
-            q4_28_t th = s->w.theta[k >> (stride - 1u)];
-            if (pass < s->m && !(k & (stride - 1u)) && (th < 0 ? -th : th) >= at_limit
+            q4_28_t th = s->w.q[k];
+            if (pass < s->m && !(k & 1u) && (th < 0 ? -th : th) >= at_limit
                 && ((th > 0 && d > 0) || (th < 0 && d < 0))) {
                 s->frozen[k] = 1;
                 pushing = 1;
@@ -502,22 +499,20 @@ static RM_IK_NOINLINE void constrained_step(solve_t *s)
     }
     /* The scaled step is within max_step <= 4 rad (clamped at it against the rounding):
      * int32 Q4.28. tau + dq stays within pi + 4 < 8 (tau is wrapped), theta + dq within
-     * 4 + 4 (a start beyond the limit): summed in int64, then clipped. Column k is the
-     * bend (even k, or every k in planar mode) or the twist of element k / stride. */
-    s->b.run.trial = s->w;
+     * 4 + 4 (a start beyond the limit): summed in int64, then clipped. */
     for (unsigned k = 0; k < s->ncols; k++) {
-        unsigned i = k >> (stride - 1u);
         int32_t d = clamp32(rm_mul64x32_shift(dq_of(s, k), f, 30), o->max_step_rad_q28);
-        if (k & (stride - 1u)) {
+        int32_t v = s->w.q[k];
+        if (k & 1u) {
             /* Wrapping here instead of at the end (ik wraps after the solve) keeps the
              * twist in Q4.28's range; the transform is periodic, so nothing else changes. */
-            int32_t tw = s->b.run.trial.tau[i] + d;
-            if (tw >= Q4_28_PI) tw -= Q4_28_TWO_PI;
-            else if (tw < -Q4_28_PI) tw += Q4_28_TWO_PI;
-            s->b.run.trial.tau[i] = tw;
+            v += d;
+            if (v >= Q4_28_PI) v -= Q4_28_TWO_PI;
+            else if (v < -Q4_28_PI) v += Q4_28_TWO_PI;
         } else {
-            s->b.run.trial.theta[i] = clamp32((int64_t)s->b.run.trial.theta[i] + d, limit);
+            v = clamp32((int64_t)v + d, limit);
         }
+        s->b.run.trial.q[k] = v;
     }
 }
 
@@ -535,12 +530,13 @@ static RM_IK_NOINLINE void solve_window(rm_ik_node_t *node, const rm_pose_t *pre
     s.a = &node->scratch;
     s.prefix = prefix;
     s.m = (uint8_t)m;
+    s.ncols = (uint8_t)(2u * m);
     s.planar = node->flags & RM_IK_FLAG_PLANAR;
     s.rows = ROWS[s.planar];
     s.nrows = NROWS[node->flags];
     for (unsigned i = 0; i < m; i++) {
-        (void)rm_kin_theta_q28(values[i].kappa_q16, node->length_m_q30, &s.w.theta[i]);
-        s.w.tau[i] = rm_wrap_pi_q16_to_q28(values[i].tau_q16);
+        (void)rm_kin_theta_q28(values[i].kappa_q16, node->length_m_q30, &s.w.q[2u * i]);
+        s.w.q[2u * i + 1u] = rm_wrap_pi_q16_to_q28(values[i].tau_q16);
     }
     window_error(&s, &s.w, &s.err);
     uint32_t damping = node->opts.damping_q24;
@@ -563,11 +559,11 @@ static RM_IK_NOINLINE void solve_window(rm_ik_node_t *node, const rm_pose_t *pre
     }
     for (unsigned i = 0; i < m; i++) {
         /* kappa = theta / l: Q28 * 2^18 / Q30 -> Q16.16, by the setup reciprocal. */
-        values[i].kappa_q16 = mul_sat(s.w.theta[i], node->inv_length.m,
+        values[i].kappa_q16 = mul_sat(s.w.q[2u * i], node->inv_length.m,
                                       node->inv_length.shift - 18);
         /* [-pi, pi) in Q4.28 rounds into [-pi, pi) in Q16.16 (pi = 205887.4 LSB); no
          * overflow: |tau| + 2^11 < 2^31. */
-        values[i].tau_q16 = (s.w.tau[i] + (1 << 11)) >> 12;
+        values[i].tau_q16 = (s.w.q[2u * i + 1u] + (1 << 11)) >> 12;
     }
 }
 
@@ -628,7 +624,7 @@ int32_t rm_ik_on_suffix(rm_ik_node_t *node, const rm_ik_suffix_msg_t *msg)
     if (msg->ahead_count > node->window - 1u) return RM_ERR_INVAL;
     pose_from_msg(&node->suffix, msg);
     node->ahead_count = msg->ahead_count;
-    for (unsigned i = 0; i < msg->ahead_count; i++) node->q[i + 1u] = msg->ahead[i];
+    put_pairs(&node->q[1], msg->ahead, msg->ahead_count); /* (the rest is never read) */
     return RM_OK;
 }
 
