@@ -283,10 +283,11 @@ static q2_30_t arc_fz_q30(q4_28_t theta, const rm_kin_arc_t *arc)
         for (unsigned k = 4u; k-- > 0;) p = FZ_Q30[k] + rm_mul_q30r(p, u); /* Horner */
         return rm_mul_q30r(p, t30);
     }
-    /* (cos t - sinc t) / t, well conditioned away from 0: one reciprocal. cos t =
-     * cos^2 h - sin^2 h and sinc t = sinc h cos h (Q30, three roundings): in (-2, 2). */
-    int32_t num = cross2_q30(arc->cos_half, arc->cos_half, arc->sin_half, arc->sin_half)
-                  - rm_mul_q30r(arc->sinc_half, arc->cos_half);
+    /* (cos t - sinc t) / t, well conditioned away from 0: one reciprocal. cos t - sinc t =
+     * cos^2 h - sin^2 h - sinc h cos h = cos h (cos h - sinc h) - sin^2 h, in [-1.3, 1]
+     * (Q60 exact, one rounding to Q30). */
+    int32_t num = cross2_q30(arc->cos_half, arc->cos_half - arc->sinc_half, arc->sin_half,
+                             arc->sin_half);
     if (theta < 0) num = -num;
     rm_recip_t r = rm_recip_u64((uint64_t)at);
     return mul_sat(num, r.m, r.shift - 28);
