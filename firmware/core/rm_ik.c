@@ -97,6 +97,8 @@ int32_t rm_ik_node_init(rm_ik_node_t *node, uint32_t index, uint32_t n, uint8_t 
      * beyond the tip: n l < 2^30 m, n l 2^32 < 2^62 (no wrap: l 2^32 < 2^33, n < 2^31). */
     uint64_t beam_q32 = (uint64_t)(uint32_t)length_m_q30 * 4u * n;
     if (length_m_q30 <= 0 || n >= (1u << 31) || beam_q32 >= (1ULL << 62)) return RM_ERR_RANGE;
+    /* Everything not set below starts at 0: no values ahead, no goal, no flags, no solves. */
+    memset(node, 0, sizeof *node);
     if (opts != 0) {
         node->opts = *opts;
     } else {
@@ -111,14 +113,7 @@ int32_t rm_ik_node_init(rm_ik_node_t *node, uint32_t index, uint32_t n, uint8_t 
     node->index = index;
     node->n = n;
     node->window = window;
-    node->ahead_count = 0;
-    node->flags = 0;
-    node->has_goal = 0;
     node->length_m_q30 = length_m_q30;
-    for (unsigned i = 0; i < RM_IK_WINDOW_MAX; i++) {
-        node->q[i].kappa_q16 = 0;
-        node->q[i].tau_q16 = 0;
-    }
     node->q[0] = value;
     rm_pose_identity(&node->suffix);
     rm_pose_identity(&node->goal);
@@ -133,7 +128,6 @@ int32_t rm_ik_node_init(rm_ik_node_t *node, uint32_t index, uint32_t n, uint8_t 
         int32_t tol = scaled_q28(node, node->opts.position_tolerance_m_q32);
         node->pos_tol_scaled_q28 = tol < 1 ? 1 : tol;
     }
-    node->local_solves = 0;
     return RM_OK;
 }
 
