@@ -410,7 +410,8 @@ static void dls_solve(solve_t *s)
     for (unsigned i = 0; i < nrows; i++) {
         const int32_t *lj = l;
         for (unsigned j = 0; j <= i; j++) {
-            /* A' in Q60, exact: sh <= 8 (A <= 24 in Q32), and |A| <= maxdiag < 2^(30 + sh) */
+            /* A' in Q60, exact: |A| <= maxdiag < 2^(30 + sh), sh <= 10 (J J^T <= 24 and
+             * lambda^2 <= 25.6^2, Q32 < 2^40) */
             int64_t acc = a_entry_q32(s, i, j) * ((int64_t)1 << (30 - sh));
             for (unsigned k = 0; k < j; k++) acc -= (int64_t)li[k] * lj[k];
             if (j < i) {
