@@ -353,10 +353,14 @@ static RM_IK_NOINLINE void window_jacobian(solve_t *s)
     }
 }
 
-/* Evaluate values w: frame = prefix T_0 .. T_{m-1} suffix (the tip), and its error. */
-static RM_IK_NOINLINE void window_error(solve_t *s, const window_t *w, tip_error_t *out)
+/* Evaluate the current values (trial = 0: s->w, error into s->err) or the step's
+ * (s->b.run.trial, error into the scratch): frame = prefix T_0 .. T_{m-1} suffix (the
+ * tip), and its error. */
+static RM_IK_NOINLINE void window_error(solve_t *s, unsigned trial)
 {
     rm_pose_t *f = &s->b.run.frame;
+    const window_t *w = trial ? &s->b.run.trial : &s->w;
+    tip_error_t *out = trial ? &s->a->eval.err : &s->err;
     *f = *s->prefix;
     for (unsigned i = 0; i < s->m; i++) {
         rm_kin_advance(f, w->q[2u * i], w->q[2u * i + 1u], s->node->length_m_q30, 0, 0);
@@ -534,7 +538,7 @@ static RM_IK_NOINLINE void solve_window(rm_ik_node_t *node, const rm_pose_t *pre
         (void)rm_kin_theta_q28(values[i].kappa_q16, node->length_m_q30, &s.w.q[2u * i]);
         s.w.q[2u * i + 1u] = rm_wrap_pi_q16_to_q28(values[i].tau_q16);
     }
-    window_error(&s, &s.w, &s.err);
+    window_error(&s, 0);
     uint32_t damping = node->opts.damping_q24;
     for (unsigned it = 0; it < node->opts.local_iterations && !s.err.done; it++) {
         /* (lambda / POSITION_WEIGHT)^2 in Q32 (the rotation rows carry the weight) */
@@ -542,7 +546,7 @@ static RM_IK_NOINLINE void solve_window(rm_ik_node_t *node, const rm_pose_t *pre
                                           HUNDREDTH_Q32, 32);
         window_jacobian(&s);
         constrained_step(&s);
-        window_error(&s, &s.b.run.trial, &s.a->eval.err);
+        window_error(&s, 1);
         if (s.a->eval.err.cost < s.err.cost) {
             s.w = s.b.run.trial;
             s.err = s.a->eval.err;
