@@ -584,14 +584,8 @@ static RM_IK_NOINLINE void report_error(const rm_ik_node_t *node, const rm_pose_
 static void put_pairs(rm_ik_pair_t dst[RM_IK_WINDOW_MAX - 1], const rm_ik_pair_t *src,
                       unsigned count)
 {
-    for (unsigned i = 0; i < RM_IK_WINDOW_MAX - 1u; i++) {
-        if (i < count) {
-            dst[i] = src[i];
-        } else {
-            dst[i].kappa_q16 = 0;
-            dst[i].tau_q16 = 0;
-        }
-    }
+    memset(dst, 0, (RM_IK_WINDOW_MAX - 1u) * sizeof *dst);
+    memcpy(dst, src, count * sizeof *dst);
 }
 
 /* Node.make_suffix: the backward message toward the base (node index - 1). */
@@ -645,12 +639,12 @@ int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg,
     unsigned count = 1u + node->ahead_count;
     uint16_t sweep = 0;
     /* own value and the ones ahead (the entries beyond count are never read) */
-    for (unsigned i = 0; i < RM_IK_WINDOW_MAX; i++) values[i] = node->q[i];
+    memcpy(values, node->q, sizeof node->q);
     rm_pose_identity(&prefix);
     if (msg != 0) {
         pose_from_msg(&prefix, msg);
         sweep = msg->sweep;
-        for (unsigned i = 0; i < msg->window_count; i++) values[i] = msg->window[i];
+        memcpy(values, msg->window, msg->window_count * sizeof msg->window[0]);
         if (msg->window_count > count) count = msg->window_count;
     }
     if (node->index + m <= node->n) {
