@@ -210,11 +210,15 @@ static RM_IK_NOINLINE void tip_error(const rm_ik_node_t *node, const rm_pose_t *
 }
 
 /* The wire's Q8.24 error: the float's sqrt(|10 dp / L|^2 + |dw|^2), 10 sqrt(cost) here
- * (RM_IK_ERROR_UNMEASURED is never produced). */
+ * (RM_IK_ERROR_UNMEASURED is never produced). sqrt(c) = c / sqrt(c) from the reciprocal
+ * square root the solve links anyway (31 bits, a few 1e-10 relative; rm_isqrt_u64's
+ * exact rounding is not needed for a progress figure, and nothing else on the node uses
+ * it). cost <= 6 rows x 4^2 (e saturates at 4), so the norm is < 10 in Q28 and 10 norm
+ * / 16 < 2^32 - 1. */
 static uint32_t error_q24(uint64_t cost_q56)
 {
-    /* norm < 2^32 (Q28): 10 norm / 16 < 2^32 - 1, so never RM_IK_ERROR_UNMEASURED */
-    uint64_t norm_q28 = rm_isqrt_u64(cost_q56);
+    rm_recip_t r = rm_rsqrt_u64(cost_q56); /* (0 -> m 2^31 - 1, shift 0: norm 0) */
+    uint64_t norm_q28 = (uint64_t)rm_mul64x32_shift((int64_t)cost_q56, r.m, r.shift);
     return (uint32_t)((norm_q28 * RM_IK_POSITION_WEIGHT + 8u) >> 4);
 }
 
@@ -599,7 +603,8 @@ void rm_ik_make_suffix(const rm_ik_node_t *node, uint32_t error_q24, uint8_t don
      * formed in t itself (rm_pose_mul allows out == a): one pose less on the stack. */
     if (count == m) {
         const rm_ik_pair_t *v = &node->q[m - 1u];
-        (void)rm_kin_element_kappa(&t, v->kappa_q16, v->tau_q16, node->length_m_q30);
+        rm_pose_identity(&t); /* T_{j+m-1} = identity advanced by the element */
+        (void)rm_kin_advance_kappa(&t, v->kappa_q16, v->tau_q16, node->length_m_q30);
         rm_pose_mul(&t, &t, &node->suffix);
         suffix = &t;
     }
