@@ -649,7 +649,7 @@ int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg,
     if (msg != 0) {
         pose_from_msg(&prefix, msg);
         sweep = msg->sweep;
-        memcpy(values, msg->window, msg->window_count * sizeof msg->window[0]);
+        for (unsigned i = 0; i < msg->window_count; i++) values[i] = msg->window[i];
         if (msg->window_count > count) count = msg->window_count;
     }
     if (node->index + m <= node->n) {
