@@ -29,12 +29,36 @@ typedef int32_t q4_28_t; /* angles [rad] and scaled IK errors (rm_math.h) */
 #define Q1_15_MAX ((q1_15_t)INT16_MAX)
 
 /* Saturate a 64-bit intermediate to int32. Range: any int64. Overflow: clamps. */
-static inline int32_t rm_sat32(int64_t x)
+static inline int32_t rm_sat32_inline(int64_t x)
 {
     if (x > INT32_MAX) return INT32_MAX;
     if (x < INT32_MIN) return INT32_MIN;
     return (int32_t)x;
 }
+
+/*
+ * Multiply two 32-bit fixed-point values and shift right by `shift` bits with
+ * round-half-up: (a * b + 2^(shift-1)) >> shift. For a in Qa.fa and b in Qb.fb the
+ * result has fa + fb - shift fractional bits. shift in 1..62. Overflow: clamps to int32.
+ */
+static inline int32_t rm_mul_shift_inline(int32_t a, int32_t b, unsigned shift)
+{
+    /* (p + 2^(s-1)) >> s == ((p >> (s-1)) + 1) >> 1: the bits dropped by the first shift
+     * lie below the half-way bit. One variable 64-bit shift (a libgcc call on Thumb-1). */
+    int64_t t = ((int64_t)a * (int64_t)b) >> (shift - 1u);
+    return rm_sat32_inline((t + 1) >> 1);
+}
+
+/* Inlined where speed counts (the host build); when optimising for size (-Os, the MCU
+ * image) one shared out-of-line copy of each lives in rm_math.c: inlined, every call site
+ * costs 30-40 B of Thumb-1 code for the 64-bit compare, add and shift. */
+#if defined(__OPTIMIZE_SIZE__)
+int32_t rm_sat32(int64_t x);
+int32_t rm_mul_shift(int32_t a, int32_t b, unsigned shift);
+#else
+#define rm_sat32 rm_sat32_inline
+#define rm_mul_shift rm_mul_shift_inline
+#endif
 
 /* Saturating add of two int32 values (any Q format, both the same). Overflow: clamps. */
 static inline int32_t rm_add_sat32(int32_t a, int32_t b)
@@ -46,18 +70,6 @@ static inline int32_t rm_add_sat32(int32_t a, int32_t b)
 static inline int32_t rm_sub_sat32(int32_t a, int32_t b)
 {
     return rm_sat32((int64_t)a - (int64_t)b);
-}
-
-/*
- * Multiply two 32-bit fixed-point values and shift right by `shift` bits with
- * round-half-up: (a * b + 2^(shift-1)) >> shift. For a in Qa.fa and b in Qb.fb the
- * result has fa + fb - shift fractional bits. shift in 1..62. Overflow: clamps to int32.
- */
-static inline int32_t rm_mul_shift(int32_t a, int32_t b, unsigned shift)
-{
-    int64_t p = (int64_t)a * (int64_t)b;
-    p += (int64_t)1 << (shift - 1u);
-    return rm_sat32(p >> shift);
 }
 
 /* Q16.16 * Q16.16 -> Q16.16, rounded; overflow clamps. */
