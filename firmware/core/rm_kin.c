@@ -3,11 +3,15 @@
 
 #include "rm_err.h"
 
+/* Keeps a helper out of line where that shortens the deepest stack path (see its use). */
+#define RM_KIN_NOINLINE __attribute__((noinline))
+
 #define TURNS_PER_RAD_Q29 1367130551LL /* round(8 / pi * 2^29) */
 #define SINC_SERIES_LIMIT_Q28 (1 << 27) /* |h| <= 0.5 rad: series; beyond: sin(h) / h */
 
-/* sinc(h) = 1 - h^2/6 + h^4/120 - ...: for |h| <= 0.5 the first omitted term is < 3e-11. */
-static const int32_t SINC_Q30[4] = {-178956971, 8947849, -213044, 2959};
+/* sinc(h) = 1 - h^2/6 + h^4/120 - ... (Horner order, rm_horner_q30): for |h| <= 0.5 the
+ * first omitted term is < 3e-11. */
+static const int32_t SINC_Q30[5] = {Q2_30_ONE, -178956971, 8947849, -213044, 2959};
 
 
 void rm_pose_identity(rm_pose_t *out)
@@ -21,15 +25,21 @@ void rm_pose_identity(rm_pose_t *out)
 /* round(sum_k a[k] b[k stride] / 2^30), k < 3: one rounding per entry, saturated. */
 int32_t rm_dot3_q30(const int32_t *a, const int32_t *b, unsigned b_stride)
 {
-    int64_t acc = (int64_t)a[0] * b[0] + (int64_t)a[1] * b[b_stride]
-                  + (int64_t)a[2] * b[2u * b_stride];
-    return rm_sat32(rm_rshift_round64(acc, 30u));
+    int64_t acc = 0;
+    for (unsigned k = 0; k < 3u; k++) acc += (int64_t)a[k] * b[k * b_stride];
+    return rm_round_sat32(acc, 30u);
 }
 
-/* round((a b + c d) / 2^30), saturated. */
-static int32_t dot2_q30(int32_t a, int32_t b, int32_t c, int32_t d)
+/* round((a b + c d) / 2^shift), saturated: the two-term product of every rotation entry
+ * (one out-of-line copy: GCC would otherwise inline it into each of its 14 call sites). */
+static RM_KIN_NOINLINE int32_t dot2_shift(int32_t a, int32_t b, int32_t c, int32_t d, unsigned shift)
 {
-    return rm_sat32(rm_rshift_round64((int64_t)a * b + (int64_t)c * d, 30u));
+    return rm_round_sat32((int64_t)a * b + (int64_t)c * d, shift);
+}
+
+static inline int32_t dot2_q30(int32_t a, int32_t b, int32_t c, int32_t d)
+{
+    return dot2_shift(a, b, c, d, 30u);
 }
 
 /* out = a b; out may alias a (computed row by row: row i of the product needs only row i
@@ -53,12 +63,7 @@ static q2_30_t sinc_q30(q4_28_t h_q28, q2_30_t sin_h_q30)
     int32_t ah = h_q28 < 0 ? -h_q28 : h_q28;
     if (ah <= SINC_SERIES_LIMIT_Q28) {
         int32_t h30 = h_q28 * 4; /* |h| <= 0.5: exact in Q2.30 */
-        int32_t u = rm_mul_q30r(h30, h30);
-        int32_t p = SINC_Q30[3];
-        p = SINC_Q30[2] + rm_mul_q30r(p, u);
-        p = SINC_Q30[1] + rm_mul_q30r(p, u);
-        p = SINC_Q30[0] + rm_mul_q30r(p, u);
-        return Q2_30_ONE + rm_mul_q30r(p, u);
+        return rm_horner_q30(SINC_Q30, 5u, rm_mul_q30r(h30, h30));
     }
     /* |h| > 0.5: a plain quotient is well conditioned; one reciprocal (no division). */
     int32_t s = h_q28 < 0 ? -sin_h_q30 : sin_h_q30;
@@ -77,25 +82,31 @@ static q2_30_t sinc_q30(q4_28_t h_q28, q2_30_t sin_h_q30)
  * arc and g (either may be NULL) receive the trig values and columns g[0..2][row] for
  * the Jacobian.
  */
-void rm_kin_advance(rm_pose_t *f, q4_28_t theta_rad_q28, q4_28_t tau_rad_q28,
-                    q2_30_t length_m_q30, rm_kin_arc_t *arc, q2_30_t g[3][3])
+/* The trig values of one element (theta already clamped): sin and cos of h = theta / 2
+ * and of tau, and sinc(h). Turns of h come straight from theta (halving a wrapped angle
+ * would not do); |theta| <= 4 rad keeps them below 2^31 (no saturation) and the
+ * int32 -> uint32 conversion is the exact modular one. noinline (with arc_apply): the
+ * deep sin/cos and reciprocal calls then sit on a small frame, not on the loop's. */
+static RM_KIN_NOINLINE void arc_trig(rm_kin_arc_t *t, q4_28_t theta, q4_28_t tau)
 {
-    int32_t theta = theta_rad_q28;
-    if (theta > RM_KIN_THETA_LIMIT_Q28) theta = RM_KIN_THETA_LIMIT_Q28;
-    if (theta < -RM_KIN_THETA_LIMIT_Q28) theta = -RM_KIN_THETA_LIMIT_Q28;
-    /* turns of h = theta / 2 straight from theta (halving a wrapped angle would not do). */
-    int64_t th = ((int64_t)theta * TURNS_PER_RAD_Q29 + (1LL << 29)) >> 30;
-    q2_30_t sh, ch, st, ct;
-    rm_sincos_turns_q30((rm_turns_t)(uint64_t)th, &sh, &ch);
-    rm_sincos_turns_q30(rm_turns_from_q28(tau_rad_q28), &st, &ct);
-    q4_28_t h = theta / 2; /* exact for even theta; the 1-LSB rounding (3.7e-9) is harmless */
-    q2_30_t sinc_h = sinc_q30(h, sh);
+    rm_sincos_turns_q30((rm_turns_t)rm_mul_shift(theta, TURNS_PER_RAD_Q29, 30u),
+                        &t->sin_half, &t->cos_half);
+    rm_sincos_turns_q30(rm_turns_from_q28(tau), &t->sin_tau, &t->cos_tau);
+    /* h = theta / 2: exact for even theta; the 1-LSB rounding (3.7e-9) is harmless */
+    t->sinc_half = sinc_q30(theta / 2, t->sin_half);
+}
+
+/* f = f T from the element's trig values (the body of rm_kin_advance, formats there). */
+static RM_KIN_NOINLINE void arc_apply(rm_pose_t *f, const rm_kin_arc_t *t,
+                                      q2_30_t length_m_q30, q2_30_t g[3][3])
+{
+    q2_30_t sh = t->sin_half, ch = t->cos_half, st = t->sin_tau, ct = t->cos_tau;
     q2_30_t c = dot2_q30(ch, ch, -sh, sh);
-    q2_30_t s = rm_sat32(rm_rshift_round64((int64_t)sh * ch * 2, 30u));
+    q2_30_t s = rm_mul_shift(sh, ch, 29u); /* 2 sin(h) cos(h) */
     int32_t l_sh = rm_mul_q30r(length_m_q30, sh);
-    int32_t l_sinc = rm_mul_q30r(length_m_q30, sinc_h);
-    int64_t x = rm_rshift_round64((int64_t)l_sh * sinc_h, 28u);  /* Q32 */
-    int64_t z = rm_rshift_round64((int64_t)l_sinc * ch, 28u);    /* Q32 */
+    int32_t l_sinc = rm_mul_q30r(length_m_q30, t->sinc_half);
+    int64_t x = rm_rshift_round64((int64_t)l_sh * t->sinc_half, 28u); /* Q32 */
+    int64_t z = rm_rshift_round64((int64_t)l_sinc * ch, 28u);         /* Q32 */
     for (unsigned a = 0; a < 3u; a++) {
         int32_t *r = f->r[a];
         int32_t gx = dot2_q30(r[0], ct, r[1], st);
@@ -111,13 +122,25 @@ void rm_kin_advance(rm_pose_t *f, q4_28_t theta_rad_q28, q4_28_t tau_rad_q28,
         r[1] = gy;
         r[2] = dot2_q30(s, gx, c, gz);
     }
-    if (arc != 0) {
-        arc->cos_tau = ct;
-        arc->sin_tau = st;
-        arc->sin_half = sh;
-        arc->cos_half = ch;
-        arc->sinc_half = sinc_h;
-    }
+}
+
+/* rm_kin_advance's body, inlined into rm_kin_advance_kappa too (one frame less there). */
+static inline void advance(rm_pose_t *f, q4_28_t theta_rad_q28, q4_28_t tau_rad_q28,
+                           q2_30_t length_m_q30, rm_kin_arc_t *arc, q2_30_t g[3][3])
+{
+    rm_kin_arc_t local;
+    rm_kin_arc_t *t = arc != 0 ? arc : &local; /* the trig values are written in place */
+    int32_t theta = theta_rad_q28;
+    if (theta > RM_KIN_THETA_LIMIT_Q28) theta = RM_KIN_THETA_LIMIT_Q28;
+    if (theta < -RM_KIN_THETA_LIMIT_Q28) theta = -RM_KIN_THETA_LIMIT_Q28;
+    arc_trig(t, theta, tau_rad_q28);
+    arc_apply(f, t, length_m_q30, g);
+}
+
+void rm_kin_advance(rm_pose_t *f, q4_28_t theta_rad_q28, q4_28_t tau_rad_q28,
+                    q2_30_t length_m_q30, rm_kin_arc_t *arc, q2_30_t g[3][3])
+{
+    advance(f, theta_rad_q28, tau_rad_q28, length_m_q30, arc, g);
 }
 
 /* The element transform T itself: the identity advanced by one element (exact: the
@@ -133,17 +156,13 @@ void rm_kin_element(rm_pose_t *out, q4_28_t theta_rad_q28, q4_28_t tau_rad_q28,
  * Returns RM_ERR_RANGE (and the saturated value +-4 rad) if |theta| > 4 rad. */
 int32_t rm_kin_theta_q28(q16_16_t kappa_per_m_q16, q2_30_t length_m_q30, q4_28_t *theta_q28)
 {
-    int64_t t = rm_rshift_round64((int64_t)kappa_per_m_q16 * length_m_q30, 18u);
-    if (t > RM_KIN_THETA_LIMIT_Q28) {
-        *theta_q28 = RM_KIN_THETA_LIMIT_Q28;
-        return RM_ERR_RANGE;
-    }
-    if (t < -RM_KIN_THETA_LIMIT_Q28) {
-        *theta_q28 = -RM_KIN_THETA_LIMIT_Q28;
-        return RM_ERR_RANGE;
-    }
-    *theta_q28 = (q4_28_t)t;
-    return RM_OK;
+    int32_t t = rm_mul_shift(kappa_per_m_q16, length_m_q30, 18u); /* saturated beyond +-8 */
+    int32_t err = RM_ERR_RANGE;
+    if (t > RM_KIN_THETA_LIMIT_Q28) t = RM_KIN_THETA_LIMIT_Q28;
+    else if (t < -RM_KIN_THETA_LIMIT_Q28) t = -RM_KIN_THETA_LIMIT_Q28;
+    else err = RM_OK;
+    *theta_q28 = t;
+    return err;
 }
 
 /* Element transform from the wire values (kappa [1/m] Q16.16, tau [rad] Q16.16, any
@@ -161,7 +180,7 @@ int32_t rm_kin_advance_kappa(rm_pose_t *f, q16_16_t kappa_per_m_q16, q16_16_t ta
 {
     q4_28_t theta;
     int32_t err = rm_kin_theta_q28(kappa_per_m_q16, length_m_q30, &theta);
-    rm_kin_advance(f, theta, rm_wrap_pi_q16_to_q28(tau_rad_q16), length_m_q30, 0, 0);
+    advance(f, theta, rm_wrap_pi_q16_to_q28(tau_rad_q16), length_m_q30, 0, 0);
     return err;
 }
 
@@ -225,30 +244,34 @@ static int32_t quarter_ratio(int64_t num_q30, rm_recip_t big)
 
 /*
  * Unit quaternion (w >= 0) of a rotation matrix (ik.pose_to_wire's quaternion). Shepperd's
- * method: the largest of w, x, y, z (>= 1/2) from the diagonal with one square root, the
- * other three from sums and differences of the off-diagonal pairs with one reciprocal;
- * robust for every rotation including half turns. Then normalised.
+ * method: the largest of w, x, y, z (>= 1/2; the argmax of trace, r00, r11, r22, first on
+ * ties, as ik.pose_to_wire) from the diagonal with one square root,
+ * 4 w^2 = 1 + tr, 4 q_a^2 = 1 + 2 r_aa - tr, the other three from sums and differences of
+ * the off-diagonal pairs with one reciprocal; robust for every rotation including half
+ * turns. Not normalised (|q| = 1 within 1e-9 for a rotation).
  */
 static void shepperd(q2_30_t q[4], const rm_pose_t *rot)
 {
-    /* 4 q_a q_b = r[u] + sign r[v] for the pairs (w,x) (w,y) (w,z) (x,y) (x,z) (y,z) */
-    static const uint8_t U[6][2] = {{2, 1}, {0, 2}, {1, 0}, {0, 1}, {0, 2}, {1, 2}};
-    static const uint8_t V[6][2] = {{1, 2}, {2, 0}, {0, 1}, {1, 0}, {2, 0}, {2, 1}};
-    static const uint8_t PAIR[4][4] = {{0, 0, 1, 2}, {0, 0, 3, 4}, {1, 3, 0, 5}, {2, 4, 5, 0}};
-    /* 4 q_i^2 = 1 + s0 d0 + s1 d1 + s2 d2 for i = w, x, y, z */
-    static const int8_t SIGN[4][3] = {{1, 1, 1}, {1, -1, -1}, {-1, 1, -1}, {-1, -1, 1}};
-    int32_t d0 = rot->r[0][0], d1 = rot->r[1][1], d2 = rot->r[2][2];
+    int64_t tr = (int64_t)rot->r[0][0] + rot->r[1][1] + rot->r[2][2];
+    int64_t best = tr;
     unsigned big = 0;
-    /* trace < d0 <=> d1 + d2 < 0, and so on (|d| <= 1 in Q30: no int32 overflow) */
-    if (d1 < -d2 || d0 < -d2 || d0 < -d1) big = d0 >= d1 && d0 >= d2 ? 1u : d1 >= d2 ? 2u : 3u;
+    for (unsigned a = 0; a < 3u; a++) {
+        if (rot->r[a][a] > best) {
+            best = rot->r[a][a];
+            big = a + 1u;
+        }
+    }
     rm_recip_t rb;
-    q[big] = sqrt_half_q30((int64_t)Q2_30_ONE + SIGN[big][0] * (int64_t)d0
-                           + SIGN[big][1] * (int64_t)d1 + SIGN[big][2] * (int64_t)d2, &rb);
+    q[big] = sqrt_half_q30(Q2_30_ONE + (big == 0u ? tr : 2 * best - tr), &rb);
+    /* 4 q_i q_j = r[u] -+ r[v], a transposed off-diagonal pair that depends only on i ^ j
+     * ((w,x) and (y,z): r21, r12; (w,y) and (x,z): r02, r20; (w,z) and (x,y): r10, r01;
+     * entries coded row * 4 + column); minus when one of the two is w. */
+    static const uint8_t U[4] = {0, 9, 2, 4}, V[4] = {0, 6, 8, 1};
     for (unsigned j = 0; j < 4u; j++) {
         if (j == big) continue;
-        unsigned p = PAIR[big][j];
-        int64_t u = rot->r[U[p][0]][U[p][1]], v = rot->r[V[p][0]][V[p][1]];
-        q[j] = quarter_ratio(p < 3u ? u - v : u + v, rb);
+        unsigned x = j ^ big;
+        int64_t u = rot->r[U[x] >> 2][U[x] & 3u], v = rot->r[V[x] >> 2][V[x] & 3u];
+        q[j] = quarter_ratio(big == 0u || j == 0u ? u - v : u + v, rb);
     }
 }
 
@@ -258,28 +281,27 @@ void rm_quat_from_rot(q2_30_t q[4], const rm_pose_t *rot)
     rm_quat_normalise(q); /* also makes w >= 0 */
 }
 
-/* Rotation matrix of a quaternion (normalised first, as ik.pose_from_wire does). The ten
- * products 2 a b are formed once (Q60 -> Q30, rounded) and the entries are their sums. */
+/* Rotation matrix of a quaternion (normalised first, as ik.pose_from_wire does):
+ * r_aa = 1 - 2 (q_b^2 + q_c^2), r_ab = 2 (q_a q_b -+ w q_c) (- when b follows a cyclically),
+ * each entry one rounded two-term product (Q60 -> Q30). */
 void rm_rot_from_quat(rm_pose_t *rot, const q2_30_t q_in[4])
 {
     q2_30_t q[4] = {q_in[0], q_in[1], q_in[2], q_in[3]};
-    int32_t p[4][4]; /* p[a][b] = 2 q_a q_b, Q30 */
     rm_quat_normalise(q);
-    for (unsigned a = 0; a < 4u; a++) {
-        for (unsigned b = a; b < 4u; b++) {
-            p[a][b] = rm_sat32(rm_rshift_round64((int64_t)q[a] * q[b], 29u));
+    for (unsigned a = 0; a < 3u; a++) {
+        unsigned a1 = a == 2u ? 0u : a + 1u, a2 = a1 == 2u ? 0u : a1 + 1u; /* cyclic */
+        for (unsigned b = 0; b < 3u; b++) {
+            int32_t v;
+            if (b == a) {
+                v = Q2_30_ONE - dot2_shift(q[a1 + 1u], q[a1 + 1u], q[a2 + 1u], q[a2 + 1u], 29u);
+            } else {
+                unsigned c = 3u - a - b; /* the third axis */
+                int32_t w = b == a1 ? -q[0] : q[0];
+                v = dot2_shift(q[a + 1u], q[b + 1u], w, q[c + 1u], 29u);
+            }
+            rot->r[a][b] = v;
         }
     }
-    /* w = 0, x = 1, y = 2, z = 3 */
-    rot->r[0][0] = Q2_30_ONE - p[2][2] - p[3][3];
-    rot->r[0][1] = p[1][2] - p[0][3];
-    rot->r[0][2] = p[1][3] + p[0][2];
-    rot->r[1][0] = p[1][2] + p[0][3];
-    rot->r[1][1] = Q2_30_ONE - p[1][1] - p[3][3];
-    rot->r[1][2] = p[2][3] - p[0][1];
-    rot->r[2][0] = p[1][3] - p[0][2];
-    rot->r[2][1] = p[2][3] + p[0][1];
-    rot->r[2][2] = Q2_30_ONE - p[1][1] - p[2][2];
 }
 
 /* Project the rotation back onto the rotations (quaternion round trip); position kept. */
@@ -306,58 +328,36 @@ void rm_pose_from_wire(rm_pose_t *out, const rm_wire_pose_t *wire)
 
 /*
  * Rotation vector (axis * angle, angle in [0, pi]) of r, in rad Q4.28; returns the angle.
- * As kinematics.rotation_log: skew part s = sin(angle) axis, cos(angle) = (tr - 1) / 2,
- * angle = atan2(|s|, cos), vector = s angle / |s| (for |s| < 2^-8 both come from the series
- * asin(s) = s (1 + s^2 / 6), error < 1e-10). Near a half turn (cos < -0.99) the skew part
- * vanishes and the axis comes from the quaternion instead (v angle / |v|).
+ * From Shepperd's quaternion (w >= 0, unnormalised: everything below is a ratio or within
+ * 1e-9 of one): v = sin(angle / 2) axis, s = |v|, angle = atan2(2 s w, w^2 - s^2) (one
+ * CORDIC, robust through half turns where the skew part of r vanishes), vector =
+ * v angle / s. For s < 2^-9 (the converging case) the series angle = 2 asin(s) =
+ * 2 s (1 + s^2 / 6), omitted terms < 1e-10 relative: no CORDIC, no reciprocal.
  */
 q4_28_t rm_rot_log_q28(q4_28_t rotvec_rad_q28[3], const rm_pose_t *rot)
 {
-    q2_30_t q[4]; /* w (near a half turn only) and the vector part v */
+    q2_30_t q[4];
     int32_t *v = &q[1];
-    q4_28_t angle;
-    int64_t tr = (int64_t)rot->r[0][0] + rot->r[1][1] + rot->r[2][2];
-    int64_t c = (tr - Q2_30_ONE) / 2;
-    int32_t cos_q30 = c > Q2_30_ONE ? Q2_30_ONE : c < -Q2_30_ONE ? -Q2_30_ONE : (int32_t)c;
-    int near_pi = cos_q30 < -1063004406; /* -0.99 in Q30 */
-    if (near_pi) {
-        /* Unnormalised (|q| = 1 within 1e-9): the angle and the axis below are ratios. */
-        shepperd(q, rot);
-        if (q[0] < 0) {
-            for (unsigned i = 0; i < 4u; i++) q[i] = -q[i];
-        }
-    } else {
-        for (unsigned i = 0; i < 3u; i++) {
-            /* (r[k][j] - r[j][k]) / 2 for (j, k) = (1, 2), (2, 0), (0, 1) */
-            unsigned j = i == 2u ? 0u : i + 1u, k = j == 2u ? 0u : j + 1u;
-            v[i] = (int32_t)(((int64_t)rot->r[k][j] - rot->r[j][k]) / 2);
-        }
+    shepperd(q, rot);
+    if (q[0] < 0) {
+        for (unsigned i = 0; i < 4u; i++) q[i] = -q[i];
     }
     uint64_t s2 = 0;
     for (unsigned i = 0; i < 3u; i++) s2 += (uint64_t)((int64_t)v[i] * v[i]);
-    /* s = |v| in Q30 (sin(angle), or sin(angle / 2) near pi) and 1/s from one rsqrt. */
+    /* s = |v| in Q30 and 1/s from one rsqrt (s2 = 0 gives s = 0) */
     rm_recip_t rec = rm_rsqrt_u64(s2);
     int64_t s64 = s2 == 0 ? 0 : rm_mul64x32_shift((int64_t)s2, rec.m, rec.shift);
-    uint32_t s = s64 > Q2_30_ONE ? (uint32_t)Q2_30_ONE : (uint32_t)s64;
-    if (near_pi) {
-        /* |v| = sin(angle / 2) >= 0.99 and w = cos(angle / 2) >= 0 from Shepperd (its
-         * small w is accurate; sqrt(1 - |v|^2) would not be). */
-        angle = rm_atan2_q28((int32_t)s, q[0]) * 2;
-    } else if (s < (1u << 22) && cos_q30 > 0) {
-        /* Small angle (the converging case): angle = asin(s) = s (1 + s^2/6 + ...) and the
-         * vector is s (angle / s); no CORDIC needed. Omitted terms < 1e-10 relative. */
-        int32_t s2_q30 = rm_mul_q30r((int32_t)s, (int32_t)s);
-        int32_t f = Q2_30_ONE + rm_mul_q30r(s2_q30, 178956971); /* 1 + s^2 / 6 */
-        for (unsigned i = 0; i < 3u; i++) {
-            rotvec_rad_q28[i] = rm_sat32(rm_rshift_round64((int64_t)f * v[i], 32u));
-        }
-        return rm_sat32(rm_rshift_round64((int64_t)f * (int32_t)s, 32u));
+    int32_t s = s64 > Q2_30_ONE ? Q2_30_ONE : (int32_t)s64;
+    int32_t f; /* angle / s in Q29 */
+    q4_28_t angle;
+    if (s < (1 << 21)) {
+        f = Q2_30_ONE + rm_mul_q30r(rm_mul_q30r(s, s), 178956971); /* 1 + s^2 / 6 */
+        angle = rm_mul_shift(f, s, 31u);                          /* 2 s f: Q60 -> Q28 */
     } else {
-        angle = rm_atan2_q28((int32_t)s, cos_q30);
+        angle = rm_atan2_q28(rm_mul_shift(s, q[0], 29u), dot2_q30(q[0], q[0], -s, s));
+        /* angle Q28 * 2^31 / s (Q30) = angle / s in Q29; angle / s <= pi for s >= 2^-9 */
+        f = rm_sat32(rm_recip_apply(angle, rec, 31));
     }
-    for (unsigned i = 0; i < 3u; i++) {
-        int64_t num = (int64_t)v[i] * angle; /* Q58 */
-        rotvec_rad_q28[i] = rm_sat32(rm_recip_apply(num, rec, 0));
-    }
+    for (unsigned i = 0; i < 3u; i++) rotvec_rad_q28[i] = rm_mul_shift(f, v[i], 31u);
     return angle;
 }

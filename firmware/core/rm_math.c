@@ -9,12 +9,14 @@
 
 #define TURNS_PER_RAD_Q16 683565276LL    /* round(2^32 / (2 pi)): rad Q16.16 -> turns << 16 */
 #define TURNS_PER_RAD_Q29 1367130551LL   /* round(8 / pi * 2^29): rad Q4.28 -> turns */
-#define PI_HALF_Q30 1686629713LL         /* round(pi / 2 * 2^30) */
+#define PI_HALF_Q30 1686629713           /* round(pi / 2 * 2^30) */
 
-/* Taylor coefficients in Q2.30: |x| <= pi/4 after range reduction, so the first omitted
- * terms are x^11/11! < 1.8e-9 (sin) and x^12/12! < 1.2e-10 (cos). */
+/* Taylor coefficients in Q2.30 (Horner order, rm_horner_q30): |x| <= pi/4 after range
+ * reduction, so the first omitted terms are x^11/11! < 1.8e-9 (sin) and x^12/12! < 1.2e-10
+ * (cos). sin(x) = x + x x^2 P(x^2) with P = SIN_Q30; cos(x) = COS_Q30(x^2), the leading 1
+ * included. */
 static const int32_t SIN_Q30[4] = {-178956971, 8947849, -213044, 2959};
-static const int32_t COS_Q30[5] = {-536870912, 44739243, -1491308, 26631, -296};
+static const int32_t COS_Q30[6] = {Q2_30_ONE, -536870912, 44739243, -1491308, 26631, -296};
 
 /* atan(2^-i) in Q4.28, i = 0..29 (CORDIC vectoring table). */
 static const int32_t ATAN_Q28[30] = {
@@ -54,25 +56,39 @@ void rm_sincos_turns_q30(rm_turns_t angle, q2_30_t *sin_q30, q2_30_t *cos_q30)
     /* rest is in [-2^29, 2^29) read as two's complement; convert without relying on the
      * implementation-defined unsigned -> signed conversion. */
     int32_t r = rest >= 0x80000000u ? -(int32_t)(~rest) - 1 : (int32_t)rest;
-    int32_t x = (int32_t)(((int64_t)r * PI_HALF_Q30 + (1LL << 29)) >> 30);
+    int32_t x = rm_mul_q30r(r, PI_HALF_Q30); /* |x| <= pi/4 in Q2.30 */
     int32_t x2 = rm_mul_q30r(x, x);
-    int32_t p = SIN_Q30[3];
-    p = SIN_Q30[2] + rm_mul_q30r(p, x2);
-    p = SIN_Q30[1] + rm_mul_q30r(p, x2);
-    p = SIN_Q30[0] + rm_mul_q30r(p, x2);
-    int32_t s = x + rm_mul_q30r(x, rm_mul_q30r(x2, p));
-    int32_t c = COS_Q30[4];
-    c = COS_Q30[3] + rm_mul_q30r(c, x2);
-    c = COS_Q30[2] + rm_mul_q30r(c, x2);
-    c = COS_Q30[1] + rm_mul_q30r(c, x2);
-    c = COS_Q30[0] + rm_mul_q30r(c, x2);
-    c = Q2_30_ONE + rm_mul_q30r(c, x2);
-    switch (quadrant & 3u) {
-    case 0: *sin_q30 = s; *cos_q30 = c; break;
-    case 1: *sin_q30 = c; *cos_q30 = -s; break;
-    case 2: *sin_q30 = -s; *cos_q30 = -c; break;
-    default: *sin_q30 = -c; *cos_q30 = s; break;
+    /* written through the outputs: fewer values live across the calls, a smaller frame */
+    *sin_q30 = x + rm_mul_q30r(x, rm_mul_q30r(x2, rm_horner_q30(SIN_Q30, 4u, x2)));
+    *cos_q30 = rm_horner_q30(COS_Q30, 6u, x2);
+    /* rotate (sin, cos) by the quadrant: +1/4 turn maps (s, c) to (c, -s), +1/2 negates */
+    int32_t sn = *sin_q30, cs = *cos_q30;
+    if (quadrant & 1u) {
+        int32_t t = sn;
+        sn = cs;
+        cs = -t;
     }
+    if (quadrant & 2u) {
+        sn = -sn;
+        cs = -cs;
+    }
+    *sin_q30 = sn;
+    *cos_q30 = cs;
+}
+
+/* The product is rm_mul_q30r's (same rounding), spelled out so that this loop calls the
+ * multiply itself: one frame less under rm_sincos_turns_q30 on the deepest stack path. */
+int32_t rm_horner_q30(const int32_t *c, unsigned n, int32_t u)
+{
+    const int32_t *e = c + n - 1u;
+    int32_t p = *e;
+    while (e != c) p = rm_round_sat32((int64_t)p * u, 30u) + *--e;
+    return p;
+}
+
+int32_t rm_round_sat32(int64_t x, unsigned s)
+{
+    return rm_sat32(((x >> (s - 1u)) + 1) >> 1);
 }
 
 /* sin and cos of an angle in rad Q4.28 (any representable value), Q2.30 out. */
@@ -262,8 +278,7 @@ __attribute__((noinline)) int32_t rm_sat32(int64_t x)
 
 int32_t rm_mul_shift(int32_t a, int32_t b, unsigned shift)
 {
-    int64_t t = ((int64_t)a * b) >> (shift - 1u); /* as rm_mul_shift_inline */
-    return rm_sat32((t + 1) >> 1);
+    return rm_round_sat32((int64_t)a * b, shift); /* as rm_mul_shift_inline */
 }
 #endif
 

@@ -82,6 +82,20 @@ static inline int64_t rm_mul64x32_shift_inline(int64_t a, int32_t b, int32_t shi
     return top * ((int64_t)1 << up) + frac;
 }
 
+/*
+ * round(x / 2^s) saturated to int32, s in 1..63, as ((x >> (s-1)) + 1) >> 1 (round half
+ * up; unlike x + 2^(s-1) it cannot overflow). The shared tail of every rounded Q product
+ * (one out-of-line copy instead of ~30 B of 64-bit shift and clamp per call site).
+ */
+int32_t rm_round_sat32(int64_t x, unsigned s);
+
+/*
+ * Horner evaluation c[0] + u (c[1] + u (c[2] + ... + u c[n-1])) in Q2.30, n >= 1, every
+ * product rounded (rm_mul_q30r). For the short Taylor series of sin, cos and sinc: the
+ * coefficients and u keep every partial sum well inside Q2.30; a product beyond saturates.
+ */
+int32_t rm_horner_q30(const int32_t *c, unsigned n, int32_t u);
+
 /* Inlined where speed counts (the host build); one out-of-line copy in rm_math.c when
  * optimising for size (-Os, the MCU image), where GCC would otherwise keep one per file.
  * rm_mul_q30r: rm_mul_q30 (Q2.30 product, rounded, saturated) the same way. */
