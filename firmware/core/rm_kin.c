@@ -219,8 +219,10 @@ void rm_quat_normalise(q2_30_t q[4])
     for (unsigned i = 0; i < 4u; i++) q[i] = rm_sat32(rm_recip_apply(q[i], rec, 30)) * sign;
 }
 
-/* q = sqrt(max(0, v)) / 2 for v in Q30 (sqrt of Q60 gives Q30) and 1/q, from one
- * reciprocal square root: q = v r / 2, 1/q = 2 r. v <= 0 gives q = 0 (1/q saturated). */
+/* q = sqrt(max(0, v)) / 2 for v in Q30 and 1/q (in 1/Q30 units), from one reciprocal
+ * square root r = 1/sqrt(v_int) of the raw Q30 integer: q = v_int r 2^14 in Q30,
+ * 1/q = r 2^-14. (rsqrt normalises by an even shift, so r's mantissa is the one of
+ * 1/sqrt(v << 30): no 64-bit shift needed.) v <= 0 gives q = 0 (1/q saturated). */
 static int32_t sqrt_half_q30(int64_t v_q30, rm_recip_t *inv)
 {
     if (v_q30 <= 0) {
@@ -228,12 +230,10 @@ static int32_t sqrt_half_q30(int64_t v_q30, rm_recip_t *inv)
         inv->shift = 0;
         return 0;
     }
-    uint64_t x = (uint64_t)v_q30 << 30;
-    rm_recip_t r = rm_rsqrt_u64(x);
-    int32_t q = rm_sat32(rm_mul64x32_shift((int64_t)x, r.m, r.shift + 1));
+    rm_recip_t r = rm_rsqrt_u64((uint64_t)v_q30);
     inv->m = r.m;
-    inv->shift = r.shift - 1;
-    return q;
+    inv->shift = r.shift + 14;
+    return rm_sat32(rm_mul64x32_shift(v_q30, r.m, r.shift - 14));
 }
 
 /* num / (4 big) for the Shepperd off-terms: num Q30 (|num| <= 4), big Q30 in [0.5, 1]. */
@@ -252,26 +252,24 @@ static int32_t quarter_ratio(int64_t num_q30, rm_recip_t big)
  */
 static void shepperd(q2_30_t q[4], const rm_pose_t *rot)
 {
-    int64_t tr = (int64_t)rot->r[0][0] + rot->r[1][1] + rot->r[2][2];
-    int64_t best = tr;
+    /* (row, column) of r[u]; r[v] is its transpose */
+    static const uint8_t ROW[4] = {0, 2, 0, 1}, COL[4] = {0, 1, 2, 0};
+    int32_t d0 = rot->r[0][0], d1 = rot->r[1][1], d2 = rot->r[2][2];
     unsigned big = 0;
-    for (unsigned a = 0; a < 3u; a++) {
-        if (rot->r[a][a] > best) {
-            best = rot->r[a][a];
-            big = a + 1u;
-        }
-    }
+    /* trace < d0 <=> d1 + d2 < 0, and so on (|d| <= 1 in Q30: no int32 overflow) */
+    if (d1 < -d2 || d0 < -d2 || d0 < -d1) big = d0 >= d1 && d0 >= d2 ? 1u : d1 >= d2 ? 2u : 3u;
+    int64_t tr = (int64_t)d0 + d1 + d2;
     rm_recip_t rb;
-    q[big] = sqrt_half_q30(Q2_30_ONE + (big == 0u ? tr : 2 * best - tr), &rb);
-    /* 4 q_i q_j = r[u] -+ r[v], a transposed off-diagonal pair that depends only on i ^ j
-     * ((w,x) and (y,z): r21, r12; (w,y) and (x,z): r02, r20; (w,z) and (x,y): r10, r01;
-     * entries coded row * 4 + column); minus when one of the two is w. */
-    static const uint8_t U[4] = {0, 9, 2, 4}, V[4] = {0, 6, 8, 1};
+    q[big] = sqrt_half_q30(Q2_30_ONE + (big == 0u ? tr : 2 * (int64_t)rot->r[big - 1u][big - 1u] - tr),
+                           &rb);
+    /* 4 q_i q_j = r[u] -+ r[v] for a transposed off-diagonal pair that depends only on
+     * i ^ j: (w,x) and (y,z): r21, r12; (w,y) and (x,z): r02, r20; (w,z) and (x,y): r10,
+     * r01; minus when one of the two is w. */
     for (unsigned j = 0; j < 4u; j++) {
         if (j == big) continue;
         unsigned x = j ^ big;
-        int64_t u = rot->r[U[x] >> 2][U[x] & 3u], v = rot->r[V[x] >> 2][V[x] & 3u];
-        q[j] = quarter_ratio(big == 0u || j == 0u ? u - v : u + v, rb);
+        int32_t u = rot->r[ROW[x]][COL[x]], v = rot->r[COL[x]][ROW[x]];
+        q[j] = quarter_ratio(big == 0u || j == 0u ? (int64_t)u - v : (int64_t)u + v, rb);
     }
 }
 

@@ -144,16 +144,21 @@ q4_28_t rm_atan2_q28(int32_t y, int32_t x)
     return z;
 }
 
+/* Leading zeros of x (64 for 0): the high word, else the low one, bit by bit (at most 31
+ * steps; smaller than a binary search in Thumb-1 and fast enough here). */
 static unsigned clz64(uint64_t x)
 {
+    uint32_t w = (uint32_t)(x >> 32);
     unsigned n = 0;
-    if (x == 0) return 64u;
-    if ((x >> 32) == 0) { n += 32u; x <<= 32; }
-    if ((x >> 48) == 0) { n += 16u; x <<= 16; }
-    if ((x >> 56) == 0) { n += 8u; x <<= 8; }
-    if ((x >> 60) == 0) { n += 4u; x <<= 4; }
-    if ((x >> 62) == 0) { n += 2u; x <<= 2; }
-    if ((x >> 63) == 0) { n += 1u; }
+    if (w == 0) {
+        w = (uint32_t)x;
+        n = 32u;
+        if (w == 0) return 64u;
+    }
+    while ((w & 0x80000000u) == 0) {
+        w <<= 1;
+        n++;
+    }
     return n;
 }
 

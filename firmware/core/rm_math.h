@@ -61,25 +61,22 @@ static inline int64_t rm_rshift_round64(int64_t x, unsigned s)
  */
 static inline int64_t rm_mul64x32_shift_inline(int64_t a, int32_t b, int32_t shift)
 {
-    int64_t hi = a >> 32;
-    int64_t lo = (int64_t)(uint32_t)((uint64_t)a & 0xFFFFFFFFULL);
-    int64_t p1 = hi * b;                         /* |p1| <= 2^62 */
-    int64_t p0 = lo * b;                         /* |p0| < 2^63 */
-    int64_t top = p1 + (p0 >> 32);               /* a*b = top * 2^32 + low */
+    int64_t p0 = (int64_t)(uint32_t)((uint64_t)a & 0xFFFFFFFFULL) * b; /* |p0| < 2^63 */
+    int64_t top = (a >> 32) * b + (p0 >> 32);    /* a*b = top * 2^32 + low, |top| <= 2^62 */
     uint32_t low = (uint32_t)((uint64_t)p0 & 0xFFFFFFFFULL);
-    if (shift >= 32) {
-        int32_t s2 = shift - 32;
-        if (s2 == 0) return top + (low >= 0x80000000u ? 1 : 0);
-        if (s2 > 62) return 0;
-        return (top + (1LL << (s2 - 1))) >> s2;
+    if (shift > 32) {
+        /* the low word lies below the rounding bit: round(top / 2^(shift - 32)) as
+         * ((top >> (shift - 33)) + 1) >> 1 */
+        int32_t s = shift - 33 > 63 ? 63 : shift - 33;
+        return ((top >> s) + 1) >> 1;
     }
     if (shift < 0) shift = 0;
     int32_t up = 32 - shift;
     if (top > (INT64_MAX >> up)) return INT64_MAX;
     if (top < (INT64_MIN >> up)) return INT64_MIN;
-    int64_t frac = shift == 0 ? (int64_t)low
-                              : ((int64_t)low + (1LL << (shift - 1))) >> shift;
-    return top * ((int64_t)1 << up) + frac;
+    uint32_t frac = shift == 0 ? low
+                               : (uint32_t)(((uint64_t)low + (1u << (shift - 1))) >> shift);
+    return top * ((int64_t)1 << up) + (int64_t)frac;
 }
 
 /*
