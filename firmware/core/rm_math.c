@@ -18,12 +18,12 @@
 static const int32_t SIN_Q30[4] = {-178956971, 8947849, -213044, 2959};
 static const int32_t COS_Q30[6] = {Q2_30_ONE, -536870912, 44739243, -1491308, 26631, -296};
 
-/* atan(2^-i) in Q4.28, i = 0..29 (CORDIC vectoring table). */
-static const int32_t ATAN_Q28[30] = {
+/* atan(2^-i) in Q4.28 for i = 0..9 (CORDIC vectoring table); from i = 10 on the rounded
+ * atan(2^-i) is exactly 2^(28-i) (atan(t) = t - t^3/3: the cubic is < 2^-2 LSB there). */
+#define ATAN_TABLE_N 10u
+static const int32_t ATAN_Q28[ATAN_TABLE_N] = {
     210828714, 124459457, 65760959, 33381290, 16755422, 8385879, 4193963, 2097109,
-    1048571, 524287, 262144, 131072, 65536, 32768, 16384, 8192, 4096, 2048, 1024, 512,
-    256, 128, 64, 32, 16, 8, 4, 2, 1, 0};
-
+    1048571, 524287};
 
 /*
  * rad Q16.16 (any value) -> binary angle. The product is < 2^61, so no overflow; the
@@ -97,50 +97,43 @@ void rm_sincos_q28_q30(q4_28_t angle_rad_q28, q2_30_t *sin_q30, q2_30_t *cos_q30
     rm_sincos_turns_q30(rm_turns_from_q28(angle_rad_q28), sin_q30, cos_q30);
 }
 
-static int64_t abs64(int64_t x)
-{
-    return x < 0 ? -x : x;
-}
-
 /*
  * atan2(y, x) in rad Q4.28, in (-pi, pi]; y and x in any common format (only their ratio
- * matters); atan2(0, 0) = 0. CORDIC in vectoring mode after folding x >= 0 and normalising
- * the larger magnitude to [2^29, 2^30); the state stays in 32 bits (64-bit adds and shifts
- * are several Thumb-1 instructions each): x grows by the CORDIC gain to at most
- * 1.65 sqrt(2) 2^30 < 2^32 (unsigned), |y| never exceeds sqrt(2) 2^30 < 2^31.
- * 30 iterations. Max error (measured) about 1.7e-8 rad.
+ * matters); atan2(0, 0) = 0. CORDIC in vectoring mode on the magnitudes (|INT32_MIN| = 2^31
+ * is exact in uint32) after normalising the larger one to [2^29, 2^30), then the quadrant
+ * from the signs: z = atan(|y| / |x|), pi - z for x < 0, negated for y < 0. The state
+ * stays in 32 bits: x grows by the CORDIC gain to at most 1.65 sqrt(2) 2^30 < 2^32
+ * (unsigned), |y| never exceeds sqrt(2) 2^30 < 2^31. 30 iterations. Max error (measured):
+ * docs/fixed_point.md (about 2e-8 rad).
  */
 q4_28_t rm_atan2_q28(int32_t y, int32_t x)
 {
-    int64_t vx64 = x, vy64 = y;
-    int32_t z = 0;
-    if (x == 0 && y == 0) return 0;
-    if (vx64 < 0) {
-        vx64 = -vx64;
-        vy64 = -vy64;
-        z = y >= 0 ? Q4_28_PI : -Q4_28_PI;
-    }
-    uint32_t mag = (uint32_t)(vx64 > abs64(vy64) ? vx64 : abs64(vy64)); /* <= 2^31 */
+    uint32_t ax = x < 0 ? 0u - (uint32_t)x : (uint32_t)x;
+    uint32_t ay = y < 0 ? 0u - (uint32_t)y : (uint32_t)y;
+    uint32_t mag = ax > ay ? ax : ay; /* <= 2^31 */
+    if (mag == 0) return 0;
     unsigned down = 0, up = 0;
     while ((mag >> down) >= (1u << 30)) down++;
     while ((mag << up) < (1u << 29)) up++;
-    uint32_t vx = (uint32_t)(vx64 >> down) << up;
-    int32_t vy = (int32_t)(vy64 >> down) * (1 << up);
+    uint32_t vx = (ax >> down) << up;
+    int32_t vy = (int32_t)((ay >> down) << up);
+    int32_t z = 0;
     for (unsigned i = 0; i < 30u; i++) {
         int32_t xs = (int32_t)(vx >> i), ys = vy >> i; /* vx >> i < 2^31 once i >= 1 */
+        int32_t step = i < ATAN_TABLE_N ? ATAN_Q28[i] : (1 << 28) >> i;
         if (vy > 0) {
             vx += (uint32_t)ys;
             vy -= xs;
-            z += ATAN_Q28[i];
+            z += step;
         } else if (vy < 0) {
             vx += (uint32_t)-ys;
             vy += xs;
-            z -= ATAN_Q28[i];
+            z -= step;
         }
     }
-    /* |z| <= pi + pi/2 + the table sum: fits int32 (Q4.28 up to 8) */
-    if (z > Q4_28_PI) z -= Q4_28_TWO_PI;
-    if (z <= -Q4_28_PI) z += Q4_28_TWO_PI;
+    /* z = atan(|y| / |x|) in about [0, pi/2]; pi stays +pi for y < 0 (range (-pi, pi]) */
+    if (x < 0) z = Q4_28_PI - z;
+    if (y < 0 && z < Q4_28_PI) z = -z;
     return z;
 }
 
