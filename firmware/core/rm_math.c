@@ -185,22 +185,19 @@ static uint64_t rsqrt_core(uint64_t x, uint64_t *v_out, unsigned *k_out)
 
 /*
  * Square root of an unsigned 64-bit integer, rounded to nearest: for x in format Q2k the
- * result is in Qk (e.g. Q60 -> Q30). Exact for every x: sqrt = v y from rsqrt_core, then
- * an integer correction. Range: any x; saturates at UINT32_MAX.
+ * result is in Qk (e.g. Q60 -> Q30). Bit by bit from the top: keep each bit of the root
+ * whose square stays <= x (exact floor), then x - s^2 > s (<=> x > s^2 + s) rounds up.
+ * Range: any x; saturates at UINT32_MAX. 33 32x32 -> 64 products: not a hot path.
  */
 uint32_t rm_isqrt_u64(uint64_t x)
 {
-    if (x == 0) return 0;
-    rm_recip_t r = rm_rsqrt_u64(x); /* shift = 62 - k / 2 */
-    unsigned k = 2u * (unsigned)(62 - r.shift);
-    uint64_t v = (x << k) >> 32;
-    uint64_t s = ((v * (uint64_t)r.m) >> 30) >> (k / 2u);
-    if (s > 0xFFFFFFFFULL) s = 0xFFFFFFFFULL;
-    while (s > 0 && s * s > x) s--;
-    while (s < 0xFFFFFFFFULL && (s + 1u) * (s + 1u) <= x) s++;
-    /* Round to nearest: x - s^2 > s  <=>  x > s^2 + s (s^2 + s < 2^64). */
-    if (s < 0xFFFFFFFFULL && x - s * s > s) s++;
-    return (uint32_t)s;
+    uint32_t root = 0;
+    for (uint32_t bit = 0x80000000u; bit != 0; bit >>= 1) {
+        uint32_t t = root | bit;
+        if ((uint64_t)t * t <= x) root = t;
+    }
+    if (x - (uint64_t)root * root > root && root != 0xFFFFFFFFu) root++;
+    return root;
 }
 
 /*
