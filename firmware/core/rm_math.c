@@ -292,9 +292,14 @@ q4_28_t rm_wrap_pi_q28(q4_28_t angle_rad_q28)
  */
 q4_28_t rm_wrap_pi_q16_to_q28(q16_16_t angle_rad_q16)
 {
-    int64_t k = ((int64_t)angle_rad_q16 * TURNS_PER_RAD_Q16 + (1LL << 47)) >> 48;
-    int64_t x = (int64_t)angle_rad_q16 * 4096 - k * Q4_28_TWO_PI;
+    /* whole turns k = round(angle / 2 pi), |k| < 5216 (no saturation) */
+    int32_t k = rm_mul_shift(angle_rad_q16, (int32_t)TURNS_PER_RAD_Q16, 48u);
+    /* angle * 2^12 - k 2 pi is within 1e-5 rad of [-pi, pi]: computed modulo 2^32 (exact,
+     * the true value fits int32) and read back as two's complement without the
+     * implementation-defined unsigned -> signed conversion. */
+    uint32_t u = (uint32_t)angle_rad_q16 * 4096u - (uint32_t)k * (uint32_t)Q4_28_TWO_PI;
+    int32_t x = u >= 0x80000000u ? -(int32_t)(~u) - 1 : (int32_t)u;
     if (x >= Q4_28_PI) x -= Q4_28_TWO_PI;
-    else if (x < -(int64_t)Q4_28_PI) x += Q4_28_TWO_PI;
-    return (q4_28_t)x;
+    else if (x < -Q4_28_PI) x += Q4_28_TWO_PI;
+    return x;
 }
