@@ -31,9 +31,12 @@ typedef int32_t q4_28_t; /* angles [rad] and scaled IK errors (rm_math.h) */
 /* Saturate a 64-bit intermediate to int32. Range: any int64. Overflow: clamps. */
 static inline int32_t rm_sat32_inline(int64_t x)
 {
-    if (x > INT32_MAX) return INT32_MAX;
-    if (x < INT32_MIN) return INT32_MIN;
-    return (int32_t)x;
+    /* in range <=> the high word is the sign extension of the low one: one word compare
+     * instead of two 64-bit ones (Thumb-1) */
+    int32_t hi = (int32_t)(x >> 32);
+    uint32_t lo = (uint32_t)((uint64_t)x & 0xFFFFFFFFULL);
+    if (hi == (lo >= 0x80000000u ? -1 : 0)) return (int32_t)x;
+    return hi < 0 ? INT32_MIN : INT32_MAX;
 }
 
 /*

@@ -257,12 +257,10 @@ int64_t rm_mul64x32_shift(int64_t a, int32_t b, int32_t shift)
     return rm_mul64x32_shift_inline(a, b, shift);
 }
 
-/* Its own copy with the shift constant: the most frequent product (every polynomial
- * step), and a leaf with an 8 B frame on the deepest stack paths. */
+/* Its own entry (not via rm_mul_shift): an 8 B frame on the deepest stack paths. */
 int32_t rm_mul_q30r(int32_t a, int32_t b)
 {
-    int64_t t = ((int64_t)a * b) >> 29; /* rm_mul_shift_inline's rounding, shift 30 */
-    return rm_sat32((t + 1) >> 1);
+    return rm_round_sat32((int64_t)a * b, 30u); /* rm_mul_shift_inline's rounding */
 }
 
 /* noinline: the callers in this file share it too. */
