@@ -160,27 +160,20 @@ static const int32_t RSQRT_Q30[12] = {
     2024667000, 1831380208, 1684624773, 1568300315, 1473161629, 1393471397, 1325455684,
     1266516759, 1214800200, 1168942037, 1127913670, 1090922784};
 
-/*
- * 1/sqrt(v) for x != 0 normalised by an even shift k to v = (x << k) >> 32 in [2^30, 2^32)
- * (v / 2^32 in [0.25, 1)): y in Q30 from a 12-entry table and three Newton steps
- * y <- y (3 - v y^2) / 2 (multiplies only), relative error ~1e-9. Shared by the square
- * root and the reciprocal square root.
- */
-static uint64_t rsqrt_core(uint64_t x, uint64_t *v_out, unsigned *k_out)
+/* The top 32 bits of x << k (x normalised by its leading zeros). */
+static uint32_t top32(uint64_t x, unsigned k)
 {
-    unsigned k = clz64(x) & ~1u;
-    uint64_t v = (x << k) >> 32;
-    uint64_t y = (uint64_t)RSQRT_Q30[(v >> 28) - 4u];
-    for (unsigned i = 0; i < 3u; i++) {
-        uint64_t y2 = (y * y) >> 30;                 /* Q30 */
-        uint64_t vy2 = (v * y2) >> 32;               /* Q30 */
-        int64_t t = (int64_t)(3ULL << 30) - (int64_t)vy2;
-        if (t < 0) t = 0;
-        y = (y * (uint64_t)t) >> 31;
-    }
-    *v_out = v;
-    *k_out = k;
-    return y;
+    return (uint32_t)((x << k) >> 32);
+}
+
+/* m * 2^-shift with m = y clamped to INT32_MAX (the saturated form of 1/0 is m = INT32_MAX,
+ * shift 0). */
+static rm_recip_t recip_of(uint32_t y, int32_t shift)
+{
+    rm_recip_t out;
+    out.m = y > (uint32_t)INT32_MAX ? INT32_MAX : (int32_t)y;
+    out.shift = shift;
+    return out;
 }
 
 /*
@@ -201,54 +194,48 @@ uint32_t rm_isqrt_u64(uint64_t x)
 }
 
 /*
- * 1/sqrt(x) for x > 0 as m * 2^-shift (rm_recip_t, m in about [2^30, 2^31]): rsqrt_core
- * without rm_isqrt_u64's exact correction, relative error ~1e-9.
+ * 1/sqrt(x) for x > 0 as m * 2^-shift (rm_recip_t, m in about [2^30, 2^31]): x normalised
+ * by an even shift k to v = (x << k) >> 32 in [2^30, 2^32) (v / 2^32 in [0.25, 1)), y in
+ * Q30 from a 12-entry table and three Newton steps y <- y (3 - v y^2) / 2 (multiplies
+ * only, 32-bit state: y < 2^31, y^2 >> 30 < 2^32), relative error ~1e-9.
  * For x in Q2k, applying it to a value in Qk gives a ratio (e.g. a / sqrt(x)). One call
  * replaces a square root followed by a reciprocal. x = 0 saturates like rm_recip_u64(0).
  */
 rm_recip_t rm_rsqrt_u64(uint64_t x)
 {
-    rm_recip_t out;
-    uint64_t v;
-    unsigned k;
-    if (x == 0) {
-        out.m = INT32_MAX;
-        out.shift = 0;
-        return out;
+    if (x == 0) return recip_of(0xFFFFFFFFu, 0);
+    unsigned k = clz64(x) & ~1u;
+    uint32_t v = top32(x, k);
+    uint32_t y = (uint32_t)RSQRT_Q30[(v >> 28) - 4u];
+    for (unsigned i = 0; i < 3u; i++) {
+        uint32_t y2 = (uint32_t)(((uint64_t)y * y) >> 30);   /* Q30 */
+        uint32_t vy2 = (uint32_t)(((uint64_t)v * y2) >> 32); /* Q30 */
+        uint32_t t = vy2 < (3u << 30) ? (3u << 30) - vy2 : 0u;
+        y = (uint32_t)(((uint64_t)y * t) >> 31);
     }
-    uint64_t y = rsqrt_core(x, &v, &k);
-    out.m = y > INT32_MAX ? INT32_MAX : (int32_t)y;
-    out.shift = 62 - (int32_t)(k / 2u);
-    return out;
+    return recip_of(y, 62 - (int32_t)(k / 2u));
 }
 
 /*
  * Reciprocal of d > 0 as 1/d = m * 2^-shift, m in [2^30, 2^31) (Q30 mantissa in (1, 2]),
  * shift in 31..94. The divisor is normalised to v in [0.5, 1) (32 significant bits,
  * truncation error < 2^-31 relative), then y = 1/v by Newton-Raphson y <- y (2 - v y)
- * from the linear start 48/17 - 32/17 v (error 1/17): 3 steps give < 1e-9 relative.
+ * from the linear start 48/17 - 32/17 v (error 1/17): 3 steps give < 1e-9 relative
+ * (32-bit state: y <= 2^31, the error term e = 1 - v y is small and signed).
  * d = 0 saturates: m = INT32_MAX, shift = 0. Apply it with rm_recip_apply.
  */
 rm_recip_t rm_recip_u64(uint64_t d)
 {
-    rm_recip_t out;
-    if (d == 0) {
-        out.m = INT32_MAX;
-        out.shift = 0;
-        return out;
-    }
+    if (d == 0) return recip_of(0xFFFFFFFFu, 0);
     unsigned k = clz64(d);
-    uint64_t v = (d << k) >> 32; /* [2^31, 2^32): v / 2^32 in [0.5, 1) */
-    int64_t y = 3031741059LL - (int64_t)((2021160706ULL * v) >> 32); /* Q30 */
+    uint32_t v = top32(d, k); /* [2^31, 2^32): v / 2^32 in [0.5, 1) */
+    uint32_t y = 3031741059u - (uint32_t)((2021160706ULL * v) >> 32); /* Q30 */
     for (unsigned i = 0; i < 3u; i++) {
-        int64_t vy = (int64_t)((v * (uint64_t)y) >> 32); /* v * y in Q30 */
-        int64_t e = (1LL << 30) - vy;
-        y += (y * e + (1LL << 29)) >> 30;
+        uint32_t vy = (uint32_t)(((uint64_t)v * y) >> 32); /* v * y in Q30, about 2^30 */
+        int32_t e = (int32_t)(1u << 30) - (int32_t)vy;
+        y += (uint32_t)(int32_t)(((int64_t)y * e + (1LL << 29)) >> 30);
     }
-    if (y > INT32_MAX) y = INT32_MAX;
-    out.m = (int32_t)y;
-    out.shift = 94 - (int32_t)k;
-    return out;
+    return recip_of(y, 94 - (int32_t)k);
 }
 
 #if defined(__OPTIMIZE_SIZE__)
