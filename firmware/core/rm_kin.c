@@ -105,8 +105,8 @@ static RM_KIN_NOINLINE void arc_apply(rm_pose_t *f, const rm_kin_arc_t *t,
     q2_30_t s = rm_mul_shift(sh, ch, 29u); /* 2 sin(h) cos(h) */
     int32_t l_sh = rm_mul_q30r(length_m_q30, sh);
     int32_t l_sinc = rm_mul_q30r(length_m_q30, t->sinc_half);
-    int64_t x = rm_rshift_round64((int64_t)l_sh * t->sinc_half, 28u); /* Q32 */
-    int64_t z = rm_rshift_round64((int64_t)l_sinc * ch, 28u);         /* Q32 */
+    int64_t x = rm_mul64x32_shift(l_sh, t->sinc_half, 28); /* Q32, rounded */
+    int64_t z = rm_mul64x32_shift(l_sinc, ch, 28);         /* Q32, rounded */
     for (unsigned a = 0; a < 3u; a++) {
         int32_t *r = f->r[a];
         int32_t gx = dot2_q30(r[0], ct, r[1], st);
@@ -236,10 +236,14 @@ static int32_t sqrt_half_q30(int64_t v_q30, rm_recip_t *inv)
     return rm_sat32(rm_mul64x32_shift(v_q30, r.m, r.shift - 14));
 }
 
-/* num / (4 big) for the Shepperd off-terms: num Q30 (|num| <= 4), big Q30 in [0.5, 1]. */
-static int32_t quarter_ratio(int64_t num_q30, rm_recip_t big)
+/* (u + v) / (4 big), or (u - v) / (4 big) if minus, for the Shepperd off-terms: u, v Q30
+ * (|u -+ v| <= 4: int64), big Q30 in [0.5, 1]. noinline: the 64-bit sum stays out of
+ * shepperd's frame (on a deep stack path). */
+static RM_KIN_NOINLINE int32_t quarter_ratio(int32_t u, int32_t v, int minus,
+                                             const rm_recip_t *big)
 {
-    return rm_sat32(rm_recip_apply(num_q30, big, 28));
+    int64_t num = minus ? (int64_t)u - v : (int64_t)u + v;
+    return rm_sat32(rm_recip_apply(num, *big, 28));
 }
 
 /*
@@ -269,7 +273,7 @@ static void shepperd(q2_30_t q[4], const rm_pose_t *rot)
         if (j == big) continue;
         unsigned x = j ^ big;
         int32_t u = rot->r[ROW[x]][COL[x]], v = rot->r[COL[x]][ROW[x]];
-        q[j] = quarter_ratio(big == 0u || j == 0u ? (int64_t)u - v : (int64_t)u + v, rb);
+        q[j] = quarter_ratio(u, v, big == 0u || j == 0u, &rb);
     }
 }
 
@@ -279,26 +283,20 @@ void rm_quat_from_rot(q2_30_t q[4], const rm_pose_t *rot)
     rm_quat_normalise(q); /* also makes w >= 0 */
 }
 
-/* Rotation matrix of a quaternion (normalised first, as ik.pose_from_wire does):
- * r_aa = 1 - 2 (q_b^2 + q_c^2), r_ab = 2 (q_a q_b -+ w q_c) (- when b follows a cyclically),
- * each entry one rounded two-term product (Q60 -> Q30). */
+/* Rotation matrix of a quaternion (normalised first, as ik.pose_from_wire does). For each
+ * axis a with its cyclic successors b, c: r_aa = 1 - 2 (q_b^2 + q_c^2),
+ * r_ab = 2 (q_a q_b - w q_c), r_ba = 2 (q_a q_b + w q_c); each entry one rounded two-term
+ * product (Q60 -> Q30). */
 void rm_rot_from_quat(rm_pose_t *rot, const q2_30_t q_in[4])
 {
     q2_30_t q[4] = {q_in[0], q_in[1], q_in[2], q_in[3]};
     rm_quat_normalise(q);
     for (unsigned a = 0; a < 3u; a++) {
-        unsigned a1 = a == 2u ? 0u : a + 1u, a2 = a1 == 2u ? 0u : a1 + 1u; /* cyclic */
-        for (unsigned b = 0; b < 3u; b++) {
-            int32_t v;
-            if (b == a) {
-                v = Q2_30_ONE - dot2_shift(q[a1 + 1u], q[a1 + 1u], q[a2 + 1u], q[a2 + 1u], 29u);
-            } else {
-                unsigned c = 3u - a - b; /* the third axis */
-                int32_t w = b == a1 ? -q[0] : q[0];
-                v = dot2_shift(q[a + 1u], q[b + 1u], w, q[c + 1u], 29u);
-            }
-            rot->r[a][b] = v;
-        }
+        unsigned b = a == 2u ? 0u : a + 1u, c = b == 2u ? 0u : b + 1u;
+        int32_t qa = q[a + 1u], qb = q[b + 1u], qc = q[c + 1u];
+        rot->r[a][a] = Q2_30_ONE - dot2_shift(qb, qb, qc, qc, 29u);
+        rot->r[a][b] = dot2_shift(qa, qb, -q[0], qc, 29u);
+        rot->r[b][a] = dot2_shift(qa, qb, q[0], qc, 29u);
     }
 }
 
