@@ -72,10 +72,14 @@ static inline int64_t rm_mul64x32_shift_inline(int64_t a, int32_t b, int32_t shi
     }
     if (shift < 0) shift = 0;
     int32_t up = 32 - shift;
-    if (top > (INT64_MAX >> up)) return INT64_MAX;
-    if (top < (INT64_MIN >> up)) return INT64_MIN;
-    uint32_t frac = shift == 0 ? low
-                               : (uint32_t)(((uint64_t)low + (1u << (shift - 1))) >> shift);
+    /* top * 2^up fits int64 <=> top >> (63 - up) is 0 or -1 */
+    int64_t over = top >> (63 - up);
+    if (over != 0 && over != -1) return top < 0 ? INT64_MIN : INT64_MAX;
+    uint32_t frac = low;
+    if (shift > 0) {
+        uint32_t h = low >> (shift - 1); /* round half up without a carry out */
+        frac = (h >> 1) + (h & 1u);
+    }
     return top * ((int64_t)1 << up) + (int64_t)frac;
 }
 
