@@ -180,7 +180,8 @@ static rm_recip_t recip_of(uint32_t y, int32_t shift)
  * Square root of an unsigned 64-bit integer, rounded to nearest: for x in format Q2k the
  * result is in Qk (e.g. Q60 -> Q30). Bit by bit from the top: keep each bit of the root
  * whose square stays <= x (exact floor), then x - s^2 > s (<=> x > s^2 + s) rounds up.
- * Range: any x; saturates at UINT32_MAX. 33 32x32 -> 64 products: not a hot path.
+ * Range: any x; saturates at UINT32_MAX. 33 32x32 -> 64 products (small, not fast: one
+ * per rotation log and per error report).
  */
 uint32_t rm_isqrt_u64(uint64_t x)
 {
