@@ -82,13 +82,15 @@ static q2_30_t sinc_q30(q4_28_t h_q28, q2_30_t sin_h_q30)
  * arc and g (either may be NULL) receive the trig values and columns g[0..2][row] for
  * the Jacobian.
  */
-/* The trig values of one element (theta already clamped): sin and cos of h = theta / 2
+/* The trig values of one element (theta clamped to +-4 rad here): sin and cos of h = theta / 2
  * and of tau, and sinc(h). Turns of h come straight from theta (halving a wrapped angle
  * would not do); |theta| <= 4 rad keeps them below 2^31 (no saturation) and the
  * int32 -> uint32 conversion is the exact modular one. noinline (with arc_apply): the
  * deep sin/cos and reciprocal calls then sit on a small frame, not on the loop's. */
 static RM_KIN_NOINLINE void arc_trig(rm_kin_arc_t *t, q4_28_t theta, q4_28_t tau)
 {
+    if (theta > RM_KIN_THETA_LIMIT_Q28) theta = RM_KIN_THETA_LIMIT_Q28;
+    if (theta < -RM_KIN_THETA_LIMIT_Q28) theta = -RM_KIN_THETA_LIMIT_Q28;
     rm_sincos_turns_q30((rm_turns_t)rm_mul_shift(theta, TURNS_PER_RAD_Q29, 30u),
                         &t->sin_half, &t->cos_half);
     rm_sincos_turns_q30(rm_turns_from_q28(tau), &t->sin_tau, &t->cos_tau);
@@ -130,10 +132,7 @@ static inline void advance(rm_pose_t *f, q4_28_t theta_rad_q28, q4_28_t tau_rad_
 {
     rm_kin_arc_t local;
     rm_kin_arc_t *t = arc != 0 ? arc : &local; /* the trig values are written in place */
-    int32_t theta = theta_rad_q28;
-    if (theta > RM_KIN_THETA_LIMIT_Q28) theta = RM_KIN_THETA_LIMIT_Q28;
-    if (theta < -RM_KIN_THETA_LIMIT_Q28) theta = -RM_KIN_THETA_LIMIT_Q28;
-    arc_trig(t, theta, tau_rad_q28);
+    arc_trig(t, theta_rad_q28, tau_rad_q28);
     arc_apply(f, t, length_m_q30, g);
 }
 
@@ -215,8 +214,8 @@ void rm_quat_normalise(q2_30_t q[4])
         return;
     }
     rm_recip_t rec = rm_rsqrt_u64(n2); /* 1 / |q| with |q| in Q30 */
-    int32_t sign = q[0] < 0 ? -1 : 1;
-    for (unsigned i = 0; i < 4u; i++) q[i] = rm_sat32(rm_recip_apply(q[i], rec, 30)) * sign;
+    if (q[0] < 0) rec.m = -rec.m;      /* w >= 0: the sign goes into the scale */
+    for (unsigned i = 0; i < 4u; i++) q[i] = rm_sat32(rm_recip_apply(q[i], rec, 30));
 }
 
 /* q = sqrt(max(0, v)) / 2 for v in Q30 and 1/q (in 1/Q30 units), from one reciprocal

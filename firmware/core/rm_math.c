@@ -8,7 +8,7 @@
  */
 
 #define TURNS_PER_RAD_Q16 683565276LL    /* round(2^32 / (2 pi)): rad Q16.16 -> turns << 16 */
-#define TURNS_PER_RAD_Q29 1367130551LL   /* round(8 / pi * 2^29): rad Q4.28 -> turns */
+#define TURNS_PER_RAD_Q29 1367130551     /* round(8 / pi * 2^29): rad Q4.28 -> turns */
 #define PI_HALF_Q30 1686629713           /* round(pi / 2 * 2^30) */
 
 /* Taylor coefficients in Q2.30 (Horner order, rm_horner_q30): |x| <= pi/4 after range
@@ -39,8 +39,7 @@ rm_turns_t rm_turns_from_q16(q16_16_t angle_rad_q16)
 /* rad Q4.28 (any value, |x| < 8) -> binary angle; product < 2^62. */
 rm_turns_t rm_turns_from_q28(q4_28_t angle_rad_q28)
 {
-    int64_t t = ((int64_t)angle_rad_q28 * TURNS_PER_RAD_Q29 + (1LL << 28)) >> 29;
-    return (rm_turns_t)(uint64_t)t;
+    return (rm_turns_t)(uint64_t)rm_mul64x32_shift(angle_rad_q28, TURNS_PER_RAD_Q29, 29);
 }
 
 /*
@@ -240,7 +239,8 @@ rm_recip_t rm_recip_u64(uint64_t d)
 }
 
 #if defined(__OPTIMIZE_SIZE__)
-int64_t rm_mul64x32_shift(int64_t a, int32_t b, int32_t shift)
+/* noinline (as rm_sat32 below): one copy, also for the callers in this file */
+__attribute__((noinline)) int64_t rm_mul64x32_shift(int64_t a, int32_t b, int32_t shift)
 {
     return rm_mul64x32_shift_inline(a, b, shift);
 }
@@ -251,7 +251,6 @@ int32_t rm_mul_q30r(int32_t a, int32_t b)
     return rm_round_sat32((int64_t)a * b, 30u); /* rm_mul_shift_inline's rounding */
 }
 
-/* noinline: the callers in this file share it too. */
 __attribute__((noinline)) int32_t rm_sat32(int64_t x)
 {
     return rm_sat32_inline(x);
