@@ -204,10 +204,17 @@ int32_t rm_kin_chain(rm_pose_t *tip, const q16_16_t *kappa_per_m_q16,
 
 /* Scale q (Q2.30) to unit length with w >= 0; the zero quaternion becomes the identity.
  * One reciprocal square root. */
+/* sum of v[i]^2, i < n (n <= 4 Q30 values: exact in uint64); one copy for two users. */
+static RM_KIN_NOINLINE uint64_t sum_sq(const int32_t *v, unsigned n)
+{
+    uint64_t acc = 0;
+    for (unsigned i = 0; i < n; i++) acc += (uint64_t)((int64_t)v[i] * v[i]);
+    return acc;
+}
+
 void rm_quat_normalise(q2_30_t q[4])
 {
-    uint64_t n2 = 0;
-    for (unsigned i = 0; i < 4u; i++) n2 += (uint64_t)((int64_t)q[i] * q[i]);
+    uint64_t n2 = sum_sq(q, 4u);
     if (n2 == 0) {
         q[0] = Q2_30_ONE;
         q[1] = q[2] = q[3] = 0;
@@ -337,10 +344,8 @@ q4_28_t rm_rot_log_q28(q4_28_t rotvec_rad_q28[3], const rm_pose_t *rot)
     if (q[0] < 0) {
         for (unsigned i = 0; i < 4u; i++) q[i] = -q[i];
     }
-    uint64_t s2 = 0;
-    for (unsigned i = 0; i < 3u; i++) s2 += (uint64_t)((int64_t)v[i] * v[i]);
     /* s = |v| in Q30 (sqrt of Q60, exactly rounded; |q| = 1 within 1e-9 keeps it < 2^31) */
-    int32_t s = (int32_t)rm_isqrt_u64(s2);
+    int32_t s = (int32_t)rm_isqrt_u64(sum_sq(v, 3u));
     int32_t f; /* angle / s in Q29 */
     q4_28_t angle;
     if (s < (1 << 21)) {

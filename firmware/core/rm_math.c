@@ -75,13 +75,11 @@ void rm_sincos_turns_q30(rm_turns_t angle, q2_30_t *sin_q30, q2_30_t *cos_q30)
     *cos_q30 = cs;
 }
 
-/* The product is rm_mul_q30r's (same rounding), spelled out so that this loop calls the
- * multiply itself: one frame less under rm_sincos_turns_q30 on the deepest stack path. */
 int32_t rm_horner_q30(const int32_t *c, unsigned n, int32_t u)
 {
     const int32_t *e = c + n - 1u;
     int32_t p = *e;
-    while (e != c) p = rm_round_sat32((int64_t)p * u, 30u) + *--e;
+    while (e != c) p = rm_mul_q30r(p, u) + *--e;
     return p;
 }
 
