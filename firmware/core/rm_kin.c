@@ -318,7 +318,7 @@ void rm_pose_to_wire(rm_wire_pose_t *out, const rm_pose_t *pose)
 {
     rm_quat_from_rot(out->quat_q30, pose);
     for (unsigned i = 0; i < 3u; i++) {
-        out->position_q16[i] = rm_sat32(rm_rshift_round64(pose->p_q32[i], 16u));
+        out->position_q16[i] = rm_round_sat32(pose->p_q32[i], 16u);
     }
 }
 

@@ -249,6 +249,11 @@ int32_t rm_mul_q30r(int32_t a, int32_t b)
     return rm_round_sat32((int64_t)a * b, 30u); /* rm_mul_shift_inline's rounding */
 }
 
+int64_t rm_rshift_round64(int64_t x, unsigned s)
+{
+    return rm_rshift_round64_inline(x, s);
+}
+
 __attribute__((noinline)) int32_t rm_sat32(int64_t x)
 {
     return rm_sat32_inline(x);

@@ -47,10 +47,11 @@ q4_28_t rm_wrap_pi_q28(q4_28_t angle_rad_q28);
 #define Q4_28_MAX ((q4_28_t)INT32_MAX)
 #define Q4_28_MIN ((q4_28_t)INT32_MIN)
 
-/* Round-half-up arithmetic shift right of an int64 by s (1..62) bits. */
-static inline int64_t rm_rshift_round64(int64_t x, unsigned s)
+/* Round-half-up arithmetic shift right of an int64 by s (1..62) bits, as
+ * ((x >> (s-1)) + 1) >> 1 (the same value as (x + 2^(s-1)) >> s, without its overflow). */
+static inline int64_t rm_rshift_round64_inline(int64_t x, unsigned s)
 {
-    return (x + ((int64_t)1 << (s - 1u))) >> s;
+    return ((x >> (s - 1u)) + 1) >> 1;
 }
 
 /*
@@ -99,13 +100,16 @@ int32_t rm_horner_q30(const int32_t *c, unsigned n, int32_t u);
 
 /* Inlined where speed counts (the host build); one out-of-line copy in rm_math.c when
  * optimising for size (-Os, the MCU image), where GCC would otherwise keep one per file.
- * rm_mul_q30r: rm_mul_q30 (Q2.30 product, rounded, saturated) the same way. */
+ * rm_mul_q30r: rm_mul_q30 (Q2.30 product, rounded, saturated) the same way; so is
+ * rm_rshift_round64. */
 #if defined(__OPTIMIZE_SIZE__)
 int64_t rm_mul64x32_shift(int64_t a, int32_t b, int32_t shift);
 int32_t rm_mul_q30r(int32_t a, int32_t b);
+int64_t rm_rshift_round64(int64_t x, unsigned s);
 #else
 #define rm_mul64x32_shift rm_mul64x32_shift_inline
 #define rm_mul_q30r rm_mul_q30
+#define rm_rshift_round64 rm_rshift_round64_inline
 #endif
 
 /*
