@@ -9,11 +9,6 @@
 #define TURNS_PER_RAD_Q29 1367130551LL /* round(8 / pi * 2^29) */
 #define SINC_SERIES_LIMIT_Q28 (1 << 27) /* |h| <= 0.5 rad: series; beyond: sin(h) / h */
 
-/* sinc(h) = 1 - h^2/6 + h^4/120 - ... (Horner order, rm_horner_q30): for |h| <= 0.5 the
- * first omitted term is < 3e-11. */
-static const int32_t SINC_Q30[5] = {Q2_30_ONE, -178956971, 8947849, -213044, 2959};
-
-
 void rm_pose_identity(rm_pose_t *out)
 {
     for (unsigned i = 0; i < 3u; i++) {
@@ -63,7 +58,7 @@ static q2_30_t sinc_q30(q4_28_t h_q28, q2_30_t sin_h_q30)
     int32_t ah = h_q28 < 0 ? -h_q28 : h_q28;
     if (ah <= SINC_SERIES_LIMIT_Q28) {
         int32_t h30 = h_q28 * 4; /* |h| <= 0.5: exact in Q2.30 */
-        return rm_horner_q30(SINC_Q30, 5u, rm_mul_q30r(h30, h30));
+        return rm_sinc_series_q30(rm_mul_q30r(h30, h30)); /* omitted terms < 3e-11 */
     }
     /* |h| > 0.5: a plain quotient is well conditioned; one reciprocal (no division). */
     int32_t s = h_q28 < 0 ? -sin_h_q30 : sin_h_q30;

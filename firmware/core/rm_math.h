@@ -98,6 +98,11 @@ int32_t rm_round_sat32(int64_t x, unsigned s);
  */
 int32_t rm_horner_q30(const int32_t *c, unsigned n, int32_t u);
 
+/* sin(h) / h = 1 - u/6 + u^2/120 - u^3/5040 + u^4/362880 for u = h^2 in Q2.30 (the series
+ * of sin, shared with rm_sincos_turns_q30): first omitted term < 3e-11 for |h| <= 0.5,
+ * < 1.8e-9 / |h| for |h| <= pi/4. */
+q2_30_t rm_sinc_series_q30(int32_t u_q30);
+
 /* Inlined where speed counts (the host build); one out-of-line copy in rm_math.c when
  * optimising for size (-Os, the MCU image), where GCC would otherwise keep one per file.
  * rm_mul_q30r: rm_mul_q30 (Q2.30 product, rounded, saturated) the same way; so is
