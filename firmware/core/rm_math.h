@@ -99,8 +99,8 @@ int32_t rm_round_sat32(int64_t x, unsigned s);
 int32_t rm_horner_q30(const int32_t *c, unsigned n, int32_t u);
 
 /* sin(h) / h = 1 - u/6 + u^2/120 - u^3/5040 + u^4/362880 for u = h^2 in Q2.30 (the series
- * of sin, shared with rm_sincos_turns_q30): first omitted term < 3e-11 for |h| <= 0.5,
- * < 1.8e-9 / |h| for |h| <= pi/4. */
+ * of sin, shared with rm_sincos_turns_q30): the first omitted term h^10/11! is < 3e-11
+ * for |h| <= 0.5 and < 2.3e-9 for |h| <= pi/4. Result in (0.9, 1]: no saturation. */
 q2_30_t rm_sinc_series_q30(int32_t u_q30);
 
 /* Inlined where speed counts (the host build); one out-of-line copy in rm_math.c when
