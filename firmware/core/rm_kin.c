@@ -26,8 +26,9 @@ int32_t rm_dot3_q30(const int32_t *a, const int32_t *b, unsigned b_stride)
 }
 
 /* round((a b + c d) / 2^shift), saturated: the two-term product of every rotation entry
- * (one out-of-line copy: GCC would otherwise inline it into each of its 14 call sites). */
-static RM_KIN_NOINLINE int32_t dot2_shift(int32_t a, int32_t b, int32_t c, int32_t d, unsigned shift)
+ * (one out-of-line copy: GCC would otherwise inline it into each of its call sites). */
+static RM_KIN_NOINLINE int32_t dot2_shift(int32_t a, int32_t b, int32_t c, int32_t d,
+                                          unsigned shift)
 {
     return rm_round_sat32((int64_t)a * b + (int64_t)c * d, shift);
 }
@@ -265,8 +266,8 @@ static void shepperd(q2_30_t q[4], const rm_pose_t *rot)
     if (d1 < -d2 || d0 < -d2 || d0 < -d1) big = d0 >= d1 && d0 >= d2 ? 1u : d1 >= d2 ? 2u : 3u;
     int64_t tr = (int64_t)d0 + d1 + d2;
     rm_recip_t rb;
-    q[big] = sqrt_half_q30(Q2_30_ONE + (big == 0u ? tr : 2 * (int64_t)rot->r[big - 1u][big - 1u] - tr),
-                           &rb);
+    int64_t e = big == 0u ? tr : 2 * (int64_t)rot->r[big - 1u][big - 1u] - tr;
+    q[big] = sqrt_half_q30(Q2_30_ONE + e, &rb); /* 4 q_big^2 = 1 + e */
     /* 4 q_i q_j = r[u] -+ r[v] for a transposed off-diagonal pair that depends only on
      * i ^ j: (w,x) and (y,z): r21, r12; (w,y) and (x,z): r02, r20; (w,z) and (x,y): r10,
      * r01; minus when one of the two is w. */
