@@ -91,7 +91,7 @@ int32_t rm_horner_q30(const int32_t *c, unsigned n, int32_t u)
 
 int32_t rm_round_sat32(int64_t x, unsigned s)
 {
-    return rm_sat32(((x >> (s - 1u)) + 1) >> 1);
+    return rm_sat32(rm_rshift_round64(x, s));
 }
 
 /* sin and cos of an angle in rad Q4.28 (any representable value), Q2.30 out. */
@@ -255,7 +255,8 @@ int32_t rm_mul_q30r(int32_t a, int32_t b)
     return rm_round_sat32((int64_t)a * b, 30u); /* rm_mul_shift_inline's rounding */
 }
 
-int64_t rm_rshift_round64(int64_t x, unsigned s)
+/* noinline, as rm_mul64x32_shift: rm_round_sat32 above shares it */
+__attribute__((noinline)) int64_t rm_rshift_round64(int64_t x, unsigned s)
 {
     return rm_rshift_round64_inline(x, s);
 }
