@@ -8,20 +8,23 @@
  */
 
 #define TURNS_PER_RAD_Q16 683565276LL    /* round(2^32 / (2 pi)): rad Q16.16 -> turns << 16 */
-#define TURNS_PER_RAD_Q29 1367130551LL   /* round(8 / pi * 2^29): rad Q4.28 -> turns */
-#define PI_HALF_Q30 1686629713LL         /* round(pi / 2 * 2^30) */
+#define TURNS_PER_RAD_Q29 1367130551     /* round(8 / pi * 2^29): rad Q4.28 -> turns */
+#define PI_HALF_Q30 1686629713           /* round(pi / 2 * 2^30) */
 
-/* Taylor coefficients in Q2.30: |x| <= pi/4 after range reduction, so the first omitted
- * terms are x^11/11! < 1.8e-9 (sin) and x^12/12! < 1.2e-10 (cos). */
-static const int32_t SIN_Q30[4] = {-178956971, 8947849, -213044, 2959};
-static const int32_t COS_Q30[5] = {-536870912, 44739243, -1491308, 26631, -296};
+/* Taylor coefficients in Q2.30 (Horner order, rm_horner_q30): |x| <= pi/4 after range
+ * reduction, so the first omitted terms are x^11/11! < 1.8e-9 (sin) and x^12/12! < 1.2e-10
+ * (cos). SINC_Q30 is sin(x) / x = 1 - x^2/6 + ... as a series in x^2; sin(x) =
+ * x + x x^2 P(x^2) with P = SINC_Q30 + 1 (the leading 1 left out, for the rounding);
+ * cos(x) = COS_Q30(x^2), the leading 1 included. */
+static const int32_t SINC_Q30[5] = {Q2_30_ONE, -178956971, 8947849, -213044, 2959};
+static const int32_t COS_Q30[6] = {Q2_30_ONE, -536870912, 44739243, -1491308, 26631, -296};
 
-/* atan(2^-i) in Q4.28, i = 0..29 (CORDIC vectoring table). */
-static const int32_t ATAN_Q28[30] = {
+/* atan(2^-i) in Q4.28 for i = 0..9 (CORDIC vectoring table); from i = 10 on the rounded
+ * atan(2^-i) is exactly 2^(28-i) (atan(t) = t - t^3/3: the cubic is < 2^-2 LSB there). */
+#define ATAN_TABLE_N 10u
+static const int32_t ATAN_Q28[ATAN_TABLE_N] = {
     210828714, 124459457, 65760959, 33381290, 16755422, 8385879, 4193963, 2097109,
-    1048571, 524287, 262144, 131072, 65536, 32768, 16384, 8192, 4096, 2048, 1024, 512,
-    256, 128, 64, 32, 16, 8, 4, 2, 1, 0};
-
+    1048571, 524287};
 
 /*
  * rad Q16.16 (any value) -> binary angle. The product is < 2^61, so no overflow; the
@@ -37,8 +40,7 @@ rm_turns_t rm_turns_from_q16(q16_16_t angle_rad_q16)
 /* rad Q4.28 (any value, |x| < 8) -> binary angle; product < 2^62. */
 rm_turns_t rm_turns_from_q28(q4_28_t angle_rad_q28)
 {
-    int64_t t = ((int64_t)angle_rad_q28 * TURNS_PER_RAD_Q29 + (1LL << 28)) >> 29;
-    return (rm_turns_t)(uint64_t)t;
+    return (rm_turns_t)(uint64_t)rm_mul64x32_shift(angle_rad_q28, TURNS_PER_RAD_Q29, 29);
 }
 
 /*
@@ -54,25 +56,42 @@ void rm_sincos_turns_q30(rm_turns_t angle, q2_30_t *sin_q30, q2_30_t *cos_q30)
     /* rest is in [-2^29, 2^29) read as two's complement; convert without relying on the
      * implementation-defined unsigned -> signed conversion. */
     int32_t r = rest >= 0x80000000u ? -(int32_t)(~rest) - 1 : (int32_t)rest;
-    int32_t x = (int32_t)(((int64_t)r * PI_HALF_Q30 + (1LL << 29)) >> 30);
+    int32_t x = rm_mul_q30r(r, PI_HALF_Q30); /* |x| <= pi/4 in Q2.30 */
     int32_t x2 = rm_mul_q30r(x, x);
-    int32_t p = SIN_Q30[3];
-    p = SIN_Q30[2] + rm_mul_q30r(p, x2);
-    p = SIN_Q30[1] + rm_mul_q30r(p, x2);
-    p = SIN_Q30[0] + rm_mul_q30r(p, x2);
-    int32_t s = x + rm_mul_q30r(x, rm_mul_q30r(x2, p));
-    int32_t c = COS_Q30[4];
-    c = COS_Q30[3] + rm_mul_q30r(c, x2);
-    c = COS_Q30[2] + rm_mul_q30r(c, x2);
-    c = COS_Q30[1] + rm_mul_q30r(c, x2);
-    c = COS_Q30[0] + rm_mul_q30r(c, x2);
-    c = Q2_30_ONE + rm_mul_q30r(c, x2);
-    switch (quadrant & 3u) {
-    case 0: *sin_q30 = s; *cos_q30 = c; break;
-    case 1: *sin_q30 = c; *cos_q30 = -s; break;
-    case 2: *sin_q30 = -s; *cos_q30 = -c; break;
-    default: *sin_q30 = -c; *cos_q30 = s; break;
+    /* written through the outputs: fewer values live across the calls, a smaller frame */
+    *sin_q30 = x + rm_mul_q30r(x, rm_mul_q30r(x2, rm_horner_q30(SINC_Q30 + 1, 4u, x2)));
+    *cos_q30 = rm_horner_q30(COS_Q30, 6u, x2);
+    /* rotate (sin, cos) by the quadrant: +1/4 turn maps (s, c) to (c, -s), +1/2 negates */
+    int32_t sn = *sin_q30, cs = *cos_q30;
+    if (quadrant & 1u) {
+        int32_t t = sn;
+        sn = cs;
+        cs = -t;
     }
+    if (quadrant & 2u) {
+        sn = -sn;
+        cs = -cs;
+    }
+    *sin_q30 = sn;
+    *cos_q30 = cs;
+}
+
+q2_30_t rm_sinc_series_q30(int32_t u_q30)
+{
+    return rm_horner_q30(SINC_Q30, 5u, u_q30);
+}
+
+int32_t rm_horner_q30(const int32_t *c, unsigned n, int32_t u)
+{
+    const int32_t *e = c + n - 1u;
+    int32_t p = *e;
+    while (e != c) p = rm_mul_q30r(p, u) + *--e;
+    return p;
+}
+
+int32_t rm_round_sat32(int64_t x, unsigned s)
+{
+    return rm_sat32(rm_rshift_round64(x, s));
 }
 
 /* sin and cos of an angle in rad Q4.28 (any representable value), Q2.30 out. */
@@ -81,63 +100,61 @@ void rm_sincos_q28_q30(q4_28_t angle_rad_q28, q2_30_t *sin_q30, q2_30_t *cos_q30
     rm_sincos_turns_q30(rm_turns_from_q28(angle_rad_q28), sin_q30, cos_q30);
 }
 
-static int64_t abs64(int64_t x)
-{
-    return x < 0 ? -x : x;
-}
-
 /*
  * atan2(y, x) in rad Q4.28, in (-pi, pi]; y and x in any common format (only their ratio
- * matters); atan2(0, 0) = 0. CORDIC in vectoring mode after folding x >= 0 and normalising
- * the larger magnitude to [2^29, 2^30); the state stays in 32 bits (64-bit adds and shifts
- * are several Thumb-1 instructions each): x grows by the CORDIC gain to at most
- * 1.65 sqrt(2) 2^30 < 2^32 (unsigned), |y| never exceeds sqrt(2) 2^30 < 2^31.
- * 30 iterations. Max error (measured) about 1.7e-8 rad.
+ * matters); atan2(0, 0) = 0. CORDIC in vectoring mode on the magnitudes (|INT32_MIN| = 2^31
+ * is exact in uint32) after normalising the larger one to [2^29, 2^30), then the quadrant
+ * from the signs: z = atan(|y| / |x|), pi - z for x < 0, negated for y < 0. The state
+ * stays in 32 bits: x grows by the CORDIC gain to at most 1.65 sqrt(2) 2^30 < 2^32
+ * (unsigned), |y| never exceeds sqrt(2) 2^30 < 2^31. 30 iterations. Max error (measured):
+ * docs/fixed_point.md (about 2e-8 rad).
  */
 q4_28_t rm_atan2_q28(int32_t y, int32_t x)
 {
-    int64_t vx64 = x, vy64 = y;
-    int32_t z = 0;
-    if (x == 0 && y == 0) return 0;
-    if (vx64 < 0) {
-        vx64 = -vx64;
-        vy64 = -vy64;
-        z = y >= 0 ? Q4_28_PI : -Q4_28_PI;
-    }
-    uint32_t mag = (uint32_t)(vx64 > abs64(vy64) ? vx64 : abs64(vy64)); /* <= 2^31 */
+    uint32_t ax = x < 0 ? 0u - (uint32_t)x : (uint32_t)x;
+    uint32_t ay = y < 0 ? 0u - (uint32_t)y : (uint32_t)y;
+    uint32_t mag = ax > ay ? ax : ay; /* <= 2^31 */
+    if (mag == 0) return 0;
     unsigned down = 0, up = 0;
     while ((mag >> down) >= (1u << 30)) down++;
     while ((mag << up) < (1u << 29)) up++;
-    uint32_t vx = (uint32_t)(vx64 >> down) << up;
-    int32_t vy = (int32_t)(vy64 >> down) * (1 << up);
+    uint32_t vx = (ax >> down) << up;
+    int32_t vy = (int32_t)((ay >> down) << up);
+    int32_t z = 0;
     for (unsigned i = 0; i < 30u; i++) {
         int32_t xs = (int32_t)(vx >> i), ys = vy >> i; /* vx >> i < 2^31 once i >= 1 */
+        int32_t step = i < ATAN_TABLE_N ? ATAN_Q28[i] : (1 << 28) >> i;
         if (vy > 0) {
             vx += (uint32_t)ys;
             vy -= xs;
-            z += ATAN_Q28[i];
+            z += step;
         } else if (vy < 0) {
             vx += (uint32_t)-ys;
             vy += xs;
-            z -= ATAN_Q28[i];
+            z -= step;
         }
     }
-    /* |z| <= pi + pi/2 + the table sum: fits int32 (Q4.28 up to 8) */
-    if (z > Q4_28_PI) z -= Q4_28_TWO_PI;
-    if (z <= -Q4_28_PI) z += Q4_28_TWO_PI;
+    /* z = atan(|y| / |x|) in about [0, pi/2]; pi stays +pi for y < 0 (range (-pi, pi]) */
+    if (x < 0) z = Q4_28_PI - z;
+    if (y < 0 && z < Q4_28_PI) z = -z;
     return z;
 }
 
+/* Leading zeros of x (64 for 0): the high word, else the low one, bit by bit (at most 31
+ * steps; smaller than a binary search in Thumb-1 and fast enough here). */
 static unsigned clz64(uint64_t x)
 {
+    uint32_t w = (uint32_t)(x >> 32);
     unsigned n = 0;
-    if (x == 0) return 64u;
-    if ((x >> 32) == 0) { n += 32u; x <<= 32; }
-    if ((x >> 48) == 0) { n += 16u; x <<= 16; }
-    if ((x >> 56) == 0) { n += 8u; x <<= 8; }
-    if ((x >> 60) == 0) { n += 4u; x <<= 4; }
-    if ((x >> 62) == 0) { n += 2u; x <<= 2; }
-    if ((x >> 63) == 0) { n += 1u; }
+    if (w == 0) {
+        w = (uint32_t)x;
+        n = 32u;
+        if (w == 0) return 64u;
+    }
+    while ((w & 0x80000000u) == 0) {
+        w <<= 1;
+        n++;
+    }
     return n;
 }
 
@@ -146,109 +163,112 @@ static const int32_t RSQRT_Q30[12] = {
     2024667000, 1831380208, 1684624773, 1568300315, 1473161629, 1393471397, 1325455684,
     1266516759, 1214800200, 1168942037, 1127913670, 1090922784};
 
-/*
- * 1/sqrt(v) for x != 0 normalised by an even shift k to v = (x << k) >> 32 in [2^30, 2^32)
- * (v / 2^32 in [0.25, 1)): y in Q30 from a 12-entry table and three Newton steps
- * y <- y (3 - v y^2) / 2 (multiplies only), relative error ~1e-9. Shared by the square
- * root and the reciprocal square root.
- */
-static uint64_t rsqrt_core(uint64_t x, uint64_t *v_out, unsigned *k_out)
+/* The top 32 bits of x << k (x normalised by its leading zeros). */
+static uint32_t top32(uint64_t x, unsigned k)
 {
-    unsigned k = clz64(x) & ~1u;
-    uint64_t v = (x << k) >> 32;
-    uint64_t y = (uint64_t)RSQRT_Q30[(v >> 28) - 4u];
-    for (unsigned i = 0; i < 3u; i++) {
-        uint64_t y2 = (y * y) >> 30;                 /* Q30 */
-        uint64_t vy2 = (v * y2) >> 32;               /* Q30 */
-        int64_t t = (int64_t)(3ULL << 30) - (int64_t)vy2;
-        if (t < 0) t = 0;
-        y = (y * (uint64_t)t) >> 31;
-    }
-    *v_out = v;
-    *k_out = k;
-    return y;
+    return (uint32_t)((x << k) >> 32);
+}
+
+/* m * 2^-shift with m = y clamped to INT32_MAX (the saturated form of 1/0 is m = INT32_MAX,
+ * shift 0). */
+static rm_recip_t recip_of(uint32_t y, int32_t shift)
+{
+    rm_recip_t out;
+    out.m = y > (uint32_t)INT32_MAX ? INT32_MAX : (int32_t)y;
+    out.shift = shift;
+    return out;
 }
 
 /*
  * Square root of an unsigned 64-bit integer, rounded to nearest: for x in format Q2k the
- * result is in Qk (e.g. Q60 -> Q30). Exact for every x: sqrt = v y from rsqrt_core, then
- * an integer correction. Range: any x; saturates at UINT32_MAX.
+ * result is in Qk (e.g. Q60 -> Q30). Bit by bit from the top: keep each bit of the root
+ * whose square stays <= x (exact floor), then x - s^2 > s (<=> x > s^2 + s) rounds up.
+ * Range: any x; saturates at UINT32_MAX. 33 32x32 -> 64 products (small, not fast: one
+ * per rotation log and per error report).
  */
 uint32_t rm_isqrt_u64(uint64_t x)
 {
-    if (x == 0) return 0;
-    rm_recip_t r = rm_rsqrt_u64(x); /* shift = 62 - k / 2 */
-    unsigned k = 2u * (unsigned)(62 - r.shift);
-    uint64_t v = (x << k) >> 32;
-    uint64_t s = ((v * (uint64_t)r.m) >> 30) >> (k / 2u);
-    if (s > 0xFFFFFFFFULL) s = 0xFFFFFFFFULL;
-    while (s > 0 && s * s > x) s--;
-    while (s < 0xFFFFFFFFULL && (s + 1u) * (s + 1u) <= x) s++;
-    /* Round to nearest: x - s^2 > s  <=>  x > s^2 + s (s^2 + s < 2^64). */
-    if (s < 0xFFFFFFFFULL && x - s * s > s) s++;
-    return (uint32_t)s;
+    uint32_t root = 0;
+    for (uint32_t bit = 0x80000000u; bit != 0; bit >>= 1) {
+        uint32_t t = root | bit;
+        if ((uint64_t)t * t <= x) root = t;
+    }
+    if (x - (uint64_t)root * root > root && root != 0xFFFFFFFFu) root++;
+    return root;
 }
 
 /*
- * 1/sqrt(x) for x > 0 as m * 2^-shift (rm_recip_t, m in about [2^30, 2^31]): rsqrt_core
- * without rm_isqrt_u64's exact correction, relative error ~1e-9.
+ * 1/sqrt(x) for x > 0 as m * 2^-shift (rm_recip_t, m in about [2^30, 2^31]): x normalised
+ * by an even shift k to v = (x << k) >> 32 in [2^30, 2^32) (v / 2^32 in [0.25, 1)), y in
+ * Q30 from a 12-entry table and three Newton steps y <- y (3 - v y^2) / 2 (multiplies
+ * only, 32-bit state: y < 2^31, y^2 >> 30 < 2^32), relative error ~1e-9.
  * For x in Q2k, applying it to a value in Qk gives a ratio (e.g. a / sqrt(x)). One call
  * replaces a square root followed by a reciprocal. x = 0 saturates like rm_recip_u64(0).
  */
 rm_recip_t rm_rsqrt_u64(uint64_t x)
 {
-    rm_recip_t out;
-    uint64_t v;
-    unsigned k;
-    if (x == 0) {
-        out.m = INT32_MAX;
-        out.shift = 0;
-        return out;
+    if (x == 0) return recip_of(0xFFFFFFFFu, 0);
+    unsigned k = clz64(x) & ~1u;
+    uint32_t v = top32(x, k);
+    uint32_t y = (uint32_t)RSQRT_Q30[(v >> 28) - 4u];
+    for (unsigned i = 0; i < 3u; i++) {
+        uint32_t y2 = (uint32_t)(((uint64_t)y * y) >> 30);   /* Q30 */
+        uint32_t vy2 = (uint32_t)(((uint64_t)v * y2) >> 32); /* Q30 */
+        uint32_t t = vy2 < (3u << 30) ? (3u << 30) - vy2 : 0u;
+        y = (uint32_t)(((uint64_t)y * t) >> 31);
     }
-    uint64_t y = rsqrt_core(x, &v, &k);
-    out.m = y > INT32_MAX ? INT32_MAX : (int32_t)y;
-    out.shift = 62 - (int32_t)(k / 2u);
-    return out;
+    return recip_of(y, 62 - (int32_t)(k / 2u));
 }
 
 /*
  * Reciprocal of d > 0 as 1/d = m * 2^-shift, m in [2^30, 2^31) (Q30 mantissa in (1, 2]),
  * shift in 31..94. The divisor is normalised to v in [0.5, 1) (32 significant bits,
  * truncation error < 2^-31 relative), then y = 1/v by Newton-Raphson y <- y (2 - v y)
- * from the linear start 48/17 - 32/17 v (error 1/17): 3 steps give < 1e-9 relative.
+ * from the linear start 48/17 - 32/17 v (error 1/17): 3 steps give < 1e-9 relative
+ * (32-bit state: y <= 2^31, the error term e = 1 - v y is small and signed).
  * d = 0 saturates: m = INT32_MAX, shift = 0. Apply it with rm_recip_apply.
  */
 rm_recip_t rm_recip_u64(uint64_t d)
 {
-    rm_recip_t out;
-    if (d == 0) {
-        out.m = INT32_MAX;
-        out.shift = 0;
-        return out;
-    }
+    if (d == 0) return recip_of(0xFFFFFFFFu, 0);
     unsigned k = clz64(d);
-    uint64_t v = (d << k) >> 32; /* [2^31, 2^32): v / 2^32 in [0.5, 1) */
-    int64_t y = 3031741059LL - (int64_t)((2021160706ULL * v) >> 32); /* Q30 */
+    uint32_t v = top32(d, k); /* [2^31, 2^32): v / 2^32 in [0.5, 1) */
+    uint32_t y = 3031741059u - (uint32_t)((2021160706ULL * v) >> 32); /* Q30 */
     for (unsigned i = 0; i < 3u; i++) {
-        int64_t vy = (int64_t)((v * (uint64_t)y) >> 32); /* v * y in Q30 */
-        int64_t e = (1LL << 30) - vy;
-        y += (y * e + (1LL << 29)) >> 30;
+        uint32_t vy = (uint32_t)(((uint64_t)v * y) >> 32); /* v * y in Q30, about 2^30 */
+        int32_t e = (int32_t)(1u << 30) - (int32_t)vy;
+        y += (uint32_t)(int32_t)(((int64_t)y * e + (1LL << 29)) >> 30);
     }
-    if (y > INT32_MAX) y = INT32_MAX;
-    out.m = (int32_t)y;
-    out.shift = 94 - (int32_t)k;
-    return out;
+    return recip_of(y, 94 - (int32_t)k);
 }
 
 #if defined(__OPTIMIZE_SIZE__)
-int64_t rm_mul64x32_shift(int64_t a, int32_t b, int32_t shift)
+/* noinline (as rm_sat32 below): one copy, also for the callers in this file */
+__attribute__((noinline)) int64_t rm_mul64x32_shift(int64_t a, int32_t b, int32_t shift)
 {
     return rm_mul64x32_shift_inline(a, b, shift);
 }
 
+/* Its own entry (not via rm_mul_shift): an 8 B frame on the deepest stack paths. */
 int32_t rm_mul_q30r(int32_t a, int32_t b)
 {
-    return rm_mul_q30(a, b);
+    return rm_round_sat32((int64_t)a * b, 30u); /* rm_mul_shift_inline's rounding */
+}
+
+/* noinline, as rm_mul64x32_shift: rm_round_sat32 above shares it */
+__attribute__((noinline)) int64_t rm_rshift_round64(int64_t x, unsigned s)
+{
+    return rm_rshift_round64_inline(x, s);
+}
+
+__attribute__((noinline)) int32_t rm_sat32(int64_t x)
+{
+    return rm_sat32_inline(x);
+}
+
+int32_t rm_mul_shift(int32_t a, int32_t b, unsigned shift)
+{
+    return rm_round_sat32((int64_t)a * b, shift); /* as rm_mul_shift_inline */
 }
 #endif
 
@@ -267,9 +287,14 @@ q4_28_t rm_wrap_pi_q28(q4_28_t angle_rad_q28)
  */
 q4_28_t rm_wrap_pi_q16_to_q28(q16_16_t angle_rad_q16)
 {
-    int64_t k = ((int64_t)angle_rad_q16 * TURNS_PER_RAD_Q16 + (1LL << 47)) >> 48;
-    int64_t x = (int64_t)angle_rad_q16 * 4096 - k * Q4_28_TWO_PI;
+    /* whole turns k = round(angle / 2 pi), |k| < 5216 (no saturation) */
+    int32_t k = rm_mul_shift(angle_rad_q16, (int32_t)TURNS_PER_RAD_Q16, 48u);
+    /* angle * 2^12 - k 2 pi is within 1e-5 rad of [-pi, pi]: computed modulo 2^32 (exact,
+     * the true value fits int32) and read back as two's complement without the
+     * implementation-defined unsigned -> signed conversion. */
+    uint32_t u = (uint32_t)angle_rad_q16 * 4096u - (uint32_t)k * (uint32_t)Q4_28_TWO_PI;
+    int32_t x = u >= 0x80000000u ? -(int32_t)(~u) - 1 : (int32_t)u;
     if (x >= Q4_28_PI) x -= Q4_28_TWO_PI;
-    else if (x < -(int64_t)Q4_28_PI) x += Q4_28_TWO_PI;
-    return (q4_28_t)x;
+    else if (x < -Q4_28_PI) x += Q4_28_TWO_PI;
+    return x;
 }

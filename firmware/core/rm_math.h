@@ -47,10 +47,11 @@ q4_28_t rm_wrap_pi_q28(q4_28_t angle_rad_q28);
 #define Q4_28_MAX ((q4_28_t)INT32_MAX)
 #define Q4_28_MIN ((q4_28_t)INT32_MIN)
 
-/* Round-half-up arithmetic shift right of an int64 by s (1..62) bits. */
-static inline int64_t rm_rshift_round64(int64_t x, unsigned s)
+/* Round-half-up arithmetic shift right of an int64 by s (1..62) bits, as
+ * ((x >> (s-1)) + 1) >> 1 (the same value as (x + 2^(s-1)) >> s, without its overflow). */
+static inline int64_t rm_rshift_round64_inline(int64_t x, unsigned s)
 {
-    return (x + ((int64_t)1 << (s - 1u))) >> s;
+    return ((x >> (s - 1u)) + 1) >> 1;
 }
 
 /*
@@ -61,36 +62,59 @@ static inline int64_t rm_rshift_round64(int64_t x, unsigned s)
  */
 static inline int64_t rm_mul64x32_shift_inline(int64_t a, int32_t b, int32_t shift)
 {
-    int64_t hi = a >> 32;
-    int64_t lo = (int64_t)(uint32_t)((uint64_t)a & 0xFFFFFFFFULL);
-    int64_t p1 = hi * b;                         /* |p1| <= 2^62 */
-    int64_t p0 = lo * b;                         /* |p0| < 2^63 */
-    int64_t top = p1 + (p0 >> 32);               /* a*b = top * 2^32 + low */
+    int64_t p0 = (int64_t)(uint32_t)((uint64_t)a & 0xFFFFFFFFULL) * b; /* |p0| < 2^63 */
+    int64_t top = (a >> 32) * b + (p0 >> 32);    /* a*b = top * 2^32 + low, |top| <= 2^62 */
     uint32_t low = (uint32_t)((uint64_t)p0 & 0xFFFFFFFFULL);
-    if (shift >= 32) {
-        int32_t s2 = shift - 32;
-        if (s2 == 0) return top + (low >= 0x80000000u ? 1 : 0);
-        if (s2 > 62) return 0;
-        return (top + (1LL << (s2 - 1))) >> s2;
+    if (shift > 32) {
+        /* the low word lies below the rounding bit: round(top / 2^(shift - 32)) as
+         * ((top >> (shift - 33)) + 1) >> 1 */
+        int32_t s = shift - 33 > 63 ? 63 : shift - 33;
+        return ((top >> s) + 1) >> 1;
     }
     if (shift < 0) shift = 0;
     int32_t up = 32 - shift;
-    if (top > (INT64_MAX >> up)) return INT64_MAX;
-    if (top < (INT64_MIN >> up)) return INT64_MIN;
-    int64_t frac = shift == 0 ? (int64_t)low
-                              : ((int64_t)low + (1LL << (shift - 1))) >> shift;
-    return top * ((int64_t)1 << up) + frac;
+    /* top * 2^up fits int64 <=> top >> (63 - up) is 0 or -1 */
+    int64_t over = top >> (63 - up);
+    if (over != 0 && over != -1) return top < 0 ? INT64_MIN : INT64_MAX;
+    uint32_t frac = low;
+    if (shift > 0) {
+        uint32_t h = low >> (shift - 1); /* round half up without a carry out */
+        frac = (h >> 1) + (h & 1u);
+    }
+    return top * ((int64_t)1 << up) + (int64_t)frac;
 }
+
+/*
+ * round(x / 2^s) saturated to int32, s in 1..63, as ((x >> (s-1)) + 1) >> 1 (round half
+ * up; unlike x + 2^(s-1) it cannot overflow). The shared tail of every rounded Q product
+ * (one out-of-line copy instead of ~30 B of 64-bit shift and clamp per call site).
+ */
+int32_t rm_round_sat32(int64_t x, unsigned s);
+
+/*
+ * Horner evaluation c[0] + u (c[1] + u (c[2] + ... + u c[n-1])) in Q2.30, n >= 1, every
+ * product rounded (rm_mul_q30r). For the short Taylor series of sin, cos and sinc: the
+ * coefficients and u keep every partial sum well inside Q2.30; a product beyond saturates.
+ */
+int32_t rm_horner_q30(const int32_t *c, unsigned n, int32_t u);
+
+/* sin(h) / h = 1 - u/6 + u^2/120 - u^3/5040 + u^4/362880 for u = h^2 in Q2.30 (the series
+ * of sin, shared with rm_sincos_turns_q30): the first omitted term h^10/11! is < 3e-11
+ * for |h| <= 0.5 and < 2.3e-9 for |h| <= pi/4. Result in (0.9, 1]: no saturation. */
+q2_30_t rm_sinc_series_q30(int32_t u_q30);
 
 /* Inlined where speed counts (the host build); one out-of-line copy in rm_math.c when
  * optimising for size (-Os, the MCU image), where GCC would otherwise keep one per file.
- * rm_mul_q30r: rm_mul_q30 (Q2.30 product, rounded, saturated) the same way. */
+ * rm_mul_q30r: rm_mul_q30 (Q2.30 product, rounded, saturated) the same way; so is
+ * rm_rshift_round64. */
 #if defined(__OPTIMIZE_SIZE__)
 int64_t rm_mul64x32_shift(int64_t a, int32_t b, int32_t shift);
 int32_t rm_mul_q30r(int32_t a, int32_t b);
+int64_t rm_rshift_round64(int64_t x, unsigned s);
 #else
 #define rm_mul64x32_shift rm_mul64x32_shift_inline
 #define rm_mul_q30r rm_mul_q30
+#define rm_rshift_round64 rm_rshift_round64_inline
 #endif
 
 /*
