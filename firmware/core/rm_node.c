@@ -132,8 +132,6 @@ static RM_NODE_NOINLINE void words_out(uint8_t *wire, const uint8_t *mem, uint8_
 #define POSE_WORDS 7u
 #define POSE_IN(s) ((uint8_t *)(void *)(s))
 #define POSE_OUT(s) ((const uint8_t *)(const void *)(s))
-#define PAIRS_IN(a) ((uint8_t *)(void *)(a))
-#define PAIRS_OUT(a) ((const uint8_t *)(const void *)(a))
 
 /* ------------------------------------------------------------------------ sending */
 
@@ -295,37 +293,64 @@ static void commit_value(rm_node_t *node)
     node->setpoint_q16 = v.kappa_q16;
 }
 
+/*
+ * The pass messages IK_PREFIX and IK_SUFFIX: the pose run, their own fields, then the pair
+ * count (u8, at `count_at`) and the pairs right after it. In rm_ik's two structs the pose,
+ * the pairs and the count sit at the same offsets (RM_NODE_CHECK pass), so one copy each
+ * way serves both; the length is count_at + 1 + 8 per pair for both ids.
+ */
+#define PASS_PAIRS offsetof(rm_ik_prefix_msg_t, window)
+#define PASS_COUNT offsetof(rm_ik_prefix_msg_t, window_count)
+RM_NODE_CHECK(pass, PASS_PAIRS == offsetof(rm_ik_suffix_msg_t, ahead)
+                        && PASS_COUNT == offsetof(rm_ik_suffix_msg_t, ahead_count)
+                        && RM_MSG_IK_PREFIX_PAIRS_AT == RM_MSG_IK_PREFIX_COUNT_AT + 1
+                        && RM_MSG_IK_SUFFIX_PAIRS_AT == RM_MSG_IK_SUFFIX_COUNT_AT + 1
+                        && RM_MSG_IK_PREFIX_SIZE == RM_MSG_IK_PREFIX_COUNT_AT + 1
+                        && RM_MSG_IK_SUFFIX_SIZE == RM_MSG_IK_SUFFIX_COUNT_AT + 1);
+
+/* Wire `p` (checked) -> the struct at `mem`: pose, count and pairs (the caller does the
+ * fields in between). */
+static RM_NODE_NOINLINE void pass_in(uint8_t *mem, const uint8_t *p, uint8_t count_at)
+{
+    uint8_t count = p[count_at];
+    words_in(mem, &p[POSE_AT], POSE_WORDS);
+    mem[PASS_COUNT] = count;
+    words_in(mem + PASS_PAIRS, &p[count_at + 1u], (uint8_t)(2u * count));
+}
+
 #define SUFFIX_MAX (RM_MSG_IK_SUFFIX_SIZE + 2 * RM_MSG_IK_SUFFIX_ITEM_SIZE)
+
+/* The struct at `mem` as IK_PREFIX (toward the tip) or IK_SUFFIX (toward the base). Not
+ * inlined: its buffer would otherwise sit in ik_forward's frame under the IK step. */
+static RM_NODE_NOINLINE void send_pass(rm_node_t *node, uint8_t id, const uint8_t *mem)
+{
+    uint8_t buf[SUFFIX_MAX];
+    uint8_t count = mem[PASS_COUNT];
+    uint8_t count_at = RM_MSG_IK_PREFIX_COUNT_AT;
+    buf[0] = id;
+    words_out(&buf[POSE_AT], mem, POSE_WORDS);
+    if (id == RM_MSG_IK_SUFFIX) {
+        const rm_ik_suffix_msg_t *s = (const rm_ik_suffix_msg_t *)(const void *)mem;
+        rm_put_le32(&buf[RM_MSG_IK_SUFFIX_ERROR_AT], s->error_q24);
+        rm_put_le16(&buf[RM_MSG_IK_SUFFIX_SWEEP_AT], s->sweep);
+        buf[RM_MSG_IK_SUFFIX_FLAGS_AT] = s->done ? 1u : 0u;
+        count_at = RM_MSG_IK_SUFFIX_COUNT_AT;
+    } else {
+        rm_put_le16(&buf[RM_MSG_IK_PREFIX_SWEEP_AT],
+                    ((const rm_ik_prefix_msg_t *)(const void *)mem)->sweep);
+    }
+    buf[count_at] = count;
+    words_out(&buf[count_at + 1u], mem + PASS_PAIRS, (uint8_t)(2u * count));
+    send_raw(node, id == RM_MSG_IK_SUFFIX ? RM_PORT_BASE : RM_PORT_TIP, buf,
+             (uint16_t)(count_at + 1u + RM_MSG_IK_SUFFIX_ITEM_SIZE * count));
+}
 
 static RM_NODE_NOINLINE void send_suffix(rm_node_t *node, uint32_t error_q24, uint8_t done,
                                           uint16_t sweep)
 {
     rm_ik_suffix_msg_t s;
-    uint8_t buf[SUFFIX_MAX];
     rm_ik_make_suffix(ik_of(node), error_q24, done, sweep, &s);
-    buf[0] = RM_MSG_IK_SUFFIX;
-    words_out(&buf[POSE_AT], POSE_OUT(&s), POSE_WORDS);
-    rm_put_le32(&buf[RM_MSG_IK_SUFFIX_ERROR_AT], s.error_q24);
-    rm_put_le16(&buf[RM_MSG_IK_SUFFIX_SWEEP_AT], s.sweep);
-    buf[RM_MSG_IK_SUFFIX_FLAGS_AT] = s.done ? 1u : 0u;
-    buf[RM_MSG_IK_SUFFIX_COUNT_AT] = s.ahead_count;
-    words_out(&buf[RM_MSG_IK_SUFFIX_PAIRS_AT], PAIRS_OUT(s.ahead), (uint8_t)(2u * s.ahead_count));
-    send_raw(node, RM_PORT_BASE, buf,
-             (uint16_t)(RM_MSG_IK_SUFFIX_SIZE + RM_MSG_IK_SUFFIX_ITEM_SIZE * s.ahead_count));
-}
-
-/* Not inlined: its message would otherwise sit in ik_forward's frame under the IK step. */
-static RM_NODE_NOINLINE void send_prefix(rm_node_t *node, const rm_ik_prefix_msg_t *p)
-{
-    uint8_t buf[RM_MSG_IK_PREFIX_SIZE + 2 * RM_MSG_IK_PREFIX_ITEM_SIZE];
-    buf[0] = RM_MSG_IK_PREFIX;
-    words_out(&buf[POSE_AT], POSE_OUT(p), POSE_WORDS);
-    rm_put_le16(&buf[RM_MSG_IK_PREFIX_SWEEP_AT], p->sweep);
-    buf[RM_MSG_IK_PREFIX_COUNT_AT] = p->window_count;
-    words_out(&buf[RM_MSG_IK_PREFIX_PAIRS_AT], PAIRS_OUT(p->window),
-              (uint8_t)(2u * p->window_count));
-    send_raw(node, RM_PORT_TIP, buf,
-             (uint16_t)(RM_MSG_IK_PREFIX_SIZE + RM_MSG_IK_PREFIX_ITEM_SIZE * p->window_count));
+    send_pass(node, RM_MSG_IK_SUFFIX, POSE_OUT(&s));
 }
 
 /*
@@ -440,11 +465,8 @@ static RM_NODE_NOINLINE void ik_forward(rm_node_t *node, const uint8_t *p)
     uint8_t done = 0;
     if (p) {
         if (!node->ik_ready) return;
-        words_in(POSE_IN(msg), &p[POSE_AT], POSE_WORDS);
+        pass_in(POSE_IN(msg), p, RM_MSG_IK_PREFIX_COUNT_AT);
         msg->sweep = rm_get_le16(&p[RM_MSG_IK_PREFIX_SWEEP_AT]);
-        msg->window_count = p[RM_MSG_IK_PREFIX_COUNT_AT];
-        words_in(PAIRS_IN(msg->window), &p[RM_MSG_IK_PREFIX_PAIRS_AT],
-                 (uint8_t)(2u * msg->window_count));
     }
     for (;;) {
         if (!p) node->ik_sweeps++;
@@ -456,7 +478,7 @@ static RM_NODE_NOINLINE void ik_forward(rm_node_t *node, const uint8_t *p)
         commit_value(node);
         if (rc == 1) { /* pass the prefix on */
             if (!p) msg->sweep = node->ik_sweeps;
-            send_prefix(node, msg);
+            send_pass(node, RM_MSG_IK_PREFIX, POSE_OUT(msg));
             return;
         }
         if (p) { /* the tip: the backward pass starts with the measured error */
@@ -471,12 +493,10 @@ static RM_NODE_NOINLINE void on_suffix(rm_node_t *node, const uint8_t *p)
 {
     rm_ik_suffix_msg_t s;
     if (!node->ik_ready) return;
-    words_in(POSE_IN(&s), &p[POSE_AT], POSE_WORDS);
+    pass_in(POSE_IN(&s), p, RM_MSG_IK_SUFFIX_COUNT_AT);
     s.error_q24 = rm_get_le32(&p[RM_MSG_IK_SUFFIX_ERROR_AT]);
     s.sweep = (uint16_t)rm_get_le16(&p[RM_MSG_IK_SUFFIX_SWEEP_AT]);
     s.done = (uint8_t)(p[RM_MSG_IK_SUFFIX_FLAGS_AT] & 1u);
-    s.ahead_count = p[RM_MSG_IK_SUFFIX_COUNT_AT];
-    words_in(PAIRS_IN(s.ahead), &p[RM_MSG_IK_SUFFIX_PAIRS_AT], (uint8_t)(2u * s.ahead_count));
     if (rm_ik_on_suffix(ik_of(node), &s) != RM_OK) return;
     if (node->index != 0u) {
         send_suffix(node, s.error_q24, s.done, s.sweep);
