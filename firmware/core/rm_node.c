@@ -107,6 +107,9 @@ static int is_tip(const rm_node_t *node)
 
 /* -------------------------------------------------------------------- payload bytes */
 
+/* The heater's state is read from its fields (rm_heater.h documents them): a load each
+ * instead of a call to its one-line accessors. */
+
 /* Fields are read and written with rm_msgs.h's rm_get_le16/32 and rm_put_le16/32 (inline:
  * with the constant offsets that is smaller here than a call). A signed field is cast back
  * by the caller (two's complement on the wire). */
@@ -135,7 +138,7 @@ static RM_NODE_NOINLINE void words_out(uint8_t *wire, const uint8_t *mem, uint8_
 
 /* ------------------------------------------------------------------------ sending */
 
-static int queued_for(const rm_node_t *node, uint8_t port)
+static RM_NODE_NOINLINE int queued_for(const rm_node_t *node, uint8_t port)
 {
     for (uint8_t i = 0; i < node->queue.count; i++) {
         if (node->queue.item[i].port == port) return 1;
@@ -594,14 +597,14 @@ static int32_t calib_commit(rm_node_t *node, const uint8_t *p)
 
 static RM_NODE_NOINLINE uint16_t fault_bits(const rm_node_t *node)
 {
-    uint8_t f = rm_heater_fault(&node->heater);
+    uint8_t f = node->heater.fault;
     return (uint16_t)(node->node_faults | (f ? (1u << f) : 0u));
 }
 
 static void send_telemetry(rm_node_t *node)
 {
     uint8_t buf[RM_MSG_TELEMETRY_SIZE];
-    rm_put_le16(&buf[RM_MSG_TELEMETRY_TEMP_C_AT], (uint16_t)rm_heater_temp_c_q8(&node->heater));
+    rm_put_le16(&buf[RM_MSG_TELEMETRY_TEMP_C_AT], (uint16_t)node->heater.temp_c_q8);
     buf[RM_MSG_TELEMETRY_KIND_AT] = node->setpoint_kind;
     rm_put_le32(&buf[RM_MSG_TELEMETRY_SETPOINT_AT], (uint32_t)node->setpoint_q16);
     rm_put_le16(&buf[RM_MSG_TELEMETRY_TEMP_TARGET_C_AT], (uint16_t)node->temp_target_c_q8);
@@ -771,7 +774,7 @@ static RM_NODE_NOINLINE void send_summary(rm_node_t *node, const uint8_t *in, ui
 {
     uint16_t s[SUM_FIELDS];
     uint8_t buf[RM_MSG_STATUS_SUMMARY_SIZE];
-    int16_t t = rm_heater_temp_c_q8(&node->heater);
+    int16_t t = node->heater.temp_c_q8;
     int heating = node->temp_target_c_q8 > 0;
     uint8_t i;
     for (i = 0; i < SUM_FIELDS; i++) s[i] = in ? (uint16_t)rm_get_le16(&in[1u + 2u * i]) : 0u;
@@ -991,13 +994,13 @@ static void control(rm_node_t *node, uint32_t now_us)
         node->temp_target_c_q8 = target;
         node->reached = 0;
     }
-    int16_t temp = rm_heater_temp_c_q8(&node->heater); /* this step's sample */
-    q1_15_t duty = rm_pid_update(&node->pid, rm_heater_target_c_q8(&node->heater), temp);
+    int16_t temp = node->heater.temp_c_q8; /* this step's sample */
+    q1_15_t duty = rm_pid_update(&node->pid, node->heater.target_c_q8, temp);
     (void)rm_heater_update(&node->heater, duty, now_us);
     if (node->temp_target_c_q8 > 0 && temp >= node->temp_target_c_q8 - RM_NODE_REACHED_C_Q8) {
         node->reached = 1;
     }
-    uint8_t fault = rm_heater_fault(&node->heater);
+    uint8_t fault = node->heater.fault;
     if (fault && !node->fault_reported) {
         node->fault_reported = 1;
         report_fault(node, fault,
@@ -1089,5 +1092,5 @@ q1_15_t rm_node_duty_q15(const rm_node_t *node)
 
 int16_t rm_node_temp_c_q8(const rm_node_t *node)
 {
-    return rm_heater_temp_c_q8(&node->heater);
+    return node->heater.temp_c_q8;
 }
