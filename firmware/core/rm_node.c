@@ -401,7 +401,7 @@ static int32_t ik_start(rm_node_t *node, const uint8_t *p)
     rm_ik_pair_t start;
     uint8_t window = node->ik_window;
     int32_t err;
-    if (node->index == RM_NODE_INDEX_NONE || node->n == 0u) return RM_ERR_INVAL;
+    /* No index or n yet: rm_ik_node_init answers RM_ERR_INVAL (n == 0, index >= n). */
     if (node->length_m_q30 <= 0) return RM_ERR_INVAL;
     if (window > node->n) window = (uint8_t)node->n;
     start.kappa_q16 = node->kappa_q16;
@@ -1069,9 +1069,10 @@ void rm_node_tick(rm_node_t *node)
     liveness(node, now_us);
     if (node->state == RM_NODE_IK) {
         /* a pass pair that never comes back (a frame lost beyond recovery): give up */
+        /* unsigned: the limit (at most 2e6 + 65535 * 5e4 us) fits 32 bits, and the start
+         * is never in the future */
         uint32_t limit = RM_NODE_IK_PASS_US + (uint32_t)node->n * RM_NODE_IK_HOP_US;
-        if (limit > 0x7FFFFFFFu) limit = 0x7FFFFFFFu;
-        if ((int32_t)(now_us - node->ik_started_us) >= (int32_t)limit) {
+        if (now_us - node->ik_started_us >= limit) {
             ik_finish(node, RM_IK_STATUS_ABORTED);
         }
     }
