@@ -20,15 +20,19 @@ static int32_t rm_heater_elapsed_us(uint32_t now_us, uint32_t then_us)
 
 void rm_heater_config_default(rm_heater_config_t *cfg)
 {
-    cfg->maxtemp_c_q8 = RM_HEATER_C_Q8(RM_HEATER_DEFAULT_MAXTEMP_C);
-    cfg->max_target_c_q8 = RM_HEATER_C_Q8(RM_HEATER_DEFAULT_MAX_TARGET_C);
-    cfg->watch_increase_c_q8 = RM_HEATER_C_Q8(RM_HEATER_DEFAULT_WATCH_INCREASE_C);
-    cfg->hysteresis_c_q8 = RM_HEATER_C_Q8(RM_HEATER_DEFAULT_HYSTERESIS_C);
-    cfg->duty_max_q15 = RM_PID_DUTY_MAX_1W_Q15;
-    cfg->watch_period_us = RM_HEATER_DEFAULT_WATCH_PERIOD_US;
-    cfg->runaway_period_us = RM_HEATER_DEFAULT_RUNAWAY_PERIOD_US;
-    cfg->stale_us = RM_HEATER_DEFAULT_STALE_US;
-    cfg->max_duration_us = RM_HEATER_DEFAULT_MAX_DURATION_US;
+    /* One struct copy from flash: smaller than nine stores of immediates. */
+    static const rm_heater_config_t defaults = {
+        RM_HEATER_C_Q8(RM_HEATER_DEFAULT_MAXTEMP_C),
+        RM_HEATER_C_Q8(RM_HEATER_DEFAULT_MAX_TARGET_C),
+        RM_HEATER_C_Q8(RM_HEATER_DEFAULT_WATCH_INCREASE_C),
+        RM_HEATER_C_Q8(RM_HEATER_DEFAULT_HYSTERESIS_C),
+        RM_PID_DUTY_MAX_1W_Q15,
+        RM_HEATER_DEFAULT_WATCH_PERIOD_US,
+        RM_HEATER_DEFAULT_RUNAWAY_PERIOD_US,
+        RM_HEATER_DEFAULT_STALE_US,
+        RM_HEATER_DEFAULT_MAX_DURATION_US,
+    };
+    *cfg = defaults;
 }
 
 static int rm_heater_period_ok(uint32_t period_us)
