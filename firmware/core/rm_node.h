@@ -145,12 +145,12 @@ typedef struct rm_node {
     uint32_t assign_us;     /* when ENUM_ASSIGN went on (tip timeout) */
     rm_node_peer_t peer[2];  /* RM_PORT_COUNT */
     rm_node_stats_t stats;
+    rm_node_upload_t upload; /* here, within 255 B of the node pointer: one add reaches it */
     rm_ik_options_t ik_opts;
     rm_heater_t heater;
     rm_node_queue_t queue;
     rm_pid_t pid;
     rm_calib_t calib;
-    rm_node_upload_t upload;
     rm_link_t link[2];       /* RM_PORT_COUNT */
     uint64_t ik_storage[53]; /* RM_NODE_IK_WORDS: the rm_ik_node_t (opaque to cffi) */
 } rm_node_t;
