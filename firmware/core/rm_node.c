@@ -640,6 +640,15 @@ static int32_t set_point(rm_node_t *node, const uint8_t *p)
     return RM_OK;
 }
 
+RM_NODE_CHECK(ik_config_run,
+              offsetof(rm_ik_options_t, max_step_rad_q28)
+                      == offsetof(rm_ik_options_t, theta_max_rad_q28) + 4
+                  && offsetof(rm_ik_options_t, damping_q24)
+                         == offsetof(rm_ik_options_t, theta_max_rad_q28) + 8
+                  && sizeof(((rm_ik_options_t *)0)->damping_q24) == 4
+                  && RM_MSG_IK_CONFIG_MAX_STEP_AT == RM_MSG_IK_CONFIG_THETA_MAX_AT + 4
+                  && RM_MSG_IK_CONFIG_DAMPING_AT == RM_MSG_IK_CONFIG_THETA_MAX_AT + 8);
+
 /* IK_CONFIG `p` (checked). */
 static void ik_config(rm_node_t *node, const uint8_t *p)
 {
@@ -649,9 +658,8 @@ static void ik_config(rm_node_t *node, const uint8_t *p)
     node->ik_max_sweeps = (uint16_t)rm_get_le16(&p[RM_MSG_IK_CONFIG_MAX_SWEEPS_AT]);
     node->ik_stall_sweeps = (uint16_t)rm_get_le16(&p[RM_MSG_IK_CONFIG_STALL_SWEEPS_AT]);
     o->local_iterations = p[RM_MSG_IK_CONFIG_LOCAL_ITERATIONS_AT];
-    o->theta_max_rad_q28 = (q4_28_t)rm_get_le32(&p[RM_MSG_IK_CONFIG_THETA_MAX_AT]);
-    o->max_step_rad_q28 = (q4_28_t)rm_get_le32(&p[RM_MSG_IK_CONFIG_MAX_STEP_AT]);
-    o->damping_q24 = rm_get_le32(&p[RM_MSG_IK_CONFIG_DAMPING_AT]);
+    /* theta_max, max_step, damping: a run of 32-bit words both here and on the wire */
+    words_in((uint8_t *)(void *)&o->theta_max_rad_q28, &p[RM_MSG_IK_CONFIG_THETA_MAX_AT], 3);
     o->orientation_tolerance_rad_q28 =
         (q4_28_t)rm_get_le32(&p[RM_MSG_IK_CONFIG_ORIENTATION_TOLERANCE_AT]);
     o->position_tolerance_m_q32 = (int64_t)rm_get_le32(&p[RM_MSG_IK_CONFIG_POSITION_TOLERANCE_AT]);
