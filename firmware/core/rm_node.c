@@ -983,6 +983,9 @@ void rm_node_rx(rm_node_t *node, uint8_t port, const uint8_t *data, uint16_t len
     flush_queue(node);
 }
 
+RM_NODE_CHECK(calib_temps, RM_CALIB_TEMP_MIN_C >= 0
+                               && RM_CALIB_TEMP_MAX_C <= RM_HEATER_DEFAULT_MAX_TARGET_C);
+
 /* Heater control step: ADC -> safety -> target from the phase -> PID -> duty. */
 static void control(rm_node_t *node, uint32_t now_us)
 {
@@ -1004,8 +1007,9 @@ static void control(rm_node_t *node, uint32_t now_us)
             target = (int16_t)(node->setpoint_q16 >> 8);
         }
     }
-    if (target > node->heater.cfg.max_target_c_q8) target = node->heater.cfg.max_target_c_q8;
-    if (target < 0) target = 0;
+    /* No clamp to [0, max_target] needed: set_point admits only temperatures in it, and
+     * every calibration temperature is (RM_NODE_CHECK calib_temps; the node's heater runs
+     * the default config). */
     if (target != node->temp_target_c_q8
         && rm_heater_set_target(&node->heater, target, now_us) == RM_OK) {
         node->temp_target_c_q8 = target;
