@@ -152,12 +152,12 @@ static void rm_heater_check_target(rm_heater_t *h, uint32_t now_us)
         if (temp < target) return;
         h->tr_state = RM_HEATER_TR_STABLE;
     }
-    if (h->tr_state == RM_HEATER_TR_STABLE) {
-        if (temp >= target - h->cfg.hysteresis_c_q8) {
-            h->runaway_deadline_us = now_us + h->cfg.runaway_period_us;
-        } else if (rm_heater_reached(now_us, h->runaway_deadline_us)) {
-            rm_heater_trip(h, RM_HEATER_FAULT_RUNAWAY);
-        }
+    /* STABLE here: with a target set the state is FIRST_HEATING (returned above until the
+     * target is reached) or STABLE; only set_target and clear change either. */
+    if (temp >= target - h->cfg.hysteresis_c_q8) {
+        h->runaway_deadline_us = now_us + h->cfg.runaway_period_us;
+    } else if (rm_heater_reached(now_us, h->runaway_deadline_us)) {
+        rm_heater_trip(h, RM_HEATER_FAULT_RUNAWAY);
     }
 }
 
