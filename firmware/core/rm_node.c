@@ -407,16 +407,13 @@ static int base_decide(rm_node_t *node, uint32_t error_q24, uint8_t done)
 static int32_t ik_start(rm_node_t *node, const uint8_t *p)
 {
     rm_ik_goal_msg_t goal;
-    rm_ik_pair_t start;
     uint8_t window = node->ik_window;
     int32_t err;
     /* No index or n yet: rm_ik_node_init answers RM_ERR_INVAL (n == 0, index >= n). */
     if (node->length_m_q30 <= 0) return RM_ERR_INVAL;
     if (window > node->n) window = (uint8_t)node->n;
-    start.kappa_q16 = node->kappa_q16;
-    start.tau_q16 = node->tau_q16;
-    err = rm_ik_node_init(ik_of(node), node->index, node->n, window, node->length_m_q30, start,
-                          &node->ik_opts);
+    err = rm_ik_node_init(ik_of(node), node->index, node->n, window, node->length_m_q30,
+                          (rm_ik_pair_t){node->kappa_q16, node->tau_q16}, &node->ik_opts);
     if (err) return err;
     words_in(POSE_IN(&goal), &p[POSE_AT], POSE_WORDS);
     goal.flags = p[RM_MSG_IK_GOAL_FLAGS_AT];
@@ -821,8 +818,7 @@ static void on_assign(rm_node_t *node, uint16_t index, uint32_t now_us)
     node->state = RM_NODE_ASSIGNING;
     node->assign_us = now_us;
     node->node_faults = 0;
-    node->ik_ready = 0;
-    node->enum_state = ENUM_NONE;
+    node->enum_state = ENUM_NONE; /* ik_ready: ik_abort cleared it */
     if (!queued_for(node, RM_PORT_TIP) && rm_link_in_flight(tip) < RM_LINK_WINDOW) {
         node->enum_seq = tip->tx_next;
         node->enum_state = ENUM_SENT;
