@@ -38,9 +38,12 @@ int main(void)
     for (;;) {
         uint32_t now_us;
 
-        for (port = 0; port < RM_PORT_COUNT; port++) {
-            uint16_t n;
-            while ((n = rm_board_rx_take(board, port, chunk, RX_CHUNK_BYTES)) > 0u) {
+        /* each port drained in turn (one loop: a nested one is unrolled per port) */
+        for (port = 0; port < RM_PORT_COUNT;) {
+            uint16_t n = rm_board_rx_take(board, port, chunk, RX_CHUNK_BYTES);
+            if (n == 0u) {
+                port++;
+            } else {
                 rm_node_rx(&node, port, chunk, n);
             }
         }
