@@ -87,12 +87,13 @@ typedef struct rm_node_queue {
 
 /* A calibration table being uploaded (not used before CALIB_COMMIT validates it). */
 typedef struct rm_node_upload {
-    int16_t temp_c_q8[12];  /* RM_CALIB_MAX_POINTS */
-    int16_t kappa_q10[12];
-    uint16_t received;      /* bit i: point i arrived */
+    /* The bytes first: Thumb-1 reaches byte fields only within 31 bytes of the pointer. */
     uint8_t direction;
     uint8_t points;         /* announced by CALIB_BEGIN; 0 = no upload open */
     uint8_t bad;            /* a chunk was out of range */
+    uint16_t received;      /* bit i: point i arrived */
+    int16_t temp_c_q8[12];  /* RM_CALIB_MAX_POINTS */
+    int16_t kappa_q10[12];
 } rm_node_upload_t;
 
 /* Per-port liveness bookkeeping. */
