@@ -81,8 +81,8 @@ typedef struct rm_node_queued {
 } rm_node_queued_t;
 
 typedef struct rm_node_queue {
+    uint8_t count;            /* first: within a byte load's reach of the pointer */
     rm_node_queued_t item[2]; /* RM_NODE_QUEUE, oldest first */
-    uint8_t count;
 } rm_node_queue_t;
 
 /* A calibration table being uploaded (not used before CALIB_COMMIT validates it). */
