@@ -163,7 +163,7 @@ static RM_NODE_NOINLINE int link_send(rm_node_t *node, uint8_t port, const uint8
     if (rm_link_send(&node->link[port], payload, len, now_us) != RM_OK) return 0;
     node->stats.tx_messages++;
     node->stats.tx_bytes += len;
-    node->peer[port].last_tx_us = now_us;
+    node->last_tx_us[port] = now_us;
     if (payload[0] >= RM_MSG_IK_GOAL && payload[0] <= RM_MSG_IK_SUFFIX) { /* RM_NODE_CHECK ik_ids */
         node->stats.ik_messages++;
         node->stats.ik_bytes += len;
@@ -839,14 +839,13 @@ static RM_NODE_NOINLINE RM_NODE_NO_JUMP_TABLES void on_payload(rm_node_t *node, 
                                                                const uint8_t *p, uint16_t len)
 {
     uint32_t now_us = now_of(node);
-    rm_node_peer_t *peer = &node->peer[port];
     uint8_t was_seen = node->seen[port];
     uint8_t from_base = port == RM_PORT_BASE;
     int32_t routed;
     node->stats.rx_messages++;
     node->stats.rx_bytes += len;
     node->seen[port] = 1;
-    peer->last_rx_us = now_us;
+    node->last_rx_us[port] = now_us;
     node->lost[port] = 0;
     routed = rm_msg_check(p, len); /* 1 routed, 0 neighbour, < 0 not a valid payload */
     if (routed < 0) {
@@ -936,8 +935,8 @@ int32_t rm_node_init(rm_node_t *node, const rm_hal_t *hal)
     for (uint8_t port = 0; port < RM_PORT_COUNT; port++) {
         err = rm_link_init(&node->link[port], hal, port, now_us);
         if (err) return err;
-        node->peer[port].last_rx_us = now_us;
-        node->peer[port].last_tx_us = now_us;
+        node->last_rx_us[port] = now_us;
+        node->last_tx_us[port] = now_us;
     }
     rm_heater_config_default(&hcfg);
     err = rm_heater_init(&node->heater, &hcfg, now_us);
@@ -972,8 +971,8 @@ void rm_node_rx(rm_node_t *node, uint8_t port, const uint8_t *data, uint16_t len
             break;
         }
     }
-    if (link->stats.rx_frames != node->peer[port].rx_frames_mark) {
-        node->peer[port].rx_frames_mark = link->stats.rx_frames;
+    if (link->stats.rx_frames != node->rx_frames_mark[port]) {
+        node->rx_frames_mark[port] = link->stats.rx_frames;
         node->timeouts_mark[port] = link->stats.timeouts;
     }
     flush_queue(node);
@@ -1031,8 +1030,7 @@ static void control(rm_node_t *node, uint32_t now_us)
 static void liveness(rm_node_t *node, uint32_t now_us)
 {
     for (uint8_t port = 0; port < RM_PORT_COUNT; port++) {
-        rm_node_peer_t *peer = &node->peer[port];
-        const rm_link_t *link = &node->link[port];
+            const rm_link_t *link = &node->link[port];
         int lost;
         if (!node->seen[port] || node->lost[port] || (port == RM_PORT_BASE && node->index == 0u)) {
             continue;
@@ -1040,7 +1038,7 @@ static void liveness(rm_node_t *node, uint32_t now_us)
         lost = (uint16_t)(link->stats.timeouts - node->timeouts_mark[port])
                >= RM_NODE_LOST_TIMEOUTS;
         if (port == RM_PORT_BASE && node->index != RM_NODE_INDEX_NONE
-            && (int32_t)(now_us - peer->last_rx_us) >= (int32_t)RM_NODE_SILENCE_US) {
+            && (int32_t)(now_us - node->last_rx_us[port]) >= (int32_t)RM_NODE_SILENCE_US) {
             lost = 1;
         }
         if (lost) {
@@ -1079,7 +1077,7 @@ void rm_node_tick(rm_node_t *node)
     }
     if (node->seen[RM_PORT_TIP] && !is_tip(node) && !node->lost[RM_PORT_TIP]
         && rm_link_in_flight(&node->link[RM_PORT_TIP]) == 0u
-        && (int32_t)(now_us - node->peer[RM_PORT_TIP].last_tx_us)
+        && (int32_t)(now_us - node->last_tx_us[RM_PORT_TIP])
                >= (int32_t)RM_NODE_HEARTBEAT_US) {
         send_small(node, RM_PORT_TIP, RM_MSG_HEARTBEAT, node->index);
     }

@@ -96,13 +96,6 @@ typedef struct rm_node_upload {
     int16_t kappa_q10[12];
 } rm_node_upload_t;
 
-/* Per-port liveness bookkeeping. */
-typedef struct rm_node_peer {
-    uint32_t last_rx_us;    /* last payload from this port */
-    uint32_t last_tx_us;    /* last payload to this port */
-    uint32_t rx_frames_mark;  /* link rx_frames when rm_node_t.timeouts_mark was taken */
-} rm_node_peer_t;
-
 typedef struct rm_node {
     /* Ordered by size: Thumb-1 loads and stores reach byte fields only within 31 bytes of
      * the node pointer, halfwords within 62 and words within 124; beyond, every access
@@ -144,7 +137,11 @@ typedef struct rm_node {
     uint32_t ik_started_us; /* node 0: when the current pass pair started (watchdog) */
     q2_30_t length_m_q30;   /* element length */
     uint32_t assign_us;     /* when ENUM_ASSIGN went on (tip timeout) */
-    rm_node_peer_t peer[2];  /* RM_PORT_COUNT */
+    /* Per-port liveness bookkeeping (RM_PORT_COUNT each; arrays, not a struct per port: a
+     * shift indexes them, a struct of 12 B takes a multiply): */
+    uint32_t last_rx_us[2];     /* last payload from this port */
+    uint32_t last_tx_us[2];     /* last payload to this port */
+    uint32_t rx_frames_mark[2]; /* link rx_frames when timeouts_mark was taken */
     rm_node_stats_t stats;
     rm_node_upload_t upload; /* here, within 255 B of the node pointer: one add reaches it */
     rm_ik_options_t ik_opts;
