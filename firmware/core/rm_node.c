@@ -789,7 +789,7 @@ static RM_NODE_NOINLINE void send_summary(rm_node_t *node, const uint8_t *in, ui
     uint16_t s[SUM_FIELDS];
     uint8_t buf[RM_MSG_STATUS_SUMMARY_SIZE];
     int16_t t = node->heater.temp_c_q8;
-    int heating = node->temp_target_c_q8 > 0;
+    unsigned heating = node->temp_target_c_q8 > 0;
     uint8_t i;
     for (i = 0; i < SUM_FIELDS; i++) s[i] = in ? (uint16_t)rm_get_le16(&in[1u + 2u * i]) : 0u;
     if (!in) {
@@ -800,9 +800,9 @@ static RM_NODE_NOINLINE void send_summary(rm_node_t *node, const uint8_t *in, ui
     if (t < (int16_t)s[SUM_TEMP_MIN]) s[SUM_TEMP_MIN] = (uint16_t)t;
     if (t > (int16_t)s[SUM_TEMP_MAX]) s[SUM_TEMP_MAX] = (uint16_t)t;
     s[SUM_NODES]++;
-    if (heating) s[SUM_HEATING]++;
-    if (heating && node->reached) s[SUM_REACHED]++;
-    if (fault_bits(node)) s[SUM_FAULTED]++;
+    s[SUM_HEATING] = (uint16_t)(s[SUM_HEATING] + heating);
+    s[SUM_REACHED] = (uint16_t)(s[SUM_REACHED] + (heating & node->reached));
+    s[SUM_FAULTED] = (uint16_t)(s[SUM_FAULTED] + (fault_bits(node) != 0u));
     buf[0] = RM_MSG_STATUS_SUMMARY;
     for (i = 0; i < SUM_FIELDS; i++) rm_put_le16(&buf[1u + 2u * i], s[i]);
     send_raw(node, RM_PORT_BASE, buf, sizeof(buf));
