@@ -986,7 +986,8 @@ static void control(rm_node_t *node, uint32_t now_us)
 {
     int16_t target = 0;
     const rm_hal_t *hal = node->hal;
-    (void)rm_heater_sample(&node->heater, hal->adc_read(hal->context), now_us);
+    rm_heater_t *h = &node->heater;
+    (void)rm_heater_sample(h, hal->adc_read(hal->context), now_us);
     if (node->node_faults == 0u) {
         q16_16_t k = node->kappa_target_q16;
         int positive = node->phase == RM_SHAPE_PHASE_POSITIVE && k > 0;
@@ -1006,22 +1007,22 @@ static void control(rm_node_t *node, uint32_t now_us)
      * every calibration temperature is (RM_NODE_CHECK calib_temps; the node's heater runs
      * the default config). */
     if (target != node->temp_target_c_q8
-        && rm_heater_set_target(&node->heater, target, now_us) == RM_OK) {
+        && rm_heater_set_target(h, target, now_us) == RM_OK) {
         node->temp_target_c_q8 = target;
         node->reached = 0;
     }
-    int16_t temp = node->heater.temp_c_q8; /* this step's sample */
-    q1_15_t duty = rm_pid_update(&node->pid, node->heater.target_c_q8, temp);
-    (void)rm_heater_update(&node->heater, duty, now_us);
+    int16_t temp = h->temp_c_q8; /* this step's sample */
+    q1_15_t duty = rm_pid_update(&node->pid, h->target_c_q8, temp);
+    (void)rm_heater_update(h, duty, now_us);
     if (node->temp_target_c_q8 > 0 && temp >= node->temp_target_c_q8 - RM_NODE_REACHED_C_Q8) {
         node->reached = 1;
     }
-    uint8_t fault = node->heater.fault;
+    uint8_t fault = h->fault;
     if (fault && !node->fault_reported) {
         node->fault_reported = 1;
         report_fault(node, fault,
                      (fault == RM_HEATER_FAULT_SENSOR_OPEN || fault == RM_HEATER_FAULT_SENSOR_SHORT)
-                         ? (int32_t)node->heater.adc_counts
+                         ? (int32_t)h->adc_counts
                          : (int32_t)temp * 256);
     }
 }
