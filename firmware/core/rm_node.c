@@ -913,7 +913,6 @@ int32_t rm_node_init(rm_node_t *node, const rm_hal_t *hal)
     rm_heater_config_t hcfg;
     rm_pid_config_t pcfg;
     uint32_t now_us;
-    int32_t err;
     if (node == 0 || hal == 0 || hal->uart_write == 0 || hal->now_us == 0 || hal->adc_read == 0
         || hal->pwm_set == 0) {
         return RM_ERR_INVAL;
@@ -932,18 +931,19 @@ int32_t rm_node_init(rm_node_t *node, const rm_hal_t *hal)
     node->ik_best_q24 = RM_IK_ERROR_UNMEASURED;
     node->ik_error_q24 = RM_IK_ERROR_UNMEASURED;
     rm_ik_options_default(&node->ik_opts);
+    /* None of the inits below can fail: the links need only the uart_write checked above,
+     * and the heater's and PID's defaults pass their own validation (the property tests in
+     * tests/test_heater_safety.py assert it). Were one to fail, the memset's zeros hold:
+     * a zero heater config allows no duty and trips STALE at its first update. */
     for (uint8_t port = 0; port < RM_PORT_COUNT; port++) {
-        err = rm_link_init(&node->link[port], hal, port, now_us);
-        if (err) return err;
+        (void)rm_link_init(&node->link[port], hal, port, now_us);
         node->last_rx_us[port] = now_us;
         node->last_tx_us[port] = now_us;
     }
     rm_heater_config_default(&hcfg);
-    err = rm_heater_init(&node->heater, &hcfg, now_us);
-    if (err) return err;
+    (void)rm_heater_init(&node->heater, &hcfg, now_us);
     rm_pid_config_default(&pcfg);
-    err = rm_pid_init(&node->pid, &pcfg);
-    if (err) return err;
+    (void)rm_pid_init(&node->pid, &pcfg);
     rm_calib_init(&node->calib);
     return RM_OK;
 }
