@@ -17,6 +17,7 @@ RM_NODE_CHECK(queue, sizeof(((rm_node_t *)0)->queue.item)
                              == RM_NODE_QUEUE * sizeof(rm_node_queued_t)
                          && sizeof(((rm_node_queued_t *)0)->buf) == RM_LINK_PAYLOAD_MAX);
 RM_NODE_CHECK(index_none, RM_NODE_INDEX_NONE == 0xFFFF); /* is_tip */
+RM_NODE_CHECK(ports, RM_PORT_BASE == 0 && RM_PORT_TIP == 1); /* neighbour_event */
 RM_NODE_CHECK(zero_init, RM_NODE_UNASSIGNED == 0 && RM_SHAPE_PHASE_HOLD == 0);
 RM_NODE_CHECK(upload, sizeof(((rm_node_t *)0)->upload.temp_c_q8)
                           == RM_CALIB_MAX_POINTS * sizeof(int16_t));
@@ -277,10 +278,10 @@ static void ik_abort(rm_node_t *node)
  */
 static void neighbour_event(rm_node_t *node, uint8_t port, uint8_t code)
 {
-    uint16_t who = RM_NODE_INDEX_NONE;
-    if (node->index != RM_NODE_INDEX_NONE) {
-        who = (uint16_t)(port == RM_PORT_BASE ? node->index - 1u : node->index + 1u);
-    }
+    /* the neighbour's index: index - 1 on the base port (0), index + 1 on the tip port (1) */
+    uint16_t who = node->index == RM_NODE_INDEX_NONE
+                       ? (uint16_t)RM_NODE_INDEX_NONE
+                       : (uint16_t)(node->index - 1u + 2u * port);
     node->node_faults |= (uint16_t)(1u << code);
     heater_off(node);
     ik_abort(node);
