@@ -197,8 +197,8 @@ static RM_NODE_NOINLINE void send_raw(rm_node_t *node, uint8_t port, const uint8
 static void flush_queue(rm_node_t *node)
 {
     rm_node_queue_t *q = &node->queue;
-    uint8_t blocked = 0;
-    uint8_t i = 0;
+    unsigned blocked = 0; /* bit per port */
+    unsigned i = 0;
     while (i < q->count) {
         rm_node_queued_t *e = &q->item[i];
         if (!(blocked & (1u << e->port)) && link_send(node, e->port, e->buf, e->len)) {
@@ -206,7 +206,7 @@ static void flush_queue(rm_node_t *node)
             memmove(e, e + 1, (size_t)(q->count - i) * sizeof(*e)); /* the rest move up */
             continue;
         }
-        blocked |= (uint8_t)(1u << e->port);
+        blocked |= 1u << e->port;
         i++;
     }
 }
