@@ -536,7 +536,7 @@ static void send_calib_data(rm_node_t *node, uint8_t dir, uint8_t start, uint8_t
     buf[RM_MSG_CALIB_DATA_TOTAL_AT] = curve->count;
     buf[RM_MSG_CALIB_DATA_START_AT] = start;
     buf[RM_MSG_CALIB_DATA_COUNT_AT] = count;
-    for (uint8_t i = 0; i < count; i++, item += RM_MSG_CALIB_DATA_ITEM_SIZE) {
+    for (unsigned i = 0; i < count; i++, item += RM_MSG_CALIB_DATA_ITEM_SIZE) {
         rm_put_le16(&item[RM_ITEM_CALIB_POINT_TEMP_C_AT], (uint16_t)curve->temp_c_q8[start + i]);
         rm_put_le32(&item[RM_ITEM_CALIB_POINT_KAPPA_AT],
               (uint32_t)((q16_16_t)curve->kappa_q10[start + i] * 64));
