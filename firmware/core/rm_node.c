@@ -129,12 +129,12 @@ static int is_tip(const rm_node_t *node)
  * int32 members that sit back to back (quat then position, the pair array: RM_NODE_CHECK
  * ik_runs), stepped through by their bytes (`mem`, 4-aligned), so one loop copies each run.
  */
-static RM_NODE_NOINLINE void words_in(uint8_t *mem, const uint8_t *wire, uint8_t n)
+static RM_NODE_NOINLINE void words_in(uint8_t *mem, const uint8_t *wire, unsigned n)
 {
     for (; n > 0u; n--, mem += 4, wire += 4) *(int32_t *)(void *)mem = (int32_t)rm_get_le32(wire);
 }
 
-static RM_NODE_NOINLINE void words_out(uint8_t *wire, const uint8_t *mem, uint8_t n)
+static RM_NODE_NOINLINE void words_out(uint8_t *wire, const uint8_t *mem, unsigned n)
 {
     for (; n > 0u; n--, mem += 4, wire += 4) {
         rm_put_le32(wire, (uint32_t)*(const int32_t *)(const void *)mem);
@@ -328,7 +328,7 @@ static RM_NODE_NOINLINE void pass_in(uint8_t *mem, const uint8_t *p, uint8_t cou
     uint8_t count = p[count_at];
     words_in(mem, &p[POSE_AT], POSE_WORDS);
     mem[PASS_COUNT] = count;
-    words_in(mem + PASS_PAIRS, &p[count_at + 1u], (uint8_t)(2u * count));
+    words_in(mem + PASS_PAIRS, &p[count_at + 1u], 2u * count);
 }
 
 #define SUFFIX_MAX (RM_MSG_IK_SUFFIX_SIZE + 2 * RM_MSG_IK_SUFFIX_ITEM_SIZE)
@@ -353,7 +353,7 @@ static RM_NODE_NOINLINE void send_pass(rm_node_t *node, uint8_t id, const uint8_
                     ((const rm_ik_prefix_msg_t *)(const void *)mem)->sweep);
     }
     buf[count_at] = count;
-    words_out(&buf[count_at + 1u], mem + PASS_PAIRS, (uint8_t)(2u * count));
+    words_out(&buf[count_at + 1u], mem + PASS_PAIRS, 2u * count);
     send_raw(node, id == RM_MSG_IK_SUFFIX ? RM_PORT_BASE : RM_PORT_TIP, buf,
              (uint16_t)(count_at + 1u + RM_MSG_IK_SUFFIX_ITEM_SIZE * count));
 }
