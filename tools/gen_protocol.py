@@ -262,6 +262,22 @@ def gen_tables(layouts: list[P.Layout]) -> list[str]:
     for lay in layouts:
         if lay.routed:
             routed_bits[lay.id // 8] |= 1 << (lay.id % 8)
+    if top < 32:
+        # One 32-bit constant, shifted by the id (known < 32 where it is used): smaller on
+        # the M0 than indexing a byte table.
+        mask = sum(b << (8 * i) for i, b in enumerate(routed_bits))
+        routed_decl = ["/* Bit id: message id has the routing header. */",
+                       f"#define RM_MSG_ROUTED_BITS 0x{mask:08x}u", ""]
+
+        def routed_of(expr: str) -> str:
+            return f"(RM_MSG_ROUTED_BITS >> {expr}) & 1u"
+    else:
+        routed_decl = ["/* Bit id % 8 of byte id / 8: message id has the routing header. */",
+                       "static const uint8_t rm_msg_routed[] = {"
+                       + ", ".join(f"0x{b:02x}" for b in routed_bits) + "};", ""]
+
+        def routed_of(expr: str) -> str:
+            return f"(rm_msg_routed[{expr} >> 3] >> ({expr} & 7u)) & 1u"
     out = ["#ifdef RM_MSGS_IMPLEMENTATION", "", "#include <stddef.h>", "",
            "/* Payload bytes of each message id without items, id included; 0: no message. */",
            f"static const uint8_t rm_msg_sizes[] = {{ /* ids 0..{top} */"]
@@ -277,9 +293,7 @@ def gen_tables(layouts: list[P.Layout]) -> list[str]:
             "} rm_msg_items_t;", "",
             f"#define RM_MSG_ITEM_MESSAGES {len(witems)}",
             "static const rm_msg_items_t rm_msg_items[RM_MSG_ITEM_MESSAGES] = {", *witems, "};", "",
-            "/* Bit id % 8 of byte id / 8: message id has the routing header. */",
-            "static const uint8_t rm_msg_routed[] = {"
-            + ", ".join(f"0x{b:02x}" for b in routed_bits) + "};", "",
+            *routed_decl,
             "/* A struct member on the wire: byte offset in its struct, bytes per element (1, 2,",
             " * 4: the bits are copied, so signedness does not matter), element count. */",
             "typedef struct rm_msg_field {", "    uint8_t offset;", "    uint8_t width;",
@@ -371,7 +385,7 @@ def gen_tables(layouts: list[P.Layout]) -> list[str]:
         "int32_t rm_msg_is_routed(uint8_t id)",
         "{",
         "    if (!rm_msg_fixed(id)) return 0;",
-        "    return (rm_msg_routed[id >> 3] >> (id & 7u)) & 1u;",
+        f"    return {routed_of('id')};",
         "}", "",
         "int32_t rm_msg_check(const uint8_t *buf, uint16_t len)",
         "{",
@@ -389,7 +403,7 @@ def gen_tables(layouts: list[P.Layout]) -> list[str]:
         "        break;",
         "    }",
         "    if (len != size) return RM_ERR_FRAME;",
-        "    return (rm_msg_routed[buf[0] >> 3] >> (buf[0] & 7u)) & 1u;",
+        f"    return {routed_of('buf[0]')};",
         "}", "",
         "int32_t rm_msg_encode_body(uint8_t id, const void *msg_body, uint8_t *buf, uint16_t cap)",
         "{",
