@@ -668,12 +668,14 @@ static void on_request(rm_node_t *node, const uint8_t *p, int unicast)
 {
     uint8_t buf[RM_MSG_VERSION_REPORT_SIZE]; /* the largest of the replies built here */
     int32_t code;
-    switch (p[0]) {
-    case RM_MSG_PING:
+    /* PING and VERSION_REQUEST (ids 1 and 6) ahead of the switch: its jump table then
+     * starts at SETPOINT (12), 22 B shorter. */
+    if (p[0] == RM_MSG_PING) {
         rm_put_le32(&buf[RM_MSG_PONG_TOKEN_AT], rm_get_le32(&p[RM_MSG_PING_TOKEN_AT]));
         reply(node, buf, RM_MSG_PONG, RM_MSG_PONG_SIZE);
         return;
-    case RM_MSG_VERSION_REQUEST:
+    }
+    if (p[0] == RM_MSG_VERSION_REQUEST) {
         buf[RM_MSG_VERSION_REPORT_MAJOR_AT] = RM_FW_VERSION_MAJOR;
         buf[RM_MSG_VERSION_REPORT_MINOR_AT] = RM_FW_VERSION_MINOR;
         buf[RM_MSG_VERSION_REPORT_PATCH_AT] = RM_FW_VERSION_PATCH;
@@ -681,6 +683,8 @@ static void on_request(rm_node_t *node, const uint8_t *p, int unicast)
         buf[RM_MSG_VERSION_REPORT_PROTOCOL_AT] = RM_PROTOCOL_VERSION;
         reply(node, buf, RM_MSG_VERSION_REPORT, RM_MSG_VERSION_REPORT_SIZE);
         return;
+    }
+    switch (p[0]) {
     case RM_MSG_SETPOINT:
         code = set_point(node, p);
         break;
