@@ -84,7 +84,7 @@ static void rm_heater_start_watch(rm_heater_t *h, uint32_t now_us)
 {
     int32_t margin = (int32_t)h->cfg.watch_increase_c_q8 + h->cfg.hysteresis_c_q8;
     h->watch_armed = 0;
-    if (h->target_c_q8 <= 0 || !h->has_sample) return;
+    if (!h->has_sample) return; /* (a target is set: check_target runs only then) */
     if ((int32_t)h->temp_c_q8 < (int32_t)h->target_c_q8 - margin) {
         h->watch_temp_c_q8 = (int16_t)((int32_t)h->temp_c_q8 + h->cfg.watch_increase_c_q8);
         h->watch_deadline_us = now_us + h->cfg.watch_period_us;
