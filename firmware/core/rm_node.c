@@ -276,7 +276,7 @@ static void ik_abort(rm_node_t *node)
  * heating, tells the host (toward the base), tells the nodes beyond it to stop heating
  * (the host can no longer reach them), and node 0 abandons a running solve.
  */
-static void neighbour_event(rm_node_t *node, uint8_t port, uint8_t code)
+static RM_NODE_NOINLINE void neighbour_event(rm_node_t *node, uint8_t port, uint8_t code)
 {
     /* the neighbour's index: index - 1 on the base port (0), index + 1 on the tip port (1) */
     uint16_t who = node->index == RM_NODE_INDEX_NONE
