@@ -561,17 +561,15 @@ static void calib_begin(rm_node_t *node, const uint8_t *p)
 static void calib_points(rm_node_t *node, const uint8_t *p)
 {
     rm_node_upload_t *up = &node->upload;
-    uint8_t start = p[RM_MSG_CALIB_POINTS_START_AT];
-    uint8_t count = p[RM_MSG_CALIB_POINTS_COUNT_AT];
+    unsigned at = p[RM_MSG_CALIB_POINTS_START_AT];
+    unsigned end = at + p[RM_MSG_CALIB_POINTS_COUNT_AT];
     const uint8_t *item = &p[RM_MSG_CALIB_POINTS_POINTS_AT];
-    if (p[RM_MSG_CALIB_POINTS_DIRECTION_AT] != up->direction
-        || (uint16_t)start + count > up->points) {
+    if (p[RM_MSG_CALIB_POINTS_DIRECTION_AT] != up->direction || end > up->points) {
         up->bad = 1;
         return;
     }
-    for (uint8_t i = 0; i < count; i++, item += RM_MSG_CALIB_POINTS_ITEM_SIZE) {
+    for (; at < end; at++, item += RM_MSG_CALIB_POINTS_ITEM_SIZE) {
         q16_16_t k = (q16_16_t)rm_get_le32(&item[RM_ITEM_CALIB_POINT_KAPPA_AT]);
-        uint8_t at = (uint8_t)(start + i);
         /* Q16.16 -> Q5.10 rounded; beyond +-32 1/m it cannot be valid anyway */
         if (k > (32 << 16) - 64 || k < -(32 << 16)) {
             up->bad = 1;
