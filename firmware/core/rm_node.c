@@ -150,8 +150,9 @@ static RM_NODE_NOINLINE void words_out(uint8_t *wire, const uint8_t *mem, unsign
 
 static RM_NODE_NOINLINE int queued_for(const rm_node_t *node, uint8_t port)
 {
-    for (uint8_t i = 0; i < node->queue.count; i++) {
-        if (node->queue.item[i].port == port) return 1;
+    const rm_node_queued_t *e = node->queue.item;
+    for (unsigned n = node->queue.count; n > 0u; n--, e++) {
+        if (e->port == port) return 1;
     }
     return 0;
 }
