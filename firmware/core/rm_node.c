@@ -198,17 +198,17 @@ static RM_NODE_NOINLINE void send_raw(rm_node_t *node, uint8_t port, const uint8
 static void flush_queue(rm_node_t *node)
 {
     rm_node_queue_t *q = &node->queue;
+    rm_node_queued_t *e = q->item;
     unsigned blocked = 0; /* bit per port */
-    unsigned i = 0;
-    while (i < q->count) {
-        rm_node_queued_t *e = &q->item[i];
+    while (e < q->item + q->count) {
         if (!(blocked & (1u << e->port)) && link_send(node, e->port, e->buf, e->len)) {
             q->count--;
-            memmove(e, e + 1, (size_t)(q->count - i) * sizeof(*e)); /* the rest move up */
+            /* the rest move up */
+            memmove(e, e + 1, (size_t)(q->item + q->count - e) * sizeof(*e));
             continue;
         }
         blocked |= 1u << e->port;
-        i++;
+        e++;
     }
 }
 
