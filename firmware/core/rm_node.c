@@ -795,8 +795,10 @@ static RM_NODE_NOINLINE void send_summary(rm_node_t *node, const uint8_t *in, ui
     int16_t t = node->heater.temp_c_q8;
     unsigned heating = node->temp_target_c_q8 > 0;
     uint8_t i;
-    for (i = 0; i < SUM_FIELDS; i++) s[i] = in ? (uint16_t)rm_get_le16(&in[1u + 2u * i]) : 0u;
-    if (!in) {
+    if (in) {
+        for (i = 0; i < SUM_FIELDS; i++) s[i] = (uint16_t)rm_get_le16(&in[1u + 2u * i]);
+    } else {
+        for (i = 0; i < SUM_FIELDS; i++) s[i] = 0;
         s[SUM_TOKEN] = token;
         s[SUM_TEMP_MIN] = (uint16_t)t;
         s[SUM_TEMP_MAX] = (uint16_t)t;
