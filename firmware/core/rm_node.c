@@ -17,6 +17,7 @@ RM_NODE_CHECK(queue, sizeof(((rm_node_t *)0)->queue.item)
                              == RM_NODE_QUEUE * sizeof(rm_node_queued_t)
                          && sizeof(((rm_node_queued_t *)0)->buf) == RM_LINK_PAYLOAD_MAX);
 RM_NODE_CHECK(index_none, RM_NODE_INDEX_NONE == 0xFFFF); /* is_tip */
+RM_NODE_CHECK(ports, RM_PORT_BASE == 0 && RM_PORT_TIP == 1); /* neighbour_event */
 RM_NODE_CHECK(zero_init, RM_NODE_UNASSIGNED == 0 && RM_SHAPE_PHASE_HOLD == 0);
 RM_NODE_CHECK(upload, sizeof(((rm_node_t *)0)->upload.temp_c_q8)
                           == RM_CALIB_MAX_POINTS * sizeof(int16_t));
@@ -77,6 +78,15 @@ RM_NODE_CHECK(summary, RM_MSG_STATUS_SUMMARY_SIZE == 15 && RM_MSG_STATUS_SUMMARY
 #define RM_NODE_NOINLINE
 #endif
 
+/* on_payload's switch as a compare chain: GCC's jump table spans ids 4..27 for its seven
+ * cases and needs libgcc's __gnu_thumb1_case_shi, together 36 B more on the M0 (measured;
+ * on_request's denser switch is smaller with its table). GCC for Thumb-1 only. */
+#if defined(__GNUC__) && !defined(__clang__) && defined(__thumb__) && !defined(__thumb2__)
+#define RM_NODE_NO_JUMP_TABLES __attribute__((optimize("no-jump-tables")))
+#else
+#define RM_NODE_NO_JUMP_TABLES
+#endif
+
 #define SEQ_MASK 0x0Fu
 #define IK_SWEEP 0xFFu /* ik_pending: node 0 starts its next forward pass */
 #define ENUM_NONE 0u
@@ -107,6 +117,9 @@ static int is_tip(const rm_node_t *node)
 
 /* -------------------------------------------------------------------- payload bytes */
 
+/* The heater's state is read from its fields (rm_heater.h documents them): a load each
+ * instead of a call to its one-line accessors. */
+
 /* Fields are read and written with rm_msgs.h's rm_get_le16/32 and rm_put_le16/32 (inline:
  * with the constant offsets that is smaller here than a call). A signed field is cast back
  * by the caller (two's complement on the wire). */
@@ -116,12 +129,12 @@ static int is_tip(const rm_node_t *node)
  * int32 members that sit back to back (quat then position, the pair array: RM_NODE_CHECK
  * ik_runs), stepped through by their bytes (`mem`, 4-aligned), so one loop copies each run.
  */
-static RM_NODE_NOINLINE void words_in(uint8_t *mem, const uint8_t *wire, uint8_t n)
+static RM_NODE_NOINLINE void words_in(uint8_t *mem, const uint8_t *wire, unsigned n)
 {
     for (; n > 0u; n--, mem += 4, wire += 4) *(int32_t *)(void *)mem = (int32_t)rm_get_le32(wire);
 }
 
-static RM_NODE_NOINLINE void words_out(uint8_t *wire, const uint8_t *mem, uint8_t n)
+static RM_NODE_NOINLINE void words_out(uint8_t *wire, const uint8_t *mem, unsigned n)
 {
     for (; n > 0u; n--, mem += 4, wire += 4) {
         rm_put_le32(wire, (uint32_t)*(const int32_t *)(const void *)mem);
@@ -132,15 +145,14 @@ static RM_NODE_NOINLINE void words_out(uint8_t *wire, const uint8_t *mem, uint8_
 #define POSE_WORDS 7u
 #define POSE_IN(s) ((uint8_t *)(void *)(s))
 #define POSE_OUT(s) ((const uint8_t *)(const void *)(s))
-#define PAIRS_IN(a) ((uint8_t *)(void *)(a))
-#define PAIRS_OUT(a) ((const uint8_t *)(const void *)(a))
 
 /* ------------------------------------------------------------------------ sending */
 
-static int queued_for(const rm_node_t *node, uint8_t port)
+static RM_NODE_NOINLINE int queued_for(const rm_node_t *node, uint8_t port)
 {
-    for (uint8_t i = 0; i < node->queue.count; i++) {
-        if (node->queue.item[i].port == port) return 1;
+    const rm_node_queued_t *e = node->queue.item;
+    for (unsigned n = node->queue.count; n > 0u; n--, e++) {
+        if (e->port == port) return 1;
     }
     return 0;
 }
@@ -153,7 +165,7 @@ static RM_NODE_NOINLINE int link_send(rm_node_t *node, uint8_t port, const uint8
     if (rm_link_send(&node->link[port], payload, len, now_us) != RM_OK) return 0;
     node->stats.tx_messages++;
     node->stats.tx_bytes += len;
-    node->peer[port].last_tx_us = now_us;
+    node->last_tx_us[port] = now_us;
     if (payload[0] >= RM_MSG_IK_GOAL && payload[0] <= RM_MSG_IK_SUFFIX) { /* RM_NODE_CHECK ik_ids */
         node->stats.ik_messages++;
         node->stats.ik_bytes += len;
@@ -186,17 +198,17 @@ static RM_NODE_NOINLINE void send_raw(rm_node_t *node, uint8_t port, const uint8
 static void flush_queue(rm_node_t *node)
 {
     rm_node_queue_t *q = &node->queue;
-    uint8_t blocked = 0;
-    uint8_t i = 0;
-    while (i < q->count) {
-        rm_node_queued_t *e = &q->item[i];
+    rm_node_queued_t *e = q->item;
+    unsigned blocked = 0; /* bit per port */
+    while (e < q->item + q->count) {
         if (!(blocked & (1u << e->port)) && link_send(node, e->port, e->buf, e->len)) {
             q->count--;
-            memmove(e, e + 1, (size_t)(q->count - i) * sizeof(*e)); /* the rest move up */
+            /* the rest move up */
+            memmove(e, e + 1, (size_t)(q->item + q->count - e) * sizeof(*e));
             continue;
         }
-        blocked |= (uint8_t)(1u << e->port);
-        i++;
+        blocked |= 1u << e->port;
+        e++;
     }
 }
 
@@ -265,12 +277,12 @@ static void ik_abort(rm_node_t *node)
  * heating, tells the host (toward the base), tells the nodes beyond it to stop heating
  * (the host can no longer reach them), and node 0 abandons a running solve.
  */
-static void neighbour_event(rm_node_t *node, uint8_t port, uint8_t code)
+static RM_NODE_NOINLINE void neighbour_event(rm_node_t *node, uint8_t port, uint8_t code)
 {
-    uint16_t who = RM_NODE_INDEX_NONE;
-    if (node->index != RM_NODE_INDEX_NONE) {
-        who = (uint16_t)(port == RM_PORT_BASE ? node->index - 1u : node->index + 1u);
-    }
+    /* the neighbour's index: index - 1 on the base port (0), index + 1 on the tip port (1) */
+    uint16_t who = node->index == RM_NODE_INDEX_NONE
+                       ? (uint16_t)RM_NODE_INDEX_NONE
+                       : (uint16_t)(node->index - 1u + 2u * port);
     node->node_faults |= (uint16_t)(1u << code);
     heater_off(node);
     ik_abort(node);
@@ -295,37 +307,64 @@ static void commit_value(rm_node_t *node)
     node->setpoint_q16 = v.kappa_q16;
 }
 
+/*
+ * The pass messages IK_PREFIX and IK_SUFFIX: the pose run, their own fields, then the pair
+ * count (u8, at `count_at`) and the pairs right after it. In rm_ik's two structs the pose,
+ * the pairs and the count sit at the same offsets (RM_NODE_CHECK pass), so one copy each
+ * way serves both; the length is count_at + 1 + 8 per pair for both ids.
+ */
+#define PASS_PAIRS offsetof(rm_ik_prefix_msg_t, window)
+#define PASS_COUNT offsetof(rm_ik_prefix_msg_t, window_count)
+RM_NODE_CHECK(pass, PASS_PAIRS == offsetof(rm_ik_suffix_msg_t, ahead)
+                        && PASS_COUNT == offsetof(rm_ik_suffix_msg_t, ahead_count)
+                        && RM_MSG_IK_PREFIX_PAIRS_AT == RM_MSG_IK_PREFIX_COUNT_AT + 1
+                        && RM_MSG_IK_SUFFIX_PAIRS_AT == RM_MSG_IK_SUFFIX_COUNT_AT + 1
+                        && RM_MSG_IK_PREFIX_SIZE == RM_MSG_IK_PREFIX_COUNT_AT + 1
+                        && RM_MSG_IK_SUFFIX_SIZE == RM_MSG_IK_SUFFIX_COUNT_AT + 1);
+
+/* Wire `p` (checked) -> the struct at `mem`: pose, count and pairs (the caller does the
+ * fields in between). */
+static RM_NODE_NOINLINE void pass_in(uint8_t *mem, const uint8_t *p, uint8_t count_at)
+{
+    uint8_t count = p[count_at];
+    words_in(mem, &p[POSE_AT], POSE_WORDS);
+    mem[PASS_COUNT] = count;
+    words_in(mem + PASS_PAIRS, &p[count_at + 1u], 2u * count);
+}
+
 #define SUFFIX_MAX (RM_MSG_IK_SUFFIX_SIZE + 2 * RM_MSG_IK_SUFFIX_ITEM_SIZE)
+
+/* The struct at `mem` as IK_PREFIX (toward the tip) or IK_SUFFIX (toward the base). Not
+ * inlined: its buffer would otherwise sit in ik_forward's frame under the IK step. */
+static RM_NODE_NOINLINE void send_pass(rm_node_t *node, uint8_t id, const uint8_t *mem)
+{
+    uint8_t buf[SUFFIX_MAX];
+    uint8_t count = mem[PASS_COUNT];
+    uint8_t count_at = RM_MSG_IK_PREFIX_COUNT_AT;
+    buf[0] = id;
+    words_out(&buf[POSE_AT], mem, POSE_WORDS);
+    if (id == RM_MSG_IK_SUFFIX) {
+        const rm_ik_suffix_msg_t *s = (const rm_ik_suffix_msg_t *)(const void *)mem;
+        rm_put_le32(&buf[RM_MSG_IK_SUFFIX_ERROR_AT], s->error_q24);
+        rm_put_le16(&buf[RM_MSG_IK_SUFFIX_SWEEP_AT], s->sweep);
+        buf[RM_MSG_IK_SUFFIX_FLAGS_AT] = s->done ? 1u : 0u;
+        count_at = RM_MSG_IK_SUFFIX_COUNT_AT;
+    } else {
+        rm_put_le16(&buf[RM_MSG_IK_PREFIX_SWEEP_AT],
+                    ((const rm_ik_prefix_msg_t *)(const void *)mem)->sweep);
+    }
+    buf[count_at] = count;
+    words_out(&buf[count_at + 1u], mem + PASS_PAIRS, 2u * count);
+    send_raw(node, id == RM_MSG_IK_SUFFIX ? RM_PORT_BASE : RM_PORT_TIP, buf,
+             (uint16_t)(count_at + 1u + RM_MSG_IK_SUFFIX_ITEM_SIZE * count));
+}
 
 static RM_NODE_NOINLINE void send_suffix(rm_node_t *node, uint32_t error_q24, uint8_t done,
                                           uint16_t sweep)
 {
     rm_ik_suffix_msg_t s;
-    uint8_t buf[SUFFIX_MAX];
     rm_ik_make_suffix(ik_of(node), error_q24, done, sweep, &s);
-    buf[0] = RM_MSG_IK_SUFFIX;
-    words_out(&buf[POSE_AT], POSE_OUT(&s), POSE_WORDS);
-    rm_put_le32(&buf[RM_MSG_IK_SUFFIX_ERROR_AT], s.error_q24);
-    rm_put_le16(&buf[RM_MSG_IK_SUFFIX_SWEEP_AT], s.sweep);
-    buf[RM_MSG_IK_SUFFIX_FLAGS_AT] = s.done ? 1u : 0u;
-    buf[RM_MSG_IK_SUFFIX_COUNT_AT] = s.ahead_count;
-    words_out(&buf[RM_MSG_IK_SUFFIX_PAIRS_AT], PAIRS_OUT(s.ahead), (uint8_t)(2u * s.ahead_count));
-    send_raw(node, RM_PORT_BASE, buf,
-             (uint16_t)(RM_MSG_IK_SUFFIX_SIZE + RM_MSG_IK_SUFFIX_ITEM_SIZE * s.ahead_count));
-}
-
-/* Not inlined: its message would otherwise sit in ik_forward's frame under the IK step. */
-static RM_NODE_NOINLINE void send_prefix(rm_node_t *node, const rm_ik_prefix_msg_t *p)
-{
-    uint8_t buf[RM_MSG_IK_PREFIX_SIZE + 2 * RM_MSG_IK_PREFIX_ITEM_SIZE];
-    buf[0] = RM_MSG_IK_PREFIX;
-    words_out(&buf[POSE_AT], POSE_OUT(p), POSE_WORDS);
-    rm_put_le16(&buf[RM_MSG_IK_PREFIX_SWEEP_AT], p->sweep);
-    buf[RM_MSG_IK_PREFIX_COUNT_AT] = p->window_count;
-    words_out(&buf[RM_MSG_IK_PREFIX_PAIRS_AT], PAIRS_OUT(p->window),
-              (uint8_t)(2u * p->window_count));
-    send_raw(node, RM_PORT_TIP, buf,
-             (uint16_t)(RM_MSG_IK_PREFIX_SIZE + RM_MSG_IK_PREFIX_ITEM_SIZE * p->window_count));
+    send_pass(node, RM_MSG_IK_SUFFIX, POSE_OUT(&s));
 }
 
 /*
@@ -370,16 +409,13 @@ static int base_decide(rm_node_t *node, uint32_t error_q24, uint8_t done)
 static int32_t ik_start(rm_node_t *node, const uint8_t *p)
 {
     rm_ik_goal_msg_t goal;
-    rm_ik_pair_t start;
     uint8_t window = node->ik_window;
     int32_t err;
-    if (node->index == RM_NODE_INDEX_NONE || node->n == 0u) return RM_ERR_INVAL;
+    /* No index or n yet: rm_ik_node_init answers RM_ERR_INVAL (n == 0, index >= n). */
     if (node->length_m_q30 <= 0) return RM_ERR_INVAL;
     if (window > node->n) window = (uint8_t)node->n;
-    start.kappa_q16 = node->kappa_q16;
-    start.tau_q16 = node->tau_q16;
-    err = rm_ik_node_init(ik_of(node), node->index, node->n, window, node->length_m_q30, start,
-                          &node->ik_opts);
+    err = rm_ik_node_init(ik_of(node), node->index, node->n, window, node->length_m_q30,
+                          (rm_ik_pair_t){node->kappa_q16, node->tau_q16}, &node->ik_opts);
     if (err) return err;
     words_in(POSE_IN(&goal), &p[POSE_AT], POSE_WORDS);
     goal.flags = p[RM_MSG_IK_GOAL_FLAGS_AT];
@@ -440,11 +476,8 @@ static RM_NODE_NOINLINE void ik_forward(rm_node_t *node, const uint8_t *p)
     uint8_t done = 0;
     if (p) {
         if (!node->ik_ready) return;
-        words_in(POSE_IN(msg), &p[POSE_AT], POSE_WORDS);
+        pass_in(POSE_IN(msg), p, RM_MSG_IK_PREFIX_COUNT_AT);
         msg->sweep = rm_get_le16(&p[RM_MSG_IK_PREFIX_SWEEP_AT]);
-        msg->window_count = p[RM_MSG_IK_PREFIX_COUNT_AT];
-        words_in(PAIRS_IN(msg->window), &p[RM_MSG_IK_PREFIX_PAIRS_AT],
-                 (uint8_t)(2u * msg->window_count));
     }
     for (;;) {
         if (!p) node->ik_sweeps++;
@@ -456,7 +489,7 @@ static RM_NODE_NOINLINE void ik_forward(rm_node_t *node, const uint8_t *p)
         commit_value(node);
         if (rc == 1) { /* pass the prefix on */
             if (!p) msg->sweep = node->ik_sweeps;
-            send_prefix(node, msg);
+            send_pass(node, RM_MSG_IK_PREFIX, POSE_OUT(msg));
             return;
         }
         if (p) { /* the tip: the backward pass starts with the measured error */
@@ -471,12 +504,10 @@ static RM_NODE_NOINLINE void on_suffix(rm_node_t *node, const uint8_t *p)
 {
     rm_ik_suffix_msg_t s;
     if (!node->ik_ready) return;
-    words_in(POSE_IN(&s), &p[POSE_AT], POSE_WORDS);
+    pass_in(POSE_IN(&s), p, RM_MSG_IK_SUFFIX_COUNT_AT);
     s.error_q24 = rm_get_le32(&p[RM_MSG_IK_SUFFIX_ERROR_AT]);
     s.sweep = (uint16_t)rm_get_le16(&p[RM_MSG_IK_SUFFIX_SWEEP_AT]);
     s.done = (uint8_t)(p[RM_MSG_IK_SUFFIX_FLAGS_AT] & 1u);
-    s.ahead_count = p[RM_MSG_IK_SUFFIX_COUNT_AT];
-    words_in(PAIRS_IN(s.ahead), &p[RM_MSG_IK_SUFFIX_PAIRS_AT], (uint8_t)(2u * s.ahead_count));
     if (rm_ik_on_suffix(ik_of(node), &s) != RM_OK) return;
     if (node->index != 0u) {
         send_suffix(node, s.error_q24, s.done, s.sweep);
@@ -506,7 +537,7 @@ static void send_calib_data(rm_node_t *node, uint8_t dir, uint8_t start, uint8_t
     buf[RM_MSG_CALIB_DATA_TOTAL_AT] = curve->count;
     buf[RM_MSG_CALIB_DATA_START_AT] = start;
     buf[RM_MSG_CALIB_DATA_COUNT_AT] = count;
-    for (uint8_t i = 0; i < count; i++, item += RM_MSG_CALIB_DATA_ITEM_SIZE) {
+    for (unsigned i = 0; i < count; i++, item += RM_MSG_CALIB_DATA_ITEM_SIZE) {
         rm_put_le16(&item[RM_ITEM_CALIB_POINT_TEMP_C_AT], (uint16_t)curve->temp_c_q8[start + i]);
         rm_put_le32(&item[RM_ITEM_CALIB_POINT_KAPPA_AT],
               (uint32_t)((q16_16_t)curve->kappa_q10[start + i] * 64));
@@ -531,17 +562,15 @@ static void calib_begin(rm_node_t *node, const uint8_t *p)
 static void calib_points(rm_node_t *node, const uint8_t *p)
 {
     rm_node_upload_t *up = &node->upload;
-    uint8_t start = p[RM_MSG_CALIB_POINTS_START_AT];
-    uint8_t count = p[RM_MSG_CALIB_POINTS_COUNT_AT];
+    unsigned at = p[RM_MSG_CALIB_POINTS_START_AT];
+    unsigned end = at + p[RM_MSG_CALIB_POINTS_COUNT_AT];
     const uint8_t *item = &p[RM_MSG_CALIB_POINTS_POINTS_AT];
-    if (p[RM_MSG_CALIB_POINTS_DIRECTION_AT] != up->direction
-        || (uint16_t)start + count > up->points) {
+    if (p[RM_MSG_CALIB_POINTS_DIRECTION_AT] != up->direction || end > up->points) {
         up->bad = 1;
         return;
     }
-    for (uint8_t i = 0; i < count; i++, item += RM_MSG_CALIB_POINTS_ITEM_SIZE) {
+    for (; at < end; at++, item += RM_MSG_CALIB_POINTS_ITEM_SIZE) {
         q16_16_t k = (q16_16_t)rm_get_le32(&item[RM_ITEM_CALIB_POINT_KAPPA_AT]);
-        uint8_t at = (uint8_t)(start + i);
         /* Q16.16 -> Q5.10 rounded; beyond +-32 1/m it cannot be valid anyway */
         if (k > (32 << 16) - 64 || k < -(32 << 16)) {
             up->bad = 1;
@@ -574,14 +603,14 @@ static int32_t calib_commit(rm_node_t *node, const uint8_t *p)
 
 static RM_NODE_NOINLINE uint16_t fault_bits(const rm_node_t *node)
 {
-    uint8_t f = rm_heater_fault(&node->heater);
+    uint8_t f = node->heater.fault;
     return (uint16_t)(node->node_faults | (f ? (1u << f) : 0u));
 }
 
 static void send_telemetry(rm_node_t *node)
 {
     uint8_t buf[RM_MSG_TELEMETRY_SIZE];
-    rm_put_le16(&buf[RM_MSG_TELEMETRY_TEMP_C_AT], (uint16_t)rm_heater_temp_c_q8(&node->heater));
+    rm_put_le16(&buf[RM_MSG_TELEMETRY_TEMP_C_AT], (uint16_t)node->heater.temp_c_q8);
     buf[RM_MSG_TELEMETRY_KIND_AT] = node->setpoint_kind;
     rm_put_le32(&buf[RM_MSG_TELEMETRY_SETPOINT_AT], (uint32_t)node->setpoint_q16);
     rm_put_le16(&buf[RM_MSG_TELEMETRY_TEMP_TARGET_C_AT], (uint16_t)node->temp_target_c_q8);
@@ -608,6 +637,15 @@ static int32_t set_point(rm_node_t *node, const uint8_t *p)
     return RM_OK;
 }
 
+RM_NODE_CHECK(ik_config_run,
+              offsetof(rm_ik_options_t, max_step_rad_q28)
+                      == offsetof(rm_ik_options_t, theta_max_rad_q28) + 4
+                  && offsetof(rm_ik_options_t, damping_q24)
+                         == offsetof(rm_ik_options_t, theta_max_rad_q28) + 8
+                  && sizeof(((rm_ik_options_t *)0)->damping_q24) == 4
+                  && RM_MSG_IK_CONFIG_MAX_STEP_AT == RM_MSG_IK_CONFIG_THETA_MAX_AT + 4
+                  && RM_MSG_IK_CONFIG_DAMPING_AT == RM_MSG_IK_CONFIG_THETA_MAX_AT + 8);
+
 /* IK_CONFIG `p` (checked). */
 static void ik_config(rm_node_t *node, const uint8_t *p)
 {
@@ -617,9 +655,8 @@ static void ik_config(rm_node_t *node, const uint8_t *p)
     node->ik_max_sweeps = (uint16_t)rm_get_le16(&p[RM_MSG_IK_CONFIG_MAX_SWEEPS_AT]);
     node->ik_stall_sweeps = (uint16_t)rm_get_le16(&p[RM_MSG_IK_CONFIG_STALL_SWEEPS_AT]);
     o->local_iterations = p[RM_MSG_IK_CONFIG_LOCAL_ITERATIONS_AT];
-    o->theta_max_rad_q28 = (q4_28_t)rm_get_le32(&p[RM_MSG_IK_CONFIG_THETA_MAX_AT]);
-    o->max_step_rad_q28 = (q4_28_t)rm_get_le32(&p[RM_MSG_IK_CONFIG_MAX_STEP_AT]);
-    o->damping_q24 = rm_get_le32(&p[RM_MSG_IK_CONFIG_DAMPING_AT]);
+    /* theta_max, max_step, damping: a run of 32-bit words both here and on the wire */
+    words_in((uint8_t *)(void *)&o->theta_max_rad_q28, &p[RM_MSG_IK_CONFIG_THETA_MAX_AT], 3);
     o->orientation_tolerance_rad_q28 =
         (q4_28_t)rm_get_le32(&p[RM_MSG_IK_CONFIG_ORIENTATION_TOLERANCE_AT]);
     o->position_tolerance_m_q32 = (int64_t)rm_get_le32(&p[RM_MSG_IK_CONFIG_POSITION_TOLERANCE_AT]);
@@ -630,12 +667,14 @@ static void on_request(rm_node_t *node, const uint8_t *p, int unicast)
 {
     uint8_t buf[RM_MSG_VERSION_REPORT_SIZE]; /* the largest of the replies built here */
     int32_t code;
-    switch (p[0]) {
-    case RM_MSG_PING:
+    /* PING and VERSION_REQUEST (ids 1 and 6) ahead of the switch: its jump table then
+     * starts at SETPOINT (12), 22 B shorter. */
+    if (p[0] == RM_MSG_PING) {
         rm_put_le32(&buf[RM_MSG_PONG_TOKEN_AT], rm_get_le32(&p[RM_MSG_PING_TOKEN_AT]));
         reply(node, buf, RM_MSG_PONG, RM_MSG_PONG_SIZE);
         return;
-    case RM_MSG_VERSION_REQUEST:
+    }
+    if (p[0] == RM_MSG_VERSION_REQUEST) {
         buf[RM_MSG_VERSION_REPORT_MAJOR_AT] = RM_FW_VERSION_MAJOR;
         buf[RM_MSG_VERSION_REPORT_MINOR_AT] = RM_FW_VERSION_MINOR;
         buf[RM_MSG_VERSION_REPORT_PATCH_AT] = RM_FW_VERSION_PATCH;
@@ -643,6 +682,8 @@ static void on_request(rm_node_t *node, const uint8_t *p, int unicast)
         buf[RM_MSG_VERSION_REPORT_PROTOCOL_AT] = RM_PROTOCOL_VERSION;
         reply(node, buf, RM_MSG_VERSION_REPORT, RM_MSG_VERSION_REPORT_SIZE);
         return;
+    }
+    switch (p[0]) {
     case RM_MSG_SETPOINT:
         code = set_point(node, p);
         break;
@@ -751,11 +792,13 @@ static RM_NODE_NOINLINE void send_summary(rm_node_t *node, const uint8_t *in, ui
 {
     uint16_t s[SUM_FIELDS];
     uint8_t buf[RM_MSG_STATUS_SUMMARY_SIZE];
-    int16_t t = rm_heater_temp_c_q8(&node->heater);
-    int heating = node->temp_target_c_q8 > 0;
+    int16_t t = node->heater.temp_c_q8;
+    unsigned heating = node->temp_target_c_q8 > 0;
     uint8_t i;
-    for (i = 0; i < SUM_FIELDS; i++) s[i] = in ? (uint16_t)rm_get_le16(&in[1u + 2u * i]) : 0u;
-    if (!in) {
+    if (in) {
+        for (i = 0; i < SUM_FIELDS; i++) s[i] = (uint16_t)rm_get_le16(&in[1u + 2u * i]);
+    } else {
+        for (i = 0; i < SUM_FIELDS; i++) s[i] = 0;
         s[SUM_TOKEN] = token;
         s[SUM_TEMP_MIN] = (uint16_t)t;
         s[SUM_TEMP_MAX] = (uint16_t)t;
@@ -763,9 +806,9 @@ static RM_NODE_NOINLINE void send_summary(rm_node_t *node, const uint8_t *in, ui
     if (t < (int16_t)s[SUM_TEMP_MIN]) s[SUM_TEMP_MIN] = (uint16_t)t;
     if (t > (int16_t)s[SUM_TEMP_MAX]) s[SUM_TEMP_MAX] = (uint16_t)t;
     s[SUM_NODES]++;
-    if (heating) s[SUM_HEATING]++;
-    if (heating && node->reached) s[SUM_REACHED]++;
-    if (fault_bits(node)) s[SUM_FAULTED]++;
+    s[SUM_HEATING] = (uint16_t)(s[SUM_HEATING] + heating);
+    s[SUM_REACHED] = (uint16_t)(s[SUM_REACHED] + (heating & node->reached));
+    s[SUM_FAULTED] = (uint16_t)(s[SUM_FAULTED] + (fault_bits(node) != 0u));
     buf[0] = RM_MSG_STATUS_SUMMARY;
     for (i = 0; i < SUM_FIELDS; i++) rm_put_le16(&buf[1u + 2u * i], s[i]);
     send_raw(node, RM_PORT_BASE, buf, sizeof(buf));
@@ -781,8 +824,7 @@ static void on_assign(rm_node_t *node, uint16_t index, uint32_t now_us)
     node->state = RM_NODE_ASSIGNING;
     node->assign_us = now_us;
     node->node_faults = 0;
-    node->ik_ready = 0;
-    node->enum_state = ENUM_NONE;
+    node->enum_state = ENUM_NONE; /* ik_ready: ik_abort cleared it */
     if (!queued_for(node, RM_PORT_TIP) && rm_link_in_flight(tip) < RM_LINK_WINDOW) {
         node->enum_seq = tip->tx_next;
         node->enum_state = ENUM_SENT;
@@ -799,18 +841,17 @@ static void on_assign(rm_node_t *node, uint16_t index, uint32_t now_us)
 RM_NODE_CHECK(toward, RM_MSG_STATUS_REQUEST < 32 && RM_MSG_STATUS_SUMMARY < 32);
 
 /* One payload. Not inlined: the IK steps (ik_pending) run only once this frame is gone. */
-static RM_NODE_NOINLINE void on_payload(rm_node_t *node, uint8_t port, const uint8_t *p,
-                                        uint16_t len)
+static RM_NODE_NOINLINE RM_NODE_NO_JUMP_TABLES void on_payload(rm_node_t *node, uint8_t port,
+                                                               const uint8_t *p, uint16_t len)
 {
     uint32_t now_us = now_of(node);
-    rm_node_peer_t *peer = &node->peer[port];
     uint8_t was_seen = node->seen[port];
     uint8_t from_base = port == RM_PORT_BASE;
     int32_t routed;
     node->stats.rx_messages++;
     node->stats.rx_bytes += len;
     node->seen[port] = 1;
-    peer->last_rx_us = now_us;
+    node->last_rx_us[port] = now_us;
     node->lost[port] = 0;
     routed = rm_msg_check(p, len); /* 1 routed, 0 neighbour, < 0 not a valid payload */
     if (routed < 0) {
@@ -878,7 +919,6 @@ int32_t rm_node_init(rm_node_t *node, const rm_hal_t *hal)
     rm_heater_config_t hcfg;
     rm_pid_config_t pcfg;
     uint32_t now_us;
-    int32_t err;
     if (node == 0 || hal == 0 || hal->uart_write == 0 || hal->now_us == 0 || hal->adc_read == 0
         || hal->pwm_set == 0) {
         return RM_ERR_INVAL;
@@ -897,18 +937,19 @@ int32_t rm_node_init(rm_node_t *node, const rm_hal_t *hal)
     node->ik_best_q24 = RM_IK_ERROR_UNMEASURED;
     node->ik_error_q24 = RM_IK_ERROR_UNMEASURED;
     rm_ik_options_default(&node->ik_opts);
+    /* None of the inits below can fail: the links need only the uart_write checked above,
+     * and the heater's and PID's defaults pass their own validation (the property tests in
+     * tests/test_heater_safety.py assert it). Were one to fail, the memset's zeros hold:
+     * a zero heater config allows no duty and trips STALE at its first update. */
     for (uint8_t port = 0; port < RM_PORT_COUNT; port++) {
-        err = rm_link_init(&node->link[port], hal, port, now_us);
-        if (err) return err;
-        node->peer[port].last_rx_us = now_us;
-        node->peer[port].last_tx_us = now_us;
+        (void)rm_link_init(&node->link[port], hal, port, now_us);
+        node->last_rx_us[port] = now_us;
+        node->last_tx_us[port] = now_us;
     }
     rm_heater_config_default(&hcfg);
-    err = rm_heater_init(&node->heater, &hcfg, now_us);
-    if (err) return err;
+    (void)rm_heater_init(&node->heater, &hcfg, now_us);
     rm_pid_config_default(&pcfg);
-    err = rm_pid_init(&node->pid, &pcfg);
-    if (err) return err;
+    (void)rm_pid_init(&node->pid, &pcfg);
     rm_calib_init(&node->calib);
     return RM_OK;
 }
@@ -936,19 +977,23 @@ void rm_node_rx(rm_node_t *node, uint8_t port, const uint8_t *data, uint16_t len
             break;
         }
     }
-    if (link->stats.rx_frames != node->peer[port].rx_frames_mark) {
-        node->peer[port].rx_frames_mark = link->stats.rx_frames;
+    if (link->stats.rx_frames != node->rx_frames_mark[port]) {
+        node->rx_frames_mark[port] = link->stats.rx_frames;
         node->timeouts_mark[port] = link->stats.timeouts;
     }
     flush_queue(node);
 }
+
+RM_NODE_CHECK(calib_temps, RM_CALIB_TEMP_MIN_C >= 0
+                               && RM_CALIB_TEMP_MAX_C <= RM_HEATER_DEFAULT_MAX_TARGET_C);
 
 /* Heater control step: ADC -> safety -> target from the phase -> PID -> duty. */
 static void control(rm_node_t *node, uint32_t now_us)
 {
     int16_t target = 0;
     const rm_hal_t *hal = node->hal;
-    (void)rm_heater_sample(&node->heater, hal->adc_read(hal->context), now_us);
+    rm_heater_t *h = &node->heater;
+    (void)rm_heater_sample(h, hal->adc_read(hal->context), now_us);
     if (node->node_faults == 0u) {
         q16_16_t k = node->kappa_target_q16;
         int positive = node->phase == RM_SHAPE_PHASE_POSITIVE && k > 0;
@@ -964,25 +1009,26 @@ static void control(rm_node_t *node, uint32_t now_us)
             target = (int16_t)(node->setpoint_q16 >> 8);
         }
     }
-    if (target > node->heater.cfg.max_target_c_q8) target = node->heater.cfg.max_target_c_q8;
-    if (target < 0) target = 0;
+    /* No clamp to [0, max_target] needed: set_point admits only temperatures in it, and
+     * every calibration temperature is (RM_NODE_CHECK calib_temps; the node's heater runs
+     * the default config). */
     if (target != node->temp_target_c_q8
-        && rm_heater_set_target(&node->heater, target, now_us) == RM_OK) {
+        && rm_heater_set_target(h, target, now_us) == RM_OK) {
         node->temp_target_c_q8 = target;
         node->reached = 0;
     }
-    int16_t temp = rm_heater_temp_c_q8(&node->heater); /* this step's sample */
-    q1_15_t duty = rm_pid_update(&node->pid, rm_heater_target_c_q8(&node->heater), temp);
-    (void)rm_heater_update(&node->heater, duty, now_us);
+    int16_t temp = h->temp_c_q8; /* this step's sample */
+    q1_15_t duty = rm_pid_update(&node->pid, h->target_c_q8, temp);
+    (void)rm_heater_update(h, duty, now_us);
     if (node->temp_target_c_q8 > 0 && temp >= node->temp_target_c_q8 - RM_NODE_REACHED_C_Q8) {
         node->reached = 1;
     }
-    uint8_t fault = rm_heater_fault(&node->heater);
+    uint8_t fault = h->fault;
     if (fault && !node->fault_reported) {
         node->fault_reported = 1;
         report_fault(node, fault,
                      (fault == RM_HEATER_FAULT_SENSOR_OPEN || fault == RM_HEATER_FAULT_SENSOR_SHORT)
-                         ? (int32_t)node->heater.adc_counts
+                         ? (int32_t)h->adc_counts
                          : (int32_t)temp * 256);
     }
 }
@@ -991,8 +1037,7 @@ static void control(rm_node_t *node, uint32_t now_us)
 static void liveness(rm_node_t *node, uint32_t now_us)
 {
     for (uint8_t port = 0; port < RM_PORT_COUNT; port++) {
-        rm_node_peer_t *peer = &node->peer[port];
-        const rm_link_t *link = &node->link[port];
+            const rm_link_t *link = &node->link[port];
         int lost;
         if (!node->seen[port] || node->lost[port] || (port == RM_PORT_BASE && node->index == 0u)) {
             continue;
@@ -1000,7 +1045,7 @@ static void liveness(rm_node_t *node, uint32_t now_us)
         lost = (uint16_t)(link->stats.timeouts - node->timeouts_mark[port])
                >= RM_NODE_LOST_TIMEOUTS;
         if (port == RM_PORT_BASE && node->index != RM_NODE_INDEX_NONE
-            && (int32_t)(now_us - peer->last_rx_us) >= (int32_t)RM_NODE_SILENCE_US) {
+            && (int32_t)(now_us - node->last_rx_us[port]) >= (int32_t)RM_NODE_SILENCE_US) {
             lost = 1;
         }
         if (lost) {
@@ -1039,16 +1084,17 @@ void rm_node_tick(rm_node_t *node)
     }
     if (node->seen[RM_PORT_TIP] && !is_tip(node) && !node->lost[RM_PORT_TIP]
         && rm_link_in_flight(&node->link[RM_PORT_TIP]) == 0u
-        && (int32_t)(now_us - node->peer[RM_PORT_TIP].last_tx_us)
+        && (int32_t)(now_us - node->last_tx_us[RM_PORT_TIP])
                >= (int32_t)RM_NODE_HEARTBEAT_US) {
         send_small(node, RM_PORT_TIP, RM_MSG_HEARTBEAT, node->index);
     }
     liveness(node, now_us);
     if (node->state == RM_NODE_IK) {
         /* a pass pair that never comes back (a frame lost beyond recovery): give up */
+        /* unsigned: the limit (at most 2e6 + 65535 * 5e4 us) fits 32 bits, and the start
+         * is never in the future */
         uint32_t limit = RM_NODE_IK_PASS_US + (uint32_t)node->n * RM_NODE_IK_HOP_US;
-        if (limit > 0x7FFFFFFFu) limit = 0x7FFFFFFFu;
-        if ((int32_t)(now_us - node->ik_started_us) >= (int32_t)limit) {
+        if (now_us - node->ik_started_us >= limit) {
             ik_finish(node, RM_IK_STATUS_ABORTED);
         }
     }
@@ -1069,5 +1115,5 @@ q1_15_t rm_node_duty_q15(const rm_node_t *node)
 
 int16_t rm_node_temp_c_q8(const rm_node_t *node)
 {
-    return rm_heater_temp_c_q8(&node->heater);
+    return node->heater.temp_c_q8;
 }

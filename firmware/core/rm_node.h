@@ -81,26 +81,20 @@ typedef struct rm_node_queued {
 } rm_node_queued_t;
 
 typedef struct rm_node_queue {
+    uint8_t count;            /* first: within a byte load's reach of the pointer */
     rm_node_queued_t item[2]; /* RM_NODE_QUEUE, oldest first */
-    uint8_t count;
 } rm_node_queue_t;
 
 /* A calibration table being uploaded (not used before CALIB_COMMIT validates it). */
 typedef struct rm_node_upload {
-    int16_t temp_c_q8[12];  /* RM_CALIB_MAX_POINTS */
-    int16_t kappa_q10[12];
-    uint16_t received;      /* bit i: point i arrived */
+    /* The bytes first: Thumb-1 reaches byte fields only within 31 bytes of the pointer. */
     uint8_t direction;
     uint8_t points;         /* announced by CALIB_BEGIN; 0 = no upload open */
     uint8_t bad;            /* a chunk was out of range */
+    uint16_t received;      /* bit i: point i arrived */
+    int16_t temp_c_q8[12];  /* RM_CALIB_MAX_POINTS */
+    int16_t kappa_q10[12];
 } rm_node_upload_t;
-
-/* Per-port liveness bookkeeping. */
-typedef struct rm_node_peer {
-    uint32_t last_rx_us;    /* last payload from this port */
-    uint32_t last_tx_us;    /* last payload to this port */
-    uint32_t rx_frames_mark;  /* link rx_frames when rm_node_t.timeouts_mark was taken */
-} rm_node_peer_t;
 
 typedef struct rm_node {
     /* Ordered by size: Thumb-1 loads and stores reach byte fields only within 31 bytes of
@@ -143,14 +137,18 @@ typedef struct rm_node {
     uint32_t ik_started_us; /* node 0: when the current pass pair started (watchdog) */
     q2_30_t length_m_q30;   /* element length */
     uint32_t assign_us;     /* when ENUM_ASSIGN went on (tip timeout) */
-    rm_node_peer_t peer[2];  /* RM_PORT_COUNT */
+    /* Per-port liveness bookkeeping (RM_PORT_COUNT each; arrays, not a struct per port: a
+     * shift indexes them, a struct of 12 B takes a multiply): */
+    uint32_t last_rx_us[2];     /* last payload from this port */
+    uint32_t last_tx_us[2];     /* last payload to this port */
+    uint32_t rx_frames_mark[2]; /* link rx_frames when timeouts_mark was taken */
     rm_node_stats_t stats;
+    rm_node_upload_t upload; /* here, within 255 B of the node pointer: one add reaches it */
     rm_ik_options_t ik_opts;
     rm_heater_t heater;
     rm_node_queue_t queue;
     rm_pid_t pid;
     rm_calib_t calib;
-    rm_node_upload_t upload;
     rm_link_t link[2];       /* RM_PORT_COUNT */
     uint64_t ik_storage[53]; /* RM_NODE_IK_WORDS: the rm_ik_node_t (opaque to cffi) */
 } rm_node_t;

@@ -38,7 +38,8 @@ int main(void)
     for (;;) {
         uint32_t now_us;
 
-        /* Every port until its ring is empty, one chunk at a time. */
+        /* Every port until its ring is empty, one chunk at a time (one loop: GCC
+         * unrolls a nested one per port). */
         for (port = 0; port < RM_PORT_COUNT;) {
             uint16_t n = rm_board_rx_take(board, port, chunk, RX_CHUNK_BYTES);
             if (n == 0u) {
