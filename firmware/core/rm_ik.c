@@ -248,7 +248,6 @@ typedef struct solve {
     rm_ik_scratch_t *a;             /* the node's scratch: Jacobian and y, or measurement */
     uint8_t m, nrows, ncols, planar;
     int8_t y_shift;                 /* dq = J^T y 2^-y_shift (the normalisation of A) */
-    uint8_t frozen[COLS_MAX];       /* columns left out: at the bend limit, or planar twists */
     int64_t lambda2_q32;            /* (lambda / POSITION_WEIGHT)^2, Q32 */
     window_t w;                     /* current values */
     tip_error_t err;                /* of w, with its tip position */
@@ -331,8 +330,7 @@ static RM_IK_NOINLINE void bend_term(const solve_t *s, q2_30_t g[3][3],
 /*
  * kinematics.jacobian_from_frames scaled as _Problem.scaled_jacobian (position rows /
  * (n l), kappa columns / l: the unknown is theta; rows selected) at s->w, with the frames
- * recomputed from the prefix on the way. In planar mode the tau columns are not formed:
- * they are frozen (constrained_step), so nothing reads them.
+ * recomputed from the prefix on the way. In planar mode the tau columns are zero.
  */
 static RM_IK_NOINLINE void window_jacobian(solve_t *s)
 {
@@ -342,15 +340,14 @@ static RM_IK_NOINLINE void window_jacobian(solve_t *s)
         q2_30_t g[3][3]; /* columns gx, gy, gz of F_i Rz(tau_i) */
         int32_t extra[3];
         rm_kin_arc_t arc;
-        if (!s->planar) {
-            /* The twist turns about F_i's z axis through F_i's origin (gz is that axis:
-             * Rz leaves it alone), so its column comes before the frame moves on. */
-            for (unsigned a = 0; a < 3u; a++) {
-                g[2][a] = f->r[a][2];
-                extra[a] = 0;
-            }
-            put_column(s, 2u * i + 1u, g[2], f->p_q32, extra);
+        /* The twist turns about F_i's z axis through F_i's origin (gz is that axis: Rz
+         * leaves it alone), so its column comes before the frame moves on. In planar
+         * mode the column is zero: the twist stays out of the problem (dq = 0 keeps tau). */
+        for (unsigned a = 0; a < 3u; a++) {
+            g[2][a] = s->planar ? 0 : f->r[a][2];
+            extra[a] = 0;
         }
+        put_column(s, 2u * i + 1u, g[2], f->p_q32, extra);
         rm_kin_advance(f, s->w.q[2u * i], s->w.q[2u * i + 1u], s->node->length_m_q30, &arc, g);
         bend_term(s, g, &arc, s->w.q[2u * i], extra);
         put_column(s, 2u * i, g[1], f->p_q32, extra);
@@ -373,14 +370,12 @@ static RM_IK_NOINLINE void window_error(solve_t *s, unsigned trial)
     tip_error(s->node, f, &s->a->eval.rel, out);
 }
 
-/* (J J^T + lambda^2 I)_ij over the columns not frozen, Q56 -> Q32 (|J| <= 2: no
+/* (J J^T + lambda^2 I)_ij (frozen columns are zero), Q56 -> Q32 (|J| <= 2: no
  * overflow; lambda^2 <= 2^16 / 100 in Q32). */
 static RM_IK_NOINLINE int64_t a_entry_q32(const solve_t *s, unsigned i, unsigned j)
 {
     int64_t acc = 0;
-    for (unsigned k = 0; k < s->ncols; k++) {
-        if (!s->frozen[k]) acc += (int64_t)s->a->step.js[i][k] * s->a->step.js[j][k];
-    }
+    for (unsigned k = 0; k < s->ncols; k++) acc += (int64_t)s->a->step.js[i][k] * s->a->step.js[j][k];
     return rm_rshift_round64(acc, 24u) + (i == j ? s->lambda2_q32 : 0);
 }
 
@@ -392,7 +387,7 @@ static RM_IK_NOINLINE int64_t a_entry_q32(const solve_t *s, unsigned i, unsigned
  * smallest pivot (>= lambda^2 / max diag) keeps ~20 significant bits. One reciprocal
  * square root per pivot, kept in the packed factor's diagonal. The factor is packed by
  * rows (row i: L(i, 0..i)) and every loop walks a row, so no index arithmetic.
- * Columns marked in s->frozen are treated as absent.
+ * A frozen column is zero in the Jacobian (constrained_step), so it drops out of A and dq.
  */
 static void dls_solve(solve_t *s)
 {
@@ -452,11 +447,11 @@ static void dls_solve(solve_t *s)
     s->y_shift = (int8_t)(26 + sh);
 }
 
-/* Column k of dq = J^T y (Q4.28 in int64, large before the step clamp); 0 if frozen. */
+/* Column k of dq = J^T y (Q4.28 in int64, large before the step clamp); 0 if frozen
+ * (the column is zero). */
 static int64_t dq_of(const solve_t *s, unsigned k)
 {
     int64_t acc = 0;
-    if (s->frozen[k]) return 0;
     for (unsigned i = 0; i < s->nrows; i++) {
         acc += rm_mul64x32_shift(s->a->step.y[i], s->a->step.js[i][k], s->y_shift);
     }
@@ -471,13 +466,12 @@ static RM_IK_NOINLINE void constrained_step(solve_t *s)
     q4_28_t limit = o->theta_max_rad_q28;
     q4_28_t at_limit = limit - s->node->limit_slack_q28;
     uint64_t biggest;
-    /* planar: the twists (odd columns) stay out of the problem (dq = 0 keeps tau) */
-    for (unsigned k = 0; k < COLS_MAX; k++) s->frozen[k] = (uint8_t)(k & s->planar);
     /* Solve; freeze the elements at the bend limit whose step pushes further out and solve
      * again, until none does: each pass freezes at least one, so at most m more solves.
      * One pass was not enough at the workspace's extremes (every element at the limit),
      * where freezing some makes the next ones push out. The same walk over the columns
-     * finds the largest |dq| (a frozen column's is 0: it is never frozen twice). */
+     * finds the largest |dq| (a frozen column's is 0: it is never frozen twice). Freezing
+     * zeroes the column in the Jacobian: it then drops out of A and of dq = J^T y. */
     for (unsigned pass = 0;; pass++) {
         unsigned pushing = 0;
         dls_solve(s);
@@ -487,7 +481,7 @@ static RM_IK_NOINLINE void constrained_step(solve_t *s)
             q4_28_t th = s->w.q[k];
             if (pass < s->m && !(k & 1u) && (th < 0 ? -th : th) >= at_limit
                 && ((th > 0 && d > 0) || (th < 0 && d < 0))) {
-                s->frozen[k] = 1;
+                for (unsigned i = 0; i < s->nrows; i++) s->a->step.js[i][k] = 0;
                 pushing = 1;
             }
             uint64_t ad = d < 0 ? 0u - (uint64_t)d : (uint64_t)d;
