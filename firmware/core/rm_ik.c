@@ -149,13 +149,6 @@ static RM_IK_NOINLINE void pose_from_msg(rm_pose_t *out, const void *msg)
     rm_pose_from_wire(out, &wire);
 }
 
-static RM_IK_NOINLINE void pose_to_msg(void *msg, const rm_pose_t *pose)
-{
-    rm_wire_pose_t wire;
-    rm_pose_to_wire(&wire, pose);
-    memcpy(msg, &wire, sizeof wire);
-}
-
 int32_t rm_ik_set_goal(rm_ik_node_t *node, const rm_ik_goal_msg_t *goal)
 {
     if (node == 0 || goal == 0) return RM_ERR_INVAL;
@@ -578,12 +571,25 @@ static RM_IK_NOINLINE void report_error(const rm_ik_node_t *node, const rm_pose_
     if (done != 0) *done = err.done;
 }
 
-/* A message's value list: dst[0..count-1] = src[0..count-1], the rest zero. */
-static void put_pairs(rm_ik_pair_t dst[RM_IK_WINDOW_MAX - 1], const rm_ik_pair_t *src,
-                      unsigned count)
+/* The prefix and suffix messages also share the value list and its count, at the same
+ * offsets (window / ahead, window_count / ahead_count). */
+typedef char rm_ik_check_list[(offsetof(rm_ik_prefix_msg_t, window)
+                               == offsetof(rm_ik_suffix_msg_t, ahead)
+                               && offsetof(rm_ik_prefix_msg_t, window_count)
+                               == offsetof(rm_ik_suffix_msg_t, ahead_count)) ? 1 : -1];
+
+/* A prefix or suffix message's leading part (msg: either): the pose, then the value list
+ * src[0..count-1] (the rest zero) and its count. */
+static RM_IK_NOINLINE void put_msg(void *msg, const rm_pose_t *pose, const rm_ik_pair_t *src,
+                                   unsigned count)
 {
-    memset(dst, 0, (RM_IK_WINDOW_MAX - 1u) * sizeof *dst);
-    memcpy(dst, src, count * sizeof *dst);
+    rm_wire_pose_t wire;
+    uint8_t *bytes = msg;
+    rm_pose_to_wire(&wire, pose);
+    memcpy(msg, &wire, sizeof wire);
+    memset(bytes + offsetof(rm_ik_prefix_msg_t, window), 0, 2u * sizeof(rm_ik_pair_t));
+    memcpy(bytes + offsetof(rm_ik_prefix_msg_t, window), src, count * sizeof(rm_ik_pair_t));
+    bytes[offsetof(rm_ik_prefix_msg_t, window_count)] = (uint8_t)count;
 }
 
 /* Node.make_suffix: the backward message toward the base (node index - 1). */
@@ -602,9 +608,7 @@ void rm_ik_make_suffix(const rm_ik_node_t *node, uint32_t error_q24, uint8_t don
         rm_pose_mul(&t, &t, &node->suffix);
         suffix = &t;
     }
-    pose_to_msg(out, suffix);
-    out->ahead_count = (uint8_t)(count < m - 1u ? count : m - 1u);
-    put_pairs(out->ahead, node->q, out->ahead_count);
+    put_msg(out, suffix, node->q, count < m - 1u ? count : m - 1u);
     out->error_q24 = error_q24;
     out->done = done ? 1u : 0u;
     out->sweep = sweep;
@@ -617,7 +621,8 @@ int32_t rm_ik_on_suffix(rm_ik_node_t *node, const rm_ik_suffix_msg_t *msg)
     if (msg->ahead_count > node->window - 1u) return RM_ERR_INVAL;
     pose_from_msg(&node->suffix, msg);
     node->ahead_count = msg->ahead_count;
-    put_pairs(&node->q[1], msg->ahead, msg->ahead_count); /* (the rest is never read) */
+    /* (the entries beyond ahead_count are never read) */
+    memcpy(&node->q[1], msg->ahead, msg->ahead_count * sizeof(rm_ik_pair_t));
     return RM_OK;
 }
 
@@ -658,9 +663,7 @@ int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg,
         return 0;
     }
     if (out == 0) return RM_ERR_INVAL;
-    pose_to_msg(out, &prefix);
-    out->window_count = (uint8_t)(count - 1u < m - 1u ? count - 1u : m - 1u);
-    put_pairs(out->window, values + 1, out->window_count);
+    put_msg(out, &prefix, values + 1, count - 1u < m - 1u ? count - 1u : m - 1u);
     out->sweep = sweep;
     return 1;
 }
