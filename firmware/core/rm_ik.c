@@ -140,8 +140,8 @@ typedef char rm_ik_check_wire[(RM_IK_WIRE_FIRST(rm_ik_prefix_msg_t)
                                && RM_IK_WIRE_FIRST(rm_ik_suffix_msg_t)
                                && RM_IK_WIRE_FIRST(rm_ik_goal_msg_t)) ? 1 : -1];
 
-/* A pose from / to a message's leading wire pose (msg: any of the three messages), in
- * frames of their own. */
+/* A pose from a message's leading wire pose (msg: any of the three messages), in a frame
+ * of its own. */
 static RM_IK_NOINLINE void pose_from_msg(rm_pose_t *out, const void *msg)
 {
     rm_wire_pose_t wire;
@@ -592,6 +592,20 @@ static RM_IK_NOINLINE void put_msg(void *msg, const rm_pose_t *pose, const rm_ik
     bytes[offsetof(rm_ik_prefix_msg_t, window_count)] = (uint8_t)count;
 }
 
+/* The inverse of put_msg, after checking the count (at most window - 1 values): the pose
+ * into *pose, the list into dst[0..count-1]. Returns the count or RM_ERR_INVAL (nothing
+ * written). */
+static int32_t get_msg(const rm_ik_node_t *node, const void *msg, rm_pose_t *pose,
+                       rm_ik_pair_t *dst)
+{
+    const uint8_t *bytes = msg;
+    unsigned count = bytes[offsetof(rm_ik_prefix_msg_t, window_count)];
+    if (count > node->window - 1u) return RM_ERR_INVAL;
+    pose_from_msg(pose, msg);
+    memcpy(dst, bytes + offsetof(rm_ik_prefix_msg_t, window), count * sizeof(rm_ik_pair_t));
+    return (int32_t)count;
+}
+
 /* Node.make_suffix: the backward message toward the base (node index - 1). */
 void rm_ik_make_suffix(const rm_ik_node_t *node, uint32_t error_q24, uint8_t done,
                        uint16_t sweep, rm_ik_suffix_msg_t *out)
@@ -618,11 +632,10 @@ void rm_ik_make_suffix(const rm_ik_node_t *node, uint32_t error_q24, uint8_t don
 int32_t rm_ik_on_suffix(rm_ik_node_t *node, const rm_ik_suffix_msg_t *msg)
 {
     if (node == 0 || msg == 0) return RM_ERR_INVAL;
-    if (msg->ahead_count > node->window - 1u) return RM_ERR_INVAL;
-    pose_from_msg(&node->suffix, msg);
-    node->ahead_count = msg->ahead_count;
-    /* (the entries beyond ahead_count are never read) */
-    memcpy(&node->q[1], msg->ahead, msg->ahead_count * sizeof(rm_ik_pair_t));
+    /* (the values beyond ahead_count are never read) */
+    int32_t count = get_msg(node, msg, &node->suffix, &node->q[1]);
+    if (count < 0) return count;
+    node->ahead_count = (uint8_t)count;
     return RM_OK;
 }
 
@@ -638,18 +651,18 @@ int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg,
     rm_ik_pair_t *values; /* in the scratch: read before the solve, written after it */
     if (node == 0 || !node->has_goal) return RM_ERR_INVAL;
     unsigned m = node->window;
-    if (msg != 0 && msg->window_count > m - 1u) return RM_ERR_INVAL;
     values = node->scratch.io.values;
     unsigned count = 1u + node->ahead_count;
     uint16_t sweep = 0;
-    /* own value and the ones ahead (the entries beyond count are never read) */
+    /* own value and the ones ahead (the entries beyond count are never read), the window's
+     * first values replaced by the prefix's */
     memcpy(values, node->q, sizeof node->q);
     rm_pose_identity(&prefix);
     if (msg != 0) {
-        pose_from_msg(&prefix, msg);
+        int32_t c = get_msg(node, msg, &prefix, values);
+        if (c < 0) return c;
         sweep = msg->sweep;
-        for (unsigned i = 0; i < msg->window_count; i++) values[i] = msg->window[i];
-        if (msg->window_count > count) count = msg->window_count;
+        if ((unsigned)c > count) count = (unsigned)c;
     }
     if (node->index + m <= node->n) {
         solve_window(node, &prefix, values, count);
