@@ -401,7 +401,9 @@ static void dls_solve(solve_t *s)
     while (maxdiag >> (sh + 30) != 0) sh++;
     /* Row by row (Cholesky-Banachiewicz): L(i, j) = (A'(i, j) - sum_k<j L(i, k) L(j, k))
      * / L(j, j); the pivot L(i, i) = sqrt(...) is only ever divided by, so it is kept as
-     * 1/L(i, i) from one reciprocal square root. */
+     * 1/L(i, i) from one reciprocal square root. Row i of L is all that L z = e needs for
+     * z(i), so the forward substitution runs as each row is done (z in place; values Q28
+     * in int64). */
     li = l;
     for (unsigned i = 0; i < nrows; i++) {
         const int32_t *lj = l;
@@ -420,17 +422,13 @@ static void dls_solve(solve_t *s)
             }
             lj += j + 1u;
         }
-        li += i + 1u;
-    }
-    /* L z = e forward (z in place; values Q28 in int64), then L^T y = z backward, by
-     * columns of L^T = rows of L: y(i) = z(i) / L(i, i), then z(k) -= L(i, k) y(i). */
-    li = l;
-    for (unsigned i = 0; i < nrows; i++) {
         int64_t acc = z[i];
         for (unsigned k = 0; k < i; k++) acc -= rm_mul64x32_shift(z[k], li[k], 30);
         z[i] = rm_mul64x32_shift(acc, li[i], shift[i] - 30);
         li += i + 1u;
     }
+    /* L^T y = z backward, by columns of L^T = rows of L: y(i) = z(i) / L(i, i), then
+     * z(k) -= L(i, k) y(i). */
     for (unsigned i = nrows; i-- > 0;) {
         li -= i + 1u;
         z[i] = rm_mul64x32_shift(z[i], li[i], shift[i] - 30);
