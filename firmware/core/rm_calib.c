@@ -33,8 +33,10 @@ static int32_t rm_calib_lerp(int32_t x0, int32_t x1, int32_t y0, int32_t y1, int
 {
     uint32_t den = (uint32_t)(x1 - x0);
     uint32_t num = (uint32_t)(x - x0);
-    if (y1 >= y0) return y0 + (int32_t)rm_calib_div_round((uint32_t)(y1 - y0) * num, den);
-    return y0 - (int32_t)rm_calib_div_round((uint32_t)(y0 - y1) * num, den);
+    int32_t dy = y1 - y0;
+    /* |dy| rounded, the sign put back: the same rounding both ways (symmetric) */
+    int32_t q = (int32_t)rm_calib_div_round((uint32_t)(dy < 0 ? -dy : dy) * num, den);
+    return y0 + (dy < 0 ? -q : q);
 }
 
 /* +1 for RM_CALIB_DIR_POS, -1 for NEG: sign * kappa = |kappa| on a valid curve. */
@@ -80,15 +82,18 @@ int32_t rm_calib_validate(uint8_t dir, const int16_t *temp_c_q8, const int16_t *
     if (dir >= RM_CALIB_DIR_COUNT || count < 2u || count > RM_CALIB_MAX_POINTS) {
         return RM_ERR_INVAL;
     }
+    /* Point by point, in calibration.validate_table's order: the first bad point decides
+     * the code. The first point's predecessor is below every allowed value. */
+    int32_t prev_t = RM_CALIB_TEMP_MIN_C_Q8 - 1, prev_k = 0;
     for (i = 0u; i < count; ++i) {
         int32_t t = temp_c_q8[i];
         int32_t k = kappa_q10[i] * sign; /* |kappa| if the sign is the direction's */
         if (t < RM_CALIB_TEMP_MIN_C_Q8 || t > RM_CALIB_TEMP_MAX_C_Q8) return RM_ERR_RANGE;
+        if (t <= prev_t) return RM_ERR_NOT_MONOTONE;
         if (k < 0 || k > RM_CALIB_KAPPA_MAX_Q10) return RM_ERR_RANGE;
-    }
-    for (i = 1u; i < count; ++i) {
-        if (temp_c_q8[i] <= temp_c_q8[i - 1u]) return RM_ERR_NOT_MONOTONE;
-        if (kappa_q10[i] * sign < kappa_q10[i - 1u] * sign) return RM_ERR_NOT_MONOTONE;
+        if (k < prev_k) return RM_ERR_NOT_MONOTONE;
+        prev_t = t;
+        prev_k = k;
     }
     return RM_OK;
 }
