@@ -74,8 +74,9 @@ void rm_calib_init(rm_calib_t *calib)
     memset(calib, 0, sizeof(*calib));
 }
 
-int32_t rm_calib_validate(uint8_t dir, const int16_t *temp_c_q8, const int16_t *kappa_q10,
-                          uint8_t count)
+/* rm_calib_validate's body, inline in rm_calib_load (the node links no other caller) */
+static inline __attribute__((always_inline)) int32_t validate(uint8_t dir, const int16_t *temp_c_q8, const int16_t *kappa_q10,
+                        uint8_t count)
 {
     int32_t sign = rm_calib_sign(dir);
     uint8_t i;
@@ -98,11 +99,17 @@ int32_t rm_calib_validate(uint8_t dir, const int16_t *temp_c_q8, const int16_t *
     return RM_OK;
 }
 
+int32_t rm_calib_validate(uint8_t dir, const int16_t *temp_c_q8, const int16_t *kappa_q10,
+                          uint8_t count)
+{
+    return validate(dir, temp_c_q8, kappa_q10, count);
+}
+
 int32_t rm_calib_load(rm_calib_t *calib, uint8_t dir, const int16_t *temp_c_q8,
                       const int16_t *kappa_q10, uint8_t count)
 {
     rm_calib_curve_t *curve;
-    int32_t err = rm_calib_validate(dir, temp_c_q8, kappa_q10, count);
+    int32_t err = validate(dir, temp_c_q8, kappa_q10, count);
     if (err) return err;
     curve = &calib->dir[dir];
     memset(curve, 0, sizeof(*curve)); /* unused points read 0 */

@@ -249,10 +249,16 @@ int32_t rm_link_init(rm_link_t *link, const rm_hal_t *hal, uint8_t port, uint32_
     return RM_OK;
 }
 
-int32_t rm_link_can_send(const rm_link_t *link, uint16_t len)
+/* rm_link_can_send's test, inline in rm_link_send (the node links no other caller) */
+static int can_send(const rm_link_t *link, uint16_t len)
 {
     return rm_link_in_flight(link) < RM_LINK_WINDOW
         && (uint16_t)(link->tx_used + len) <= RM_LINK_TX_BYTES;
+}
+
+int32_t rm_link_can_send(const rm_link_t *link, uint16_t len)
+{
+    return can_send(link, len);
 }
 
 int32_t rm_link_send(rm_link_t *link, const uint8_t *payload, uint16_t len, uint32_t now_us)
@@ -262,7 +268,7 @@ int32_t rm_link_send(rm_link_t *link, const uint8_t *payload, uint16_t len, uint
     uint8_t head = link->tx_head;
     uint8_t i;
     if (len < 1u || len > RM_LINK_PAYLOAD_MAX || !payload) return RM_ERR_INVAL;
-    if (!rm_link_can_send(link, len)) return RM_ERR_FULL;
+    if (!can_send(link, len)) return RM_ERR_FULL;
     link->tx_off[s] = head;
     link->tx_len[s] = (uint8_t)len;
     for (i = 0; i < len; i++) {
