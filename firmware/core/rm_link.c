@@ -21,6 +21,10 @@
 #define RM_LINK_SYN_SENT 0x40u /* our SYN is out (retransmitted by the timer until acked) */
 #define RM_LINK_RX_STARTED 0x80u /* a SYN arrived since init: we know the peer's numbering */
 
+/* A public entry the firmware calls only from this file: its body goes inline into that
+ * caller, and --gc-sections drops the unused extern copy (kept for the host and tests). */
+#define RM_LINK_INLINE inline __attribute__((always_inline))
+
 #define SEQ_MASK 0x0Fu
 #define SLOT(seq) ((uint8_t)((seq) & (RM_LINK_WINDOW - 1u)))
 
@@ -112,8 +116,9 @@ static void parser_error(rm_frame_parser_t *p, uint16_t *counter)
  * CRC-16/CCITT-FALSE (no reflection, no final xor) a frame whose big-endian CRC is right
  * leaves exactly 0.
  */
-uint16_t rm_frame_feed(rm_frame_parser_t *p, const uint8_t *data, uint16_t len,
-                       uint8_t *frame_len)
+/* rm_frame_feed's body, inline in rm_link_rx (RM_LINK_INLINE's reason) */
+static RM_LINK_INLINE uint16_t frame_feed(rm_frame_parser_t *p, const uint8_t *data,
+                                          uint16_t len, uint8_t *frame_len)
 {
     uint16_t used = 0;
     *frame_len = 0;
@@ -154,6 +159,12 @@ uint16_t rm_frame_feed(rm_frame_parser_t *p, const uint8_t *data, uint16_t len,
         }
         parser_error(p, counter);
     }
+}
+
+uint16_t rm_frame_feed(rm_frame_parser_t *p, const uint8_t *data, uint16_t len,
+                       uint8_t *frame_len)
+{
+    return frame_feed(p, data, len, frame_len);
 }
 
 /* ------------------------------------------------------------------------- link */
@@ -249,8 +260,8 @@ int32_t rm_link_init(rm_link_t *link, const rm_hal_t *hal, uint8_t port, uint32_
     return RM_OK;
 }
 
-/* rm_link_can_send's test, inline in rm_link_send (the node links no other caller) */
-static int can_send(const rm_link_t *link, uint16_t len)
+/* rm_link_can_send's test, inline in rm_link_send (RM_LINK_INLINE's reason) */
+static RM_LINK_INLINE int can_send(const rm_link_t *link, uint16_t len)
 {
     return rm_link_in_flight(link) < RM_LINK_WINDOW
         && (uint16_t)(link->tx_used + len) <= RM_LINK_TX_BYTES;
@@ -445,7 +456,7 @@ uint16_t rm_link_rx(rm_link_t *link, const uint8_t *data, uint16_t len, uint32_t
         /* no arithmetic on data when it may be NULL (len 0: finish the re-scan queue) */
         rest = (used < len) ? data + used : data;
         p->flags &= (uint8_t)~RM_FRAME_ERROR;
-        used = (uint16_t)(used + rm_frame_feed(p, rest, (uint16_t)(len - used), &flen));
+        used = (uint16_t)(used + frame_feed(p, rest, (uint16_t)(len - used), &flen));
         if (p->flags & RM_FRAME_ERROR) {
             /* The link's counters start at 0 with the parser's (rm_link_init) and only
              * the parser counts: a copy keeps them equal. */
