@@ -368,7 +368,8 @@ static RM_IK_NOINLINE void window_error(solve_t *s, unsigned trial)
 static RM_IK_NOINLINE int64_t a_entry_q32(const solve_t *s, unsigned i, unsigned j)
 {
     int64_t acc = 0;
-    for (unsigned k = 0; k < s->ncols; k++) acc += (int64_t)s->a->step.js[i][k] * s->a->step.js[j][k];
+    const int32_t *ji = s->a->step.js[i], *jj = s->a->step.js[j];
+    for (const int32_t *end = ji + s->ncols; ji != end;) acc += (int64_t)*ji++ * *jj++;
     return rm_rshift_round64(acc, 24u) + (i == j ? s->lambda2_q32 : 0);
 }
 
@@ -443,9 +444,9 @@ static void dls_solve(solve_t *s)
 static int64_t dq_of(const solve_t *s, unsigned k)
 {
     int64_t acc = 0;
-    for (unsigned i = 0; i < s->nrows; i++) {
-        acc += rm_mul64x32_shift(s->a->step.y[i], s->a->step.js[i][k], s->y_shift);
-    }
+    const int64_t *y = s->a->step.y, *end = y + s->nrows;
+    const int32_t *j = &s->a->step.js[0][k]; /* down column k */
+    for (; y != end; y++, j += COLS_MAX) acc += rm_mul64x32_shift(*y, *j, s->y_shift);
     return acc;
 }
 
