@@ -412,7 +412,7 @@ static void dls_solve(solve_t *s)
             /* A' in Q60, exact: |A| <= maxdiag < 2^(30 + sh), sh <= 10 (J J^T <= 24 and
              * lambda^2 <= 25.6^2, Q32 < 2^40) */
             int64_t acc = a_entry_q32(s, i, j) * ((int64_t)1 << (30 - sh));
-            for (unsigned k = 0; k < j; k++) acc -= (int64_t)li[k] * lj[k];
+            for (const int32_t *a = li, *b = lj; b != lj + j;) acc -= (int64_t)*a++ * *b++;
             if (j < i) {
                 li[j] = mul_sat(acc, lj[j], shift[j]);
             } else {
@@ -473,7 +473,8 @@ static RM_IK_NOINLINE void constrained_step(solve_t *s)
             q4_28_t th = s->w.q[k];
             if (pass < s->m && !(k & 1u) && (th < 0 ? -th : th) >= at_limit
                 && ((th > 0 && d > 0) || (th < 0 && d < 0))) {
-                for (unsigned i = 0; i < s->nrows; i++) s->a->step.js[i][k] = 0;
+                int32_t *j = &s->a->step.js[0][k];
+                for (unsigned i = 0; i < s->nrows; i++, j += COLS_MAX) *j = 0;
                 pushing = 1;
             }
             uint64_t ad = d < 0 ? 0u - (uint64_t)d : (uint64_t)d;
