@@ -462,16 +462,17 @@ static RM_IK_NOINLINE void constrained_step(solve_t *s)
      * again, until none does: each pass freezes at least one, so at most m more solves.
      * One pass was not enough at the workspace's extremes (every element at the limit),
      * where freezing some makes the next ones push out. The same walk over the columns
-     * finds the largest |dq| (a frozen column's is 0: it is never frozen twice). Freezing
-     * zeroes the column in the Jacobian: it then drops out of A and of dq = J^T y. */
-    for (unsigned pass = 0;; pass++) {
+     * finds the largest |dq|. Freezing zeroes the column in the Jacobian: it then drops
+     * out of A and of dq = J^T y, its dq is exactly 0 and it is never frozen twice, so
+     * the m bend columns bound the passes without a count. */
+    for (;;) {
         unsigned pushing = 0;
         dls_solve(s);
         biggest = 0;
         for (unsigned k = 0; k < s->ncols; k++) {
             int64_t d = dq_of(s, k);
             q4_28_t th = s->w.q[k];
-            if (pass < s->m && !(k & 1u) && (th < 0 ? -th : th) >= at_limit
+            if (!(k & 1u) && (th < 0 ? -th : th) >= at_limit
                 && ((th > 0 && d > 0) || (th < 0 && d < 0))) {
                 int32_t *j = &s->a->step.js[0][k];
                 for (unsigned i = 0; i < s->nrows; i++, j += COLS_MAX) *j = 0;
