@@ -490,8 +490,9 @@ static RM_IK_NOINLINE void constrained_step(solve_t *s)
         f = mul_sat(o->max_step_rad_q28, r.m, r.shift - 30);
     }
     /* The scaled step is within max_step <= 4 rad (clamped at it against the rounding):
-     * int32 Q4.28. tau + dq stays within pi + 4 < 8 (tau is wrapped), theta + dq within
-     * 4 + 4 (a start beyond the limit): summed in int64, then clipped. */
+     * int32 Q4.28. tau + dq stays within pi + 4 < 8 (tau is wrapped); theta + dq may reach
+     * 4 + 4 (a start beyond the limit), so it is clipped by comparing theta with
+     * +-limit - dq (|limit - dq| < 2^31) and summed only inside the limits. */
     for (unsigned k = 0; k < s->ncols; k++) {
         int32_t d = clamp32(rm_mul64x32_shift(dq_of(s, k), f, 30), o->max_step_rad_q28);
         int32_t v = s->w.q[k];
@@ -502,7 +503,7 @@ static RM_IK_NOINLINE void constrained_step(solve_t *s)
             if (v >= Q4_28_PI) v -= Q4_28_TWO_PI;
             else if (v < -Q4_28_PI) v += Q4_28_TWO_PI;
         } else {
-            v = clamp32((int64_t)v + d, limit);
+            v = v > limit - d ? limit : v < -limit - d ? -limit : v + d;
         }
         s->b.run.trial.q[k] = v;
     }
