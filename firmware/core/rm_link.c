@@ -116,11 +116,12 @@ static void parser_error(rm_frame_parser_t *p, uint16_t *counter)
  * CRC-16/CCITT-FALSE (no reflection, no final xor) a frame whose big-endian CRC is right
  * leaves exactly 0.
  */
-/* rm_frame_feed's body, inline in rm_link_rx (RM_LINK_INLINE's reason) */
+/* rm_frame_feed's body, inline in rm_link_rx (RM_LINK_INLINE's reason), from data[used]
+ * on; returns the new `used` (data is not touched once used reaches len: NULL with len
+ * 0 is fine). */
 static RM_LINK_INLINE uint16_t frame_feed(rm_frame_parser_t *p, const uint8_t *data,
-                                          uint16_t len, uint8_t *frame_len)
+                                          uint16_t len, uint16_t used, uint8_t *frame_len)
 {
-    uint16_t used = 0;
     *frame_len = 0;
     if (p->flags & RM_FRAME_READY) {
         p->flags &= (uint8_t)~RM_FRAME_READY;
@@ -164,7 +165,7 @@ static RM_LINK_INLINE uint16_t frame_feed(rm_frame_parser_t *p, const uint8_t *d
 uint16_t rm_frame_feed(rm_frame_parser_t *p, const uint8_t *data, uint16_t len,
                        uint8_t *frame_len)
 {
-    return frame_feed(p, data, len, frame_len);
+    return frame_feed(p, data, len, 0, frame_len);
 }
 
 /* ------------------------------------------------------------------------- link */
@@ -452,11 +453,8 @@ uint16_t rm_link_rx(rm_link_t *link, const uint8_t *data, uint16_t len, uint32_t
     link->flags &= (uint8_t)~RM_LINK_DELIVER;
     for (;;) {
         uint8_t flen;
-        const uint8_t *rest;
-        /* no arithmetic on data when it may be NULL (len 0: finish the re-scan queue) */
-        rest = (used < len) ? data + used : data;
         p->flags &= (uint8_t)~RM_FRAME_ERROR;
-        used = (uint16_t)(used + frame_feed(p, rest, (uint16_t)(len - used), &flen));
+        used = frame_feed(p, data, len, used, &flen); /* (data NULL: len 0, the re-scan) */
         if (p->flags & RM_FRAME_ERROR) {
             /* The link's counters start at 0 with the parser's (rm_link_init) and only
              * the parser counts: a copy keeps them equal. */
