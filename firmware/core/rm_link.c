@@ -47,8 +47,7 @@ typedef char rm_link_check_ring[(sizeof(((rm_link_t *)0)->tx_ring) == RM_LINK_TX
  */
 uint16_t rm_crc16(uint16_t crc, const uint8_t *data, uint16_t len)
 {
-    uint16_t i;
-    for (i = 0; i < len; i++) {
+    for (unsigned i = 0; i < len; i++) {
         uint32_t x = ((uint32_t)crc >> 8 ^ data[i]) & 0xFFu;
         x ^= x >> 4;
         crc = (uint16_t)((uint32_t)crc << 8 ^ x << 12 ^ x << 5 ^ x);
@@ -97,15 +96,15 @@ void rm_frame_parser_init(rm_frame_parser_t *p)
  */
 static void parser_error(rm_frame_parser_t *p, uint16_t *counter)
 {
-    uint8_t i = p->pos;
-    uint8_t k;
+    unsigned i = p->pos;
+    unsigned k;
     *counter = (uint16_t)(*counter + 1u);
     p->flags |= RM_FRAME_ERROR;
     for (k = 1; k < i && p->buf[k] != RM_LINK_SYNC; k++) {
     }
     if (k < i) k++;                          /* keep buf[k + 1..pos) */
     else p->flags |= RM_FRAME_HUNTING;       /* no inner sync: keep nothing, hunt */
-    if (p->rd >= p->end) p->rd = p->end = i;
+    if (p->rd >= p->end) p->rd = p->end = (uint8_t)i;
     while (i > k) p->buf[--p->rd] = p->buf[--i];
     p->pos = 0;
 }
@@ -179,18 +178,18 @@ uint16_t rm_frame_feed(rm_frame_parser_t *p, const uint8_t *data, uint16_t len,
 static void send_frame(rm_link_t *link, uint8_t head, uint8_t len)
 {
     uint8_t frame[RM_LINK_FRAME_MAX];
-    uint8_t off = link->tx_off[SLOT(head)];
-    uint8_t total = (uint8_t)(len + RM_LINK_FRAME_MIN);
-    uint8_t i;
+    unsigned off = link->tx_off[SLOT(head)];
+    unsigned total = len + RM_LINK_FRAME_MIN;
     uint16_t crc;
-    frame[0] = total;
+    frame[0] = (uint8_t)total;
     frame[1] = head;
-    for (i = 0; i < len; i++) frame[2u + i] = link->tx_ring[(off + i) & RING_MASK];
+    for (unsigned i = 0; i < len; i++) frame[2u + i] = link->tx_ring[(off + i) & RING_MASK];
     crc = rm_crc16(0xFFFFu, frame, (uint16_t)(len + 2u));
     frame[len + 2u] = (uint8_t)(crc >> 8);
     frame[len + 3u] = (uint8_t)crc;
     frame[len + 4u] = RM_LINK_SYNC;
-    if (link->hal->uart_write(link->hal->context, link->port, frame, total) != (int32_t)total) {
+    if (link->hal->uart_write(link->hal->context, link->port, frame, (uint16_t)total)
+        != (int32_t)total) {
         link->stats.tx_short++;
         /* ACK (0x2n) or NAK (0x3n) */
         if ((uint8_t)(head - RM_LINK_KIND_ACK) < 0x20u) link->flags |= RM_LINK_ACK_DUE;
