@@ -53,7 +53,7 @@ static int32_t rm_calib_lookup(const int16_t *xs, const int16_t *ys, uint8_t cou
                                int32_t sign, int32_t x, int16_t *y)
 {
     int32_t x0 = xs[0] * sign;
-    uint8_t i;
+    unsigned i;
     if (x <= x0) {
         *y = ys[0];
         return x < x0 ? RM_CALIB_CLAMPED_LOW : RM_CALIB_EXACT;
@@ -79,7 +79,7 @@ static inline __attribute__((always_inline)) int32_t validate(uint8_t dir, const
                         uint8_t count)
 {
     int32_t sign = rm_calib_sign(dir);
-    uint8_t i;
+    unsigned i;
     if (dir >= RM_CALIB_DIR_COUNT || count < 2u || count > RM_CALIB_MAX_POINTS) {
         return RM_ERR_INVAL;
     }
