@@ -392,11 +392,11 @@ static void on_ack(rm_link_t *link, uint8_t ack, int nak, uint32_t now_us)
 /* A frame passed length/sync/CRC. Returns 1 when it is an in-order payload to deliver. */
 static int on_frame(rm_link_t *link, const uint8_t *f, uint8_t flen, uint32_t now_us)
 {
-    uint8_t kind = (uint8_t)(f[1] & 0xF0u);
+    unsigned kind = f[1] & 0xF0u;
     uint8_t seq = (uint8_t)(f[1] & SEQ_MASK);
-    uint8_t diff;
+    unsigned diff;
     /* kinds 0x10..0x50; DATA carries a payload, the control frames none */
-    if ((uint8_t)(kind - RM_LINK_KIND_DATA) > RM_LINK_KIND_SYNREQ - RM_LINK_KIND_DATA
+    if (kind - RM_LINK_KIND_DATA > RM_LINK_KIND_SYNREQ - RM_LINK_KIND_DATA
         || (kind == RM_LINK_KIND_DATA) != (flen > RM_LINK_FRAME_MIN)) {
         link->stats.header_errors++;
         nak_once(link);
@@ -429,7 +429,7 @@ static int on_frame(rm_link_t *link, const uint8_t *f, uint8_t flen, uint32_t no
         send_frame(link, RM_LINK_KIND_SYNREQ, 0u);
         return 0;
     }
-    diff = (uint8_t)((link->rx_next - seq) & SEQ_MASK);
+    diff = (link->rx_next - seq) & SEQ_MASK;
     if (diff > RM_LINK_WINDOW) {
         link->stats.out_of_order++;
         nak_once(link);
