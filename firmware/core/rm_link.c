@@ -127,7 +127,7 @@ static RM_LINK_INLINE uint16_t frame_feed(rm_frame_parser_t *p, const uint8_t *d
         p->pos = 0;
     }
     for (;;) {
-        uint8_t b;
+        unsigned b;
         uint16_t *counter;
         if (p->rd < p->end) {
             b = p->buf[p->rd++]; /* re-scan queue first: it precedes data in the stream */
@@ -141,9 +141,8 @@ static RM_LINK_INLINE uint16_t frame_feed(rm_frame_parser_t *p, const uint8_t *d
             continue;
         }
         if (p->pos == 0u && b == RM_LINK_SYNC) continue; /* idle fill */
-        p->buf[p->pos++] = b;
-        if (p->pos == 1u && (uint8_t)(b - RM_LINK_FRAME_MIN)
-                                > RM_LINK_FRAME_MAX - RM_LINK_FRAME_MIN) {
+        p->buf[p->pos++] = (uint8_t)b;
+        if (p->pos == 1u && b - RM_LINK_FRAME_MIN > RM_LINK_FRAME_MAX - RM_LINK_FRAME_MIN) {
             counter = &p->length_errors;
         } else if (p->pos < p->buf[0]) {
             continue;
