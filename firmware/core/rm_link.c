@@ -118,8 +118,8 @@ static void parser_error(rm_frame_parser_t *p, uint16_t *counter)
 /* rm_frame_feed's body, inline in rm_link_rx (RM_LINK_INLINE's reason), from data[used]
  * on; returns the new `used` (data is not touched once used reaches len: NULL with len
  * 0 is fine). */
-static RM_LINK_INLINE uint16_t frame_feed(rm_frame_parser_t *p, const uint8_t *data,
-                                          uint16_t len, uint16_t used, uint8_t *frame_len)
+static RM_LINK_INLINE unsigned frame_feed(rm_frame_parser_t *p, const uint8_t *data,
+                                          unsigned len, unsigned used, uint8_t *frame_len)
 {
     *frame_len = 0;
     if (p->flags & RM_FRAME_READY) {
@@ -163,7 +163,7 @@ static RM_LINK_INLINE uint16_t frame_feed(rm_frame_parser_t *p, const uint8_t *d
 uint16_t rm_frame_feed(rm_frame_parser_t *p, const uint8_t *data, uint16_t len,
                        uint8_t *frame_len)
 {
-    return frame_feed(p, data, len, 0, frame_len);
+    return (uint16_t)frame_feed(p, data, len, 0, frame_len);
 }
 
 /* ------------------------------------------------------------------------- link */
@@ -447,7 +447,7 @@ static int on_frame(rm_link_t *link, const uint8_t *f, uint8_t flen, uint32_t no
 uint16_t rm_link_rx(rm_link_t *link, const uint8_t *data, uint16_t len, uint32_t now_us)
 {
     rm_frame_parser_t *p = &link->parser;
-    uint16_t used = 0;
+    unsigned used = 0;
     link->flags &= (uint8_t)~RM_LINK_DELIVER;
     for (;;) {
         uint8_t flen;
@@ -461,10 +461,10 @@ uint16_t rm_link_rx(rm_link_t *link, const uint8_t *data, uint16_t len, uint32_t
             link->stats.sync_errors = p->sync_errors;
             nak_once(link);
         }
-        if (flen == 0u) return used;
+        if (flen == 0u) return (uint16_t)used;
         if (on_frame(link, p->buf, flen, now_us)) {
             link->flags |= RM_LINK_DELIVER;
-            return used;
+            return (uint16_t)used;
         }
     }
 }
