@@ -33,8 +33,10 @@ static int32_t rm_calib_lerp(int32_t x0, int32_t x1, int32_t y0, int32_t y1, int
 {
     uint32_t den = (uint32_t)(x1 - x0);
     uint32_t num = (uint32_t)(x - x0);
-    if (y1 >= y0) return y0 + (int32_t)rm_calib_div_round((uint32_t)(y1 - y0) * num, den);
-    return y0 - (int32_t)rm_calib_div_round((uint32_t)(y0 - y1) * num, den);
+    int32_t dy = y1 - y0;
+    /* |dy| rounded, the sign put back: the same rounding both ways (symmetric) */
+    int32_t q = (int32_t)rm_calib_div_round((uint32_t)(dy < 0 ? -dy : dy) * num, den);
+    return y0 + (dy < 0 ? -q : q);
 }
 
 /* +1 for RM_CALIB_DIR_POS, -1 for NEG: sign * kappa = |kappa| on a valid curve. */
@@ -51,7 +53,7 @@ static int32_t rm_calib_lookup(const int16_t *xs, const int16_t *ys, uint8_t cou
                                int32_t sign, int32_t x, int16_t *y)
 {
     int32_t x0 = xs[0] * sign;
-    uint8_t i;
+    unsigned i;
     if (x <= x0) {
         *y = ys[0];
         return x < x0 ? RM_CALIB_CLAMPED_LOW : RM_CALIB_EXACT;
@@ -72,32 +74,42 @@ void rm_calib_init(rm_calib_t *calib)
     memset(calib, 0, sizeof(*calib));
 }
 
-int32_t rm_calib_validate(uint8_t dir, const int16_t *temp_c_q8, const int16_t *kappa_q10,
-                          uint8_t count)
+/* rm_calib_validate's body, inline in rm_calib_load (the node links no other caller) */
+static inline __attribute__((always_inline)) int32_t validate(uint8_t dir, const int16_t *temp_c_q8, const int16_t *kappa_q10,
+                        uint8_t count)
 {
     int32_t sign = rm_calib_sign(dir);
-    uint8_t i;
+    unsigned i;
     if (dir >= RM_CALIB_DIR_COUNT || count < 2u || count > RM_CALIB_MAX_POINTS) {
         return RM_ERR_INVAL;
     }
+    /* Point by point, in calibration.validate_table's order: the first bad point decides
+     * the code. The first point's predecessor is below every allowed value. */
+    int32_t prev_t = RM_CALIB_TEMP_MIN_C_Q8 - 1, prev_k = 0;
     for (i = 0u; i < count; ++i) {
         int32_t t = temp_c_q8[i];
         int32_t k = kappa_q10[i] * sign; /* |kappa| if the sign is the direction's */
         if (t < RM_CALIB_TEMP_MIN_C_Q8 || t > RM_CALIB_TEMP_MAX_C_Q8) return RM_ERR_RANGE;
+        if (t <= prev_t) return RM_ERR_NOT_MONOTONE;
         if (k < 0 || k > RM_CALIB_KAPPA_MAX_Q10) return RM_ERR_RANGE;
-    }
-    for (i = 1u; i < count; ++i) {
-        if (temp_c_q8[i] <= temp_c_q8[i - 1u]) return RM_ERR_NOT_MONOTONE;
-        if (kappa_q10[i] * sign < kappa_q10[i - 1u] * sign) return RM_ERR_NOT_MONOTONE;
+        if (k < prev_k) return RM_ERR_NOT_MONOTONE;
+        prev_t = t;
+        prev_k = k;
     }
     return RM_OK;
+}
+
+int32_t rm_calib_validate(uint8_t dir, const int16_t *temp_c_q8, const int16_t *kappa_q10,
+                          uint8_t count)
+{
+    return validate(dir, temp_c_q8, kappa_q10, count);
 }
 
 int32_t rm_calib_load(rm_calib_t *calib, uint8_t dir, const int16_t *temp_c_q8,
                       const int16_t *kappa_q10, uint8_t count)
 {
     rm_calib_curve_t *curve;
-    int32_t err = rm_calib_validate(dir, temp_c_q8, kappa_q10, count);
+    int32_t err = validate(dir, temp_c_q8, kappa_q10, count);
     if (err) return err;
     curve = &calib->dir[dir];
     memset(curve, 0, sizeof(*curve)); /* unused points read 0 */

@@ -140,20 +140,13 @@ typedef char rm_ik_check_wire[(RM_IK_WIRE_FIRST(rm_ik_prefix_msg_t)
                                && RM_IK_WIRE_FIRST(rm_ik_suffix_msg_t)
                                && RM_IK_WIRE_FIRST(rm_ik_goal_msg_t)) ? 1 : -1];
 
-/* A pose from / to a message's leading wire pose (msg: any of the three messages), in
- * frames of their own. */
+/* A pose from a message's leading wire pose (msg: any of the three messages), in a frame
+ * of its own. */
 static RM_IK_NOINLINE void pose_from_msg(rm_pose_t *out, const void *msg)
 {
     rm_wire_pose_t wire;
     memcpy(&wire, msg, sizeof wire);
     rm_pose_from_wire(out, &wire);
-}
-
-static RM_IK_NOINLINE void pose_to_msg(void *msg, const rm_pose_t *pose)
-{
-    rm_wire_pose_t wire;
-    rm_pose_to_wire(&wire, pose);
-    memcpy(msg, &wire, sizeof wire);
 }
 
 int32_t rm_ik_set_goal(rm_ik_node_t *node, const rm_ik_goal_msg_t *goal)
@@ -248,7 +241,6 @@ typedef struct solve {
     rm_ik_scratch_t *a;             /* the node's scratch: Jacobian and y, or measurement */
     uint8_t m, nrows, ncols, planar;
     int8_t y_shift;                 /* dq = J^T y 2^-y_shift (the normalisation of A) */
-    uint8_t frozen[COLS_MAX];       /* columns left out: at the bend limit, or planar twists */
     int64_t lambda2_q32;            /* (lambda / POSITION_WEIGHT)^2, Q32 */
     window_t w;                     /* current values */
     tip_error_t err;                /* of w, with its tip position */
@@ -331,8 +323,7 @@ static RM_IK_NOINLINE void bend_term(const solve_t *s, q2_30_t g[3][3],
 /*
  * kinematics.jacobian_from_frames scaled as _Problem.scaled_jacobian (position rows /
  * (n l), kappa columns / l: the unknown is theta; rows selected) at s->w, with the frames
- * recomputed from the prefix on the way. In planar mode the tau columns are not formed:
- * they are frozen (constrained_step), so nothing reads them.
+ * recomputed from the prefix on the way. In planar mode the tau columns are zero.
  */
 static RM_IK_NOINLINE void window_jacobian(solve_t *s)
 {
@@ -342,15 +333,14 @@ static RM_IK_NOINLINE void window_jacobian(solve_t *s)
         q2_30_t g[3][3]; /* columns gx, gy, gz of F_i Rz(tau_i) */
         int32_t extra[3];
         rm_kin_arc_t arc;
-        if (!s->planar) {
-            /* The twist turns about F_i's z axis through F_i's origin (gz is that axis:
-             * Rz leaves it alone), so its column comes before the frame moves on. */
-            for (unsigned a = 0; a < 3u; a++) {
-                g[2][a] = f->r[a][2];
-                extra[a] = 0;
-            }
-            put_column(s, 2u * i + 1u, g[2], f->p_q32, extra);
+        /* The twist turns about F_i's z axis through F_i's origin (gz is that axis: Rz
+         * leaves it alone), so its column comes before the frame moves on. In planar
+         * mode the column is zero: the twist stays out of the problem (dq = 0 keeps tau). */
+        for (unsigned a = 0; a < 3u; a++) {
+            g[2][a] = s->planar ? 0 : f->r[a][2];
+            extra[a] = 0;
         }
+        put_column(s, 2u * i + 1u, g[2], f->p_q32, extra);
         rm_kin_advance(f, s->w.q[2u * i], s->w.q[2u * i + 1u], s->node->length_m_q30, &arc, g);
         bend_term(s, g, &arc, s->w.q[2u * i], extra);
         put_column(s, 2u * i, g[1], f->p_q32, extra);
@@ -373,14 +363,13 @@ static RM_IK_NOINLINE void window_error(solve_t *s, unsigned trial)
     tip_error(s->node, f, &s->a->eval.rel, out);
 }
 
-/* (J J^T + lambda^2 I)_ij over the columns not frozen, Q56 -> Q32 (|J| <= 2: no
+/* (J J^T + lambda^2 I)_ij (frozen columns are zero), Q56 -> Q32 (|J| <= 2: no
  * overflow; lambda^2 <= 2^16 / 100 in Q32). */
 static RM_IK_NOINLINE int64_t a_entry_q32(const solve_t *s, unsigned i, unsigned j)
 {
     int64_t acc = 0;
-    for (unsigned k = 0; k < s->ncols; k++) {
-        if (!s->frozen[k]) acc += (int64_t)s->a->step.js[i][k] * s->a->step.js[j][k];
-    }
+    const int32_t *ji = s->a->step.js[i], *jj = s->a->step.js[j];
+    for (const int32_t *end = ji + s->ncols; ji != end;) acc += (int64_t)*ji++ * *jj++;
     return rm_rshift_round64(acc, 24u) + (i == j ? s->lambda2_q32 : 0);
 }
 
@@ -392,7 +381,7 @@ static RM_IK_NOINLINE int64_t a_entry_q32(const solve_t *s, unsigned i, unsigned
  * smallest pivot (>= lambda^2 / max diag) keeps ~20 significant bits. One reciprocal
  * square root per pivot, kept in the packed factor's diagonal. The factor is packed by
  * rows (row i: L(i, 0..i)) and every loop walks a row, so no index arithmetic.
- * Columns marked in s->frozen are treated as absent.
+ * A frozen column is zero in the Jacobian (constrained_step), so it drops out of A and dq.
  */
 static void dls_solve(solve_t *s)
 {
@@ -413,7 +402,9 @@ static void dls_solve(solve_t *s)
     while (maxdiag >> (sh + 30) != 0) sh++;
     /* Row by row (Cholesky-Banachiewicz): L(i, j) = (A'(i, j) - sum_k<j L(i, k) L(j, k))
      * / L(j, j); the pivot L(i, i) = sqrt(...) is only ever divided by, so it is kept as
-     * 1/L(i, i) from one reciprocal square root. */
+     * 1/L(i, i) from one reciprocal square root. Row i of L is all that L z = e needs for
+     * z(i), so the forward substitution runs as each row is done (z in place; values Q28
+     * in int64). */
     li = l;
     for (unsigned i = 0; i < nrows; i++) {
         const int32_t *lj = l;
@@ -421,7 +412,7 @@ static void dls_solve(solve_t *s)
             /* A' in Q60, exact: |A| <= maxdiag < 2^(30 + sh), sh <= 10 (J J^T <= 24 and
              * lambda^2 <= 25.6^2, Q32 < 2^40) */
             int64_t acc = a_entry_q32(s, i, j) * ((int64_t)1 << (30 - sh));
-            for (unsigned k = 0; k < j; k++) acc -= (int64_t)li[k] * lj[k];
+            for (const int32_t *a = li, *b = lj; b != lj + j;) acc -= (int64_t)*a++ * *b++;
             if (j < i) {
                 li[j] = mul_sat(acc, lj[j], shift[j]);
             } else {
@@ -432,17 +423,13 @@ static void dls_solve(solve_t *s)
             }
             lj += j + 1u;
         }
-        li += i + 1u;
-    }
-    /* L z = e forward (z in place; values Q28 in int64), then L^T y = z backward, by
-     * columns of L^T = rows of L: y(i) = z(i) / L(i, i), then z(k) -= L(i, k) y(i). */
-    li = l;
-    for (unsigned i = 0; i < nrows; i++) {
         int64_t acc = z[i];
         for (unsigned k = 0; k < i; k++) acc -= rm_mul64x32_shift(z[k], li[k], 30);
         z[i] = rm_mul64x32_shift(acc, li[i], shift[i] - 30);
         li += i + 1u;
     }
+    /* L^T y = z backward, by columns of L^T = rows of L: y(i) = z(i) / L(i, i), then
+     * z(k) -= L(i, k) y(i). */
     for (unsigned i = nrows; i-- > 0;) {
         li -= i + 1u;
         z[i] = rm_mul64x32_shift(z[i], li[i], shift[i] - 30);
@@ -452,14 +439,14 @@ static void dls_solve(solve_t *s)
     s->y_shift = (int8_t)(26 + sh);
 }
 
-/* Column k of dq = J^T y (Q4.28 in int64, large before the step clamp); 0 if frozen. */
+/* Column k of dq = J^T y (Q4.28 in int64, large before the step clamp); 0 if frozen
+ * (the column is zero). */
 static int64_t dq_of(const solve_t *s, unsigned k)
 {
     int64_t acc = 0;
-    if (s->frozen[k]) return 0;
-    for (unsigned i = 0; i < s->nrows; i++) {
-        acc += rm_mul64x32_shift(s->a->step.y[i], s->a->step.js[i][k], s->y_shift);
-    }
+    const int64_t *y = s->a->step.y, *end = y + s->nrows;
+    const int32_t *j = &s->a->step.js[0][k]; /* down column k */
+    for (; y != end; y++, j += COLS_MAX) acc += rm_mul64x32_shift(*y, *j, s->y_shift);
     return acc;
 }
 
@@ -471,23 +458,24 @@ static RM_IK_NOINLINE void constrained_step(solve_t *s)
     q4_28_t limit = o->theta_max_rad_q28;
     q4_28_t at_limit = limit - s->node->limit_slack_q28;
     uint64_t biggest;
-    /* planar: the twists (odd columns) stay out of the problem (dq = 0 keeps tau) */
-    for (unsigned k = 0; k < COLS_MAX; k++) s->frozen[k] = (uint8_t)(k & s->planar);
     /* Solve; freeze the elements at the bend limit whose step pushes further out and solve
      * again, until none does: each pass freezes at least one, so at most m more solves.
      * One pass was not enough at the workspace's extremes (every element at the limit),
      * where freezing some makes the next ones push out. The same walk over the columns
-     * finds the largest |dq| (a frozen column's is 0: it is never frozen twice). */
-    for (unsigned pass = 0;; pass++) {
+     * finds the largest |dq|. Freezing zeroes the column in the Jacobian: it then drops
+     * out of A and of dq = J^T y, its dq is exactly 0 and it is never frozen twice, so
+     * the m bend columns bound the passes without a count. */
+    for (;;) {
         unsigned pushing = 0;
         dls_solve(s);
         biggest = 0;
         for (unsigned k = 0; k < s->ncols; k++) {
             int64_t d = dq_of(s, k);
             q4_28_t th = s->w.q[k];
-            if (pass < s->m && !(k & 1u) && (th < 0 ? -th : th) >= at_limit
+            if (!(k & 1u) && (th < 0 ? -th : th) >= at_limit
                 && ((th > 0 && d > 0) || (th < 0 && d < 0))) {
-                s->frozen[k] = 1;
+                int32_t *j = &s->a->step.js[0][k];
+                for (unsigned i = 0; i < s->nrows; i++, j += COLS_MAX) *j = 0;
                 pushing = 1;
             }
             uint64_t ad = d < 0 ? 0u - (uint64_t)d : (uint64_t)d;
@@ -502,8 +490,9 @@ static RM_IK_NOINLINE void constrained_step(solve_t *s)
         f = mul_sat(o->max_step_rad_q28, r.m, r.shift - 30);
     }
     /* The scaled step is within max_step <= 4 rad (clamped at it against the rounding):
-     * int32 Q4.28. tau + dq stays within pi + 4 < 8 (tau is wrapped), theta + dq within
-     * 4 + 4 (a start beyond the limit): summed in int64, then clipped. */
+     * int32 Q4.28. tau + dq stays within pi + 4 < 8 (tau is wrapped); theta + dq may reach
+     * 4 + 4 (a start beyond the limit), so it is clipped by comparing theta with
+     * +-limit - dq (|limit - dq| < 2^31) and summed only inside the limits. */
     for (unsigned k = 0; k < s->ncols; k++) {
         int32_t d = clamp32(rm_mul64x32_shift(dq_of(s, k), f, 30), o->max_step_rad_q28);
         int32_t v = s->w.q[k];
@@ -514,7 +503,7 @@ static RM_IK_NOINLINE void constrained_step(solve_t *s)
             if (v >= Q4_28_PI) v -= Q4_28_TWO_PI;
             else if (v < -Q4_28_PI) v += Q4_28_TWO_PI;
         } else {
-            v = clamp32((int64_t)v + d, limit);
+            v = v > limit - d ? limit : v < -limit - d ? -limit : v + d;
         }
         s->b.run.trial.q[k] = v;
     }
@@ -584,12 +573,39 @@ static RM_IK_NOINLINE void report_error(const rm_ik_node_t *node, const rm_pose_
     if (done != 0) *done = err.done;
 }
 
-/* A message's value list: dst[0..count-1] = src[0..count-1], the rest zero. */
-static void put_pairs(rm_ik_pair_t dst[RM_IK_WINDOW_MAX - 1], const rm_ik_pair_t *src,
-                      unsigned count)
+/* The prefix and suffix messages also share the value list and its count, at the same
+ * offsets (window / ahead, window_count / ahead_count). */
+typedef char rm_ik_check_list[(offsetof(rm_ik_prefix_msg_t, window)
+                               == offsetof(rm_ik_suffix_msg_t, ahead)
+                               && offsetof(rm_ik_prefix_msg_t, window_count)
+                               == offsetof(rm_ik_suffix_msg_t, ahead_count)) ? 1 : -1];
+
+/* A prefix or suffix message's leading part (msg: either): the pose, then the value list
+ * src[0..count-1] (the rest zero) and its count. */
+static RM_IK_NOINLINE void put_msg(void *msg, const rm_pose_t *pose, const rm_ik_pair_t *src,
+                                   unsigned count)
 {
-    memset(dst, 0, (RM_IK_WINDOW_MAX - 1u) * sizeof *dst);
-    memcpy(dst, src, count * sizeof *dst);
+    rm_wire_pose_t wire;
+    uint8_t *bytes = msg;
+    rm_pose_to_wire(&wire, pose);
+    memcpy(msg, &wire, sizeof wire);
+    memset(bytes + offsetof(rm_ik_prefix_msg_t, window), 0, 2u * sizeof(rm_ik_pair_t));
+    memcpy(bytes + offsetof(rm_ik_prefix_msg_t, window), src, count * sizeof(rm_ik_pair_t));
+    bytes[offsetof(rm_ik_prefix_msg_t, window_count)] = (uint8_t)count;
+}
+
+/* The inverse of put_msg, after checking the count (at most window - 1 values): the pose
+ * into *pose, the list into dst[0..count-1]. Returns the count or RM_ERR_INVAL (nothing
+ * written). */
+static int32_t get_msg(const rm_ik_node_t *node, const void *msg, rm_pose_t *pose,
+                       rm_ik_pair_t *dst)
+{
+    const uint8_t *bytes = msg;
+    unsigned count = bytes[offsetof(rm_ik_prefix_msg_t, window_count)];
+    if (count > node->window - 1u) return RM_ERR_INVAL;
+    pose_from_msg(pose, msg);
+    memcpy(dst, bytes + offsetof(rm_ik_prefix_msg_t, window), count * sizeof(rm_ik_pair_t));
+    return (int32_t)count;
 }
 
 /* Node.make_suffix: the backward message toward the base (node index - 1). */
@@ -608,9 +624,7 @@ void rm_ik_make_suffix(const rm_ik_node_t *node, uint32_t error_q24, uint8_t don
         rm_pose_mul(&t, &t, &node->suffix);
         suffix = &t;
     }
-    pose_to_msg(out, suffix);
-    out->ahead_count = (uint8_t)(count < m - 1u ? count : m - 1u);
-    put_pairs(out->ahead, node->q, out->ahead_count);
+    put_msg(out, suffix, node->q, count < m - 1u ? count : m - 1u);
     out->error_q24 = error_q24;
     out->done = done ? 1u : 0u;
     out->sweep = sweep;
@@ -620,10 +634,10 @@ void rm_ik_make_suffix(const rm_ik_node_t *node, uint32_t error_q24, uint8_t don
 int32_t rm_ik_on_suffix(rm_ik_node_t *node, const rm_ik_suffix_msg_t *msg)
 {
     if (node == 0 || msg == 0) return RM_ERR_INVAL;
-    if (msg->ahead_count > node->window - 1u) return RM_ERR_INVAL;
-    pose_from_msg(&node->suffix, msg);
-    node->ahead_count = msg->ahead_count;
-    put_pairs(&node->q[1], msg->ahead, msg->ahead_count); /* (the rest is never read) */
+    /* (the values beyond ahead_count are never read) */
+    int32_t count = get_msg(node, msg, &node->suffix, &node->q[1]);
+    if (count < 0) return count;
+    node->ahead_count = (uint8_t)count;
     return RM_OK;
 }
 
@@ -639,18 +653,18 @@ int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg,
     rm_ik_pair_t *values; /* in the scratch: read before the solve, written after it */
     if (node == 0 || !node->has_goal) return RM_ERR_INVAL;
     unsigned m = node->window;
-    if (msg != 0 && msg->window_count > m - 1u) return RM_ERR_INVAL;
     values = node->scratch.io.values;
     unsigned count = 1u + node->ahead_count;
     uint16_t sweep = 0;
-    /* own value and the ones ahead (the entries beyond count are never read) */
+    /* own value and the ones ahead (the entries beyond count are never read), the window's
+     * first values replaced by the prefix's */
     memcpy(values, node->q, sizeof node->q);
     rm_pose_identity(&prefix);
     if (msg != 0) {
-        pose_from_msg(&prefix, msg);
+        int32_t c = get_msg(node, msg, &prefix, values);
+        if (c < 0) return c;
         sweep = msg->sweep;
-        for (unsigned i = 0; i < msg->window_count; i++) values[i] = msg->window[i];
-        if (msg->window_count > count) count = msg->window_count;
+        if ((unsigned)c > count) count = (unsigned)c;
     }
     if (node->index + m <= node->n) {
         solve_window(node, &prefix, values, count);
@@ -664,9 +678,7 @@ int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg,
         return 0;
     }
     if (out == 0) return RM_ERR_INVAL;
-    pose_to_msg(out, &prefix);
-    out->window_count = (uint8_t)(count - 1u < m - 1u ? count - 1u : m - 1u);
-    put_pairs(out->window, values + 1, out->window_count);
+    put_msg(out, &prefix, values + 1, count - 1u < m - 1u ? count - 1u : m - 1u);
     out->sweep = sweep;
     return 1;
 }

@@ -21,6 +21,10 @@
 #define RM_LINK_SYN_SENT 0x40u /* our SYN is out (retransmitted by the timer until acked) */
 #define RM_LINK_RX_STARTED 0x80u /* a SYN arrived since init: we know the peer's numbering */
 
+/* A public entry the firmware calls only from this file: its body goes inline into that
+ * caller, and --gc-sections drops the unused extern copy (kept for the host and tests). */
+#define RM_LINK_INLINE inline __attribute__((always_inline))
+
 #define SEQ_MASK 0x0Fu
 #define SLOT(seq) ((uint8_t)((seq) & (RM_LINK_WINDOW - 1u)))
 
@@ -43,8 +47,7 @@ typedef char rm_link_check_ring[(sizeof(((rm_link_t *)0)->tx_ring) == RM_LINK_TX
  */
 uint16_t rm_crc16(uint16_t crc, const uint8_t *data, uint16_t len)
 {
-    uint16_t i;
-    for (i = 0; i < len; i++) {
+    for (unsigned i = 0; i < len; i++) {
         uint32_t x = ((uint32_t)crc >> 8 ^ data[i]) & 0xFFu;
         x ^= x >> 4;
         crc = (uint16_t)((uint32_t)crc << 8 ^ x << 12 ^ x << 5 ^ x);
@@ -93,15 +96,15 @@ void rm_frame_parser_init(rm_frame_parser_t *p)
  */
 static void parser_error(rm_frame_parser_t *p, uint16_t *counter)
 {
-    uint8_t i = p->pos;
-    uint8_t k;
+    unsigned i = p->pos;
+    unsigned k;
     *counter = (uint16_t)(*counter + 1u);
     p->flags |= RM_FRAME_ERROR;
     for (k = 1; k < i && p->buf[k] != RM_LINK_SYNC; k++) {
     }
     if (k < i) k++;                          /* keep buf[k + 1..pos) */
     else p->flags |= RM_FRAME_HUNTING;       /* no inner sync: keep nothing, hunt */
-    if (p->rd >= p->end) p->rd = p->end = i;
+    if (p->rd >= p->end) p->rd = p->end = (uint8_t)i;
     while (i > k) p->buf[--p->rd] = p->buf[--i];
     p->pos = 0;
 }
@@ -112,17 +115,19 @@ static void parser_error(rm_frame_parser_t *p, uint16_t *counter)
  * CRC-16/CCITT-FALSE (no reflection, no final xor) a frame whose big-endian CRC is right
  * leaves exactly 0.
  */
-uint16_t rm_frame_feed(rm_frame_parser_t *p, const uint8_t *data, uint16_t len,
-                       uint8_t *frame_len)
+/* rm_frame_feed's body, inline in rm_link_rx (RM_LINK_INLINE's reason), from data[used]
+ * on; returns the new `used` (data is not touched once used reaches len: NULL with len
+ * 0 is fine). */
+static RM_LINK_INLINE unsigned frame_feed(rm_frame_parser_t *p, const uint8_t *data,
+                                          unsigned len, unsigned used, uint8_t *frame_len)
 {
-    uint16_t used = 0;
     *frame_len = 0;
     if (p->flags & RM_FRAME_READY) {
         p->flags &= (uint8_t)~RM_FRAME_READY;
         p->pos = 0;
     }
     for (;;) {
-        uint8_t b;
+        unsigned b;
         uint16_t *counter;
         if (p->rd < p->end) {
             b = p->buf[p->rd++]; /* re-scan queue first: it precedes data in the stream */
@@ -136,9 +141,8 @@ uint16_t rm_frame_feed(rm_frame_parser_t *p, const uint8_t *data, uint16_t len,
             continue;
         }
         if (p->pos == 0u && b == RM_LINK_SYNC) continue; /* idle fill */
-        p->buf[p->pos++] = b;
-        if (p->pos == 1u && (uint8_t)(b - RM_LINK_FRAME_MIN)
-                                > RM_LINK_FRAME_MAX - RM_LINK_FRAME_MIN) {
+        p->buf[p->pos++] = (uint8_t)b;
+        if (p->pos == 1u && b - RM_LINK_FRAME_MIN > RM_LINK_FRAME_MAX - RM_LINK_FRAME_MIN) {
             counter = &p->length_errors;
         } else if (p->pos < p->buf[0]) {
             continue;
@@ -156,6 +160,12 @@ uint16_t rm_frame_feed(rm_frame_parser_t *p, const uint8_t *data, uint16_t len,
     }
 }
 
+uint16_t rm_frame_feed(rm_frame_parser_t *p, const uint8_t *data, uint16_t len,
+                       uint8_t *frame_len)
+{
+    return (uint16_t)frame_feed(p, data, len, 0, frame_len);
+}
+
 /* ------------------------------------------------------------------------- link */
 
 /*
@@ -167,18 +177,18 @@ uint16_t rm_frame_feed(rm_frame_parser_t *p, const uint8_t *data, uint16_t len,
 static void send_frame(rm_link_t *link, uint8_t head, uint8_t len)
 {
     uint8_t frame[RM_LINK_FRAME_MAX];
-    uint8_t off = link->tx_off[SLOT(head)];
-    uint8_t total = (uint8_t)(len + RM_LINK_FRAME_MIN);
-    uint8_t i;
+    unsigned off = link->tx_off[SLOT(head)];
+    unsigned total = len + RM_LINK_FRAME_MIN;
     uint16_t crc;
-    frame[0] = total;
+    frame[0] = (uint8_t)total;
     frame[1] = head;
-    for (i = 0; i < len; i++) frame[2u + i] = link->tx_ring[(off + i) & RING_MASK];
+    for (unsigned i = 0; i < len; i++) frame[2u + i] = link->tx_ring[(off + i) & RING_MASK];
     crc = rm_crc16(0xFFFFu, frame, (uint16_t)(len + 2u));
     frame[len + 2u] = (uint8_t)(crc >> 8);
     frame[len + 3u] = (uint8_t)crc;
     frame[len + 4u] = RM_LINK_SYNC;
-    if (link->hal->uart_write(link->hal->context, link->port, frame, total) != (int32_t)total) {
+    if (link->hal->uart_write(link->hal->context, link->port, frame, (uint16_t)total)
+        != (int32_t)total) {
         link->stats.tx_short++;
         /* ACK (0x2n) or NAK (0x3n) */
         if ((uint8_t)(head - RM_LINK_KIND_ACK) < 0x20u) link->flags |= RM_LINK_ACK_DUE;
@@ -249,10 +259,16 @@ int32_t rm_link_init(rm_link_t *link, const rm_hal_t *hal, uint8_t port, uint32_
     return RM_OK;
 }
 
-int32_t rm_link_can_send(const rm_link_t *link, uint16_t len)
+/* rm_link_can_send's test, inline in rm_link_send (RM_LINK_INLINE's reason) */
+static RM_LINK_INLINE int can_send(const rm_link_t *link, uint16_t len)
 {
     return rm_link_in_flight(link) < RM_LINK_WINDOW
         && (uint16_t)(link->tx_used + len) <= RM_LINK_TX_BYTES;
+}
+
+int32_t rm_link_can_send(const rm_link_t *link, uint16_t len)
+{
+    return can_send(link, len);
 }
 
 int32_t rm_link_send(rm_link_t *link, const uint8_t *payload, uint16_t len, uint32_t now_us)
@@ -262,7 +278,7 @@ int32_t rm_link_send(rm_link_t *link, const uint8_t *payload, uint16_t len, uint
     uint8_t head = link->tx_head;
     uint8_t i;
     if (len < 1u || len > RM_LINK_PAYLOAD_MAX || !payload) return RM_ERR_INVAL;
-    if (!rm_link_can_send(link, len)) return RM_ERR_FULL;
+    if (!can_send(link, len)) return RM_ERR_FULL;
     link->tx_off[s] = head;
     link->tx_len[s] = (uint8_t)len;
     for (i = 0; i < len; i++) {
@@ -375,11 +391,11 @@ static void on_ack(rm_link_t *link, uint8_t ack, int nak, uint32_t now_us)
 /* A frame passed length/sync/CRC. Returns 1 when it is an in-order payload to deliver. */
 static int on_frame(rm_link_t *link, const uint8_t *f, uint8_t flen, uint32_t now_us)
 {
-    uint8_t kind = (uint8_t)(f[1] & 0xF0u);
+    unsigned kind = f[1] & 0xF0u;
     uint8_t seq = (uint8_t)(f[1] & SEQ_MASK);
-    uint8_t diff;
+    unsigned diff;
     /* kinds 0x10..0x50; DATA carries a payload, the control frames none */
-    if ((uint8_t)(kind - RM_LINK_KIND_DATA) > RM_LINK_KIND_SYNREQ - RM_LINK_KIND_DATA
+    if (kind - RM_LINK_KIND_DATA > RM_LINK_KIND_SYNREQ - RM_LINK_KIND_DATA
         || (kind == RM_LINK_KIND_DATA) != (flen > RM_LINK_FRAME_MIN)) {
         link->stats.header_errors++;
         nak_once(link);
@@ -412,7 +428,7 @@ static int on_frame(rm_link_t *link, const uint8_t *f, uint8_t flen, uint32_t no
         send_frame(link, RM_LINK_KIND_SYNREQ, 0u);
         return 0;
     }
-    diff = (uint8_t)((link->rx_next - seq) & SEQ_MASK);
+    diff = (link->rx_next - seq) & SEQ_MASK;
     if (diff > RM_LINK_WINDOW) {
         link->stats.out_of_order++;
         nak_once(link);
@@ -431,15 +447,12 @@ static int on_frame(rm_link_t *link, const uint8_t *f, uint8_t flen, uint32_t no
 uint16_t rm_link_rx(rm_link_t *link, const uint8_t *data, uint16_t len, uint32_t now_us)
 {
     rm_frame_parser_t *p = &link->parser;
-    uint16_t used = 0;
+    unsigned used = 0;
     link->flags &= (uint8_t)~RM_LINK_DELIVER;
     for (;;) {
         uint8_t flen;
-        const uint8_t *rest;
-        /* no arithmetic on data when it may be NULL (len 0: finish the re-scan queue) */
-        rest = (used < len) ? data + used : data;
         p->flags &= (uint8_t)~RM_FRAME_ERROR;
-        used = (uint16_t)(used + rm_frame_feed(p, rest, (uint16_t)(len - used), &flen));
+        used = frame_feed(p, data, len, used, &flen); /* (data NULL: len 0, the re-scan) */
         if (p->flags & RM_FRAME_ERROR) {
             /* The link's counters start at 0 with the parser's (rm_link_init) and only
              * the parser counts: a copy keeps them equal. */
@@ -448,10 +461,10 @@ uint16_t rm_link_rx(rm_link_t *link, const uint8_t *data, uint16_t len, uint32_t
             link->stats.sync_errors = p->sync_errors;
             nak_once(link);
         }
-        if (flen == 0u) return used;
+        if (flen == 0u) return (uint16_t)used;
         if (on_frame(link, p->buf, flen, now_us)) {
             link->flags |= RM_LINK_DELIVER;
-            return used;
+            return (uint16_t)used;
         }
     }
 }
