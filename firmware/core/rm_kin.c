@@ -340,8 +340,11 @@ q4_28_t rm_rot_log_q28(q4_28_t rotvec_rad_q28[3], const rm_pose_t *rot)
     if (q[0] < 0) {
         for (unsigned i = 0; i < 4u; i++) q[i] = -q[i];
     }
-    /* s = |v| in Q30 (sqrt of Q60, exactly rounded; |q| = 1 within 1e-9 keeps it < 2^31) */
-    int32_t s = (int32_t)rm_isqrt_u64(sum_sq(v, 3u));
+    /* s = |v| in Q30 and 1/s from one reciprocal square root of |v|^2 (Q60): s = |v|^2 / |v|
+     * (relative error ~1e-9; |v|^2 = 0 gives s = 0). |q| = 1 within 1e-9 keeps s < 2^31. */
+    uint64_t s2 = sum_sq(v, 3u);
+    rm_recip_t rec = rm_rsqrt_u64(s2);
+    int32_t s = rm_sat32(rm_mul64x32_shift((int64_t)s2, rec.m, rec.shift));
     int32_t f; /* angle / s in Q29 */
     q4_28_t angle;
     if (s < (1 << 21)) {
@@ -350,7 +353,7 @@ q4_28_t rm_rot_log_q28(q4_28_t rotvec_rad_q28[3], const rm_pose_t *rot)
     } else {
         angle = rm_atan2_q28(rm_mul_shift(s, q[0], 29u), dot2_q30(q[0], q[0], -s, s));
         /* angle Q28 * 2^31 / s (Q30) = angle / s in Q29; angle / s <= pi for s >= 2^-9 */
-        f = rm_sat32(rm_recip_apply(angle, rm_recip_u64((uint64_t)s), 31));
+        f = rm_sat32(rm_recip_apply(angle, rec, 31)); /* 1/s = rec 2^30 */
     }
     for (unsigned i = 0; i < 3u; i++) rotvec_rad_q28[i] = rm_mul_shift(f, v[i], 31u);
     return angle;
