@@ -158,10 +158,11 @@ static unsigned clz64(uint64_t x)
     return n;
 }
 
-/* 1/sqrt(v) at the midpoints of v in [4/16, 16/16) by sixteenths, Q2.30. */
-static const int32_t RSQRT_Q30[12] = {
-    2024667000, 1831380208, 1684624773, 1568300315, 1473161629, 1393471397, 1325455684,
-    1266516759, 1214800200, 1168942037, 1127913670, 1090922784};
+/* Linear start values a - b v (Q30, v / 2^32 as below) of newton(): [0] 1/v on [0.5, 1),
+ * 48/17 - 32/17 v (relative error 1/17); [1] 1/sqrt(v) on [0.25, 1), 2.13275 - 1.2187 v
+ * (minimax, relative error 8.6e-2). */
+static const uint32_t NEWTON_START[2][2] = {{3031741059u, 2021160706u},
+                                            {2290022875u, 1308569161u}};
 
 /* The top 32 bits of x << k (x normalised by its leading zeros). */
 static uint32_t top32(uint64_t x, unsigned k)
@@ -198,48 +199,55 @@ uint32_t rm_isqrt_u64(uint64_t x)
 }
 
 /*
- * 1/sqrt(x) for x > 0 as m * 2^-shift (rm_recip_t, m in about [2^30, 2^31]): x normalised
- * by an even shift k to v = (x << k) >> 32 in [2^30, 2^32) (v / 2^32 in [0.25, 1)), y in
- * Q30 from a 12-entry table and three Newton steps y <- y (3 - v y^2) / 2 (multiplies
- * only, 32-bit state: y < 2^31, y^2 >> 30 < 2^32), relative error ~1e-9.
+ * The shared Newton-Raphson core of rm_rsqrt_u64 (root = 1) and rm_recip_u64 (root = 0).
+ * x > 0 is normalised by its leading zeros k (even for the square root, so that halving
+ * the exponent is exact) to v = the top 32 bits of x << k, v / 2^32 in [0.25, 1) or
+ * [0.5, 1) (32 significant bits: truncation error < 2^-30 relative); then y ~ 1/sqrt(v)
+ * or 1/v in Q30 from the linear start NEWTON_START and four steps of
+ *   e = 1 - v y^(1 + root),   y <- y + y e / 2^root
+ * (y (3 - v y^2) / 2 and y (2 - v y); the relative error goes 8.6e-2 -> 1.6e-2 ->
+ * 3.8e-4 -> 2.2e-7 -> 1e-13 for the square root, faster for the reciprocal), multiplies
+ * only, 32-bit state: y <= 2^31 (the square root's steps undershoot, so y^2 >> 30 < 2^32
+ * where it is formed), the error term e (Q30) is signed and small, y e rounded.
+ * noinline, root first: one copy (x stays in r2:r3).
+ */
+static __attribute__((noinline)) rm_recip_t newton(unsigned root, uint64_t x)
+{
+    if (x == 0) return recip_of(0xFFFFFFFFu, 0); /* the saturated 1/0 */
+    unsigned k = clz64(x) & ~root;
+    uint32_t v = top32(x, k);
+    const uint32_t *start = NEWTON_START[root];
+    uint32_t y = start[0] - (uint32_t)(((uint64_t)start[1] * v) >> 32);
+    for (unsigned i = 0; i < 4u; i++) {
+        uint32_t w = root != 0u ? (uint32_t)(((uint64_t)y * y) >> 30) : y; /* Q30 */
+        int32_t e = (int32_t)(1u << 30) - (int32_t)(uint32_t)(((uint64_t)v * w) >> 32);
+        if (root == 0u) e *= 2; /* y e / 2^root in one rounded shift by 31 */
+        y += (uint32_t)(int32_t)(((int64_t)y * e + (1LL << 30)) >> 31);
+    }
+    return recip_of(y, root != 0u ? 62 - (int32_t)(k / 2u) : 94 - (int32_t)k);
+}
+
+/*
+ * 1/sqrt(x) for x > 0 as m * 2^-shift (rm_recip_t, m in about [2^30, 2^31]): newton()
+ * with v in [2^30, 2^32) (v / 2^32 in [0.25, 1)), relative error ~1e-9 (the truncation
+ * of v and y).
  * For x in Q2k, applying it to a value in Qk gives a ratio (e.g. a / sqrt(x)). One call
  * replaces a square root followed by a reciprocal. x = 0 saturates like rm_recip_u64(0).
  */
 rm_recip_t rm_rsqrt_u64(uint64_t x)
 {
-    if (x == 0) return recip_of(0xFFFFFFFFu, 0);
-    unsigned k = clz64(x) & ~1u;
-    uint32_t v = top32(x, k);
-    uint32_t y = (uint32_t)RSQRT_Q30[(v >> 28) - 4u];
-    for (unsigned i = 0; i < 3u; i++) {
-        uint32_t y2 = (uint32_t)(((uint64_t)y * y) >> 30);   /* Q30 */
-        uint32_t vy2 = (uint32_t)(((uint64_t)v * y2) >> 32); /* Q30 */
-        uint32_t t = vy2 < (3u << 30) ? (3u << 30) - vy2 : 0u;
-        y = (uint32_t)(((uint64_t)y * t) >> 31);
-    }
-    return recip_of(y, 62 - (int32_t)(k / 2u));
+    return newton(1u, x);
 }
 
 /*
  * Reciprocal of d > 0 as 1/d = m * 2^-shift, m in [2^30, 2^31) (Q30 mantissa in (1, 2]),
- * shift in 31..94. The divisor is normalised to v in [0.5, 1) (32 significant bits,
- * truncation error < 2^-31 relative), then y = 1/v by Newton-Raphson y <- y (2 - v y)
- * from the linear start 48/17 - 32/17 v (error 1/17): 3 steps give < 1e-9 relative
- * (32-bit state: y <= 2^31, the error term e = 1 - v y is small and signed).
- * d = 0 saturates: m = INT32_MAX, shift = 0. Apply it with rm_recip_apply.
+ * shift in 31..94: newton() with the divisor normalised to v in [0.5, 1) (32 significant
+ * bits, truncation error < 2^-31 relative): < 1e-9 relative
+ * (measured 1.6e-9 worst, mostly the truncation of v). d = 0 saturates: m = INT32_MAX, shift = 0. Apply it with rm_recip_apply.
  */
 rm_recip_t rm_recip_u64(uint64_t d)
 {
-    if (d == 0) return recip_of(0xFFFFFFFFu, 0);
-    unsigned k = clz64(d);
-    uint32_t v = top32(d, k); /* [2^31, 2^32): v / 2^32 in [0.5, 1) */
-    uint32_t y = 3031741059u - (uint32_t)((2021160706ULL * v) >> 32); /* Q30 */
-    for (unsigned i = 0; i < 3u; i++) {
-        uint32_t vy = (uint32_t)(((uint64_t)v * y) >> 32); /* v * y in Q30, about 2^30 */
-        int32_t e = (int32_t)(1u << 30) - (int32_t)vy;
-        y += (uint32_t)(int32_t)(((int64_t)y * e + (1LL << 29)) >> 30);
-    }
-    return recip_of(y, 94 - (int32_t)k);
+    return newton(0u, d);
 }
 
 #if defined(__OPTIMIZE_SIZE__)
