@@ -124,15 +124,15 @@ q4_28_t rm_atan2_q28(int32_t y, int32_t x)
     for (unsigned i = 0; i < 30u; i++) {
         int32_t xs = (int32_t)(vx >> i), ys = vy >> i; /* vx >> i < 2^31 once i >= 1 */
         int32_t step = i < ATAN_TABLE_N ? ATAN_Q28[i] : (1 << 28) >> i;
-        if (vy > 0) {
-            vx += (uint32_t)ys;
-            vy -= xs;
-            z += step;
-        } else if (vy < 0) {
-            vx += (uint32_t)-ys;
-            vy += xs;
-            z -= step;
+        if (vy == 0) break; /* on the axis: done (atan2(0, x) is exact) */
+        if (vy < 0) {       /* turn the other way: vx grows either way */
+            ys = -ys;
+            xs = -xs;
+            step = -step;
         }
+        vx += (uint32_t)ys;
+        vy -= xs;
+        z += step;
     }
     /* z = atan(|y| / |x|) in about [0, pi/2]; pi stays +pi for y < 0 (range (-pi, pi]) */
     if (x < 0) z = Q4_28_PI - z;
