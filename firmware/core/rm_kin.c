@@ -329,8 +329,7 @@ void rm_pose_from_wire(rm_pose_t *out, const rm_wire_pose_t *wire)
  * From Shepperd's quaternion (w >= 0, unnormalised: everything below is a ratio or within
  * 1e-9 of one): v = sin(angle / 2) axis, s = |v|, angle = atan2(2 s w, w^2 - s^2) (one
  * CORDIC, robust through half turns where the skew part of r vanishes), vector =
- * v angle / s. For s < 2^-9 (the converging case) the series angle = 2 asin(s) =
- * 2 s (1 + s^2 / 6), omitted terms < 1e-10 relative: no CORDIC, no reciprocal.
+ * v angle / s, also for small angles (the vector's error stays the CORDIC's, absolute).
  */
 q4_28_t rm_rot_log_q28(q4_28_t rotvec_rad_q28[3], const rm_pose_t *rot)
 {
@@ -345,16 +344,11 @@ q4_28_t rm_rot_log_q28(q4_28_t rotvec_rad_q28[3], const rm_pose_t *rot)
     uint64_t s2 = sum_sq(v, 3u);
     rm_recip_t rec = rm_rsqrt_u64(s2);
     int32_t s = rm_sat32(rm_mul64x32_shift((int64_t)s2, rec.m, rec.shift));
-    int32_t f; /* angle / s in Q29 */
-    q4_28_t angle;
-    if (s < (1 << 21)) {
-        f = Q2_30_ONE + rm_mul_q30r(rm_mul_q30r(s, s), 178956971); /* 1 + s^2 / 6 */
-        angle = rm_mul_shift(f, s, 31u);                          /* 2 s f: Q60 -> Q28 */
-    } else {
-        angle = rm_atan2_q28(rm_mul_shift(s, q[0], 29u), dot2_q30(q[0], q[0], -s, s));
-        /* angle Q28 * 2^31 / s (Q30) = angle / s in Q29; angle / s <= pi for s >= 2^-9 */
-        f = rm_sat32(rm_recip_apply(angle, rec, 31)); /* 1/s = rec 2^30 */
-    }
+    q4_28_t angle = rm_atan2_q28(rm_mul_shift(s, q[0], 29u), dot2_q30(q[0], q[0], -s, s));
+    /* angle Q28 * 2^31 / s (Q30) = angle / s in Q29 (1/s = rec 2^30): in [2, pi] but for
+     * the CORDIC's absolute error (1.7e-8 rad) at tiny s, which the product with v below
+     * turns back into an absolute error of the vector; s = 0 gives f = 0 */
+    int32_t f = rm_sat32(rm_recip_apply(angle, rec, 31));
     for (unsigned i = 0; i < 3u; i++) rotvec_rad_q28[i] = rm_mul_shift(f, v[i], 31u);
     return angle;
 }
