@@ -47,12 +47,26 @@ q4_28_t rm_wrap_pi_q28(q4_28_t angle_rad_q28);
 #define Q4_28_MAX ((q4_28_t)INT32_MAX)
 #define Q4_28_MIN ((q4_28_t)INT32_MIN)
 
-/* Round-half-up arithmetic shift right of an int64 by s (1..62) bits, as
+/* Round-half-up arithmetic shift right of an int64 by s (1..64) bits, as
  * ((x >> (s-1)) + 1) >> 1 (the same value as (x + 2^(s-1)) >> s, without its overflow). */
 static inline int64_t rm_rshift_round64_inline(int64_t x, unsigned s)
 {
     return ((x >> (s - 1u)) + 1) >> 1;
 }
+
+/* Inlined where speed counts (the host build); one out-of-line copy in rm_math.c when
+ * optimising for size (-Os, the MCU image), where GCC would otherwise keep one per file.
+ * rm_mul_q30r: rm_mul_q30 (Q2.30 product, rounded, saturated) the same way; so is
+ * rm_rshift_round64. */
+#if defined(__OPTIMIZE_SIZE__)
+int64_t rm_mul64x32_shift(int64_t a, int32_t b, int32_t shift);
+int32_t rm_mul_q30r(int32_t a, int32_t b);
+int64_t rm_rshift_round64(int64_t x, unsigned s);
+#else
+#define rm_mul64x32_shift rm_mul64x32_shift_inline
+#define rm_mul_q30r rm_mul_q30
+#define rm_rshift_round64 rm_rshift_round64_inline
+#endif
 
 /*
  * round(a * b / 2^shift) without a 128-bit type, for shift in 0..94 (any formats: the
@@ -66,10 +80,9 @@ static inline int64_t rm_mul64x32_shift_inline(int64_t a, int32_t b, int32_t shi
     int64_t top = (a >> 32) * b + (p0 >> 32);    /* a*b = top * 2^32 + low, |top| <= 2^62 */
     uint32_t low = (uint32_t)((uint64_t)p0 & 0xFFFFFFFFULL);
     if (shift > 32) {
-        /* the low word lies below the rounding bit: round(top / 2^(shift - 32)) as
-         * ((top >> (shift - 33)) + 1) >> 1 */
-        int32_t s = shift - 33 > 63 ? 63 : shift - 33;
-        return ((top >> s) + 1) >> 1;
+        /* the low word lies below the rounding bit: round(top / 2^(shift - 32)) (a shift
+         * beyond 64 gives the same 0 or -1 >> 1 as 64) */
+        return rm_rshift_round64(top, shift - 32 > 64 ? 64u : (unsigned)(shift - 32));
     }
     if (shift < 0) shift = 0;
     int32_t up = 32 - shift;
@@ -103,19 +116,6 @@ int32_t rm_horner_q30(const int32_t *c, unsigned n, int32_t u);
  * for |h| <= 0.5 and < 2.3e-9 for |h| <= pi/4. Result in (0.9, 1]: no saturation. */
 q2_30_t rm_sinc_series_q30(int32_t u_q30);
 
-/* Inlined where speed counts (the host build); one out-of-line copy in rm_math.c when
- * optimising for size (-Os, the MCU image), where GCC would otherwise keep one per file.
- * rm_mul_q30r: rm_mul_q30 (Q2.30 product, rounded, saturated) the same way; so is
- * rm_rshift_round64. */
-#if defined(__OPTIMIZE_SIZE__)
-int64_t rm_mul64x32_shift(int64_t a, int32_t b, int32_t shift);
-int32_t rm_mul_q30r(int32_t a, int32_t b);
-int64_t rm_rshift_round64(int64_t x, unsigned s);
-#else
-#define rm_mul64x32_shift rm_mul64x32_shift_inline
-#define rm_mul_q30r rm_mul_q30
-#define rm_rshift_round64 rm_rshift_round64_inline
-#endif
 
 /*
  * a / d for a divisor prepared once by rm_recip_u64: round(a * 2^extra / d) where the
