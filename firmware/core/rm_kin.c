@@ -221,40 +221,24 @@ void rm_quat_normalise(q2_30_t q[4])
     for (unsigned i = 0; i < 4u; i++) q[i] = rm_sat32(rm_recip_apply(q[i], rec, 30));
 }
 
-/* q = sqrt(max(0, v)) / 2 for v in Q30 and 1/q (in 1/Q30 units), from one reciprocal
- * square root r = 1/sqrt(v_int) of the raw Q30 integer: q = v_int r 2^14 in Q30,
- * 1/q = r 2^-14. (rsqrt normalises by an even shift, so r's mantissa is the one of
- * 1/sqrt(v << 30): no 64-bit shift needed.) v <= 0 gives q = 0 (1/q saturated). */
-static int32_t sqrt_half_q30(int64_t v_q30, rm_recip_t *inv)
+/* round((u + v) / 4), or round((u - v) / 4) if minus, for Q30 u, v (|u -+ v| < 2^32:
+ * int64). noinline: GCC spills the 64-bit sum badly in shepperd's loop. */
+static RM_KIN_NOINLINE int32_t quarter_sum(int32_t u, int32_t v, int minus)
 {
-    if (v_q30 <= 0) {
-        inv->m = INT32_MAX; /* as rm_recip_u64(0) */
-        inv->shift = 0;
-        return 0;
-    }
-    rm_recip_t r = rm_rsqrt_u64((uint64_t)v_q30);
-    inv->m = r.m;
-    inv->shift = r.shift + 14;
-    return rm_sat32(rm_mul64x32_shift(v_q30, r.m, r.shift - 14));
-}
-
-/* (u + v) / (4 big), or (u - v) / (4 big) if minus, for the Shepperd off-terms: u, v Q30
- * (|u -+ v| <= 4: int64), big Q30 in [0.5, 1]. noinline: the 64-bit sum stays out of
- * shepperd's frame (on a deep stack path). */
-static RM_KIN_NOINLINE int32_t quarter_ratio(int32_t u, int32_t v, int minus,
-                                             const rm_recip_t *big)
-{
-    int64_t num = minus ? (int64_t)u - v : (int64_t)u + v;
-    return rm_sat32(rm_recip_apply(num, *big, 28));
+    return rm_round_sat32(minus ? (int64_t)u - v : (int64_t)u + v, 2u);
 }
 
 /*
- * Unit quaternion (w >= 0) of a rotation matrix (ik.pose_to_wire's quaternion). Shepperd's
- * method: the largest of w, x, y, z (>= 1/2; the argmax of trace, r00, r11, r22, first on
- * ties, as ik.pose_to_wire) from the diagonal with one square root,
- * 4 w^2 = 1 + tr, 4 q_a^2 = 1 + 2 r_aa - tr, the other three from sums and differences of
- * the off-diagonal pairs with one reciprocal; robust for every rotation including half
- * turns. Not normalised (|q| = 1 within 1e-9 for a rotation).
+ * Quaternion of a rotation matrix, scaled by its largest component: Shepperd's method
+ * without its square root and reciprocal. The largest of w, x, y, z (the argmax of
+ * trace, r00, r11, r22, first on ties, as ik.pose_to_wire) comes from the diagonal,
+ * 4 w^2 = 1 + tr, 4 q_a^2 = 1 + 2 r_aa - tr, the products of the others with it from
+ * sums and differences of the off-diagonal pairs, 4 q_i q_j = r[u] -+ r[v]; dividing
+ * every 4 q_i q_big by 4 gives q q_big: the same direction as the unit quaternion, robust
+ * for every rotation including half turns, with |q q_big| = q_big in [1/2, 1] for a
+ * rotation (the four 1 + e sum to 4, so the largest is >= 1: never the zero quaternion).
+ * Its callers only use ratios (normalisation, the rotation log's atan2 and v / |v|).
+ * Each component is one rounding of an exact sum (Q30 / 4: 4.7e-10 absolute).
  */
 static void shepperd(q2_30_t q[4], const rm_pose_t *rot)
 {
@@ -265,17 +249,17 @@ static void shepperd(q2_30_t q[4], const rm_pose_t *rot)
     /* trace < d0 <=> d1 + d2 < 0, and so on (|d| <= 1 in Q30: no int32 overflow) */
     if (d1 < -d2 || d0 < -d2 || d0 < -d1) big = d0 >= d1 && d0 >= d2 ? 1u : d1 >= d2 ? 2u : 3u;
     int64_t tr = (int64_t)d0 + d1 + d2;
-    rm_recip_t rb;
+    /* the transposed off-diagonal pair of q_i q_j depends only on i ^ j: (w,x) and (y,z):
+     * r21, r12; (w,y) and (x,z): r02, r20; (w,z) and (x,y): r10, r01; minus when one of
+     * the two is w */
     int64_t e = big == 0u ? tr : 2 * (int64_t)rot->r[big - 1u][big - 1u] - tr;
-    q[big] = sqrt_half_q30(Q2_30_ONE + e, &rb); /* 4 q_big^2 = 1 + e */
-    /* 4 q_i q_j = r[u] -+ r[v] for a transposed off-diagonal pair that depends only on
-     * i ^ j: (w,x) and (y,z): r21, r12; (w,y) and (x,z): r02, r20; (w,z) and (x,y): r10,
-     * r01; minus when one of the two is w. */
+    /* 4 q_j q_big in Q30 (|.| <= 4), / 4: saturates only for a matrix far from a rotation */
+    q[big] = rm_round_sat32(Q2_30_ONE + e, 2u);
     for (unsigned j = 0; j < 4u; j++) {
         if (j == big) continue;
         unsigned x = j ^ big;
         int32_t u = rot->r[ROW[x]][COL[x]], v = rot->r[COL[x]][ROW[x]];
-        q[j] = quarter_ratio(u, v, big == 0u || j == 0u, &rb);
+        q[j] = quarter_sum(u, v, big == 0u || j == 0u);
     }
 }
 
@@ -326,8 +310,8 @@ void rm_pose_from_wire(rm_pose_t *out, const rm_wire_pose_t *wire)
 
 /*
  * Rotation vector (axis * angle, angle in [0, pi]) of r, in rad Q4.28; returns the angle.
- * From Shepperd's quaternion (w >= 0, unnormalised: everything below is a ratio or within
- * 1e-9 of one): v = sin(angle / 2) axis, s = |v|, angle = atan2(2 s w, w^2 - s^2) (one
+ * From shepperd()'s quaternion q q_big (made w >= 0; unnormalised: everything below is a
+ * ratio): v = q_big sin(angle / 2) axis, s = |v|, angle = atan2(2 s w, w^2 - s^2) (one
  * CORDIC, robust through half turns where the skew part of r vanishes), vector =
  * v angle / s, also for small angles (the vector's error stays the CORDIC's, absolute).
  */
@@ -340,15 +324,16 @@ q4_28_t rm_rot_log_q28(q4_28_t rotvec_rad_q28[3], const rm_pose_t *rot)
         for (unsigned i = 0; i < 4u; i++) q[i] = -q[i];
     }
     /* s = |v| in Q30 and 1/s from one reciprocal square root of |v|^2 (Q60): s = |v|^2 / |v|
-     * (relative error ~1e-9; |v|^2 = 0 gives s = 0). |q| = 1 within 1e-9 keeps s < 2^31. */
+     * (relative error ~1e-9; |v|^2 = 0 gives s = 0). |q| = q_big <= 1 keeps s < 2^31. */
     uint64_t s2 = sum_sq(v, 3u);
     rm_recip_t rec = rm_rsqrt_u64(s2);
     int32_t s = rm_sat32(rm_mul64x32_shift((int64_t)s2, rec.m, rec.shift));
     q4_28_t angle = rm_atan2_q28(rm_mul_shift(s, q[0], 29u), dot2_q30(q[0], q[0], -s, s));
-    /* angle Q28 * 2^31 / s (Q30) = angle / s in Q29 (1/s = rec 2^30): in [2, pi] but for
-     * the CORDIC's absolute error (1.7e-8 rad) at tiny s, which the product with v below
-     * turns back into an absolute error of the vector; s = 0 gives f = 0 */
-    int32_t f = rm_sat32(rm_recip_apply(angle, rec, 31));
-    for (unsigned i = 0; i < 3u; i++) rotvec_rad_q28[i] = rm_mul_shift(f, v[i], 31u);
+    /* angle Q28 * 2^30 / s (Q30) = angle / s in Q28 (1/s = rec 2^30): with |q| = q_big in
+     * [1/2, 1], in [2, 2 pi] but for the CORDIC's absolute error (1.7e-8 rad) at tiny s,
+     * which the product with v below turns back into an absolute error of the vector;
+     * s = 0 gives f = 0 */
+    int32_t f = rm_sat32(rm_recip_apply(angle, rec, 30));
+    for (unsigned i = 0; i < 3u; i++) rotvec_rad_q28[i] = rm_mul_shift(f, v[i], 30u);
     return angle;
 }
