@@ -72,8 +72,9 @@ static q2_30_t sinc_q30(q4_28_t h_q28, q2_30_t sin_h_q30)
  * the arc turns gx, gz about gy by theta and moves the origin by x gx + z gz with the
  * half-angle forms
  *   x = (1 - cos t)/k = l sin(h) sinc(h),  z = sin(t)/k = l sinc(h) cos(h),  h = t / 2,
- * exact and smooth through theta = 0 (no division by the curvature). 4 x 3 rounded
- * two-term products instead of a full pose product (27 + 9).
+ * exact and smooth through theta = 0 (no division by the curvature); the move is
+ * l sinc(h) (sin(h) gx + cos(h) gz). 5 x 3 rounded two-term products and 3 64 x 32 ones
+ * instead of a full pose product (27 + 9).
  * theta: rad Q4.28, saturated to +-4 rad; tau: rad Q4.28, any value; length (0, 2) m Q2.30.
  * arc and g (either may be NULL) receive the trig values and columns g[0..2][row] for
  * the Jacobian.
@@ -101,10 +102,9 @@ static RM_KIN_NOINLINE void arc_apply(rm_pose_t *f, const rm_kin_arc_t *t,
     q2_30_t sh = t->sin_half, ch = t->cos_half, st = t->sin_tau, ct = t->cos_tau;
     q2_30_t c = dot2_q30(ch, ch, -sh, sh);
     q2_30_t s = rm_mul_shift(sh, ch, 29u); /* 2 sin(h) cos(h) */
-    int32_t l_sh = rm_mul_q30r(length_m_q30, sh);
-    int32_t l_sinc = rm_mul_q30r(length_m_q30, t->sinc_half);
-    int64_t x = rm_mul64x32_shift(l_sh, t->sinc_half, 28); /* Q32, rounded */
-    int64_t z = rm_mul64x32_shift(l_sinc, ch, 28);         /* Q32, rounded */
+    /* x gx + z gz = l sinc(h) (sin(h) gx + cos(h) gz): l sinc(h) in Q32 (rounded) times a
+     * unit-bounded Q30 combination of the columns */
+    int64_t l_sinc = rm_mul64x32_shift(length_m_q30, t->sinc_half, 28);
     for (unsigned a = 0; a < 3u; a++) {
         int32_t *r = f->r[a];
         int32_t gx = dot2_q30(r[0], ct, r[1], st);
@@ -115,7 +115,7 @@ static RM_KIN_NOINLINE void arc_apply(rm_pose_t *f, const rm_kin_arc_t *t,
             g[1][a] = gy;
             g[2][a] = gz;
         }
-        f->p_q32[a] += rm_mul64x32_shift(x, gx, 30) + rm_mul64x32_shift(z, gz, 30);
+        f->p_q32[a] += rm_mul64x32_shift(l_sinc, dot2_q30(sh, gx, ch, gz), 30);
         r[0] = dot2_q30(c, gx, -s, gz);
         r[1] = gy;
         r[2] = dot2_q30(s, gx, c, gz);
