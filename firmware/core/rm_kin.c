@@ -198,8 +198,6 @@ int32_t rm_kin_chain(rm_pose_t *tip, const q16_16_t *kappa_per_m_q16,
     return status;
 }
 
-/* Scale q (Q2.30) to unit length with w >= 0; the zero quaternion becomes the identity.
- * One reciprocal square root. */
 /* sum of v[i]^2, i < n (n <= 4 Q30 values: exact in uint64); one copy for two users. */
 static RM_KIN_NOINLINE uint64_t sum_sq(const int32_t *v, unsigned n)
 {
@@ -208,17 +206,21 @@ static RM_KIN_NOINLINE uint64_t sum_sq(const int32_t *v, unsigned n)
     return acc;
 }
 
-void rm_quat_normalise(q2_30_t q[4])
+/* out = q (Q2.30) scaled to unit length with w >= 0 (out may be q); the zero quaternion
+ * becomes the identity. One reciprocal square root; its saturated 1/0 scales 0 to 0.
+ * noinline: one copy for rm_quat_normalise and rm_rot_from_quat. */
+static RM_KIN_NOINLINE void quat_unit(q2_30_t out[4], const q2_30_t q[4])
 {
     uint64_t n2 = sum_sq(q, 4u);
-    if (n2 == 0) {
-        q[0] = Q2_30_ONE;
-        q[1] = q[2] = q[3] = 0;
-        return;
-    }
     rm_recip_t rec = rm_rsqrt_u64(n2); /* 1 / |q| with |q| in Q30 */
     if (q[0] < 0) rec.m = -rec.m;      /* w >= 0: the sign goes into the scale */
-    for (unsigned i = 0; i < 4u; i++) q[i] = rm_sat32(rm_recip_apply(q[i], rec, 30));
+    for (unsigned i = 0; i < 4u; i++) out[i] = rm_sat32(rm_recip_apply(q[i], rec, 30));
+    if (n2 == 0) out[0] = Q2_30_ONE;
+}
+
+void rm_quat_normalise(q2_30_t q[4])
+{
+    quat_unit(q, q);
 }
 
 /* round((u + v) / 4), or round((u - v) / 4) if minus, for Q30 u, v (|u -+ v| < 2^32:
@@ -266,7 +268,7 @@ static void shepperd(q2_30_t q[4], const rm_pose_t *rot)
 void rm_quat_from_rot(q2_30_t q[4], const rm_pose_t *rot)
 {
     shepperd(q, rot);
-    rm_quat_normalise(q); /* also makes w >= 0 */
+    quat_unit(q, q); /* also makes w >= 0 */
 }
 
 /* Rotation matrix of a quaternion (normalised first, as ik.pose_from_wire does). For each
@@ -275,8 +277,8 @@ void rm_quat_from_rot(q2_30_t q[4], const rm_pose_t *rot)
  * product (Q60 -> Q30). */
 void rm_rot_from_quat(rm_pose_t *rot, const q2_30_t q_in[4])
 {
-    q2_30_t q[4] = {q_in[0], q_in[1], q_in[2], q_in[3]};
-    rm_quat_normalise(q);
+    q2_30_t q[4];
+    quat_unit(q, q_in);
     for (unsigned a = 0; a < 3u; a++) {
         unsigned b = a == 2u ? 0u : a + 1u, c = b == 2u ? 0u : b + 1u;
         int32_t qa = q[a + 1u], qb = q[b + 1u], qc = q[c + 1u];
