@@ -312,8 +312,7 @@ void rm_pose_from_wire(rm_pose_t *out, const rm_wire_pose_t *wire)
 
 /*
  * Rotation vector (axis * angle, angle in [0, pi]) of r, in rad Q4.28; returns the angle.
- * From shepperd()'s quaternion q q_big (made w >= 0; unnormalised: everything below is a
- * ratio): v = q_big sin(angle / 2) axis, s = |v|, angle = atan2(2 s w, w^2 - s^2) (one
+ * From shepperd()'s quaternion q q_big (unnormalised: everything below is a ratio): v = q_big sin(angle / 2) axis, s = |v|, angle = atan2(2 s w, w^2 - s^2) (one
  * CORDIC, robust through half turns where the skew part of r vanishes), vector =
  * v angle / s, also for small angles (the vector's error stays the CORDIC's, absolute).
  */
@@ -321,10 +320,7 @@ q4_28_t rm_rot_log_q28(q4_28_t rotvec_rad_q28[3], const rm_pose_t *rot)
 {
     q2_30_t q[4];
     int32_t *v = &q[1];
-    shepperd(q, rot);
-    if (q[0] < 0) {
-        for (unsigned i = 0; i < 4u; i++) q[i] = -q[i];
-    }
+    shepperd(q, rot); /* w of either sign: -q is the same rotation, see the return */
     /* s = |v| in Q30 and 1/s from one reciprocal square root of |v|^2 (Q60): s = |v|^2 / |v|
      * (relative error ~1e-9; |v|^2 = 0 gives s = 0). |q| = q_big <= 1 keeps s < 2^31. */
     uint64_t s2 = sum_sq(v, 3u);
@@ -337,5 +333,6 @@ q4_28_t rm_rot_log_q28(q4_28_t rotvec_rad_q28[3], const rm_pose_t *rot)
      * s = 0 gives f = 0 */
     int32_t f = rm_sat32(rm_recip_apply(angle, rec, 30));
     for (unsigned i = 0; i < 3u; i++) rotvec_rad_q28[i] = rm_mul_shift(f, v[i], 30u);
-    return angle;
+    /* for w < 0 the angle is negative and the vector still v angle / s, that of -q */
+    return angle < 0 ? -angle : angle;
 }
