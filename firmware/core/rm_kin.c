@@ -7,6 +7,7 @@
 #define RM_KIN_NOINLINE __attribute__((noinline))
 
 #define TURNS_PER_RAD_Q29 1367130551LL /* round(8 / pi * 2^29) */
+#define SQRT2_Q30 1518500250           /* round(sqrt(2) * 2^30) */
 #define SINC_SERIES_LIMIT_Q28 (1 << 27) /* |h| <= 0.5 rad: series; beyond: sin(h) / h */
 
 void rm_pose_identity(rm_pose_t *out)
@@ -25,17 +26,12 @@ int32_t rm_dot3_q30(const int32_t *a, const int32_t *b, unsigned b_stride)
     return rm_round_sat32(acc, 30u);
 }
 
-/* round((a b + c d) / 2^shift), saturated: the two-term product of every rotation entry
- * (one out-of-line copy: GCC would otherwise inline it into each of its call sites). */
-static RM_KIN_NOINLINE int32_t dot2_shift(int32_t a, int32_t b, int32_t c, int32_t d,
-                                          unsigned shift)
+/* round((a b + c d) / 2^30), saturated: the two-term product of every rotation entry (one
+ * out-of-line copy: GCC would otherwise inline it into each of its call sites; four
+ * arguments, all in registers). */
+static RM_KIN_NOINLINE int32_t dot2_q30(int32_t a, int32_t b, int32_t c, int32_t d)
 {
-    return rm_round_sat32((int64_t)a * b + (int64_t)c * d, shift);
-}
-
-static inline int32_t dot2_q30(int32_t a, int32_t b, int32_t c, int32_t d)
-{
-    return dot2_shift(a, b, c, d, 30u);
+    return rm_round_sat32((int64_t)a * b + (int64_t)c * d, 30u);
 }
 
 /* out = a b; out may alias a (computed row by row: row i of the product needs only row i
@@ -274,17 +270,19 @@ void rm_quat_from_rot(q2_30_t q[4], const rm_pose_t *rot)
 /* Rotation matrix of a quaternion (normalised first, as ik.pose_from_wire does). For each
  * axis a with its cyclic successors b, c: r_aa = 1 - 2 (q_b^2 + q_c^2),
  * r_ab = 2 (q_a q_b - w q_c), r_ba = 2 (q_a q_b + w q_c); each entry one rounded two-term
- * product (Q60 -> Q30). */
+ * product (Q60 -> Q30) of the quaternion scaled to length sqrt(2). */
 void rm_rot_from_quat(rm_pose_t *rot, const q2_30_t q_in[4])
 {
     q2_30_t q[4];
     quat_unit(q, q_in);
+    /* |q| = sqrt(2) (components < 1.5 in Q2.30): the products below are then 2 q_i q_j */
+    for (unsigned i = 0; i < 4u; i++) q[i] = rm_mul_q30r(q[i], SQRT2_Q30);
     for (unsigned a = 0; a < 3u; a++) {
         unsigned b = a == 2u ? 0u : a + 1u, c = b == 2u ? 0u : b + 1u;
         int32_t qa = q[a + 1u], qb = q[b + 1u], qc = q[c + 1u];
-        rot->r[a][a] = Q2_30_ONE - dot2_shift(qb, qb, qc, qc, 29u);
-        rot->r[a][b] = dot2_shift(qa, qb, -q[0], qc, 29u);
-        rot->r[b][a] = dot2_shift(qa, qb, q[0], qc, 29u);
+        rot->r[a][a] = Q2_30_ONE - dot2_q30(qb, qb, qc, qc);
+        rot->r[a][b] = dot2_q30(qa, qb, -q[0], qc);
+        rot->r[b][a] = dot2_q30(qa, qb, q[0], qc);
     }
 }
 
