@@ -273,13 +273,16 @@ void rm_quat_from_rot(q2_30_t q[4], const rm_pose_t *rot)
  * product (Q60 -> Q30) of the quaternion scaled to length sqrt(2). */
 void rm_rot_from_quat(rm_pose_t *rot, const q2_30_t q_in[4])
 {
-    q2_30_t q[4];
+    /* w, x, y, z, then x, y again: the cyclic successors of axis a are q[a + 2], q[a + 3] */
+    q2_30_t q[6];
     quat_unit(q, q_in);
     /* |q| = sqrt(2) (components < 1.5 in Q2.30): the products below are then 2 q_i q_j */
     for (unsigned i = 0; i < 4u; i++) q[i] = rm_mul_q30r(q[i], SQRT2_Q30);
+    q[4] = q[1];
+    q[5] = q[2];
     for (unsigned a = 0; a < 3u; a++) {
-        unsigned b = a == 2u ? 0u : a + 1u, c = b == 2u ? 0u : b + 1u;
-        int32_t qa = q[a + 1u], qb = q[b + 1u], qc = q[c + 1u];
+        unsigned b = a == 2u ? 0u : a + 1u;
+        int32_t qa = q[a + 1u], qb = q[a + 2u], qc = q[a + 3u];
         rot->r[a][a] = Q2_30_ONE - dot2_q30(qb, qb, qc, qc);
         rot->r[a][b] = dot2_q30(qa, qb, -q[0], qc);
         rot->r[b][a] = dot2_q30(qa, qb, q[0], qc);
