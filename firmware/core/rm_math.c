@@ -221,10 +221,11 @@ static __attribute__((noinline)) rm_recip_t newton(unsigned root, uint64_t x)
     for (unsigned i = 0; i < 4u; i++) {
         uint32_t w = root != 0u ? (uint32_t)(((uint64_t)y * y) >> 30) : y; /* Q30 */
         int32_t e = (int32_t)(1u << 30) - (int32_t)(uint32_t)(((uint64_t)v * w) >> 32);
-        if (root == 0u) e *= 2; /* y e / 2^root in one rounded shift by 31 */
+        e *= 2 - (int32_t)root; /* y e / 2^root in one rounded shift by 31 */
         y += (uint32_t)(int32_t)(((int64_t)y * e + (1LL << 30)) >> 31);
     }
-    return recip_of(y, root != 0u ? 62 - (int32_t)(k / 2u) : 94 - (int32_t)k);
+    /* 1/x = y 2^-(94 - k), 1/sqrt(x) = y 2^-(62 - k / 2) = y 2^-((124 - k) / 2) */
+    return recip_of(y, (int32_t)(((root != 0u ? 124u : 94u) - k) >> root));
 }
 
 /*
