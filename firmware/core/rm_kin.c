@@ -240,24 +240,28 @@ static RM_KIN_NOINLINE int32_t quarter_sum(int32_t u, int32_t v, int minus)
  */
 static void shepperd(q2_30_t q[4], const rm_pose_t *rot)
 {
-    /* (row, column) of r[u]; r[v] is its transpose */
-    static const uint8_t ROW[4] = {0, 2, 0, 1}, COL[4] = {0, 1, 2, 0};
-    int32_t d0 = rot->r[0][0], d1 = rot->r[1][1], d2 = rot->r[2][2];
+    /* flat row-major index of r[u]; r[v] is its transpose: (1, 2), (0, 2), (0, 1) */
+    static const uint8_t U[4] = {0, 7, 2, 3}, V[4] = {0, 5, 6, 1};
+    const int32_t *r = &rot->r[0][0];
+    int32_t d0 = r[0], d1 = r[4], d2 = r[8];
     unsigned big = 0;
     /* trace < d0 <=> d1 + d2 < 0, and so on (|d| <= 1 in Q30: no int32 overflow) */
     if (d1 < -d2 || d0 < -d2 || d0 < -d1) big = d0 >= d1 && d0 >= d2 ? 1u : d1 >= d2 ? 2u : 3u;
-    int64_t tr = (int64_t)d0 + d1 + d2;
+    /* 4 q_big^2 = 1 + tr (w) or 1 + r_aa - r_bb - r_cc (axis a), in Q30 (<= 4), / 4:
+     * saturates only for a matrix far from a rotation */
+    int64_t n = Q2_30_ONE;
+    for (unsigned k = 0; k < 3u; k++) {
+        int64_t d = r[4u * k];
+        n += big == 0u || k + 1u == big ? d : -d;
+    }
+    q[big] = rm_round_sat32(n, 2u);
     /* the transposed off-diagonal pair of q_i q_j depends only on i ^ j: (w,x) and (y,z):
      * r21, r12; (w,y) and (x,z): r02, r20; (w,z) and (x,y): r10, r01; minus when one of
      * the two is w */
-    int64_t e = big == 0u ? tr : 2 * (int64_t)rot->r[big - 1u][big - 1u] - tr;
-    /* 4 q_j q_big in Q30 (|.| <= 4), / 4: saturates only for a matrix far from a rotation */
-    q[big] = rm_round_sat32(Q2_30_ONE + e, 2u);
     for (unsigned j = 0; j < 4u; j++) {
         if (j == big) continue;
         unsigned x = j ^ big;
-        int32_t u = rot->r[ROW[x]][COL[x]], v = rot->r[COL[x]][ROW[x]];
-        q[j] = quarter_sum(u, v, big == 0u || j == 0u);
+        q[j] = quarter_sum(r[U[x]], r[V[x]], big == 0u || j == 0u);
     }
 }
 
