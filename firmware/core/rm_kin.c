@@ -42,8 +42,10 @@ void rm_pose_mul(rm_pose_t *out, const rm_pose_t *a, const rm_pose_t *b)
     for (unsigned i = 0; i < 3u; i++) {
         int32_t row[3];
         int64_t p = a->p_q32[i];
-        for (unsigned j = 0; j < 3u; j++) row[j] = rm_dot3_q30(a->r[i], &b->r[0][j], 3u);
-        for (unsigned k = 0; k < 3u; k++) p += rm_mul64x32_shift(b->p_q32[k], a->r[i][k], 30);
+        for (unsigned k = 0; k < 3u; k++) {
+            row[k] = rm_dot3_q30(a->r[i], &b->r[0][k], 3u);
+            p += rm_mul64x32_shift(b->p_q32[k], a->r[i][k], 30);
+        }
         for (unsigned j = 0; j < 3u; j++) out->r[i][j] = row[j];
         out->p_q32[i] = p;
     }
