@@ -206,7 +206,7 @@ static RM_KIN_NOINLINE uint64_t sum_sq(const int32_t *v, unsigned n)
 
 /* out = q (Q2.30) scaled to unit length with w >= 0 (out may be q); the zero quaternion
  * becomes the identity. One reciprocal square root; its saturated 1/0 scales 0 to 0.
- * noinline: one copy for rm_quat_normalise and rm_rot_from_quat. */
+ * noinline: one copy for rm_quat_normalise, rm_quat_from_rot and rm_rot_from_quat. */
 static RM_KIN_NOINLINE void quat_unit(q2_30_t out[4], const q2_30_t q[4])
 {
     uint64_t n2 = sum_sq(q, 4u);
@@ -319,9 +319,10 @@ void rm_pose_from_wire(rm_pose_t *out, const rm_wire_pose_t *wire)
 
 /*
  * Rotation vector (axis * angle, angle in [0, pi]) of r, in rad Q4.28; returns the angle.
- * From shepperd()'s quaternion q q_big (unnormalised: everything below is a ratio): v = q_big sin(angle / 2) axis, s = |v|, angle = atan2(2 s w, w^2 - s^2) (one
- * CORDIC, robust through half turns where the skew part of r vanishes), vector =
- * v angle / s, also for small angles (the vector's error stays the CORDIC's, absolute).
+ * From shepperd()'s quaternion q q_big (unnormalised: everything below is a ratio):
+ * v = q_big sin(angle / 2) axis, s = |v|, angle = atan2(2 s w, w^2 - s^2) (one CORDIC,
+ * robust through half turns where the skew part of r vanishes), vector = v angle / s,
+ * also for small angles (the vector's error stays the CORDIC's, absolute).
  */
 q4_28_t rm_rot_log_q28(q4_28_t rotvec_rad_q28[3], const rm_pose_t *rot)
 {

@@ -184,8 +184,8 @@ static rm_recip_t recip_of(uint32_t y, int32_t shift)
  * Square root of an unsigned 64-bit integer, rounded to nearest: for x in format Q2k the
  * result is in Qk (e.g. Q60 -> Q30). Bit by bit from the top: keep each bit of the root
  * whose square stays <= x (exact floor), then x - s^2 > s (<=> x > s^2 + s) rounds up.
- * Range: any x; saturates at UINT32_MAX. 33 32x32 -> 64 products (small, not fast: one
- * per rotation log and per error report).
+ * Range: any x; saturates at UINT32_MAX. 33 32x32 -> 64 products (small, not fast; the
+ * node image no longer links it: its square roots come from rm_rsqrt_u64).
  */
 uint32_t rm_isqrt_u64(uint64_t x)
 {
@@ -230,8 +230,8 @@ static __attribute__((noinline)) rm_recip_t newton(unsigned root, uint64_t x)
 
 /*
  * 1/sqrt(x) for x > 0 as m * 2^-shift (rm_recip_t, m in about [2^30, 2^31]): newton()
- * with v in [2^30, 2^32) (v / 2^32 in [0.25, 1)), relative error ~1e-9 (the truncation
- * of v and y).
+ * with v in [2^30, 2^32) (v / 2^32 in [0.25, 1)), relative error < 3e-9 (measured
+ * 1.4e-9, the truncations of v and y).
  * For x in Q2k, applying it to a value in Qk gives a ratio (e.g. a / sqrt(x)). One call
  * replaces a square root followed by a reciprocal. x = 0 saturates like rm_recip_u64(0).
  */
@@ -243,8 +243,9 @@ rm_recip_t rm_rsqrt_u64(uint64_t x)
 /*
  * Reciprocal of d > 0 as 1/d = m * 2^-shift, m in [2^30, 2^31) (Q30 mantissa in (1, 2]),
  * shift in 31..94: newton() with the divisor normalised to v in [0.5, 1) (32 significant
- * bits, truncation error < 2^-31 relative): < 1e-9 relative
- * (measured 1.6e-9 worst, mostly the truncation of v). d = 0 saturates: m = INT32_MAX, shift = 0. Apply it with rm_recip_apply.
+ * bits, truncation error < 2^-31 relative): relative error < 2e-9 (measured 1.6e-9, the
+ * truncations of v and y). d = 0 saturates: m = INT32_MAX, shift = 0. Apply it with
+ * rm_recip_apply.
  */
 rm_recip_t rm_recip_u64(uint64_t d)
 {
