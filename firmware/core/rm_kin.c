@@ -7,6 +7,7 @@
 #define RM_KIN_NOINLINE __attribute__((noinline))
 
 #define TURNS_PER_RAD_Q29 1367130551LL /* round(8 / pi * 2^29) */
+#define SQRT2_Q30 1518500250           /* round(sqrt(2) * 2^30) */
 #define SINC_SERIES_LIMIT_Q28 (1 << 27) /* |h| <= 0.5 rad: series; beyond: sin(h) / h */
 
 void rm_pose_identity(rm_pose_t *out)
@@ -25,17 +26,12 @@ int32_t rm_dot3_q30(const int32_t *a, const int32_t *b, unsigned b_stride)
     return rm_round_sat32(acc, 30u);
 }
 
-/* round((a b + c d) / 2^shift), saturated: the two-term product of every rotation entry
- * (one out-of-line copy: GCC would otherwise inline it into each of its call sites). */
-static RM_KIN_NOINLINE int32_t dot2_shift(int32_t a, int32_t b, int32_t c, int32_t d,
-                                          unsigned shift)
+/* round((a b + c d) / 2^30), saturated: the two-term product of every rotation entry (one
+ * out-of-line copy: GCC would otherwise inline it into each of its call sites; four
+ * arguments, all in registers). */
+static RM_KIN_NOINLINE int32_t dot2_q30(int32_t a, int32_t b, int32_t c, int32_t d)
 {
-    return rm_round_sat32((int64_t)a * b + (int64_t)c * d, shift);
-}
-
-static inline int32_t dot2_q30(int32_t a, int32_t b, int32_t c, int32_t d)
-{
-    return dot2_shift(a, b, c, d, 30u);
+    return rm_round_sat32((int64_t)a * b + (int64_t)c * d, 30u);
 }
 
 /* out = a b; out may alias a (computed row by row: row i of the product needs only row i
@@ -46,8 +42,10 @@ void rm_pose_mul(rm_pose_t *out, const rm_pose_t *a, const rm_pose_t *b)
     for (unsigned i = 0; i < 3u; i++) {
         int32_t row[3];
         int64_t p = a->p_q32[i];
-        for (unsigned j = 0; j < 3u; j++) row[j] = rm_dot3_q30(a->r[i], &b->r[0][j], 3u);
-        for (unsigned k = 0; k < 3u; k++) p += rm_mul64x32_shift(b->p_q32[k], a->r[i][k], 30);
+        for (unsigned k = 0; k < 3u; k++) {
+            row[k] = rm_dot3_q30(a->r[i], &b->r[0][k], 3u);
+            p += rm_mul64x32_shift(b->p_q32[k], a->r[i][k], 30);
+        }
         for (unsigned j = 0; j < 3u; j++) out->r[i][j] = row[j];
         out->p_q32[i] = p;
     }
@@ -72,8 +70,9 @@ static q2_30_t sinc_q30(q4_28_t h_q28, q2_30_t sin_h_q30)
  * the arc turns gx, gz about gy by theta and moves the origin by x gx + z gz with the
  * half-angle forms
  *   x = (1 - cos t)/k = l sin(h) sinc(h),  z = sin(t)/k = l sinc(h) cos(h),  h = t / 2,
- * exact and smooth through theta = 0 (no division by the curvature). 4 x 3 rounded
- * two-term products instead of a full pose product (27 + 9).
+ * exact and smooth through theta = 0 (no division by the curvature); the move is
+ * l sinc(h) (sin(h) gx + cos(h) gz). 5 x 3 rounded two-term products and 3 64 x 32 ones
+ * instead of a full pose product (27 + 9).
  * theta: rad Q4.28, saturated to +-4 rad; tau: rad Q4.28, any value; length (0, 2) m Q2.30.
  * arc and g (either may be NULL) receive the trig values and columns g[0..2][row] for
  * the Jacobian.
@@ -101,10 +100,9 @@ static RM_KIN_NOINLINE void arc_apply(rm_pose_t *f, const rm_kin_arc_t *t,
     q2_30_t sh = t->sin_half, ch = t->cos_half, st = t->sin_tau, ct = t->cos_tau;
     q2_30_t c = dot2_q30(ch, ch, -sh, sh);
     q2_30_t s = rm_mul_shift(sh, ch, 29u); /* 2 sin(h) cos(h) */
-    int32_t l_sh = rm_mul_q30r(length_m_q30, sh);
-    int32_t l_sinc = rm_mul_q30r(length_m_q30, t->sinc_half);
-    int64_t x = rm_mul64x32_shift(l_sh, t->sinc_half, 28); /* Q32, rounded */
-    int64_t z = rm_mul64x32_shift(l_sinc, ch, 28);         /* Q32, rounded */
+    /* x gx + z gz = l sinc(h) (sin(h) gx + cos(h) gz): l sinc(h) in Q32 (rounded) times a
+     * unit-bounded Q30 combination of the columns */
+    int64_t l_sinc = rm_mul64x32_shift(length_m_q30, t->sinc_half, 28);
     for (unsigned a = 0; a < 3u; a++) {
         int32_t *r = f->r[a];
         int32_t gx = dot2_q30(r[0], ct, r[1], st);
@@ -115,7 +113,7 @@ static RM_KIN_NOINLINE void arc_apply(rm_pose_t *f, const rm_kin_arc_t *t,
             g[1][a] = gy;
             g[2][a] = gz;
         }
-        f->p_q32[a] += rm_mul64x32_shift(x, gx, 30) + rm_mul64x32_shift(z, gz, 30);
+        f->p_q32[a] += rm_mul64x32_shift(l_sinc, dot2_q30(sh, gx, ch, gz), 30);
         r[0] = dot2_q30(c, gx, -s, gz);
         r[1] = gy;
         r[2] = dot2_q30(s, gx, c, gz);
@@ -198,8 +196,6 @@ int32_t rm_kin_chain(rm_pose_t *tip, const q16_16_t *kappa_per_m_q16,
     return status;
 }
 
-/* Scale q (Q2.30) to unit length with w >= 0; the zero quaternion becomes the identity.
- * One reciprocal square root. */
 /* sum of v[i]^2, i < n (n <= 4 Q30 values: exact in uint64); one copy for two users. */
 static RM_KIN_NOINLINE uint64_t sum_sq(const int32_t *v, unsigned n)
 {
@@ -208,97 +204,94 @@ static RM_KIN_NOINLINE uint64_t sum_sq(const int32_t *v, unsigned n)
     return acc;
 }
 
-void rm_quat_normalise(q2_30_t q[4])
+/* out = q (Q2.30) scaled to unit length with w >= 0 (out may be q); the zero quaternion
+ * becomes the identity. One reciprocal square root; its saturated 1/0 scales 0 to 0.
+ * noinline: one copy for rm_quat_normalise, rm_quat_from_rot and rm_rot_from_quat. */
+static RM_KIN_NOINLINE void quat_unit(q2_30_t out[4], const q2_30_t q[4])
 {
     uint64_t n2 = sum_sq(q, 4u);
-    if (n2 == 0) {
-        q[0] = Q2_30_ONE;
-        q[1] = q[2] = q[3] = 0;
-        return;
-    }
     rm_recip_t rec = rm_rsqrt_u64(n2); /* 1 / |q| with |q| in Q30 */
     if (q[0] < 0) rec.m = -rec.m;      /* w >= 0: the sign goes into the scale */
-    for (unsigned i = 0; i < 4u; i++) q[i] = rm_sat32(rm_recip_apply(q[i], rec, 30));
+    for (unsigned i = 0; i < 4u; i++) out[i] = rm_sat32(rm_recip_apply(q[i], rec, 30));
+    if (n2 == 0) out[0] = Q2_30_ONE;
 }
 
-/* q = sqrt(max(0, v)) / 2 for v in Q30 and 1/q (in 1/Q30 units), from one reciprocal
- * square root r = 1/sqrt(v_int) of the raw Q30 integer: q = v_int r 2^14 in Q30,
- * 1/q = r 2^-14. (rsqrt normalises by an even shift, so r's mantissa is the one of
- * 1/sqrt(v << 30): no 64-bit shift needed.) v <= 0 gives q = 0 (1/q saturated). */
-static int32_t sqrt_half_q30(int64_t v_q30, rm_recip_t *inv)
+void rm_quat_normalise(q2_30_t q[4])
 {
-    if (v_q30 <= 0) {
-        inv->m = INT32_MAX; /* as rm_recip_u64(0) */
-        inv->shift = 0;
-        return 0;
-    }
-    rm_recip_t r = rm_rsqrt_u64((uint64_t)v_q30);
-    inv->m = r.m;
-    inv->shift = r.shift + 14;
-    return rm_sat32(rm_mul64x32_shift(v_q30, r.m, r.shift - 14));
+    quat_unit(q, q);
 }
 
-/* (u + v) / (4 big), or (u - v) / (4 big) if minus, for the Shepperd off-terms: u, v Q30
- * (|u -+ v| <= 4: int64), big Q30 in [0.5, 1]. noinline: the 64-bit sum stays out of
- * shepperd's frame (on a deep stack path). */
-static RM_KIN_NOINLINE int32_t quarter_ratio(int32_t u, int32_t v, int minus,
-                                             const rm_recip_t *big)
+/* round((u + v) / 4), or round((u - v) / 4) if minus, for Q30 u, v (|u -+ v| < 2^32:
+ * int64). noinline: GCC spills the 64-bit sum badly in shepperd's loop. */
+static RM_KIN_NOINLINE int32_t quarter_sum(int32_t u, int32_t v, int minus)
 {
-    int64_t num = minus ? (int64_t)u - v : (int64_t)u + v;
-    return rm_sat32(rm_recip_apply(num, *big, 28));
+    return rm_round_sat32(minus ? (int64_t)u - v : (int64_t)u + v, 2u);
 }
 
 /*
- * Unit quaternion (w >= 0) of a rotation matrix (ik.pose_to_wire's quaternion). Shepperd's
- * method: the largest of w, x, y, z (>= 1/2; the argmax of trace, r00, r11, r22, first on
- * ties, as ik.pose_to_wire) from the diagonal with one square root,
- * 4 w^2 = 1 + tr, 4 q_a^2 = 1 + 2 r_aa - tr, the other three from sums and differences of
- * the off-diagonal pairs with one reciprocal; robust for every rotation including half
- * turns. Not normalised (|q| = 1 within 1e-9 for a rotation).
+ * Quaternion of a rotation matrix, scaled by its largest component: Shepperd's method
+ * without its square root and reciprocal. The largest of w, x, y, z (the argmax of
+ * trace, r00, r11, r22, first on ties, as ik.pose_to_wire) comes from the diagonal,
+ * 4 w^2 = 1 + tr, 4 q_a^2 = 1 + 2 r_aa - tr, the products of the others with it from
+ * sums and differences of the off-diagonal pairs, 4 q_i q_j = r[u] -+ r[v]; dividing
+ * every 4 q_i q_big by 4 gives q q_big: the same direction as the unit quaternion, robust
+ * for every rotation including half turns, with |q q_big| = q_big in [1/2, 1] for a
+ * rotation (the four 1 + e sum to 4, so the largest is >= 1: never the zero quaternion).
+ * Its callers only use ratios (normalisation, the rotation log's atan2 and v / |v|).
+ * Each component is one rounding of an exact sum (Q30 / 4: 4.7e-10 absolute).
  */
 static void shepperd(q2_30_t q[4], const rm_pose_t *rot)
 {
-    /* (row, column) of r[u]; r[v] is its transpose */
-    static const uint8_t ROW[4] = {0, 2, 0, 1}, COL[4] = {0, 1, 2, 0};
-    int32_t d0 = rot->r[0][0], d1 = rot->r[1][1], d2 = rot->r[2][2];
+    /* flat row-major index of r[u]; r[v] is its transpose: (1, 2), (0, 2), (0, 1) */
+    static const uint8_t U[4] = {0, 7, 2, 3}, V[4] = {0, 5, 6, 1};
+    const int32_t *r = &rot->r[0][0];
+    int32_t d0 = r[0], d1 = r[4], d2 = r[8];
     unsigned big = 0;
     /* trace < d0 <=> d1 + d2 < 0, and so on (|d| <= 1 in Q30: no int32 overflow) */
     if (d1 < -d2 || d0 < -d2 || d0 < -d1) big = d0 >= d1 && d0 >= d2 ? 1u : d1 >= d2 ? 2u : 3u;
-    int64_t tr = (int64_t)d0 + d1 + d2;
-    rm_recip_t rb;
-    int64_t e = big == 0u ? tr : 2 * (int64_t)rot->r[big - 1u][big - 1u] - tr;
-    q[big] = sqrt_half_q30(Q2_30_ONE + e, &rb); /* 4 q_big^2 = 1 + e */
-    /* 4 q_i q_j = r[u] -+ r[v] for a transposed off-diagonal pair that depends only on
-     * i ^ j: (w,x) and (y,z): r21, r12; (w,y) and (x,z): r02, r20; (w,z) and (x,y): r10,
-     * r01; minus when one of the two is w. */
+    /* 4 q_big^2 = 1 + tr (w) or 1 + r_aa - r_bb - r_cc (axis a), in Q30 (<= 4), / 4:
+     * saturates only for a matrix far from a rotation */
+    int64_t n = Q2_30_ONE;
+    for (unsigned k = 0; k < 3u; k++) {
+        int64_t d = r[4u * k];
+        n += big == 0u || k + 1u == big ? d : -d;
+    }
+    q[big] = rm_round_sat32(n, 2u);
+    /* the transposed off-diagonal pair of q_i q_j depends only on i ^ j: (w,x) and (y,z):
+     * r21, r12; (w,y) and (x,z): r02, r20; (w,z) and (x,y): r10, r01; minus when one of
+     * the two is w */
     for (unsigned j = 0; j < 4u; j++) {
         if (j == big) continue;
         unsigned x = j ^ big;
-        int32_t u = rot->r[ROW[x]][COL[x]], v = rot->r[COL[x]][ROW[x]];
-        q[j] = quarter_ratio(u, v, big == 0u || j == 0u, &rb);
+        q[j] = quarter_sum(r[U[x]], r[V[x]], big == 0u || j == 0u);
     }
 }
 
 void rm_quat_from_rot(q2_30_t q[4], const rm_pose_t *rot)
 {
     shepperd(q, rot);
-    rm_quat_normalise(q); /* also makes w >= 0 */
+    quat_unit(q, q); /* also makes w >= 0 */
 }
 
 /* Rotation matrix of a quaternion (normalised first, as ik.pose_from_wire does). For each
  * axis a with its cyclic successors b, c: r_aa = 1 - 2 (q_b^2 + q_c^2),
  * r_ab = 2 (q_a q_b - w q_c), r_ba = 2 (q_a q_b + w q_c); each entry one rounded two-term
- * product (Q60 -> Q30). */
+ * product (Q60 -> Q30) of the quaternion scaled to length sqrt(2). */
 void rm_rot_from_quat(rm_pose_t *rot, const q2_30_t q_in[4])
 {
-    q2_30_t q[4] = {q_in[0], q_in[1], q_in[2], q_in[3]};
-    rm_quat_normalise(q);
+    /* w, x, y, z, then x, y again: the cyclic successors of axis a are q[a + 2], q[a + 3] */
+    q2_30_t q[6];
+    quat_unit(q, q_in);
+    /* |q| = sqrt(2) (components < 1.5 in Q2.30): the products below are then 2 q_i q_j */
+    for (unsigned i = 0; i < 4u; i++) q[i] = rm_mul_q30r(q[i], SQRT2_Q30);
+    q[4] = q[1];
+    q[5] = q[2];
     for (unsigned a = 0; a < 3u; a++) {
-        unsigned b = a == 2u ? 0u : a + 1u, c = b == 2u ? 0u : b + 1u;
-        int32_t qa = q[a + 1u], qb = q[b + 1u], qc = q[c + 1u];
-        rot->r[a][a] = Q2_30_ONE - dot2_shift(qb, qb, qc, qc, 29u);
-        rot->r[a][b] = dot2_shift(qa, qb, -q[0], qc, 29u);
-        rot->r[b][a] = dot2_shift(qa, qb, q[0], qc, 29u);
+        unsigned b = a == 2u ? 0u : a + 1u;
+        int32_t qa = q[a + 1u], qb = q[a + 2u], qc = q[a + 3u];
+        rot->r[a][a] = Q2_30_ONE - dot2_q30(qb, qb, qc, qc);
+        rot->r[a][b] = dot2_q30(qa, qb, -q[0], qc);
+        rot->r[b][a] = dot2_q30(qa, qb, q[0], qc);
     }
 }
 
@@ -326,32 +319,28 @@ void rm_pose_from_wire(rm_pose_t *out, const rm_wire_pose_t *wire)
 
 /*
  * Rotation vector (axis * angle, angle in [0, pi]) of r, in rad Q4.28; returns the angle.
- * From Shepperd's quaternion (w >= 0, unnormalised: everything below is a ratio or within
- * 1e-9 of one): v = sin(angle / 2) axis, s = |v|, angle = atan2(2 s w, w^2 - s^2) (one
- * CORDIC, robust through half turns where the skew part of r vanishes), vector =
- * v angle / s. For s < 2^-9 (the converging case) the series angle = 2 asin(s) =
- * 2 s (1 + s^2 / 6), omitted terms < 1e-10 relative: no CORDIC, no reciprocal.
+ * From shepperd()'s quaternion q q_big (unnormalised: everything below is a ratio):
+ * v = q_big sin(angle / 2) axis, s = |v|, angle = atan2(2 s w, w^2 - s^2) (one CORDIC,
+ * robust through half turns where the skew part of r vanishes), vector = v angle / s,
+ * also for small angles (the vector's error stays the CORDIC's, absolute).
  */
 q4_28_t rm_rot_log_q28(q4_28_t rotvec_rad_q28[3], const rm_pose_t *rot)
 {
     q2_30_t q[4];
     int32_t *v = &q[1];
-    shepperd(q, rot);
-    if (q[0] < 0) {
-        for (unsigned i = 0; i < 4u; i++) q[i] = -q[i];
-    }
-    /* s = |v| in Q30 (sqrt of Q60, exactly rounded; |q| = 1 within 1e-9 keeps it < 2^31) */
-    int32_t s = (int32_t)rm_isqrt_u64(sum_sq(v, 3u));
-    int32_t f; /* angle / s in Q29 */
-    q4_28_t angle;
-    if (s < (1 << 21)) {
-        f = Q2_30_ONE + rm_mul_q30r(rm_mul_q30r(s, s), 178956971); /* 1 + s^2 / 6 */
-        angle = rm_mul_shift(f, s, 31u);                          /* 2 s f: Q60 -> Q28 */
-    } else {
-        angle = rm_atan2_q28(rm_mul_shift(s, q[0], 29u), dot2_q30(q[0], q[0], -s, s));
-        /* angle Q28 * 2^31 / s (Q30) = angle / s in Q29; angle / s <= pi for s >= 2^-9 */
-        f = rm_sat32(rm_recip_apply(angle, rm_recip_u64((uint64_t)s), 31));
-    }
-    for (unsigned i = 0; i < 3u; i++) rotvec_rad_q28[i] = rm_mul_shift(f, v[i], 31u);
-    return angle;
+    shepperd(q, rot); /* w of either sign: -q is the same rotation, see the return */
+    /* s = |v| in Q30 and 1/s from one reciprocal square root of |v|^2 (Q60): s = |v|^2 / |v|
+     * (relative error ~1e-9; |v|^2 = 0 gives s = 0). |q| = q_big <= 1 keeps s < 2^31. */
+    uint64_t s2 = sum_sq(v, 3u);
+    rm_recip_t rec = rm_rsqrt_u64(s2);
+    int32_t s = rm_sat32(rm_mul64x32_shift((int64_t)s2, rec.m, rec.shift));
+    q4_28_t angle = rm_atan2_q28(rm_mul_shift(s, q[0], 29u), dot2_q30(q[0], q[0], -s, s));
+    /* angle Q28 * 2^30 / s (Q30) = angle / s in Q28 (1/s = rec 2^30): with |q| = q_big in
+     * [1/2, 1], in [2, 2 pi] but for the CORDIC's absolute error (1.7e-8 rad) at tiny s,
+     * which the product with v below turns back into an absolute error of the vector;
+     * s = 0 gives f = 0 */
+    int32_t f = rm_sat32(rm_recip_apply(angle, rec, 30));
+    for (unsigned i = 0; i < 3u; i++) rotvec_rad_q28[i] = rm_mul_shift(f, v[i], 30u);
+    /* for w < 0 the angle is negative and the vector still v angle / s, that of -q */
+    return angle < 0 ? -angle : angle;
 }

@@ -14,7 +14,7 @@
 /* Taylor coefficients in Q2.30 (Horner order, rm_horner_q30): |x| <= pi/4 after range
  * reduction, so the first omitted terms are x^11/11! < 1.8e-9 (sin) and x^12/12! < 1.2e-10
  * (cos). SINC_Q30 is sin(x) / x = 1 - x^2/6 + ... as a series in x^2; sin(x) =
- * x + x x^2 P(x^2) with P = SINC_Q30 + 1 (the leading 1 left out, for the rounding);
+ * x SINC_Q30(x^2) (max error measured 3.3e-9, the same as with x + x x^2 P(x^2));
  * cos(x) = COS_Q30(x^2), the leading 1 included. */
 static const int32_t SINC_Q30[5] = {Q2_30_ONE, -178956971, 8947849, -213044, 2959};
 static const int32_t COS_Q30[6] = {Q2_30_ONE, -536870912, 44739243, -1491308, 26631, -296};
@@ -59,7 +59,7 @@ void rm_sincos_turns_q30(rm_turns_t angle, q2_30_t *sin_q30, q2_30_t *cos_q30)
     int32_t x = rm_mul_q30r(r, PI_HALF_Q30); /* |x| <= pi/4 in Q2.30 */
     int32_t x2 = rm_mul_q30r(x, x);
     /* written through the outputs: fewer values live across the calls, a smaller frame */
-    *sin_q30 = x + rm_mul_q30r(x, rm_mul_q30r(x2, rm_horner_q30(SINC_Q30 + 1, 4u, x2)));
+    *sin_q30 = rm_mul_q30r(x, rm_sinc_series_q30(x2));
     *cos_q30 = rm_horner_q30(COS_Q30, 6u, x2);
     /* rotate (sin, cos) by the quadrant: +1/4 turn maps (s, c) to (c, -s), +1/2 negates */
     int32_t sn = *sin_q30, cs = *cos_q30;
@@ -124,15 +124,15 @@ q4_28_t rm_atan2_q28(int32_t y, int32_t x)
     for (unsigned i = 0; i < 30u; i++) {
         int32_t xs = (int32_t)(vx >> i), ys = vy >> i; /* vx >> i < 2^31 once i >= 1 */
         int32_t step = i < ATAN_TABLE_N ? ATAN_Q28[i] : (1 << 28) >> i;
-        if (vy > 0) {
-            vx += (uint32_t)ys;
-            vy -= xs;
-            z += step;
-        } else if (vy < 0) {
-            vx += (uint32_t)-ys;
-            vy += xs;
-            z -= step;
+        if (vy == 0) break; /* on the axis: done (atan2(0, x) is exact) */
+        if (vy < 0) {       /* turn the other way: vx grows either way */
+            ys = -ys;
+            xs = -xs;
+            step = -step;
         }
+        vx += (uint32_t)ys;
+        vy -= xs;
+        z += step;
     }
     /* z = atan(|y| / |x|) in about [0, pi/2]; pi stays +pi for y < 0 (range (-pi, pi]) */
     if (x < 0) z = Q4_28_PI - z;
@@ -158,10 +158,11 @@ static unsigned clz64(uint64_t x)
     return n;
 }
 
-/* 1/sqrt(v) at the midpoints of v in [4/16, 16/16) by sixteenths, Q2.30. */
-static const int32_t RSQRT_Q30[12] = {
-    2024667000, 1831380208, 1684624773, 1568300315, 1473161629, 1393471397, 1325455684,
-    1266516759, 1214800200, 1168942037, 1127913670, 1090922784};
+/* Linear start values a - b v (Q30, v / 2^32 as below) of newton(): [0] 1/v on [0.5, 1),
+ * 48/17 - 32/17 v (relative error 1/17); [1] 1/sqrt(v) on [0.25, 1), 2.13275 - 1.2187 v
+ * (minimax, relative error 8.6e-2). */
+static const uint32_t NEWTON_START[2][2] = {{3031741059u, 2021160706u},
+                                            {2290022875u, 1308569161u}};
 
 /* The top 32 bits of x << k (x normalised by its leading zeros). */
 static uint32_t top32(uint64_t x, unsigned k)
@@ -183,8 +184,8 @@ static rm_recip_t recip_of(uint32_t y, int32_t shift)
  * Square root of an unsigned 64-bit integer, rounded to nearest: for x in format Q2k the
  * result is in Qk (e.g. Q60 -> Q30). Bit by bit from the top: keep each bit of the root
  * whose square stays <= x (exact floor), then x - s^2 > s (<=> x > s^2 + s) rounds up.
- * Range: any x; saturates at UINT32_MAX. 33 32x32 -> 64 products (small, not fast: one
- * per rotation log and per error report).
+ * Range: any x; saturates at UINT32_MAX. 33 32x32 -> 64 products (small, not fast; the
+ * node image no longer links it: its square roots come from rm_rsqrt_u64).
  */
 uint32_t rm_isqrt_u64(uint64_t x)
 {
@@ -198,48 +199,57 @@ uint32_t rm_isqrt_u64(uint64_t x)
 }
 
 /*
- * 1/sqrt(x) for x > 0 as m * 2^-shift (rm_recip_t, m in about [2^30, 2^31]): x normalised
- * by an even shift k to v = (x << k) >> 32 in [2^30, 2^32) (v / 2^32 in [0.25, 1)), y in
- * Q30 from a 12-entry table and three Newton steps y <- y (3 - v y^2) / 2 (multiplies
- * only, 32-bit state: y < 2^31, y^2 >> 30 < 2^32), relative error ~1e-9.
+ * The shared Newton-Raphson core of rm_rsqrt_u64 (root = 1) and rm_recip_u64 (root = 0).
+ * x > 0 is normalised by its leading zeros k (even for the square root, so that halving
+ * the exponent is exact) to v = the top 32 bits of x << k, v / 2^32 in [0.25, 1) or
+ * [0.5, 1) (32 significant bits: truncation error < 2^-30 relative); then y ~ 1/sqrt(v)
+ * or 1/v in Q30 from the linear start NEWTON_START and four steps of
+ *   e = 1 - v y^(1 + root),   y <- y + y e / 2^root
+ * (y (3 - v y^2) / 2 and y (2 - v y); the relative error goes 8.6e-2 -> 1.6e-2 ->
+ * 3.8e-4 -> 2.2e-7 -> 1e-13 for the square root, faster for the reciprocal), multiplies
+ * only, 32-bit state: y <= 2^31 (the square root's steps undershoot, so y^2 >> 30 < 2^32
+ * where it is formed), the error term e (Q30) is signed and small, y e rounded.
+ * noinline, root first: one copy (x stays in r2:r3).
+ */
+static __attribute__((noinline)) rm_recip_t newton(unsigned root, uint64_t x)
+{
+    if (x == 0) return recip_of(0xFFFFFFFFu, 0); /* the saturated 1/0 */
+    unsigned k = clz64(x) & ~root;
+    uint32_t v = top32(x, k);
+    const uint32_t *start = NEWTON_START[root];
+    uint32_t y = start[0] - (uint32_t)(((uint64_t)start[1] * v) >> 32);
+    for (unsigned i = 0; i < 4u; i++) {
+        uint32_t w = root != 0u ? (uint32_t)(((uint64_t)y * y) >> 30) : y; /* Q30 */
+        int32_t e = (int32_t)(1u << 30) - (int32_t)(uint32_t)(((uint64_t)v * w) >> 32);
+        e *= 2 - (int32_t)root; /* y e / 2^root in one rounded shift by 31 */
+        y += (uint32_t)(int32_t)(((int64_t)y * e + (1LL << 30)) >> 31);
+    }
+    /* 1/x = y 2^-(94 - k), 1/sqrt(x) = y 2^-(62 - k / 2) = y 2^-((124 - k) / 2) */
+    return recip_of(y, (int32_t)(((root != 0u ? 124u : 94u) - k) >> root));
+}
+
+/*
+ * 1/sqrt(x) for x > 0 as m * 2^-shift (rm_recip_t, m in about [2^30, 2^31]): newton()
+ * with v in [2^30, 2^32) (v / 2^32 in [0.25, 1)), relative error < 3e-9 (measured
+ * 1.4e-9, the truncations of v and y).
  * For x in Q2k, applying it to a value in Qk gives a ratio (e.g. a / sqrt(x)). One call
  * replaces a square root followed by a reciprocal. x = 0 saturates like rm_recip_u64(0).
  */
 rm_recip_t rm_rsqrt_u64(uint64_t x)
 {
-    if (x == 0) return recip_of(0xFFFFFFFFu, 0);
-    unsigned k = clz64(x) & ~1u;
-    uint32_t v = top32(x, k);
-    uint32_t y = (uint32_t)RSQRT_Q30[(v >> 28) - 4u];
-    for (unsigned i = 0; i < 3u; i++) {
-        uint32_t y2 = (uint32_t)(((uint64_t)y * y) >> 30);   /* Q30 */
-        uint32_t vy2 = (uint32_t)(((uint64_t)v * y2) >> 32); /* Q30 */
-        uint32_t t = vy2 < (3u << 30) ? (3u << 30) - vy2 : 0u;
-        y = (uint32_t)(((uint64_t)y * t) >> 31);
-    }
-    return recip_of(y, 62 - (int32_t)(k / 2u));
+    return newton(1u, x);
 }
 
 /*
  * Reciprocal of d > 0 as 1/d = m * 2^-shift, m in [2^30, 2^31) (Q30 mantissa in (1, 2]),
- * shift in 31..94. The divisor is normalised to v in [0.5, 1) (32 significant bits,
- * truncation error < 2^-31 relative), then y = 1/v by Newton-Raphson y <- y (2 - v y)
- * from the linear start 48/17 - 32/17 v (error 1/17): 3 steps give < 1e-9 relative
- * (32-bit state: y <= 2^31, the error term e = 1 - v y is small and signed).
- * d = 0 saturates: m = INT32_MAX, shift = 0. Apply it with rm_recip_apply.
+ * shift in 31..94: newton() with the divisor normalised to v in [0.5, 1) (32 significant
+ * bits, truncation error < 2^-31 relative): relative error < 2e-9 (measured 1.6e-9, the
+ * truncations of v and y). d = 0 saturates: m = INT32_MAX, shift = 0. Apply it with
+ * rm_recip_apply.
  */
 rm_recip_t rm_recip_u64(uint64_t d)
 {
-    if (d == 0) return recip_of(0xFFFFFFFFu, 0);
-    unsigned k = clz64(d);
-    uint32_t v = top32(d, k); /* [2^31, 2^32): v / 2^32 in [0.5, 1) */
-    uint32_t y = 3031741059u - (uint32_t)((2021160706ULL * v) >> 32); /* Q30 */
-    for (unsigned i = 0; i < 3u; i++) {
-        uint32_t vy = (uint32_t)(((uint64_t)v * y) >> 32); /* v * y in Q30, about 2^30 */
-        int32_t e = (int32_t)(1u << 30) - (int32_t)vy;
-        y += (uint32_t)(int32_t)(((int64_t)y * e + (1LL << 29)) >> 30);
-    }
-    return recip_of(y, 94 - (int32_t)k);
+    return newton(0u, d);
 }
 
 #if defined(__OPTIMIZE_SIZE__)
