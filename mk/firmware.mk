@@ -45,9 +45,12 @@ FW_ARCH := -mcpu=cortex-m0 -mthumb
 # FW_DEFINES: board knobs, e.g. FW_DEFINES=-DRM_BOARD_TX_BYTES=64u (a clean rebuild applies it)
 FW_DEFINES ?=
 # -ffreestanding: no hosted libc assumptions; -fno-tree-loop-distribute-patterns: keep
-# copy/zero loops as loops (no memcpy/memset calls the image would have to provide).
+# copy/zero loops as loops (no memcpy/memset calls the image would have to provide);
+# -fno-jump-tables: the node's sparse message switches as compare chains, without libgcc's
+# __gnu_thumb1_case_* helpers (-36 B measured on 2026-12-13).
 FW_CFLAGS := $(FW_ARCH) -Os -ffreestanding -ffunction-sections -fdata-sections -std=c99 \
-    -Wall -Wextra -Werror -pedantic -fstack-usage -fno-tree-loop-distribute-patterns -g \
+    -Wall -Wextra -Werror -pedantic -fstack-usage -fno-tree-loop-distribute-patterns \
+    -fno-jump-tables -g \
     -MMD -MP -Ifirmware/core -I$(FW_BOARD_DIR) -I$(FW_GEN) $(FW_DEFINES)
 # No -flto: measured on 2026-12-13 it saved ~500 B (24348 -> 23856 B of text; libc_min.c
 # must then be compiled without it, as LTO codegen emits memcpy/memset calls after the libc

@@ -78,15 +78,6 @@ RM_NODE_CHECK(summary, RM_MSG_STATUS_SUMMARY_SIZE == 15 && RM_MSG_STATUS_SUMMARY
 #define RM_NODE_NOINLINE
 #endif
 
-/* on_payload's switch as a compare chain: GCC's jump table spans ids 4..27 for its seven
- * cases and needs libgcc's __gnu_thumb1_case_shi, together 36 B more on the M0 (measured;
- * on_request's denser switch is smaller with its table). GCC for Thumb-1 only. */
-#if defined(__GNUC__) && !defined(__clang__) && defined(__thumb__) && !defined(__thumb2__)
-#define RM_NODE_NO_JUMP_TABLES __attribute__((optimize("no-jump-tables")))
-#else
-#define RM_NODE_NO_JUMP_TABLES
-#endif
-
 #define SEQ_MASK 0x0Fu
 #define IK_SWEEP 0xFFu /* ik_pending: node 0 starts its next forward pass */
 #define ENUM_NONE 0u
@@ -841,7 +832,7 @@ static void on_assign(rm_node_t *node, uint16_t index, uint32_t now_us)
 RM_NODE_CHECK(toward, RM_MSG_STATUS_REQUEST < 32 && RM_MSG_STATUS_SUMMARY < 32);
 
 /* One payload. Not inlined: the IK steps (ik_pending) run only once this frame is gone. */
-static RM_NODE_NOINLINE RM_NODE_NO_JUMP_TABLES void on_payload(rm_node_t *node, uint8_t port,
+static RM_NODE_NOINLINE void on_payload(rm_node_t *node, uint8_t port,
                                                                const uint8_t *p, uint16_t len)
 {
     uint32_t now_us = now_of(node);
