@@ -25,12 +25,9 @@ FW_HEX := $(FW_DIR)/robomat.hex
 FW_MAP := $(FW_DIR)/robomat.map
 FW_LDSCRIPT := $(FW_BOARD_DIR)/stm32f042f6.ld
 
-# The project's budgets (not the part's: 32 KiB flash, 6 KiB RAM). Issue 3 asks for 16 KiB of
-# flash; the node image measures 22.5 KB (the fixed-point 6-DOF window solve, rm_ik + rm_kin +
-# rm_math, is 9.5 KB of it: docs/fixed_point.md). Until it is cut down, the flash budget
-# guards against growth at 24 KiB rather than failing every build; RAM and stack meet the
-# issue's figures.
-FW_FLASH_BUDGET ?= 24576
+# Issue 3's budgets, not the part's (32 KiB flash, 6 KiB RAM). docs/board.md has the measured
+# figures and where the bytes go; override one for an experiment: make firmware FW_..._BUDGET=
+FW_FLASH_BUDGET ?= 16384
 FW_RAM_BUDGET ?= 2048
 FW_STACK_BUDGET ?= 1024
 

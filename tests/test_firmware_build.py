@@ -65,14 +65,14 @@ def symbol(build: Path, name: str) -> int:
 def test_image_is_within_every_budget(build):
     r = report(build)
     assert r["problems"] == []
-    # 24 KiB: the flash budget in force (mk/firmware.mk says why it is not yet 16 KiB)
-    assert 0 < r["size"]["flash"] <= 24576
+    # issue 3's budgets: 16 KiB flash, 2 KiB static RAM, 1 KiB stack
+    assert 0 < r["size"]["flash"] <= 16384
     assert r["size"]["flash"] == r["size"]["text"] + r["size"]["data"]
     assert 0 < r["size"]["ram"] <= 2048
     assert 0 < r["analysis"]["stack"]["worst_bytes"] <= 1024
     assert r["analysis"]["float_helpers"] == []
     out = (build / "stdout.txt").read_text()
-    assert re.search(r"flash \(text\+data\)\s+\d+\s+24576\s+32768", out)
+    assert re.search(r"flash \(text\+data\)\s+\d+\s+16384\s+32768", out)
     assert "worst-case stack" in out and "software divides linked" in out
 
 

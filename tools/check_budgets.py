@@ -4,7 +4,7 @@
 Usage (``make firmware`` runs it)::
 
     tools/check_budgets.py --elf build/fw/robomat.elf --bin build/fw/robomat.bin \\
-        --objdir build/fw/obj [--flash-budget 24576 --ram-budget 2048 --stack-budget 1024]
+        --objdir build/fw/obj [--flash-budget 16384 --ram-budget 2048 --stack-budget 1024]
         [--report build/fw/budget.json]
 
 Prints the size table (text, data, bss; flash = text + data, static RAM = data + bss), the
@@ -471,7 +471,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--elf", type=Path, required=True)
     parser.add_argument("--bin", type=Path, required=True)
     parser.add_argument("--objdir", type=Path, required=True)
-    parser.add_argument("--flash-budget", type=int, default=24576)
+    parser.add_argument("--flash-budget", type=int, default=16384)
     parser.add_argument("--ram-budget", type=int, default=2048)
     parser.add_argument("--stack-budget", type=int, default=1024)
     parser.add_argument("--prefix", default="arm-none-eabi-")
@@ -503,13 +503,18 @@ def main(argv: list[str] | None = None) -> int:
                                            args.prefix)
     s = report["size"]
     if s["flash"] > args.flash_budget:
-        problems.append(f"flash {s['flash']} B exceeds the budget of {args.flash_budget} B")
+        problems.append(f"flash {s['flash']} B exceeds the budget of {args.flash_budget} B "
+                        f"by {s['flash'] - args.flash_budget} B: the largest functions are "
+                        "listed above (FW_FLASH_BUDGET=... overrides it for an experiment)")
     if s["ram"] > args.ram_budget:
-        problems.append(f"static RAM {s['ram']} B exceeds the budget of {args.ram_budget} B")
+        problems.append(f"static RAM {s['ram']} B exceeds the budget of {args.ram_budget} B "
+                        f"by {s['ram'] - args.ram_budget} B: see the map file "
+                        "build/fw/robomat.map (FW_RAM_BUDGET=... overrides it)")
     worst = analysis["stack"]["worst_bytes"]
     if worst > args.stack_budget:
         problems.append(f"worst-case stack {worst} B exceeds the budget of "
-                        f"{args.stack_budget} B")
+                        f"{args.stack_budget} B by {worst - args.stack_budget} B: the deepest "
+                        "path is printed above (FW_STACK_BUDGET=... overrides it)")
     if analysis["float_helpers"]:
         problems.append("float/double helpers linked: " + ", ".join(analysis["float_helpers"]))
     for name, size in report["objects"].items():
