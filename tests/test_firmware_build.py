@@ -77,6 +77,19 @@ def test_image_is_within_every_budget(build):
 
 
 @needs_arm
+def test_flash_by_object_accounts_for_the_image(build):
+    r = report(build)
+    by_object = r["flash_by_object"]
+    # symbols only: the padding between them (a few bytes per function) is nobody's
+    assert 0.97 * r["size"]["flash"] <= sum(by_object.values()) <= r["size"]["flash"]
+    assert list(by_object.values()) == sorted(by_object.values(), reverse=True)
+    assert by_object["core/rm_ik.o"] > 1000 and by_object["board/startup.o"] >= 192
+    assert "libgcc" in by_object  # __aeabi_lmul at least
+    out = (build / "stdout.txt").read_text()
+    assert re.search(r"flash by object, linked: rm_\w+ \d+, ", out)
+
+
+@needs_arm
 def test_stack_analysis_follows_main_and_the_hal_pointers(build):
     levels = report(build)["analysis"]["stack"]["levels"]
     thread = [step.split(" ")[0] for step in levels["thread"]["path"]]

@@ -382,29 +382,48 @@ def object_sizes(objdir: Path, prefix: str) -> dict[str, dict[str, int]]:
     return out
 
 
-def largest_functions(elf: Path, objdir: Path, prefix: str, count: int = 10) -> list[dict]:
-    """The ``count`` largest functions of the image, each with the object it came from.
+def linked_symbols(elf: Path, objdir: Path, prefix: str, kinds: str = "tT") -> list[dict]:
+    """Every sized symbol of the image of the given nm kinds, with the object it came from.
 
     Owners are matched by name and size against every object's symbols (static functions
-    of the same name in two objects differ in size as a rule); a function found in no
-    object is libgcc's.
+    of the same name in two objects differ in size as a rule); a symbol found in no object
+    is libgcc's.
     """
     owners: dict[tuple[str, int], str] = {}
     for obj in sorted(objdir.rglob("*.o")):
         for line in run(f"{prefix}nm", "-S", "--defined-only", str(obj)).splitlines():
             parts = line.split()
-            if len(parts) == 4 and parts[2] in "tT":
+            if len(parts) == 4 and parts[2] in kinds:
                 owners.setdefault((parts[3], int(parts[1], 16)),
                                   obj.relative_to(objdir).as_posix())
-    funcs = []
+    out = []
     for line in run(f"{prefix}nm", "-S", "--defined-only", str(elf)).splitlines():
         parts = line.split()
-        if len(parts) == 4 and parts[2] in "tT":
+        if len(parts) == 4 and parts[2] in kinds:
             size = int(parts[1], 16)
-            funcs.append({"function": parts[3], "bytes": size,
-                          "object": owners.get((parts[3], size), "libgcc")})
+            out.append({"function": parts[3], "bytes": size, "address": int(parts[0], 16),
+                        "object": owners.get((parts[3], size), "libgcc")})
+    return out
+
+
+def largest_functions(elf: Path, objdir: Path, prefix: str, count: int = 10) -> list[dict]:
+    """The ``count`` largest functions of the image, each with the object it came from."""
+    funcs = linked_symbols(elf, objdir, prefix)
     funcs.sort(key=lambda f: (-f["bytes"], f["function"]))
     return funcs[:count]
+
+
+def flash_by_object(elf: Path, objdir: Path, prefix: str) -> dict[str, int]:
+    """Bytes of code and constants each object leaves in the image after --gc-sections
+    (what a change to one source file costs or saves), largest first. Symbols only: the
+    alignment padding between them is in no object."""
+    totals: dict[str, int] = {}
+    seen: set[int] = set()  # libgcc's aliases (__aeabi_lmul = __muldi3) count once
+    for sym in linked_symbols(elf, objdir, prefix, kinds="tTrR"):
+        if sym["address"] not in seen:
+            seen.add(sym["address"])
+            totals[sym["object"]] = totals.get(sym["object"], 0) + sym["bytes"]
+    return dict(sorted(totals.items(), key=lambda kv: (-kv[1], kv[0])))
 
 
 # ---- report ----------------------------------------------------------------------------
@@ -435,6 +454,11 @@ def render(report: dict) -> str:
     for site in a["indirect_calls"]:
         lines.append(f"  indirect call in {site['function']} at {', '.join(site['sites'])}: "
                      f"assumed to reach any of {', '.join(a['address_taken']) or 'nothing'}")
+    by_object = report.get("flash_by_object")
+    if by_object:
+        lines.append("  flash by object, linked: " + ", ".join(
+            f"{name.rsplit('/', 1)[-1].removesuffix('.o')} {size}"
+            for name, size in by_object.items()))
     core = {k: v for k, v in report["objects"].items() if k.startswith("core/")}
     if core:
         total = sum(v["text"] + v["data"] for v in core.values())
@@ -496,6 +520,7 @@ def main(argv: list[str] | None = None) -> int:
                           "stack": args.stack_budget},
               "analysis": analysis, "objects": object_sizes(args.objdir, args.prefix),
               "largest_functions": largest_functions(args.elf, args.objdir, args.prefix),
+              "flash_by_object": flash_by_object(args.elf, args.objdir, args.prefix),
               "problems": problems}
     all_bin = args.all_elf.with_suffix(".bin") if args.all_elf else None
     if args.all_elf and args.all_elf.exists() and all_bin and all_bin.exists():
