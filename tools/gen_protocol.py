@@ -502,9 +502,10 @@ def gen_markdown() -> str:
         "",
         "Handshake and restarts: a sender opens the link with SYN (retransmitted by the timer) "
         "and holds its DATA until the peer ACKs the SYN's number; a receiver takes a SYN's "
-        "number as the one it expects next. A receiver that restarted takes up the number of "
-        "the first DATA frame it gets; a sender that gets an ACK/NAK for frames it never sent "
-        "(the peer restarted) sends SYN again. Frames in flight to a node while it restarts "
+        "number as the one it expects next. A receiver that has seen no SYN since it started "
+        "(it restarted) answers DATA with SYNREQ and never ACKs or NAKs it; the sender then "
+        "reopens with SYN and resends its unacked frames. A sender that gets an ACK/NAK for "
+        "frames it never sent (the peer restarted) sends SYN again too. Frames in flight to a node while it restarts "
         "are lost: the application re-enumerates (see firmware/core/rm_link.h for the exact "
         "rules and their one known blind spot, a stale ACK right after a restart).",
         "",
