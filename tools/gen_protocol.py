@@ -505,9 +505,10 @@ def gen_markdown() -> str:
         "number as the one it expects next. A receiver that has seen no SYN since it started "
         "(it restarted) answers DATA with SYNREQ and never ACKs or NAKs it; the sender then "
         "reopens with SYN and resends its unacked frames. A sender that gets an ACK/NAK for "
-        "frames it never sent (the peer restarted) sends SYN again too. Frames in flight to a node while it restarts "
-        "are lost: the application re-enumerates (see firmware/core/rm_link.h for the exact "
-        "rules and their one known blind spot, a stale ACK right after a restart).",
+        "frames it never sent (the peer restarted) sends SYN again too. Frames in flight to a "
+        "node while it restarts are lost: the application re-enumerates (see "
+        "firmware/core/rm_link.h for the exact rules and their one known blind spot, a stale "
+        "ACK right after a restart).",
         "",
         "Both ends follow the same rules: `firmware/core/rm_link.c` on the nodes, "
         "`robomat.protocol.Link` (its Python twin) on the host; a test feeds both the same "
