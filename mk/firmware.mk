@@ -122,14 +122,15 @@ $(FW_HEX): $(FW_ELF)
 -include $(FW_OBJS:.o=.d)
 
 # ---- The core's C tests built for Thumb (ARMv6-M) and run under qemu-arm (littlefs style) ----
-# Same -mcpu and libgcc as the image, so 64-bit helpers, struct layout and int widths are the
+# Same -mcpu, -Os and libgcc as the image, so 64-bit helpers, struct layout, int widths and
+# the out-of-line Q helpers that -Os selects (rm_fix.h; tests/c/test_qhelpers.c) are the
 # M0's. Newlib provides stdio; firmware/board/stm32f042/qemu/rt.c the Linux syscalls.
 QEMU_ARM ?= qemu-arm
 FW_CTESTS ?= $(sort $(wildcard tests/c/test_*.c))
 FW_QEMU_DIR := $(FW_DIR)/qemu
 FW_QEMU_RT := $(FW_BOARD_DIR)/qemu/rt.c
 FW_QEMU_ELFS = $(patsubst %.c,$(FW_QEMU_DIR)/%.elf,$(notdir $(FW_CTESTS)))
-FW_QEMU_CFLAGS := $(FW_ARCH) -O1 -g -std=c99 -Wall -Wextra -Werror -pedantic \
+FW_QEMU_CFLAGS := $(FW_ARCH) -Os -g -std=c99 -Wall -Wextra -Werror -pedantic \
     -ffunction-sections -fdata-sections -Ifirmware/core -I$(FW_GEN)
 .PHONY: fw-qemu-test
 TEST_DEPS += fw-qemu-test
