@@ -4,6 +4,7 @@
 #include <string.h>
 
 #include "rm_err.h"
+#include "rm_fix.h"
 
 #define RM_CALIB_TEMP_MIN_C_Q8 ((int32_t)RM_CALIB_TEMP_MIN_C * 256)
 #define RM_CALIB_TEMP_MAX_C_Q8 ((int32_t)RM_CALIB_TEMP_MAX_C * 256)
@@ -75,8 +76,8 @@ void rm_calib_init(rm_calib_t *calib)
 }
 
 /* rm_calib_validate's body, inline in rm_calib_load (the node links no other caller) */
-static inline __attribute__((always_inline)) int32_t validate(uint8_t dir, const int16_t *temp_c_q8, const int16_t *kappa_q10,
-                        uint8_t count)
+static RM_ALWAYS_INLINE int32_t validate(uint8_t dir, const int16_t *temp_c_q8,
+                                         const int16_t *kappa_q10, uint8_t count)
 {
     int32_t sign = rm_calib_sign(dir);
     unsigned i;

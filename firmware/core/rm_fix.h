@@ -22,6 +22,16 @@ typedef int16_t q1_15_t;
 typedef int32_t q4_28_t; /* angles [rad] and scaled IK errors (rm_math.h) */
 /* cffi:end */
 
+/* Inlining control for the M0's flash and stack budgets (each use says why): GCC and
+ * Clang; any other compiler gets plain functions. */
+#if defined(__GNUC__)
+#define RM_NOINLINE __attribute__((noinline))
+#define RM_ALWAYS_INLINE inline __attribute__((always_inline))
+#else
+#define RM_NOINLINE
+#define RM_ALWAYS_INLINE inline
+#endif
+
 #define Q16_16_ONE ((q16_16_t)0x00010000)
 #define Q16_16_MAX ((q16_16_t)INT32_MAX)
 #define Q16_16_MIN ((q16_16_t)INT32_MIN)

@@ -14,9 +14,8 @@
 #define DEFAULT_POS_TOL_Q28 268435  /* 1e-3 of the beam length */
 #define TENTH_Q32 429496730         /* 1 / RM_IK_POSITION_WEIGHT */
 #define HUNDREDTH_Q32 42949673      /* 1 / RM_IK_POSITION_WEIGHT^2 */
-/* Keeps a helper's locals out of its caller's frame (the frames would add up), or keeps
- * one copy of a sequence used at many call sites. */
-#define RM_IK_NOINLINE __attribute__((noinline))
+/* RM_NOINLINE here keeps a helper's locals out of its caller's frame (the frames would add
+ * up), or keeps one copy of a sequence used at many call sites. */
 
 /* d/dt sinc(t) = -t/3 + t^3/30 - t^5/840 + t^7/45360 (omitted term < 5e-10 at 0.5). */
 static const int32_t FZ_Q30[4] = {-357913941, 35791394, -1278264, 23672};
@@ -27,7 +26,7 @@ static const uint8_t ROWS[2][ROWS_MAX] = {{0, 1, 2, 3, 4, 5}, {0, 2, 4}};
 static const uint8_t NROWS[4] = {6, 3, 3, 2};
 
 /* x saturated to [-limit, limit] (limit > 0). One copy: the 64-bit compares are long. */
-static RM_IK_NOINLINE int32_t clamp32(int64_t x, int32_t limit)
+static RM_NOINLINE int32_t clamp32(int64_t x, int32_t limit)
 {
     if (x > limit) return limit;
     if (x < -limit) return -limit;
@@ -37,7 +36,7 @@ static RM_IK_NOINLINE int32_t clamp32(int64_t x, int32_t limit)
 /* round(a b 2^-shift) for any formats (rm_mul64x32_shift: shift 0..94), saturated to
  * int32 (+-INT32_MAX): the file's one multiply-round-shift-saturate sequence. With b,
  * shift from an rm_recip_t (b = r.m, shift = r.shift - extra) it is rm_recip_apply. */
-static RM_IK_NOINLINE int32_t mul_sat(int64_t a, int32_t b, int32_t shift)
+static RM_NOINLINE int32_t mul_sat(int64_t a, int32_t b, int32_t shift)
 {
     return clamp32(rm_mul64x32_shift(a, b, shift), INT32_MAX);
 }
@@ -75,7 +74,7 @@ uint32_t rm_ik_node_local_solves(const rm_ik_node_t *node)
 }
 
 /* Position difference [m] Q32.32 over the beam n l, Q4.28, saturated at +-4. */
-static RM_IK_NOINLINE int32_t scaled_q28(const rm_ik_node_t *node, int64_t p_q32)
+static RM_NOINLINE int32_t scaled_q28(const rm_ik_node_t *node, int64_t p_q32)
 {
     return clamp32(rm_mul64x32_shift(p_q32, node->inv_beam.m, node->inv_beam.shift - 28),
                    E_LIMIT_Q28);
@@ -142,7 +141,7 @@ typedef char rm_ik_check_wire[(RM_IK_WIRE_FIRST(rm_ik_prefix_msg_t)
 
 /* A pose from a message's leading wire pose (msg: any of the three messages), in a frame
  * of its own. */
-static RM_IK_NOINLINE void pose_from_msg(rm_pose_t *out, const void *msg)
+static RM_NOINLINE void pose_from_msg(rm_pose_t *out, const void *msg)
 {
     rm_wire_pose_t wire;
     memcpy(&wire, msg, sizeof wire);
@@ -165,7 +164,7 @@ typedef rm_ik_tip_error_t tip_error_t;
 
 /* _Problem.scaled_error, cost and done in one pass (and the tip position, for the next
  * Jacobian); rel: scratch for R* R^T. */
-static RM_IK_NOINLINE void tip_error(const rm_ik_node_t *node, const rm_pose_t *tip,
+static RM_NOINLINE void tip_error(const rm_ik_node_t *node, const rm_pose_t *tip,
                                      rm_pose_t *rel, tip_error_t *out)
 {
     unsigned flags = node->flags;
@@ -257,7 +256,7 @@ typedef struct solve {
 } solve_t;
 
 /* round((a b - c d) 2^-30) for |a|, |c| <= 2^30 (exact in int64), saturated to int32. */
-static RM_IK_NOINLINE int32_t cross2_q30(int32_t a, int32_t b, int32_t c, int32_t d)
+static RM_NOINLINE int32_t cross2_q30(int32_t a, int32_t b, int32_t c, int32_t d)
 {
     return clamp32(rm_rshift_round64((int64_t)a * b - (int64_t)c * d, 30u), INT32_MAX);
 }
@@ -288,7 +287,7 @@ static q2_30_t arc_fz_q30(q4_28_t theta, const rm_kin_arc_t *arc)
  * [g x d + extra; g / 4] with d = (tip - p) / (n l), g Q30, extra Q28.
  * Only the problem's rows are formed.
  */
-static RM_IK_NOINLINE void put_column(solve_t *s, unsigned col, const q2_30_t g[3],
+static RM_NOINLINE void put_column(solve_t *s, unsigned col, const q2_30_t g[3],
                                       const int64_t p_q32[3], const int32_t *extra)
 {
     int32_t d[3];
@@ -311,7 +310,7 @@ static RM_IK_NOINLINE void put_column(solve_t *s, unsigned col, const q2_30_t g[
 /* The bend column's own term (gx fx + gz fz) (l / (n l)), Q28, fx = sinc(h) (cos h -
  * sinc(h) / 2), fz = sinc'(theta): the factors scaled to Q28 first (|f| <= 1 / n, one
  * rounding of 2^-29 each), then one rounded two-term product per row. */
-static RM_IK_NOINLINE void bend_term(const solve_t *s, q2_30_t g[3][3],
+static RM_NOINLINE void bend_term(const solve_t *s, q2_30_t g[3][3],
                                      const rm_kin_arc_t *arc, q4_28_t theta, int32_t out[3])
 {
     q2_30_t lob = s->node->l_over_beam_q30;
@@ -325,7 +324,7 @@ static RM_IK_NOINLINE void bend_term(const solve_t *s, q2_30_t g[3][3],
  * (n l), kappa columns / l: the unknown is theta; rows selected) at s->w, with the frames
  * recomputed from the prefix on the way. In planar mode the tau columns are zero.
  */
-static RM_IK_NOINLINE void window_jacobian(solve_t *s)
+static RM_NOINLINE void window_jacobian(solve_t *s)
 {
     rm_pose_t *f = &s->b.run.frame;
     *f = *s->prefix;
@@ -350,7 +349,7 @@ static RM_IK_NOINLINE void window_jacobian(solve_t *s)
 /* Evaluate the current values (trial = 0: s->w, error into s->err) or the step's
  * (s->b.run.trial, error into the scratch): frame = prefix T_0 .. T_{m-1} suffix (the
  * tip), and its error. */
-static RM_IK_NOINLINE void window_error(solve_t *s, unsigned trial)
+static RM_NOINLINE void window_error(solve_t *s, unsigned trial)
 {
     rm_pose_t *f = &s->b.run.frame;
     const window_t *w = trial ? &s->b.run.trial : &s->w;
@@ -365,7 +364,7 @@ static RM_IK_NOINLINE void window_error(solve_t *s, unsigned trial)
 
 /* (J J^T + lambda^2 I)_ij (frozen columns are zero), Q56 -> Q32 (|J| <= 2: no
  * overflow; lambda^2 <= 2^16 / 100 in Q32). */
-static RM_IK_NOINLINE int64_t a_entry_q32(const solve_t *s, unsigned i, unsigned j)
+static RM_NOINLINE int64_t a_entry_q32(const solve_t *s, unsigned i, unsigned j)
 {
     int64_t acc = 0;
     const int32_t *ji = s->a->step.js[i], *jj = s->a->step.js[j];
@@ -452,7 +451,7 @@ static int64_t dq_of(const solve_t *s, unsigned k)
 
 /* ik._constrained_step: one bend-limited DLS step from s->w into s->b.run.trial (dq is
  * formed column by column from y and J, never stored). */
-static RM_IK_NOINLINE void constrained_step(solve_t *s)
+static RM_NOINLINE void constrained_step(solve_t *s)
 {
     const rm_ik_options_t *o = &s->node->opts;
     q4_28_t limit = o->theta_max_rad_q28;
@@ -515,7 +514,7 @@ static RM_IK_NOINLINE void constrained_step(solve_t *s)
  * quadrupled on failure up to ik.WINDOW_DAMPING_MAX = 256 (here the largest Q8.24 value,
  * 256 - 2^-24).
  */
-static RM_IK_NOINLINE void solve_window(rm_ik_node_t *node, const rm_pose_t *prefix,
+static RM_NOINLINE void solve_window(rm_ik_node_t *node, const rm_pose_t *prefix,
                                         rm_ik_pair_t *values, unsigned m)
 {
     solve_t s;
@@ -563,7 +562,7 @@ static RM_IK_NOINLINE void solve_window(rm_ik_node_t *node, const rm_pose_t *pre
 /* ------------------------------------------------------------------------- messages */
 
 /* The tip's scaled error norm (Q8.24) and done flag, outside the callers' frames. */
-static RM_IK_NOINLINE void report_error(const rm_ik_node_t *node, const rm_pose_t *tip,
+static RM_NOINLINE void report_error(const rm_ik_node_t *node, const rm_pose_t *tip,
                                         uint32_t *error_q24_out, uint8_t *done)
 {
     rm_pose_t rel;
@@ -582,7 +581,7 @@ typedef char rm_ik_check_list[(offsetof(rm_ik_prefix_msg_t, window)
 
 /* A prefix or suffix message's leading part (msg: either): the pose, then the value list
  * src[0..count-1] (the rest zero) and its count. */
-static RM_IK_NOINLINE void put_msg(void *msg, const rm_pose_t *pose, const rm_ik_pair_t *src,
+static RM_NOINLINE void put_msg(void *msg, const rm_pose_t *pose, const rm_ik_pair_t *src,
                                    unsigned count)
 {
     rm_wire_pose_t wire;

@@ -3,8 +3,8 @@
 
 #include "rm_err.h"
 
-/* Keeps a helper out of line where that shortens the deepest stack path (see its use). */
-#define RM_KIN_NOINLINE __attribute__((noinline))
+/* RM_NOINLINE here keeps a helper out of line where that shortens the deepest stack path
+ * (see its use). */
 
 #define TURNS_PER_RAD_Q29 1367130551LL /* round(8 / pi * 2^29) */
 #define SQRT2_Q30 1518500250           /* round(sqrt(2) * 2^30) */
@@ -29,7 +29,7 @@ int32_t rm_dot3_q30(const int32_t *a, const int32_t *b, unsigned b_stride)
 /* round((a b + c d) / 2^30), saturated: the two-term product of every rotation entry (one
  * out-of-line copy: GCC would otherwise inline it into each of its call sites; four
  * arguments, all in registers). */
-static RM_KIN_NOINLINE int32_t dot2_q30(int32_t a, int32_t b, int32_t c, int32_t d)
+static RM_NOINLINE int32_t dot2_q30(int32_t a, int32_t b, int32_t c, int32_t d)
 {
     return rm_round_sat32((int64_t)a * b + (int64_t)c * d, 30u);
 }
@@ -82,7 +82,7 @@ static q2_30_t sinc_q30(q4_28_t h_q28, q2_30_t sin_h_q30)
  * would not do); |theta| <= 4 rad keeps them below 2^31 (no saturation) and the
  * int32 -> uint32 conversion is the exact modular one. noinline (with arc_apply): the
  * deep sin/cos and reciprocal calls then sit on a small frame, not on the loop's. */
-static RM_KIN_NOINLINE void arc_trig(rm_kin_arc_t *t, q4_28_t theta, q4_28_t tau)
+static RM_NOINLINE void arc_trig(rm_kin_arc_t *t, q4_28_t theta, q4_28_t tau)
 {
     if (theta > RM_KIN_THETA_LIMIT_Q28) theta = RM_KIN_THETA_LIMIT_Q28;
     if (theta < -RM_KIN_THETA_LIMIT_Q28) theta = -RM_KIN_THETA_LIMIT_Q28;
@@ -94,7 +94,7 @@ static RM_KIN_NOINLINE void arc_trig(rm_kin_arc_t *t, q4_28_t theta, q4_28_t tau
 }
 
 /* f = f T from the element's trig values (the body of rm_kin_advance, formats there). */
-static RM_KIN_NOINLINE void arc_apply(rm_pose_t *f, const rm_kin_arc_t *t,
+static RM_NOINLINE void arc_apply(rm_pose_t *f, const rm_kin_arc_t *t,
                                       q2_30_t length_m_q30, q2_30_t g[3][3])
 {
     q2_30_t sh = t->sin_half, ch = t->cos_half, st = t->sin_tau, ct = t->cos_tau;
@@ -197,7 +197,7 @@ int32_t rm_kin_chain(rm_pose_t *tip, const q16_16_t *kappa_per_m_q16,
 }
 
 /* sum of v[i]^2, i < n (n <= 4 Q30 values: exact in uint64); one copy for two users. */
-static RM_KIN_NOINLINE uint64_t sum_sq(const int32_t *v, unsigned n)
+static RM_NOINLINE uint64_t sum_sq(const int32_t *v, unsigned n)
 {
     uint64_t acc = 0;
     for (unsigned i = 0; i < n; i++) acc += (uint64_t)((int64_t)v[i] * v[i]);
@@ -207,7 +207,7 @@ static RM_KIN_NOINLINE uint64_t sum_sq(const int32_t *v, unsigned n)
 /* out = q (Q2.30) scaled to unit length with w >= 0 (out may be q); the zero quaternion
  * becomes the identity. One reciprocal square root; its saturated 1/0 scales 0 to 0.
  * noinline: one copy for rm_quat_normalise, rm_quat_from_rot and rm_rot_from_quat. */
-static RM_KIN_NOINLINE void quat_unit(q2_30_t out[4], const q2_30_t q[4])
+static RM_NOINLINE void quat_unit(q2_30_t out[4], const q2_30_t q[4])
 {
     uint64_t n2 = sum_sq(q, 4u);
     rm_recip_t rec = rm_rsqrt_u64(n2); /* 1 / |q| with |q| in Q30 */
@@ -223,7 +223,7 @@ void rm_quat_normalise(q2_30_t q[4])
 
 /* round((u + v) / 4), or round((u - v) / 4) if minus, for Q30 u, v (|u -+ v| < 2^32:
  * int64). noinline: GCC spills the 64-bit sum badly in shepperd's loop. */
-static RM_KIN_NOINLINE int32_t quarter_sum(int32_t u, int32_t v, int minus)
+static RM_NOINLINE int32_t quarter_sum(int32_t u, int32_t v, int minus)
 {
     return rm_round_sat32(minus ? (int64_t)u - v : (int64_t)u + v, 2u);
 }

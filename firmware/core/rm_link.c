@@ -21,9 +21,9 @@
 #define RM_LINK_SYN_SENT 0x40u /* our SYN is out (retransmitted by the timer until acked) */
 #define RM_LINK_RX_STARTED 0x80u /* a SYN arrived since init: we know the peer's numbering */
 
-/* A public entry the firmware calls only from this file: its body goes inline into that
- * caller, and --gc-sections drops the unused extern copy (kept for the host and tests). */
-#define RM_LINK_INLINE inline __attribute__((always_inline))
+/* RM_ALWAYS_INLINE here: a public entry the firmware calls only from this file has its body
+ * inline in that caller, and --gc-sections drops the unused extern copy (kept for the host
+ * and the tests). */
 
 #define SEQ_MASK 0x0Fu
 #define SLOT(seq) ((uint8_t)((seq) & (RM_LINK_WINDOW - 1u)))
@@ -115,10 +115,10 @@ static void parser_error(rm_frame_parser_t *p, uint16_t *counter)
  * CRC-16/CCITT-FALSE (no reflection, no final xor) a frame whose big-endian CRC is right
  * leaves exactly 0.
  */
-/* rm_frame_feed's body, inline in rm_link_rx (RM_LINK_INLINE's reason), from data[used]
+/* rm_frame_feed's body, inline in rm_link_rx (RM_ALWAYS_INLINE's reason), from data[used]
  * on; returns the new `used` (data is not touched once used reaches len: NULL with len
  * 0 is fine). */
-static RM_LINK_INLINE unsigned frame_feed(rm_frame_parser_t *p, const uint8_t *data,
+static RM_ALWAYS_INLINE unsigned frame_feed(rm_frame_parser_t *p, const uint8_t *data,
                                           unsigned len, unsigned used, uint8_t *frame_len)
 {
     *frame_len = 0;
@@ -259,8 +259,8 @@ int32_t rm_link_init(rm_link_t *link, const rm_hal_t *hal, uint8_t port, uint32_
     return RM_OK;
 }
 
-/* rm_link_can_send's test, inline in rm_link_send (RM_LINK_INLINE's reason) */
-static RM_LINK_INLINE int can_send(const rm_link_t *link, uint16_t len)
+/* rm_link_can_send's test, inline in rm_link_send (RM_ALWAYS_INLINE's reason) */
+static RM_ALWAYS_INLINE int can_send(const rm_link_t *link, uint16_t len)
 {
     return rm_link_in_flight(link) < RM_LINK_WINDOW
         && (uint16_t)(link->tx_used + len) <= RM_LINK_TX_BYTES;

@@ -211,7 +211,7 @@ uint32_t rm_isqrt_u64(uint64_t x)
  * where it is formed), the error term e (Q30) is signed and small, y e rounded.
  * noinline, root first: one copy (x stays in r2:r3).
  */
-static __attribute__((noinline)) rm_recip_t newton(unsigned root, uint64_t x)
+static RM_NOINLINE rm_recip_t newton(unsigned root, uint64_t x)
 {
     if (x == 0) return recip_of(0xFFFFFFFFu, 0); /* the saturated 1/0 */
     unsigned k = clz64(x) & ~root;
@@ -254,7 +254,7 @@ rm_recip_t rm_recip_u64(uint64_t d)
 
 #if defined(__OPTIMIZE_SIZE__)
 /* noinline (as rm_sat32 below): one copy, also for the callers in this file */
-__attribute__((noinline)) int64_t rm_mul64x32_shift(int64_t a, int32_t b, int32_t shift)
+RM_NOINLINE int64_t rm_mul64x32_shift(int64_t a, int32_t b, int32_t shift)
 {
     return rm_mul64x32_shift_inline(a, b, shift);
 }
@@ -266,12 +266,12 @@ int32_t rm_mul_q30r(int32_t a, int32_t b)
 }
 
 /* noinline, as rm_mul64x32_shift: rm_round_sat32 above shares it */
-__attribute__((noinline)) int64_t rm_rshift_round64(int64_t x, unsigned s)
+RM_NOINLINE int64_t rm_rshift_round64(int64_t x, unsigned s)
 {
     return rm_rshift_round64_inline(x, s);
 }
 
-__attribute__((noinline)) int32_t rm_sat32(int64_t x)
+RM_NOINLINE int32_t rm_sat32(int64_t x)
 {
     return rm_sat32_inline(x);
 }

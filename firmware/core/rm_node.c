@@ -70,13 +70,9 @@ RM_NODE_CHECK(summary, RM_MSG_STATUS_SUMMARY_SIZE == 15 && RM_MSG_STATUS_SUMMARY
                            && RM_MSG_STATUS_SUMMARY_TEMP_MIN_AT == 11
                            && RM_MSG_STATUS_SUMMARY_TEMP_MAX_AT == 13);
 
-/* Keeps a handler's frame off the deeper call paths (GCC would merge the frames of the
- * functions it inlines into their caller's) and keeps one copy of code used twice. */
-#if defined(__GNUC__)
-#define RM_NODE_NOINLINE __attribute__((noinline))
-#else
-#define RM_NODE_NOINLINE
-#endif
+/* RM_NOINLINE here keeps a handler's frame off the deeper call paths (GCC would merge the
+ * frames of the functions it inlines into their caller's) and keeps one copy of code used
+ * twice. */
 
 #define SEQ_MASK 0x0Fu
 #define IK_SWEEP 0xFFu /* ik_pending: node 0 starts its next forward pass */
@@ -120,12 +116,12 @@ static int is_tip(const rm_node_t *node)
  * int32 members that sit back to back (quat then position, the pair array: RM_NODE_CHECK
  * ik_runs), stepped through by their bytes (`mem`, 4-aligned), so one loop copies each run.
  */
-static RM_NODE_NOINLINE void words_in(uint8_t *mem, const uint8_t *wire, unsigned n)
+static RM_NOINLINE void words_in(uint8_t *mem, const uint8_t *wire, unsigned n)
 {
     for (; n > 0u; n--, mem += 4, wire += 4) *(int32_t *)(void *)mem = (int32_t)rm_get_le32(wire);
 }
 
-static RM_NODE_NOINLINE void words_out(uint8_t *wire, const uint8_t *mem, unsigned n)
+static RM_NOINLINE void words_out(uint8_t *wire, const uint8_t *mem, unsigned n)
 {
     for (; n > 0u; n--, mem += 4, wire += 4) {
         rm_put_le32(wire, (uint32_t)*(const int32_t *)(const void *)mem);
@@ -139,7 +135,7 @@ static RM_NODE_NOINLINE void words_out(uint8_t *wire, const uint8_t *mem, unsign
 
 /* ------------------------------------------------------------------------ sending */
 
-static RM_NODE_NOINLINE int queued_for(const rm_node_t *node, uint8_t port)
+static RM_NOINLINE int queued_for(const rm_node_t *node, uint8_t port)
 {
     const rm_node_queued_t *e = node->queue.item;
     for (unsigned n = node->queue.count; n > 0u; n--, e++) {
@@ -149,7 +145,7 @@ static RM_NODE_NOINLINE int queued_for(const rm_node_t *node, uint8_t port)
 }
 
 /* Offer a payload to the port's link; 1 and counted if it took it, else 0. */
-static RM_NODE_NOINLINE int link_send(rm_node_t *node, uint8_t port, const uint8_t *payload,
+static RM_NOINLINE int link_send(rm_node_t *node, uint8_t port, const uint8_t *payload,
                                       uint16_t len)
 {
     uint32_t now_us = now_of(node);
@@ -169,7 +165,7 @@ static RM_NODE_NOINLINE int link_send(rm_node_t *node, uint8_t port, const uint8
  * (order per port is kept). A port that never heard from a neighbour gets nothing queued:
  * its window is full of frames nobody will ever ack (the tip's tip port).
  */
-static RM_NODE_NOINLINE void send_raw(rm_node_t *node, uint8_t port, const uint8_t *payload,
+static RM_NOINLINE void send_raw(rm_node_t *node, uint8_t port, const uint8_t *payload,
                                       uint16_t len)
 {
     rm_node_queue_t *q = &node->queue;
@@ -204,7 +200,7 @@ static void flush_queue(rm_node_t *node)
 }
 
 /* The one-field neighbour messages (BOOT's u8 travels as a u16 here: one byte shorter). */
-static RM_NODE_NOINLINE void send_small(rm_node_t *node, uint8_t port, uint8_t id, uint16_t v)
+static RM_NOINLINE void send_small(rm_node_t *node, uint8_t port, uint8_t id, uint16_t v)
 {
     uint8_t buf[3];
     buf[0] = id;
@@ -214,7 +210,7 @@ static RM_NODE_NOINLINE void send_small(rm_node_t *node, uint8_t port, uint8_t i
 
 /* A routed reply: buf[NODE_AT + 2 .. len) holds the body; the header (id, dst = host,
  * hops 0, this node's index) goes in here. Replies all go out of the base port. */
-static RM_NODE_NOINLINE void reply(rm_node_t *node, uint8_t *buf, uint8_t id, uint16_t len)
+static RM_NOINLINE void reply(rm_node_t *node, uint8_t *buf, uint8_t id, uint16_t len)
 {
     buf[0] = id;
     rm_put_le16(&buf[DST_AT], RM_DST_HOST);
@@ -246,7 +242,7 @@ static void heater_off(rm_node_t *node)
     node->phase = RM_SHAPE_PHASE_HOLD;
 }
 
-static RM_NODE_NOINLINE void ik_finish(rm_node_t *node, uint8_t status)
+static RM_NOINLINE void ik_finish(rm_node_t *node, uint8_t status)
 {
     uint8_t buf[RM_MSG_IK_STATUS_SIZE];
     node->ik_status = status;
@@ -268,7 +264,7 @@ static void ik_abort(rm_node_t *node)
  * heating, tells the host (toward the base), tells the nodes beyond it to stop heating
  * (the host can no longer reach them), and node 0 abandons a running solve.
  */
-static RM_NODE_NOINLINE void neighbour_event(rm_node_t *node, uint8_t port, uint8_t code)
+static RM_NOINLINE void neighbour_event(rm_node_t *node, uint8_t port, uint8_t code)
 {
     /* the neighbour's index: index - 1 on the base port (0), index + 1 on the tip port (1) */
     uint16_t who = node->index == RM_NODE_INDEX_NONE
@@ -315,7 +311,7 @@ RM_NODE_CHECK(pass, PASS_PAIRS == offsetof(rm_ik_suffix_msg_t, ahead)
 
 /* Wire `p` (checked) -> the struct at `mem`: pose, count and pairs (the caller does the
  * fields in between). */
-static RM_NODE_NOINLINE void pass_in(uint8_t *mem, const uint8_t *p, uint8_t count_at)
+static RM_NOINLINE void pass_in(uint8_t *mem, const uint8_t *p, uint8_t count_at)
 {
     uint8_t count = p[count_at];
     words_in(mem, &p[POSE_AT], POSE_WORDS);
@@ -327,7 +323,7 @@ static RM_NODE_NOINLINE void pass_in(uint8_t *mem, const uint8_t *p, uint8_t cou
 
 /* The struct at `mem` as IK_PREFIX (toward the tip) or IK_SUFFIX (toward the base). Not
  * inlined: its buffer would otherwise sit in ik_forward's frame under the IK step. */
-static RM_NODE_NOINLINE void send_pass(rm_node_t *node, uint8_t id, const uint8_t *mem)
+static RM_NOINLINE void send_pass(rm_node_t *node, uint8_t id, const uint8_t *mem)
 {
     uint8_t buf[SUFFIX_MAX];
     uint8_t count = mem[PASS_COUNT];
@@ -350,7 +346,7 @@ static RM_NODE_NOINLINE void send_pass(rm_node_t *node, uint8_t id, const uint8_
              (uint16_t)(count_at + 1u + RM_MSG_IK_SUFFIX_ITEM_SIZE * count));
 }
 
-static RM_NODE_NOINLINE void send_suffix(rm_node_t *node, uint32_t error_q24, uint8_t done,
+static RM_NOINLINE void send_suffix(rm_node_t *node, uint32_t error_q24, uint8_t done,
                                           uint16_t sweep)
 {
     rm_ik_suffix_msg_t s;
@@ -459,7 +455,7 @@ static void on_goal(rm_node_t *node, const uint8_t *raw, uint16_t len)
  * not in this frame under the window solve (the M0's 1 KiB stack); the solve reuses it,
  * so the tip reads the sweep number from the payload again.
  */
-static RM_NODE_NOINLINE void ik_forward(rm_node_t *node, const uint8_t *p)
+static RM_NOINLINE void ik_forward(rm_node_t *node, const uint8_t *p)
 {
     rm_ik_node_t *ik = ik_of(node);
     rm_ik_prefix_msg_t *msg = rm_ik_prefix_scratch(ik);
@@ -491,7 +487,7 @@ static RM_NODE_NOINLINE void ik_forward(rm_node_t *node, const uint8_t *p)
     }
 }
 
-static RM_NODE_NOINLINE void on_suffix(rm_node_t *node, const uint8_t *p)
+static RM_NOINLINE void on_suffix(rm_node_t *node, const uint8_t *p)
 {
     rm_ik_suffix_msg_t s;
     if (!node->ik_ready) return;
@@ -592,7 +588,7 @@ static int32_t calib_commit(rm_node_t *node, const uint8_t *p)
     return code;
 }
 
-static RM_NODE_NOINLINE uint16_t fault_bits(const rm_node_t *node)
+static RM_NOINLINE uint16_t fault_bits(const rm_node_t *node)
 {
     uint8_t f = node->heater.fault;
     return (uint16_t)(node->node_faults | (f ? (1u << f) : 0u));
@@ -779,7 +775,7 @@ enum summary { SUM_TOKEN, SUM_NODES, SUM_HEATING, SUM_REACHED, SUM_FAULTED, SUM_
 
 /* The summary from the tip side (`in`, checked) or a new one (in = 0, for `token`), with
  * this node added, toward the base. */
-static RM_NODE_NOINLINE void send_summary(rm_node_t *node, const uint8_t *in, uint16_t token)
+static RM_NOINLINE void send_summary(rm_node_t *node, const uint8_t *in, uint16_t token)
 {
     uint16_t s[SUM_FIELDS];
     uint8_t buf[RM_MSG_STATUS_SUMMARY_SIZE];
@@ -832,7 +828,7 @@ static void on_assign(rm_node_t *node, uint16_t index, uint32_t now_us)
 RM_NODE_CHECK(toward, RM_MSG_STATUS_REQUEST < 32 && RM_MSG_STATUS_SUMMARY < 32);
 
 /* One payload. Not inlined: the IK steps (ik_pending) run only once this frame is gone. */
-static RM_NODE_NOINLINE void on_payload(rm_node_t *node, uint8_t port,
+static RM_NOINLINE void on_payload(rm_node_t *node, uint8_t port,
                                                                const uint8_t *p, uint16_t len)
 {
     uint32_t now_us = now_of(node);

@@ -45,22 +45,17 @@ int32_t rm_pid_init(rm_pid_t *pid, const rm_pid_config_t *cfg)
 /* GCC inlines rm_fix.h's 64-bit saturating steps into every use (about 1 KiB of Thumb
  * here); one out-of-line copy of each, and the additions in 32 bits, give the same
  * results bit for bit. */
-#if defined(__GNUC__)
-#define RM_PID_NOINLINE __attribute__((noinline))
-#else
-#define RM_PID_NOINLINE
-#endif
 
 /* a + b, a - b saturated to int32 (same results as rm_add_sat32 / rm_sub_sat32): the sum
  * overflowed iff both operands of the addition share a sign the result lacks. */
-static RM_PID_NOINLINE int32_t rm_pid_add(int32_t a, int32_t b)
+static RM_NOINLINE int32_t rm_pid_add(int32_t a, int32_t b)
 {
     uint32_t s = (uint32_t)a + (uint32_t)b;
     if (((s ^ (uint32_t)a) & (s ^ (uint32_t)b)) >> 31) return a < 0 ? INT32_MIN : INT32_MAX;
     return (int32_t)s;
 }
 
-static RM_PID_NOINLINE int32_t rm_pid_sub(int32_t a, int32_t b)
+static RM_NOINLINE int32_t rm_pid_sub(int32_t a, int32_t b)
 {
     uint32_t s = (uint32_t)a - (uint32_t)b;
     if ((((uint32_t)a ^ (uint32_t)b) & (s ^ (uint32_t)a)) >> 31) {
@@ -75,7 +70,7 @@ static RM_PID_NOINLINE int32_t rm_pid_sub(int32_t a, int32_t b)
  * shift calls): p >> shift fits int32 iff bits shift+31..63 of p, which are
  * hi >> (shift - 1), are all equal. |a * b| <= 2^62, so the rounding cannot overflow.
  */
-static RM_PID_NOINLINE int32_t rm_pid_mul(int32_t a, int32_t b, unsigned shift)
+static RM_NOINLINE int32_t rm_pid_mul(int32_t a, int32_t b, unsigned shift)
 {
     int64_t p = (int64_t)a * b + (int64_t)((uint32_t)1 << (shift - 1u));
     int32_t hi = (int32_t)(p >> 32);
