@@ -72,7 +72,7 @@ firmware: fw-toolchain $(FW_BIN) $(FW_HEX) $(FW_ALL_ELF)
 	    --stack-budget $(FW_STACK_BUDGET) --prefix $(ARM_PREFIX) \
 	    --report $(FW_DIR)/budget.json
 
-fw-toolchain:
+fw-toolchain: deps
 	@command -v $(ARM_CC) >/dev/null 2>&1 || { \
 	    echo "make firmware: $(ARM_CC) not found. Install the Arm toolchain:" >&2; \
 	    echo "    sudo apt-get install gcc-arm-none-eabi libnewlib-arm-none-eabi" >&2; \

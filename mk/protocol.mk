@@ -40,7 +40,7 @@ $(PROTO_DIR)/test_link: tests/c/test_link.c $(PROTO_SRCS) $(PROTO_HDRS) $(PROTO_
 link-ctest: protocol-gen $(PROTO_DIR)/test_link
 	ASAN_OPTIONS=detect_leaks=1:abort_on_error=1 $(PROTO_DIR)/test_link
 
-fuzz-toolchain:
+fuzz-toolchain: deps
 	@command -v $(FUZZ_CC) >/dev/null 2>&1 || { \
 	    echo "make fuzz-link: $(FUZZ_CC) not found. Install clang and its runtime:" >&2; \
 	    echo "    sudo apt-get install clang libclang-rt-14-dev" >&2; \
