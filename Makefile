@@ -6,6 +6,8 @@ PY := $(VENV)/bin/python
 ROBOMAT := $(VENV)/bin/robomat
 BUILD ?= build
 STAMP := $(VENV)/.robomat-installed
+# pytest workers (pytest-xdist): one per core; PYTEST_WORKERS=0 runs in one process.
+PYTEST_WORKERS ?= auto
 
 # Each part of the tree adds its targets in mk/<part>.mk and may append to TEST_DEPS
 # (targets that `make test` runs before pytest: C unit tests, fuzzing, budgets).
@@ -32,10 +34,11 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check host tests tools
 
 pytest: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(PYTEST_WORKERS)
 
-test: $(STAMP) lint $(TEST_DEPS)
-	$(PY) -m pytest -q
+# deps first: it installs the system packages the firmware, qemu and fuzz steps need.
+test: deps $(STAMP) lint $(TEST_DEPS)
+	$(PY) -m pytest -q -n $(PYTEST_WORKERS)
 
 clean:
 	rm -rf $(BUILD)
