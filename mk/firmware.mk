@@ -2,7 +2,7 @@
 #
 #   make firmware                    cross-build build/fw/robomat.{elf,bin,hex}, print the
 #                                    size and budget table, fail on a broken budget
-#   make flash PORT=/dev/ttyUSB0     flash one board over its ROM UART bootloader (stm32flash)
+#   make flash PORT=/dev/ttyUSB0     flash one board over its ROM UART bootloader (robomat flash)
 #   make flash-beam PORTS="/dev/ttyUSB0 /dev/ttyUSB1"   flash every board, one by one
 #   make flash-swd [SERIAL=...]      flash one board over SWD (openocd + ST-Link)
 #   DRY_RUN=1                        print the flashing commands, run nothing
@@ -152,11 +152,16 @@ fw-qemu-test: $(FW_QEMU_ELFS)
 	    else echo "fw-qemu-test: $$t FAILED (exit $$?)" >&2; status=1; fi; \
 	done; exit $$status
 
-# ---- Flashing (issue 5): stm32flash over the ROM UART bootloader, openocd over SWD ----
+# ---- Flashing: robomat flash over the ROM UART bootloader, openocd over SWD ----
+# robomat flash (host/robomat/flashing.py) is our own AN3155 client on pyserial: it runs
+# from .venv, so flashing needs no system package (issue 9; why not stm32flash or
+# stm32loader: docs/board.md). FLASH_GPIO uses stm32flash's -i syntax; FLASH_TIMEOUT is
+# the wait for each bootloader reply in seconds.
 FLASH_BAUD ?= 115200
 FLASH_GPIO ?=
-FLASH_ARGS = --image $(FW_BIN) --baud $(FLASH_BAUD) $(if $(FLASH_GPIO),--gpio='$(FLASH_GPIO)') \
-    $(if $(DRY_RUN),--dry-run)
+FLASH_TIMEOUT ?= 1
+FLASH_ARGS = --image $(FW_BIN) --baud $(FLASH_BAUD) --timeout $(FLASH_TIMEOUT) \
+    $(if $(FLASH_GPIO),--gpio='$(FLASH_GPIO)') $(if $(DRY_RUN),--dry-run)
 
 ifneq ($(filter flash,$(MAKECMDGOALS)),)
 ifeq ($(strip $(PORT)),)
@@ -174,12 +179,12 @@ make flash-beam PORTS="/dev/ttyUSB0 /dev/ttyUSB1" (one port per board, base firs
 endif
 endif
 
-flash: $(if $(DRY_RUN),,firmware)
-	@$(PY) tools/flash_beam.py $(FLASH_ARGS) $(PORT)
+flash: $(STAMP) $(if $(DRY_RUN),,firmware)
+	@$(ROBOMAT) flash $(FLASH_ARGS) $(PORT)
 
-flash-beam: $(if $(DRY_RUN),,firmware)
-	@$(PY) tools/flash_beam.py $(FLASH_ARGS) $(PORTS)
+flash-beam: $(STAMP) $(if $(DRY_RUN),,firmware)
+	@$(ROBOMAT) flash $(FLASH_ARGS) $(PORTS)
 
-flash-swd: $(if $(DRY_RUN),,firmware)
+flash-swd: $(STAMP) $(if $(DRY_RUN),,firmware)
 	@$(PY) tools/flash_beam.py --tool openocd --image $(FW_ELF) $(if $(DRY_RUN),--dry-run) \
 	    $(SERIAL)

@@ -46,7 +46,7 @@ from ..flashing import (
     parse_gpio,
     run_gpio,
 )
-from ..sim.stm32_rom import FLASH_BASE, PAGE_BYTES
+from ..sim.stm32_rom import FLASH_BASE, PAGE_BYTES, PID_STM32F04X
 
 DEFAULT_IMAGE = Path("build/fw/robomat.bin")
 
@@ -76,17 +76,18 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _plan(args: argparse.Namespace, port: str) -> str:
+    """The steps flash_image() takes, in order, as one line."""
     if args.image.exists():
         size = args.image.stat().st_size
-        last_page = max(0, (size + PAGE_BYTES - 1) // PAGE_BYTES - 1)
-        what = f"{args.image} ({size} B, pages 0-{last_page})"
+        pages = f"pages 0-{max(0, (size + PAGE_BYTES - 1) // PAGE_BYTES - 1)}"
+        what = f"{args.image} ({size} B)"
     else:
-        what = f"{args.image} (not built yet: make firmware)"
+        pages, what = "the pages it covers", f"{args.image} (not built yet: make firmware)"
     gpio = f", BOOT0/NRST by RTS/DTR '{args.gpio}'" if args.gpio else ""
     go = f", go 0x{FLASH_BASE:08x}" if args.start else ""
-    return (f"flash {port}: would write {what} at 0x{FLASH_BASE:08x} through the ROM "
-            f"bootloader at {args.baud} Bd 8{_parity(port)}1{gpio}, erase those pages, "
-            f"read it back{go}")
+    return (f"flash {port}: would open it at {args.baud} Bd 8{_parity(port)}1{gpio}, check "
+            f"chip 0x{PID_STM32F04X:03x}, erase {pages}, write {what} at "
+            f"0x{FLASH_BASE:08x}, read it back{go}")
 
 
 def _parity(port: str) -> str:
