@@ -62,6 +62,11 @@ DEFAULT_TIMEOUT_S = 1.0
 ERASE_S_PER_PAGE = 0.04
 VERSION_RECORD_OFFSET = 0xC0
 VERSION_RECORD_MAGIC = b"RMFW"
+STOPPED_HINT = "the board stopped answering: check the cable and the supply, then flash again"
+COMMAND_NACK_HINT = ("reset the board into its bootloader and flash again (if it repeats, "
+                     "readout protection may be on: openocd's 'stm32f0x unlock 0' over SWD "
+                     "clears it, erasing the flash)")
+GARBLED_HINT = "a byte was garbled on the line? flash again"
 #: stm32flash's -i: ',' waits this long between steps.
 GPIO_STEP_S = 0.1
 
@@ -156,31 +161,31 @@ class Bootloader:
         self.port.timeout = timeout_s
 
     # -- bytes
-    def _read(self, count: int, what: str) -> bytes:
+    def _read(self, count: int, what: str, hint: str = STOPPED_HINT) -> bytes:
         data = bytes(self.port.read(count))
         if len(data) < count:
             raise BootloaderTimeout(
                 f"no answer from the bootloader within {self.port.timeout:g} s ({what}; got "
-                f"{len(data)} of {count} B): is BOOT0 high and the board reset, TX->PA10, "
-                "RX->PA9?")
+                f"{len(data)} of {count} B): {hint}")
         return data
 
-    def _ack(self, what: str) -> None:
+    def _ack(self, what: str, hint: str) -> None:
         reply = self._read(1, what)[0]
         if reply == NACK:
-            raise BootloaderNack(f"the bootloader refused {what} (NACK 0x{NACK:02x})")
+            raise BootloaderNack(f"the bootloader refused {what} (NACK 0x{NACK:02x}): {hint}")
         if reply != ACK:
             raise LinkError(f"the bootloader answered 0x{reply:02x} to {what}, expected ACK "
                             f"0x{ACK:02x} or NACK 0x{NACK:02x}: wrong baud rate or parity?")
 
-    def _command(self, command: int) -> None:
+    def _command(self, command: int, context: str = "") -> None:
         self.port.write(bytes((command, command ^ 0xFF)))
-        self._ack(_name(command))
+        self._ack(_name(command) + context, COMMAND_NACK_HINT)
 
     def _address(self, command: int, address: int) -> None:
         raw = address.to_bytes(4, "big")
         self.port.write(raw + bytes((xor(raw),)))
-        self._ack(f"{_name(command)} at 0x{address:08x}")
+        self._ack(f"{_name(command)} at 0x{address:08x}",
+                  "the STM32F042 does not allow that address for it")
 
     # -- commands
     def sync(self) -> None:
@@ -207,7 +212,7 @@ class Bootloader:
         self._command(CMD_GET)
         count = self._read(1, "GET length")[0]
         data = self._read(count + 1, "GET reply")
-        self._ack("GET end")
+        self._ack("GET end", GARBLED_HINT)
         return data[0], data[1:]
 
     def get_id(self) -> int:
@@ -215,44 +220,48 @@ class Bootloader:
         self._command(CMD_GET_ID)
         count = self._read(1, "GET ID length")[0]
         data = self._read(count + 1, "GET ID reply")
-        self._ack("GET ID end")
+        self._ack("GET ID end", GARBLED_HINT)
         return int.from_bytes(data, "big")
 
     def read_memory(self, address: int, length: int) -> bytes:
         if not 1 <= length <= MAX_TRANSFER_BYTES:
             raise InputError(f"READ MEMORY of {length} B: AN3155 allows 1..{MAX_TRANSFER_BYTES}")
-        self._command(CMD_READ_MEMORY)
+        self._command(CMD_READ_MEMORY, f" of {length} B at 0x{address:08x}")
         self._address(CMD_READ_MEMORY, address)
         self.port.write(bytes((length - 1, (length - 1) ^ 0xFF)))
-        self._ack(f"READ MEMORY 0x11 of {length} B at 0x{address:08x}")
+        self._ack(f"READ MEMORY 0x11 of {length} B at 0x{address:08x}", GARBLED_HINT)
         return self._read(length, f"READ MEMORY data at 0x{address:08x}")
 
     def write_memory(self, address: int, data: bytes) -> None:
         if not 1 <= len(data) <= MAX_TRANSFER_BYTES or len(data) % 4 or address % 4:
             raise InputError(f"WRITE MEMORY of {len(data)} B at 0x{address:08x}: AN3155 "
                              f"allows 4..{MAX_TRANSFER_BYTES} B in whole words, word-aligned")
-        self._command(CMD_WRITE_MEMORY)
+        self._command(CMD_WRITE_MEMORY, f" of {len(data)} B at 0x{address:08x}")
         self._address(CMD_WRITE_MEMORY, address)
         count_minus_1 = len(data) - 1
         self.port.write(bytes((count_minus_1,)) + data + bytes((xor(data, count_minus_1),)))
-        self._ack(f"WRITE MEMORY 0x31 of {len(data)} B at 0x{address:08x} (not erased?)")
+        self._ack(f"WRITE MEMORY 0x31 of {len(data)} B at 0x{address:08x}",
+                  "the flash there was not erased, or a byte was garbled on the line; "
+                  "flash again")
 
     def extended_erase(self, pages: list[int]) -> None:
         """Erase these 1 KiB pages (EXTENDED ERASE 0x44 with a page list)."""
         if not 1 <= len(pages) <= 0xFFF0 or not all(0 <= p <= 0xFFFF for p in pages):
             raise InputError(f"EXTENDED ERASE of {len(pages)} pages: 1..65520 page numbers")
-        self._command(CMD_EXTENDED_ERASE)
+        span = f" of pages {pages[0]}-{pages[-1]}" if len(pages) > 1 else f" of page {pages[0]}"
+        self._command(CMD_EXTENDED_ERASE, span)
         payload = (len(pages) - 1).to_bytes(2, "big") + b"".join(
             p.to_bytes(2, "big") for p in pages)
         self.port.write(payload + bytes((xor(payload),)))
         self.port.timeout = self.timeout_s + ERASE_S_PER_PAGE * len(pages)
         try:
-            self._ack(f"EXTENDED ERASE 0x44 of pages {pages[0]}-{pages[-1]}")
+            self._ack(f"EXTENDED ERASE 0x44{span}",
+                      "a page beyond the part's 32, or a byte garbled on the line; flash again")
         finally:
             self.port.timeout = self.timeout_s
 
     def go(self, address: int) -> None:
-        self._command(CMD_GO)
+        self._command(CMD_GO, f" to 0x{address:08x}")
         self._address(CMD_GO, address)
 
 
