@@ -30,6 +30,14 @@ import time
 from pathlib import Path
 
 
+def image_info(path: Path) -> str:
+    """'robomat 0.1.0 build 0x1234abcd' from a .bin's version record (ValueError if it has
+    none or is too large): robomat.flashing.load_image, kept for tests/test_firmware_build.py."""
+    from robomat.flashing import load_image
+
+    return load_image(path).version
+
+
 def openocd_command(image: str, serial: str | None) -> list[str]:
     cmd = ["openocd", "-f", "interface/stlink.cfg"]
     if serial:
