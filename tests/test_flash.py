@@ -13,6 +13,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from conftest import examples
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from robomat import cli
 from robomat.errors import InputError
@@ -99,6 +102,9 @@ def test_make_flash_writes_exactly_the_image_verifies_it_and_starts_it(rom, firm
     assert result.stderr == ""  # not a terminal: no progress
 
 
+# (model arguments, the line expected). Only the silent cases wait out FLASH_TIMEOUT, so
+# only they get a short one; the others answer and keep the default 1 s, so a loaded
+# machine cannot turn a slow reply into a false timeout.
 FAILURES = {
     "nack": (dict(faults=RomFaults(nack_command=0x31)),
              "the bootloader refused WRITE MEMORY 0x31 of 256 B at 0x08000000 (NACK 0x1f): "
@@ -106,9 +112,9 @@ FAILURES = {
     "wrong chip": (dict(chip_id=0x440),
                    "chip id 0x440 is not the STM32F04x (0x445) this image is built for"),
     "timeout": (dict(faults=RomFaults(silent=True)),
-                "no answer from the bootloader within 0.1 s (autobaud 0x7f, sent twice)"),
+                "no answer from the bootloader within 0.2 s (autobaud 0x7f, sent twice)"),
     "timeout mid-write": (dict(faults=RomFaults(silent_on_command=0x31)),
-                          "no answer from the bootloader within 0.1 s (WRITE MEMORY 0x31 of "
+                          "no answer from the bootloader within 0.2 s (WRITE MEMORY 0x31 of "
                           "256 B at 0x08000000; got 0 of 1 B): the board stopped answering"),
     "verify": (dict(faults=RomFaults(corrupt_read_at=0x08001234)),
                "verify failed at 0x08001234: read 0x{:02x}, wrote 0x{:02x} (1 of 256 B differ "
@@ -122,8 +128,9 @@ def test_make_flash_failure_is_one_clear_line(case, firmware_bin):
     wrote = firmware_bin[0x1234]
     expected = expected.format(wrote ^ 0x5A, wrote)  # the model flips bits 0x5a
     model = Stm32RomBootloader(**kwargs)
+    timeout = ["FLASH_TIMEOUT=0.2"] if case.startswith("timeout") else []
     with PtyBridge(model) as bridge:
-        result = make_flash(f"PORT={bridge.port}", "FLASH_TIMEOUT=0.1")
+        result = make_flash(f"PORT={bridge.port}", *timeout)
     assert result.returncode != 0
     lines = our_stderr_lines(result)
     assert len(lines) == 1, result.stderr
@@ -149,14 +156,14 @@ def test_image_too_large_for_flash_is_refused_before_the_port_is_touched(rom, tm
 
 
 def test_flash_beam_goes_on_past_a_failed_board_and_names_it(firmware_bin):
-    good, silent, other = (Stm32RomBootloader(), Stm32RomBootloader(faults=RomFaults(silent=True)),
-                           Stm32RomBootloader())
-    with PtyBridge(good) as a, PtyBridge(silent) as b, PtyBridge(other) as c:
-        result = make("-o", "firmware", "flash-beam", f"PORTS={a.port} {b.port} {c.port}",
-                      "FLASH_TIMEOUT=0.1")
+    missing = "/dev/robomat-no-such-port"  # fails at once, unlike a timeout
+    good, other = Stm32RomBootloader(), Stm32RomBootloader()
+    with PtyBridge(good) as a, PtyBridge(other) as c:
+        result = make("-o", "firmware", "flash-beam", f"PORTS={a.port} {missing} {c.port}")
     assert result.returncode != 0
-    assert result.stdout.splitlines()[-1] == f"flash: 2/3 boards flashed; failed: {b.port}"
-    assert len(our_stderr_lines(result)) == 1
+    assert result.stdout.splitlines()[-1] == f"flash: 2/3 boards flashed; failed: {missing}"
+    lines = our_stderr_lines(result)
+    assert len(lines) == 1 and lines[0].startswith(f"robomat flash: {missing}: cannot open it")
     for model in (good, other):
         assert bytes(model.flash[:len(firmware_bin)]) == firmware_bin
         assert model.app_started_at == 0x08000000
@@ -225,13 +232,6 @@ def test_bad_arguments_are_one_line_and_exit_2(capsys, tmp_path):
     assert "does not exist; build it with `make firmware`" in capsys.readouterr().err
     assert cli.main(["flash", "--gpio", "rts&boot0", "/dev/ttyUSB0"]) == 2
     assert "signal 'boot0' is not rts, dtr, -rts or -dtr" in capsys.readouterr().err
-
-
-def test_a_port_that_does_not_exist_is_a_board_failure(firmware_bin, capsys):
-    assert cli.main(["flash", "/dev/robomat-no-such-port"]) == 1
-    err = capsys.readouterr().err.splitlines()
-    assert len(err) == 1 and err[0].startswith(
-        "robomat flash: /dev/robomat-no-such-port: cannot open it (")
 
 
 # ---- the host side: image, progress, BOOT0/NRST ----
@@ -324,6 +324,16 @@ def test_flash_erases_only_the_pages_the_image_covers_and_pads_with_erased_bytes
     assert (report.bytes_written, report.bytes_verified) == (2818, 2818)
     assert bytes(model.flash[:2818]) == data
     assert set(model.flash[2818:3072]) == {0xFF} and set(model.flash[3072:]) == {0xA5}
+
+
+@settings(max_examples=examples(30))
+@given(st.binary(min_size=1, max_size=5000).map(lambda b: b"\x00" * 0xD0 + b))
+def test_any_image_reads_back_as_written(data):
+    model = Stm32RomBootloader()
+    report = flash_image(Bootloader(ModelPort(model)), Image(Path("x.bin"), data, "x"), "sim")
+    assert bytes(model.flash) == data + b"\xff" * (FLASH_BYTES - len(data))
+    assert report.pages_erased == list(range(-(-len(data) // 1024)))
+    assert model.app_started_at == 0x08000000
 
 
 def test_sync_accepts_a_bootloader_that_is_already_synchronised():
@@ -427,6 +437,23 @@ def test_rom_write_memory_checksum_alignment_and_256_byte_limit():
     assert talk(model, write_cmd(0x20001000, b"\0" * 4)[:7]) == ACK + NACK  # SRAM: the ROM's
     assert talk(model, write_cmd(0x1FFFF800, b"\0" * 4)[:7]) == ACK + NACK  # option bytes
     assert talk(model, b"\x02\xfd") == bytes.fromhex("79 01 04 45 79")  # still in step
+
+
+@settings(max_examples=examples(60))
+@given(st.binary(min_size=1, max_size=64).map(lambda b: b * 4), st.data())
+def test_rom_write_with_any_single_bit_error_is_nacked_and_changes_nothing(block, data):
+    """A flipped bit in the address, its checksum, the data or their checksum (not in the
+    count, which changes how many bytes the ROM waits for) is caught by the XOR."""
+    frame = bytearray(write_cmd(0x08000100, block))
+    count_at = 7
+    index = data.draw(st.integers(2, len(frame) - 1).filter(lambda i: i != count_at))
+    frame[index] ^= 1 << data.draw(st.integers(0, 7))
+    model = synced()
+    if index < count_at:  # the address is NACKed: a host sends no more of this command
+        assert talk(model, bytes(frame[:count_at])) == ACK + NACK
+    else:
+        assert talk(model, bytes(frame)) == ACK + ACK + NACK
+    assert set(model.flash) == {0xFF}
 
 
 def test_rom_flash_takes_only_zeros_over_programmed_half_words():
