@@ -32,25 +32,38 @@ from pathlib import Path
 from typing import Any, Protocol
 
 from .errors import InputError, LinkError
-from .sim.stm32_rom import (
-    ACK,
-    CMD_EXTENDED_ERASE,
-    CMD_GET,
-    CMD_GET_ID,
-    CMD_GO,
-    CMD_READ_MEMORY,
-    CMD_WRITE_MEMORY,
-    COMMAND_NAMES,
-    ERASED,
-    FLASH_BASE,
-    FLASH_BYTES,
-    MAX_TRANSFER_BYTES,
-    NACK,
-    PAGE_BYTES,
-    PID_STM32F04X,
-    SYNC,
-    xor,
-)
+
+# ST AN3155 (the USART bootloader protocol) and the STM32F04x (RM0091, AN2606). The
+# simulated ROM (robomat.sim.stm32_rom) uses the same names; the tests use the numbers.
+ACK = 0x79
+NACK = 0x1F
+SYNC = 0x7F  # the autobaud byte
+CMD_GET = 0x00
+CMD_GET_VERSION = 0x01
+CMD_GET_ID = 0x02
+CMD_READ_MEMORY = 0x11
+CMD_GO = 0x21
+CMD_WRITE_MEMORY = 0x31
+CMD_ERASE = 0x43  # legacy erase: not on the F04x
+CMD_EXTENDED_ERASE = 0x44
+COMMAND_NAMES = {CMD_GET: "GET", CMD_GET_VERSION: "GET VERSION", CMD_GET_ID: "GET ID",
+                 CMD_READ_MEMORY: "READ MEMORY", CMD_GO: "GO",
+                 CMD_WRITE_MEMORY: "WRITE MEMORY", CMD_ERASE: "ERASE",
+                 CMD_EXTENDED_ERASE: "EXTENDED ERASE"}
+MAX_TRANSFER_BYTES = 256  # READ MEMORY and WRITE MEMORY, per command
+PID_STM32F04X = 0x445
+FLASH_BASE = 0x08000000
+FLASH_BYTES = 32 * 1024  # the STM32F042F6
+PAGE_BYTES = 1024
+ERASED = 0xFF
+
+
+def xor(data: bytes | bytearray, start: int = 0) -> int:
+    """XOR of ``start`` and every byte: AN3155's checksum."""
+    for byte in data:
+        start ^= byte
+    return start
+
 
 #: The ROM autobauds on 0x7F between these rates (AN2606 for the F04x).
 BAUD_MIN = 1200
@@ -149,8 +162,8 @@ def _name(command: int) -> str:
 class Bootloader:
     """AN3155 client on an open port (8 data bits, even parity, 1 stop bit).
 
-    ``timeout_s`` bounds every wait for a reply byte; ``label`` (the port name) starts no
-    message: callers prefix it.
+    ``timeout_s`` bounds every wait for a reply byte. Messages do not name the port: the
+    caller prefixes it.
     """
 
     def __init__(self, port: Port, timeout_s: float = DEFAULT_TIMEOUT_S) -> None:

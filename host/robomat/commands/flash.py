@@ -37,6 +37,9 @@ from ..flashing import (
     BAUD_MIN,
     DEFAULT_BAUD,
     DEFAULT_TIMEOUT_S,
+    FLASH_BASE,
+    PAGE_BYTES,
+    PID_STM32F04X,
     Bootloader,
     FlashReport,
     Image,
@@ -46,7 +49,6 @@ from ..flashing import (
     parse_gpio,
     run_gpio,
 )
-from ..sim.stm32_rom import FLASH_BASE, PAGE_BYTES, PID_STM32F04X
 
 DEFAULT_IMAGE = Path("build/fw/robomat.bin")
 
@@ -63,6 +65,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help=f"baud rate, {BAUD_MIN}..{BAUD_MAX} (the ROM autobauds; default "
                              f"{DEFAULT_BAUD})")
     parser.add_argument("--timeout", type=float, default=DEFAULT_TIMEOUT_S, dest="timeout_s",
+                        metavar="S",
                         help=f"seconds to wait for each reply (default {DEFAULT_TIMEOUT_S:g})")
     parser.add_argument("--gpio", metavar="SEQ",
                         help="enter/exit the bootloader by RTS/DTR, stm32flash -i syntax, e.g. "

@@ -60,24 +60,27 @@ from collections.abc import Generator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-ACK = 0x79
-NACK = 0x1F
-SYNC = 0x7F
+from ..flashing import (
+    ACK,
+    CMD_EXTENDED_ERASE,
+    CMD_GET,
+    CMD_GET_ID,
+    CMD_GET_VERSION,
+    CMD_GO,
+    CMD_READ_MEMORY,
+    CMD_WRITE_MEMORY,
+    COMMAND_NAMES,
+    ERASED,
+    FLASH_BASE,
+    FLASH_BYTES,
+    NACK,
+    PAGE_BYTES,
+    PID_STM32F04X,
+    SYNC,
+    xor,
+)
 
-CMD_GET = 0x00
-CMD_GET_VERSION = 0x01
-CMD_GET_ID = 0x02
-CMD_READ_MEMORY = 0x11
-CMD_GO = 0x21
-CMD_WRITE_MEMORY = 0x31
-CMD_ERASE = 0x43
-CMD_EXTENDED_ERASE = 0x44
-
-PID_STM32F04X = 0x445
 BOOTLOADER_VERSION = 0x31
-FLASH_BASE = 0x08000000
-FLASH_BYTES = 32 * 1024
-PAGE_BYTES = 1024
 SRAM_BASE = 0x20000000
 SRAM_BYTES = 6 * 1024
 SYSTEM_BASE = 0x1FFFC400
@@ -86,23 +89,10 @@ OPTION_BASE = 0x1FFFF800
 OPTION_BYTES = 16
 FLASH_SIZE_REG = 0x1FFFF7CC
 UID_REG = 0x1FFFF7AC
-MAX_TRANSFER_BYTES = 256
-ERASED = 0xFF
 
 #: What GET lists, in the order the ROM lists them.
 SUPPORTED_COMMANDS = (CMD_GET, CMD_GET_VERSION, CMD_GET_ID, CMD_READ_MEMORY, CMD_GO,
                       CMD_WRITE_MEMORY, CMD_EXTENDED_ERASE)
-COMMAND_NAMES = {CMD_GET: "GET", CMD_GET_VERSION: "GET VERSION", CMD_GET_ID: "GET ID",
-                 CMD_READ_MEMORY: "READ MEMORY", CMD_GO: "GO",
-                 CMD_WRITE_MEMORY: "WRITE MEMORY", CMD_ERASE: "ERASE",
-                 CMD_EXTENDED_ERASE: "EXTENDED ERASE"}
-
-
-def xor(data: bytes | bytearray, start: int = 0) -> int:
-    """XOR of ``start`` and every byte: AN3155's checksum."""
-    for byte in data:
-        start ^= byte
-    return start
 
 
 @dataclass
