@@ -282,7 +282,8 @@ def flash_image(boot: Bootloader, image: Image, port: str = "",
                 progress: Callable[[str, int, int], None] | None = None,
                 start: bool = True) -> FlashReport:
     """Sync, check the chip, erase, write, verify and (``start``) GO; the report says what
-    was done. ``progress(stage, done_bytes, total_bytes)`` is called after every block."""
+    was done. ``progress(stage, done, total)`` is called before the erase (pages) and after
+    every block written or verified (bytes)."""
     report = FlashReport(port)
     boot.sync()
     report.chip_id = boot.get_id()
@@ -297,6 +298,8 @@ def flash_image(boot: Bootloader, image: Image, port: str = "",
                         f"ERASE 0x44 (it offers {commands.hex(' ')}): not an STM32F04x ROM?")
 
     pages = list(image.pages)
+    if progress is not None:  # up to 40 ms a page on the chip: say what it is waiting for
+        progress("erase", 0, len(pages))
     boot.extended_erase(pages)
     report.pages_erased = pages
     # Pad to whole words with the erased value, so the padding leaves flash as erased.
