@@ -5,7 +5,7 @@
 #   make flash PORT=/dev/ttyUSB0     flash one board over its ROM UART bootloader (robomat flash)
 #   make flash-beam PORTS="/dev/ttyUSB0 /dev/ttyUSB1"   flash every board, one by one
 #   make flash-swd [SERIAL=...]      flash one board over SWD (openocd + ST-Link)
-#   DRY_RUN=1                        print the flashing commands, run nothing
+#   DRY_RUN=1                        print what flashing would do, touch nothing
 #   make fw-qemu-test                tests/c/test_*.c built for the M0, run under qemu-arm
 #
 # The image takes every firmware/core/*.c present at build time plus the board's sources.
@@ -166,7 +166,8 @@ FLASH_ARGS = --image $(FW_BIN) --baud $(FLASH_BAUD) --timeout $(FLASH_TIMEOUT) \
 ifneq ($(filter flash,$(MAKECMDGOALS)),)
 ifeq ($(strip $(PORT)),)
 $(error make flash: PORT is not set. Example: make flash PORT=/dev/ttyUSB0 (the board's \
-base-side UART through a 3.3 V USB-UART adapter, BOOT0 high, then reset; docs/board.md))
+base-side UART through a 3.3 V USB-UART adapter, BOOT0 high, then reset; docs/board.md; \
+no board: .venv/bin/python -m robomat.sim.stm32_rom prints a pty to use))
 endif
 ifneq ($(words $(PORT)),1)
 $(error make flash: PORT must name one port, got "$(PORT)"; use make flash-beam PORTS="...")
