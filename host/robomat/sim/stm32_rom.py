@@ -265,8 +265,8 @@ class Stm32RomBootloader:
 
     def _go(self) -> Generator[None, int, None]:
         address = yield from self._address()
-        valid = address is not None and (self.region(address, 4) in
-                                         (self._regions[0], self._regions[1]))
+        region = None if address is None else self.region(address, 4)
+        valid = any(region is code for code in self._regions[:2])  # flash or SRAM
         self._reply(ACK if valid else NACK)
         self._event(CMD_GO, valid, address=address)
         if valid:
