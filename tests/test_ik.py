@@ -178,15 +178,16 @@ def test_cli_centralized_explicit_goal() -> None:
 
 
 @pytest.mark.parametrize(("args", "message"), [
-    (["--nodes", "0", "--config", "a"], "--nodes must be >= 1"),
-    (["--nodes", "5", "--config", "z"], "unknown configuration 'z'"),
-    (["--nodes", "5", "--goal", "nan", "0", "0"], "finite"),
+    (["--nodes", "0", "--config", "a"], "--nodes/-n: must be in 1..100000, got 0"),
+    (["--nodes", "5", "--config", "z"], "invalid choice: 'z'"),
+    (["--nodes", "5", "--goal", "nan", "0", "0"], "--goal: must be in -32767..32767 m, got 'nan'"),
     (["--nodes", "5", "--config", "a", "--rotvec", "0", "0", "1"], "--rotvec goes with --goal"),
 ])
 def test_cli_bad_input_is_one_clear_line(args: list[str], message: str) -> None:
     out = run_cli("ik", *args)
     assert out.returncode == 2
     assert message in out.stderr
+    assert len(out.stderr.splitlines()) == 1
     assert "Traceback" not in out.stderr
 
 

@@ -50,7 +50,33 @@ VERSION = 1
 #: Default sweep: dense where PCL softens (curvature changes fastest between 44 and 56 C).
 DEFAULT_SETPOINTS_C = (25.0, 34.0, 40.0, 44.0, 47.0, 50.0, 53.0, 56.0, 58.0, 60.0)
 
+#: A file describes at most this many elements (the CLI's largest simulated beam).
+MAX_ELEMENTS = 1000
+#: ... which is under 1 MB of JSON as :meth:`Calibration.save` writes it; more is not one.
+MAX_FILE_BYTES = 4 << 20
+
 Table = list[tuple[float, float]]
+
+
+def _finite_number(value: Any) -> bool:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return False
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:  # an integer beyond any float
+        return False
+
+
+def _jsonable(value: Any) -> bool:
+    try:
+        json.dumps(value, allow_nan=False)
+    except (TypeError, ValueError):
+        return False
+    return True
+
+
+def _refuse_constant(name: str) -> float:
+    raise InputError(f"{name} is not a number a table may hold (not valid JSON either)")
 
 
 def validate_table(points: Sequence[tuple[float, float]], direction: str) -> None:
@@ -152,39 +178,100 @@ class Calibration:
                 "elements": elements}
 
     @classmethod
-    def from_json(cls, data: dict[str, Any]) -> Calibration:
+    def from_json(cls, data: Any, source: str = "calibration") -> Calibration:
+        """The one validator of calibration files (``sim --calibration``, the console's
+        ``calib upload``, :func:`load`): InputError naming ``source``, the field (as
+        ``elements[2].positive.temp_c[1]``), the value and what it must be."""
+        def bad(field_name: str, must: str, value: Any) -> InputError:
+            shown = json.dumps(value) if _jsonable(value) else repr(value)
+            if len(shown) > 60:
+                shown = shown[:57] + "..."
+            return InputError(f"{source}: {field_name} must be {must}, got {shown} (not a "
+                              f"{FORMAT} file as `robomat calibrate --out` writes them)")
+
+        if not isinstance(data, dict):
+            raise bad("the top level", "a JSON object", type(data).__name__)
         if data.get("format") != FORMAT or data.get("version") != VERSION:
-            raise InputError(f"not a {FORMAT} version {VERSION} file (format "
+            raise InputError(f"{source}: not a {FORMAT} version {VERSION} file (format "
                              f"{data.get('format')!r}, version {data.get('version')!r})")
+        elements = data.get("elements")
+        if not isinstance(elements, list) or not elements:
+            raise bad("elements", "a non-empty list", elements)
+        if len(elements) > MAX_ELEMENTS:
+            raise bad("elements", f"a list of at most {MAX_ELEMENTS} entries",
+                      f"{len(elements)} entries")
+        metadata = data.get("metadata", {})
+        if not isinstance(metadata, dict):
+            raise bad("metadata", "an object", metadata)
         tables: dict[str, list[Table]] = {d: [] for d in DIRECTIONS}
-        for i, entry in enumerate(data["elements"]):
-            if entry.get("index") != i:
-                raise InputError(f"element entry {i} has index {entry.get('index')!r}")
+        for i, entry in enumerate(elements):
+            where = f"elements[{i}]"
+            if not isinstance(entry, dict):
+                raise bad(where, "an object", entry)
+            if entry.get("index") != i or isinstance(entry.get("index"), bool):
+                raise bad(f"{where}.index", f"{i}", entry.get("index"))
             for direction in DIRECTIONS:
-                temps = entry[direction]["temp_c"]
-                kappas = entry[direction]["kappa_per_m"]
+                table = entry.get(direction)
+                if not isinstance(table, dict):
+                    raise bad(f"{where}.{direction}", "an object with temp_c and kappa_per_m",
+                              table)
+                columns = []
+                for key in ("temp_c", "kappa_per_m"):
+                    values = table.get(key)
+                    if not isinstance(values, list) or not (
+                            TABLE_POINTS_MIN <= len(values) <= TABLE_POINTS_MAX):
+                        raise bad(f"{where}.{direction}.{key}",
+                                  f"a list of {TABLE_POINTS_MIN}..{TABLE_POINTS_MAX} numbers",
+                                  values if not isinstance(values, list)
+                                  else f"{len(values)} numbers")
+                    for j, value in enumerate(values):
+                        if not _finite_number(value):
+                            raise bad(f"{where}.{direction}.{key}[{j}]", "a finite number",
+                                      value)
+                    columns.append([float(x) for x in values])
+                temps, kappas = columns
                 if len(temps) != len(kappas):
-                    raise InputError(f"element {i} {direction}: {len(temps)} temperatures but "
-                                     f"{len(kappas)} curvatures")
-                tables[direction].append([(float(t), float(k)) for t, k in zip(temps, kappas,
-                                                                              strict=True)])
-        return cls(tables["positive"], tables["negative"], dict(data.get("metadata", {})))
+                    raise InputError(f"{source}: {where}.{direction}: {len(temps)} "
+                                     f"temperatures but {len(kappas)} curvatures (one each)")
+                tables[direction].append(list(zip(temps, kappas, strict=True)))
+        try:
+            return cls(tables["positive"], tables["negative"], dict(metadata))
+        except InputError as exc:
+            raise InputError(f"{source}: {exc}") from None
 
     def save(self, path: str | Path) -> Path:
-        """Write the tables and metadata as JSON; returns the path."""
-        out = Path(path)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        out.write_text(json.dumps(self.to_json(), indent=1) + "\n")
-        return out
+        """Write the tables and metadata as JSON (atomically: a failure leaves no half
+        file); returns the path."""
+        from .validate import write_text
+
+        return write_text(path, json.dumps(self.to_json(), indent=1) + "\n")
 
     @classmethod
     def load(cls, path: str | Path) -> Calibration:
-        """Read a file written by :meth:`save` (validating every table)."""
+        """Read a file written by :meth:`save`, validating it all (:meth:`from_json`)."""
+        source = str(path)
+        file = Path(path)
+        if file.is_dir():
+            raise InputError(f"{source} is a directory, not a {FORMAT} file")
         try:
-            data = json.loads(Path(path).read_text())
-        except json.JSONDecodeError as exc:
-            raise InputError(f"{path}: not valid JSON ({exc})") from None
-        return cls.from_json(data)
+            size = file.stat().st_size
+            if size > MAX_FILE_BYTES:
+                raise InputError(f"{source}: {size} bytes, more than a {FORMAT} file of "
+                                 f"{MAX_ELEMENTS} elements can be ({MAX_FILE_BYTES} B)")
+            text = file.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise InputError(f"{source}: No such file") from None
+        except UnicodeDecodeError:
+            raise InputError(f"{source}: not valid JSON (not UTF-8 text)") from None
+        except OSError as exc:
+            raise InputError(f"{source}: cannot read it: {exc.strerror or exc}") from None
+        try:
+            data = json.loads(text, parse_constant=_refuse_constant)
+        except (json.JSONDecodeError, RecursionError) as exc:
+            raise InputError(f"{source}: not valid JSON ({exc})") from None
+        except InputError as exc:
+            raise InputError(f"{source}: {exc}") from None
+        return cls.from_json(data, source)
 
     def plot(self, path: str | Path) -> Path:
         """Figure 11 style: curvature vs temperature per element, one panel per direction."""
@@ -209,11 +296,12 @@ class Calibration:
         fig.suptitle("curvature vs temperature under constant load"
                      + (f" ({load_kg * 1000:.0f} g)" if load_kg is not None else ""))
         fig.tight_layout()
-        out = Path(path)
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(out, dpi=110)
-        plt.close(fig)
-        return out
+        from .validate import savefig
+
+        try:
+            return savefig(fig, path, dpi=110)
+        finally:
+            plt.close(fig)
 
 
 def load(path: str | Path) -> Calibration:

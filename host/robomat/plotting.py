@@ -10,6 +10,7 @@ import numpy as np
 
 from . import kinematics as kin
 from .kinematics import FloatArray
+from .validate import savefig
 
 
 def pyplot():  # noqa: ANN201 - matplotlib's module type
@@ -52,7 +53,6 @@ def plot_beams(path: Path, shapes: Sequence[Shape], length: float,
     """Draw beams (and the goal pose's frame) in 3D; returns the path written."""
     plt = pyplot()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     fig = plt.figure(figsize=(6.4, 5.6))
     ax = fig.add_subplot(projection="3d")
     n = max(len(s.kappa) for s in shapes)
@@ -74,6 +74,8 @@ def plot_beams(path: Path, shapes: Sequence[Shape], length: float,
     ax.set_title(title, fontsize=10)
     ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    try:
+        savefig(fig, path, dpi=100)
+    finally:
+        plt.close(fig)
     return path

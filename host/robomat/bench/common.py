@@ -19,6 +19,7 @@ import numpy as np
 
 from .. import ik
 from ..paths import ROOT
+from ..validate import write_text
 from . import goals
 
 #: Default output folder of bench ``name``: ``bench/results/<name>/`` in the checkout.
@@ -343,8 +344,7 @@ def write_json(path: Path, data: dict[str, Any]) -> None:
         records = ",\n  ".join(json.dumps(t, separators=(",", ":"), allow_nan=False)
                                for t in trials)
         text = text[:-2] + f',\n "trials": [\n  {records}\n ]\n}}'
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(text + "\n")
+    write_text(path, text + "\n")
 
 
 def rounded(value: float, digits: int = 6) -> float:

@@ -24,6 +24,7 @@ import numpy as np
 
 from .. import configurations, ik
 from .. import kinematics as kin
+from ..validate import savefig
 from . import common, goals
 
 NAME = "quality"
@@ -299,7 +300,7 @@ def plot_success(data: dict[str, Any], path: Path) -> None:
     axes[2].set_xticks(x, configs)
     axes[2].set_xlabel("configuration")
     fig.tight_layout()
-    fig.savefig(path, dpi=common.DPI)
+    savefig(fig, path, dpi=common.DPI)
     plt.close(fig)
 
 
@@ -337,5 +338,5 @@ def plot_scatter(data: dict[str, Any], path: Path) -> None:
     fig.suptitle(f"Solutions for configuration {SCATTER_CONFIG} from random starts "
                  "(red = not converged)")
     fig.tight_layout()
-    fig.savefig(path, dpi=common.DPI)
+    savefig(fig, path, dpi=common.DPI)
     plt.close(fig)

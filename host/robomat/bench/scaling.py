@@ -25,6 +25,7 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+from ..validate import savefig
 from . import common, goals
 
 NAME = "scaling"
@@ -396,5 +397,5 @@ def plot(data: dict[str, Any], path: Path) -> None:
     fig.suptitle("IK scaling from a straight start to random reachable goals "
                  "(median line; dots = trials, x = not converged)")
     fig.tight_layout()
-    fig.savefig(path, dpi=common.DPI)
+    savefig(fig, path, dpi=common.DPI)
     plt.close(fig)

@@ -21,6 +21,7 @@ import numpy as np
 from .. import configurations
 from ..errors import RobomatError
 from ..plant import BeamPlant
+from ..validate import savefig
 from . import common
 
 NAME = "sim"
@@ -143,5 +144,5 @@ def _plot(path: Any, rows: list[dict[str, Any]], shape: dict[str, Any]) -> None:
                 f"{shape['real_time_factor']:.0f}x real time", fontsize=9)
     b.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
+    savefig(fig, path, dpi=100)
     plt.close(fig)

@@ -15,24 +15,37 @@ import time
 from pathlib import Path
 
 from .. import calibration
-from ..plant import BeamPlant
+from .. import validate as v
+from ..plant import BeamPlant, weight_tension_n
+from ..tendon import TendonConfig
 
 DEFAULT_OUT = Path("build/calibration.json")
+#: 1,000 elements calibrate in 3 s wall (measured); the simulated beam stops there too
+#: (``robomat sim --nodes``) and a calibration file holds at most that many.
+MAX_NODES = calibration.MAX_ELEMENTS
+#: The heaviest weight an RX-64 tendon holds: its load cap (700 of 1023 raw) times the
+#: stall torque over the spool radius, in kilograms (about 37 kg with the defaults).
+MAX_LOAD_KG = TendonConfig(1).max_tension_n / weight_tension_n(1.0)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("calibrate", help="calibrate a simulated beam (curvature vs temperature)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--nodes", "-n", type=int, default=10, help="number of elements (default 10)")
-    p.add_argument("--seed", type=int, default=0,
+    p.add_argument("--nodes", "-n", type=v.int_in(1, MAX_NODES), default=10,
+                   help=f"number of elements, 1..{MAX_NODES:,} (default 10)")
+    p.add_argument("--seed", type=v.int_in(0, v.SEED_MAX), default=0,
                    help="seed of the simulated beam's manufacturing variation (default 0)")
-    p.add_argument("--load-kg", type=float, default=0.5,
-                   help="hanging weight on the tendon during calibration [kg] (default 0.5)")
+    p.add_argument("--load-kg", type=v.float_in(0.0, round(MAX_LOAD_KG, 1), lo_open=True,
+                                                unit="kg", hint="what an RX-64 tendon holds"),
+                   default=0.5,
+                   help=f"hanging weight on the tendon during calibration [kg], in (0, "
+                        f"{MAX_LOAD_KG:.1f}] (default 0.5)")
     p.add_argument("--mode", choices=("all", "each"), default="all",
                    help="heat the whole beam at once (the paper) or one element at a time")
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT,
+    p.add_argument("--out", type=v.output_file(), default=DEFAULT_OUT,
                    help=f"where to save the tables (default {DEFAULT_OUT})")
-    p.add_argument("--plot", type=Path, help="write the Figure 11-style plot here")
+    p.add_argument("--plot", type=v.image_file(),
+                   help="write the Figure 11-style plot here (.png, .pdf, .svg)")
     p.add_argument("--upload", action="store_true",
                    help="upload the tables to simulated nodes over the link and verify them")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
@@ -40,10 +53,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    if args.nodes < 1:
-        raise ValueError(f"--nodes must be >= 1, got {args.nodes}")
-    if not args.load_kg > 0:
-        raise ValueError(f"--load-kg must be > 0 kg, got {args.load_kg}")
+    v.check_output_file("--out", args.out)  # the default is not converted by argparse
     plant = BeamPlant(args.nodes, seed=args.seed)
     started = time.perf_counter()
     if not args.json:

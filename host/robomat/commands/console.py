@@ -18,8 +18,12 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .. import validate as v
 from ..beamlink import DEFAULT_BAUD, Beam
 from ..console import DEFAULT_LENGTH_M, Console, Shell, run_commands
+
+#: What pyserial and USB-UART adapters support; 0 is not a rate.
+BAUD_MIN, BAUD_MAX = 50, 4_000_000
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -31,14 +35,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         help="run COMMAND (repeatable, in order) instead of the prompt")
     parser.add_argument("--json", action="store_true",
                         help="with --cmd: one JSON object per command on stdout")
-    parser.add_argument("--baud", type=int, default=DEFAULT_BAUD,
-                        help=f"baud rate of a real serial port (default {DEFAULT_BAUD})")
-    parser.add_argument("--timeout", type=float, default=1.0,
-                        help="seconds to wait for each reply (default 1)")
-    parser.add_argument("--goal-timeout", type=float, default=30.0,
+    parser.add_argument("--baud", type=v.int_in(BAUD_MIN, BAUD_MAX), default=DEFAULT_BAUD,
+                        help=f"baud rate of a real serial port, {BAUD_MIN}..{BAUD_MAX} "
+                             f"(default {DEFAULT_BAUD})")
+    seconds = v.float_in(0.0, v.TIMEOUT_MAX_S, lo_open=True, unit="s")
+    parser.add_argument("--timeout", type=seconds, default=1.0,
+                        help=f"seconds to wait for each reply, in (0, {v.TIMEOUT_MAX_S:g}] "
+                             "(default 1)")
+    parser.add_argument("--goal-timeout", type=seconds, default=30.0,
                         help="seconds to wait between two IK_STATUS of a goal (default 30)")
-    parser.add_argument("--length", type=float, default=DEFAULT_LENGTH_M,
-                        help=f"element length [m] for `config` goals (default {DEFAULT_LENGTH_M})")
+    parser.add_argument("--length", type=v.float_in(0.0, v.LENGTH_MAX_M, lo_open=True,
+                                                    hi_open=True, unit="m"),
+                        default=DEFAULT_LENGTH_M,
+                        help=f"element length [m] for `config` goals, in (0, "
+                             f"{v.LENGTH_MAX_M:g}) (default {DEFAULT_LENGTH_M})")
     parser.add_argument("--no-color", action="store_true", help="no ANSI colours")
     for line in ("dtr", "rts"):
         parser.add_argument(f"--{line}", choices=("on", "off"), default=None,
@@ -49,7 +59,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.json and not args.cmd:
-        raise ValueError("--json needs at least one --cmd")
+        raise v.InputError("--json needs at least one --cmd")
     def level(value: str | None) -> bool | None:
         return None if value is None else value == "on"
 

@@ -19,9 +19,24 @@ import argparse
 import json
 from typing import Any
 
-from ..dynamixel import DEFAULT_BAUD_RATE, MAX_ID, Rx64Bus
+from .. import validate as v
+from ..dynamixel import (
+    DEFAULT_BAUD_RATE,
+    LOAD_MAX_RAW,
+    MAX_ID,
+    POSITION_MAX_TICKS,
+    Rx64Bus,
+    baud_register_value,
+)
 from ..errors import InputError
 from ..tendon import DEFAULT_SPOOL_RADIUS_M, DEFAULT_STALL_TORQUE_NM, DynamixelTendon, TendonConfig
+
+#: The RX-64's rates are 2,000,000 / (n + 1) for n = 0..254.
+BAUD_MIN, BAUD_MAX = 7_843, 2_000_000
+TIMEOUT_MAX_S = 60.0
+SPEED_MAX_RAW = 1023
+SPOOL_RADIUS_MAX_M = 0.1
+STALL_TORQUE_MAX_NM = 20.0
 
 
 def parse_ids(words: list[str]) -> list[int]:
@@ -45,10 +60,14 @@ def parse_ids(words: list[str]) -> list[int]:
 def _common(parser: argparse.ArgumentParser, suppress: bool) -> None:
     def default(value: Any) -> Any:
         return argparse.SUPPRESS if suppress else value
-    parser.add_argument("--baud", type=int, default=default(DEFAULT_BAUD_RATE),
-                        help=f"bus baud rate (default {DEFAULT_BAUD_RATE})")
-    parser.add_argument("--timeout", type=float, default=default(0.05),
-                        help="seconds to wait for one status packet (default 0.05)")
+    parser.add_argument("--baud", type=v.int_in(BAUD_MIN, BAUD_MAX),
+                        default=default(DEFAULT_BAUD_RATE),
+                        help=f"bus baud rate, 2000000/(n+1) for n = 0..254 (default "
+                             f"{DEFAULT_BAUD_RATE})")
+    parser.add_argument("--timeout", type=v.float_in(0.0, TIMEOUT_MAX_S, lo_open=True, unit="s"),
+                        default=default(0.05),
+                        help=f"seconds to wait for one status packet, in (0, "
+                             f"{TIMEOUT_MAX_S:g}] (default 0.05)")
     parser.add_argument("--json", action="store_true", default=default(False),
                         help="print machine-readable JSON")
 
@@ -59,7 +78,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("port", help="serial device or pseudo-terminal of the Dynamixel bus")
     _common(parser, suppress=False)
-    actions = parser.add_subparsers(dest="action", metavar="ACTION")
+    actions = parser.add_subparsers(dest="action", metavar="ACTION", prog="robomat servo PORT")
     actions.required = True
 
     ping = actions.add_parser("ping", help="ping servo ids (one by one: no broadcast ping)")
@@ -68,23 +87,39 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     status = actions.add_parser("status", help="position, speed, load, limits, alarms")
     status.add_argument("--ids", nargs="+", default=["1", "2"])
     pull = actions.add_parser("pull", help="pull a tendon to a position, load or tension")
-    pull.add_argument("--id", type=int, required=True, dest="servo_id")
+    servo_id = v.int_in(0, MAX_ID)
+    pull.add_argument("--id", type=servo_id, required=True, dest="servo_id",
+                      help=f"servo id, 0..{MAX_ID}")
     target = pull.add_mutually_exclusive_group(required=True)
-    target.add_argument("--position", type=int, help="goal position, ticks 0..1023")
-    target.add_argument("--load", type=float, help="target load, raw 1..1023 of max torque")
-    target.add_argument("--tension", type=float, help="target tension, N")
+    target.add_argument("--position", type=v.int_in(0, POSITION_MAX_TICKS),
+                        help=f"goal position, ticks 0..{POSITION_MAX_TICKS}")
+    target.add_argument("--load", type=v.float_in(1.0, LOAD_MAX_RAW),
+                        help=f"target load, raw 1..{LOAD_MAX_RAW} of max torque")
+    target.add_argument("--tension", type=v.float_in(0.0, None, lo_open=True, unit="N"),
+                        help="target tension, N, up to what --max-load, --stall-torque and "
+                             "--spool-radius allow")
     pull.add_argument("--pull-sign", type=int, choices=(1, -1), default=1,
                       help="+1 if winding the tendon increases the position")
-    pull.add_argument("--max-load", type=int, default=700, help="load cap, raw (default 700)")
-    pull.add_argument("--speed", type=int, default=200, help="moving speed, raw (0.111 rpm)")
-    pull.add_argument("--spool-radius", type=float, default=DEFAULT_SPOOL_RADIUS_M,
-                      help=f"spool radius, m (default {DEFAULT_SPOOL_RADIUS_M})")
-    pull.add_argument("--stall-torque", type=float, default=DEFAULT_STALL_TORQUE_NM,
-                      help=f"stall torque, N*m (default {DEFAULT_STALL_TORQUE_NM})")
-    pull.add_argument("--pull-timeout", type=float, default=10.0,
-                      help="seconds to reach the target (default 10)")
+    pull.add_argument("--max-load", type=v.int_in(1, LOAD_MAX_RAW), default=700,
+                      help=f"load cap, raw 1..{LOAD_MAX_RAW} (default 700)")
+    pull.add_argument("--speed", type=v.int_in(0, SPEED_MAX_RAW), default=200,
+                      help=f"moving speed, raw 0..{SPEED_MAX_RAW} (0.111 rpm each)")
+    pull.add_argument("--spool-radius",
+                      type=v.float_in(0.0, SPOOL_RADIUS_MAX_M, lo_open=True, unit="m"),
+                      default=DEFAULT_SPOOL_RADIUS_M,
+                      help=f"spool radius, m, in (0, {SPOOL_RADIUS_MAX_M:g}] (default "
+                           f"{DEFAULT_SPOOL_RADIUS_M})")
+    pull.add_argument("--stall-torque",
+                      type=v.float_in(0.0, STALL_TORQUE_MAX_NM, lo_open=True, unit="N*m"),
+                      default=DEFAULT_STALL_TORQUE_NM,
+                      help=f"stall torque, N*m, in (0, {STALL_TORQUE_MAX_NM:g}] (default "
+                           f"{DEFAULT_STALL_TORQUE_NM})")
+    pull.add_argument("--pull-timeout",
+                      type=v.float_in(0.0, v.TIMEOUT_MAX_S, lo_open=True, unit="s"),
+                      default=10.0, help="seconds to reach the target (default 10)")
     release = actions.add_parser("release", help="torque off: let the tendon go slack")
-    release.add_argument("--id", type=int, required=True, dest="servo_id")
+    release.add_argument("--id", type=servo_id, required=True, dest="servo_id",
+                         help=f"servo id, 0..{MAX_ID}")
     for sub in (ping, status, pull, release):
         _common(sub, suppress=True)
     parser.set_defaults(func=run)
@@ -98,11 +133,28 @@ def _emit(args: argparse.Namespace, payload: dict[str, Any], lines: list[str]) -
             print(line)
 
 
+def check_args(args: argparse.Namespace) -> tuple[list[int], TendonConfig | None]:
+    """Everything that can be refused before the port opens: (ids, pull's config)."""
+    baud_register_value(args.baud)
+    ids = parse_ids(args.ids) if args.action in ("ping", "status") else []
+    config = None
+    if args.action == "pull":
+        config = TendonConfig(args.servo_id, pull_sign=args.pull_sign,
+                              max_load_raw=args.max_load, speed_raw=args.speed,
+                              spool_radius_m=args.spool_radius,
+                              stall_torque_nm=args.stall_torque)
+        if args.tension is not None and args.tension > config.max_tension_n:
+            raise InputError(f"--tension must be in (0, {config.max_tension_n:.1f}] N with "
+                             f"--max-load {args.max_load}, --stall-torque {args.stall_torque} "
+                             f"and --spool-radius {args.spool_radius}, got {args.tension}")
+    return ids, config
+
+
 def run(args: argparse.Namespace) -> int:
+    ids, config = check_args(args)
     with Rx64Bus(args.port, baud_rate=args.baud, timeout_s=args.timeout) as bus:
         base = {"port": args.port, "baud": args.baud, "action": args.action}
         if args.action == "ping":
-            ids = parse_ids(args.ids)
             if len(ids) > 8:
                 bus.retries = 0  # a scan: one try per id keeps 254 ids under ~15 s
             found = bus.scan(ids)
@@ -117,7 +169,7 @@ def run(args: argparse.Namespace) -> int:
                          "missing": missing}, lines)
             return 0 if found and (len(ids) > 8 or not missing) else 1
         if args.action == "status":
-            states = [bus.status(i) for i in parse_ids(args.ids)]
+            states = [bus.status(i) for i in ids]
             lines = [f"id {s.servo_id}: position {s.position_ticks} ticks "
                      f"({s.position_deg:.1f} deg), goal {s.goal_position_ticks}, speed "
                      f"{s.speed_rpm:+.1f} rpm, load {s.load_permille:+.0f} permille, torque "
@@ -128,10 +180,7 @@ def run(args: argparse.Namespace) -> int:
             _emit(args, {**base, "servos": [s.as_dict() for s in states]}, lines)
             return 0
         if args.action == "pull":
-            config = TendonConfig(args.servo_id, pull_sign=args.pull_sign,
-                                  max_load_raw=args.max_load, speed_raw=args.speed,
-                                  spool_radius_m=args.spool_radius,
-                                  stall_torque_nm=args.stall_torque)
+            assert config is not None
             tendon = DynamixelTendon(bus, config)
             if args.position is not None:
                 state = tendon.pull_to_position(args.position, args.pull_timeout)

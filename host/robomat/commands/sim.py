@@ -20,58 +20,80 @@ import numpy as np
 from .. import calibration as calib
 from .. import configurations
 from .. import kinematics as kin
+from .. import validate as v
 from ..errors import InputError, RobomatError
 from ..plotting import pyplot
 
 DEFAULT_LENGTH_M = 0.05
 
 
+#: Measured on this 2-core machine (README "The command line"): 1,000 nodes enumerate and
+#: solve the IK over the UART chain in 7 s wall (--ik-only), a whole shape change of 100
+#: nodes takes 8 s; beyond 1,000 a run takes minutes, and the CAN bus already saturates
+#: at 300 (docs/sim.md).
+MAX_NODES = 1000
+MAX_HOLD_S = 3600.0
+MAX_SPEED = 1000.0
+PTY_ONLY = ("sensor_fault", "speed")
+NOT_WITH_PTY = {"config": "--config", "goal": "--goal", "rotvec": "--rotvec",
+                "calibration": "--calibration", "save_calibration": "--save-calibration",
+                "ik_only": "--ik-only", "hold_s": "--hold-s", "json": "--json", "plot": "--plot"}
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="run N copies of the firmware on a simulated beam",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--nodes", "-n", type=int, default=10, help="number of elements (default 10)")
+    p.add_argument("--nodes", "-n", type=v.int_in(1, MAX_NODES), default=10,
+                   help=f"number of elements, 1..{MAX_NODES:,} (default 10)")
     goal = p.add_mutually_exclusive_group()
-    goal.add_argument("--config", help="configuration a..j whose tip pose is the goal "
-                                       "(planar ones: a, b, d, g; default g)")
-    goal.add_argument("--goal", nargs=3, type=float, metavar=("X", "Y", "Z"),
+    goal.add_argument("--config", choices=list(configurations.load()),
+                      help="configuration a..j whose tip pose is the goal "
+                           "(planar ones: a, b, d, g; default g)")
+    goal.add_argument("--goal", nargs=3, metavar=("X", "Y", "Z"),
+                      type=v.float_in(-v.GOAL_POSITION_MAX_M, v.GOAL_POSITION_MAX_M, unit="m"),
                       help="goal tip position [m] (in the x-z plane: Y = 0)")
-    p.add_argument("--rotvec", nargs=3, type=float, metavar=("RX", "RY", "RZ"),
+    p.add_argument("--rotvec", nargs=3, metavar=("RX", "RY", "RZ"),
+                   type=v.float_in(-v.ROTVEC_MAX_RAD, v.ROTVEC_MAX_RAD, unit="rad"),
                    help="goal orientation as a rotation vector [rad] (about y only)")
     p.add_argument("--bus", choices=("uart", "can"), default="uart",
                    help="link between the nodes: UART chain (default) or one CAN bus")
-    p.add_argument("--seed", type=int, default=0,
-                   help="seed of the beam's manufacturing, ADC noise and link faults")
-    p.add_argument("--calibration", type=Path,
+    p.add_argument("--seed", type=v.int_in(0, v.SEED_MAX), default=0,
+                   help="seed of the beam's manufacturing, ADC noise and link faults "
+                        f"(0..{v.SEED_MAX})")
+    p.add_argument("--calibration", type=v.input_file,
                    help="load calibration tables from this file instead of calibrating")
-    p.add_argument("--save-calibration", type=Path,
+    p.add_argument("--save-calibration", type=v.output_file(),
                    help="save the calibration made for this run to this file")
     p.add_argument("--ik-only", action="store_true",
                    help="stop after the IK (no physical shape change)")
-    p.add_argument("--hold-s", type=float, default=None,
-                   help="how long elements stay at their setpoint before cooling [s]")
-    p.add_argument("--link-faults", default="",
-                   help="fault rates on every link, e.g. corrupt=0.01,drop=0.01,duplicate=0")
-    p.add_argument("--stop-node", metavar="I@T",
+    p.add_argument("--hold-s", type=v.float_in(0.0, MAX_HOLD_S, unit="s"), default=None,
+                   help=f"how long elements stay at their setpoint before cooling [s], "
+                        f"0..{MAX_HOLD_S:g}")
+    p.add_argument("--link-faults", type=link_faults, default=None,
+                   help="fault rates on every link, e.g. corrupt=0.01,drop=0.01,duplicate=0 "
+                        "(rates in 0..1, delay_us 0..1000000)")
+    p.add_argument("--stop-node", metavar="I@T", type=v.node_at_time,
                    help="node I stops answering at simulated time T [s] (fault drill)")
-    p.add_argument("--reset-node", metavar="I@T",
+    p.add_argument("--reset-node", metavar="I@T", type=v.node_at_time,
                    help="node I resets at simulated time T [s] (fault drill)")
     p.add_argument("--pty", action="store_true",
-                   help="serve the simulated base node on a pseudo-terminal instead")
-    p.add_argument("--sensor-fault", metavar="I@T1:T2",
+                   help="serve the simulated base node on a pseudo-terminal instead "
+                        "(with --nodes, --bus, --seed, --link-faults, --stop-node, "
+                        "--reset-node, --speed, --sensor-fault)")
+    p.add_argument("--sensor-fault", metavar="I@T1:T2", type=v.node_window,
                    help="with --pty: node I's thermistor is open from T1 to T2 simulated "
                         "seconds (a fault drill for the console)")
-    p.add_argument("--speed", type=float, default=1.0,
-                   help="with --pty: simulated seconds per wall second (default 1)")
+    p.add_argument("--speed", type=v.float_in(0.0, MAX_SPEED, lo_open=True), default=None,
+                   help=f"with --pty: simulated seconds per wall second, (0, {MAX_SPEED:g}] "
+                        "(default 1)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
-    p.add_argument("--plot", type=Path,
+    p.add_argument("--plot", type=v.image_file(),
                    help="write start, goal and final shapes and the temperatures here")
     p.set_defaults(func=run)
 
 
 def _goal(args: argparse.Namespace) -> tuple[np.ndarray, str, np.ndarray | None]:
     """(goal pose, description, the configuration's own curvatures if any)."""
-    if args.nodes < 1:
-        raise InputError(f"--nodes must be >= 1, got {args.nodes}")
     if args.goal is None:
         name = args.config or "g"
         if args.rotvec is not None:
@@ -79,16 +101,13 @@ def _goal(args: argparse.Namespace) -> tuple[np.ndarray, str, np.ndarray | None]
         cfg = configurations.get(name)
         kappa, tau = cfg.profile(args.nodes, DEFAULT_LENGTH_M)
         if np.any(tau != 0.0) and not args.ik_only:
-            planar = [c for c, v in configurations.load().items()
-                      if not np.any(v.profile(4, DEFAULT_LENGTH_M)[1])]
+            planar = [c for c, cfg_ in configurations.load().items()
+                      if not np.any(cfg_.profile(4, DEFAULT_LENGTH_M)[1])]
             raise InputError(f"configuration {name} has twist, but the simulated tabletop "
                              f"beam is planar (its twist is fixed at 0 by the build): "
                              f"choose one of {', '.join(planar)}, or add --ik-only to "
                              f"solve it in 3-D on the MCUs without the shape change")
         return cfg.goal(args.nodes, DEFAULT_LENGTH_M), f"configuration {name}", kappa
-    values = list(args.goal) + list(args.rotvec or [])
-    if not np.all(np.isfinite(values)):
-        raise InputError(f"goal values must be finite numbers, got {values}")
     if abs(args.goal[1]) > 1e-9 and not args.ik_only:
         raise InputError(f"goal Y = {args.goal[1]} m: the simulated beam is planar "
                          f"(x-z plane), so Y must be 0")
@@ -104,65 +123,75 @@ def goal_kappa_planar(goal: np.ndarray) -> bool:
     return bool(abs(goal[1, 3]) < 1e-12 and np.allclose(goal[:3, 1], [0.0, 1.0, 0.0]))
 
 
-def _node_at(text: str | None, flag: str, n: int) -> tuple[int, float] | None:
-    if not text:
-        return None
-    try:
-        node, at = text.split("@")
-        i, t = int(node), float(at)
-    except ValueError:
-        raise InputError(f"{flag} {text!r}: expected NODE@SECONDS, e.g. 3@1.0") from None
-    if not 0 <= i < n or not t >= 0:
-        raise InputError(f"{flag} {text!r}: node must be in 0..{n - 1} and time >= 0")
-    return i, t
-
-
-def _sensor_fault(text: str | None, n: int) -> tuple[int, float, float] | None:
-    if not text:
-        return None
-    try:
-        node, window = text.split("@")
-        start, end = window.split(":")
-        out = (int(node), float(start), float(end))
-    except ValueError:
-        raise InputError(f"--sensor-fault {text!r}: expected NODE@FROM:TO, e.g. 2@0:30") \
-            from None
-    if not 0 <= out[0] < n or not 0 <= out[1] < out[2]:
-        raise InputError(f"--sensor-fault {text!r}: node must be in 0..{n - 1} and "
-                         f"0 <= FROM < TO")
-    return out
-
-
-def _faults(text: str) -> Any:
-    if not text:
-        return None
+def link_faults(text: str) -> Any:
+    """argparse type of --link-faults: ``NAME=RATE,...`` -> LinkFaults (None if empty)."""
     from ..sim.links import LinkFaults
 
+    if not text.strip():
+        return None
+    names = [f for f in LinkFaults.__dataclass_fields__]
     rates: dict[str, Any] = {}
     for part in text.split(","):
-        key, _, value = part.partition("=")
+        key, sep, value = part.partition("=")
         key = key.strip()
-        if key not in LinkFaults.__dataclass_fields__:
-            raise InputError(f"--link-faults: unknown fault {key!r}: choose from "
-                             f"{', '.join(LinkFaults.__dataclass_fields__)}")
+        if key not in names or not sep:
+            raise argparse.ArgumentTypeError(
+                f"{part!r} must be NAME=NUMBER with NAME one of {', '.join(names)}")
         try:
-            rates[key] = int(value) if key == "delay_us" else float(value)
-        except ValueError:
-            raise InputError(f"--link-faults: {part!r} is not NAME=NUMBER") from None
+            if key == "delay_us":
+                rates[key] = v.check_int(key, value, 0, 1_000_000)
+            else:
+                rates[key] = v.check_float(key, value, 0.0, 1.0)
+        except InputError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
     return LinkFaults(**rates)
 
 
+def check_args(args: argparse.Namespace) -> Any:
+    """Refusals that depend on more than one option, before any work; returns the
+    calibration of --calibration (loaded and validated) or None."""
+    for dest, flag in (("stop_node", "--stop-node"), ("reset_node", "--reset-node"),
+                       ("sensor_fault", "--sensor-fault")):
+        value = getattr(args, dest)
+        if value is not None:
+            v.check_node(f"{flag} NODE", value[0], args.nodes)
+    if args.pty:
+        given = [flag for dest, flag in NOT_WITH_PTY.items() if getattr(args, dest)]
+        if given:
+            raise InputError(f"{' and '.join(given)} cannot go with --pty: the program on the "
+                             f"pty drives the beam itself (goals, `calib upload FILE`, ...); "
+                             f"--pty takes --nodes, --bus, --seed, --link-faults, "
+                             f"--stop-node, --reset-node, --speed and --sensor-fault")
+        return None
+    given = [f"--{d.replace('_', '-')}" for d in PTY_ONLY if getattr(args, d) is not None]
+    if given:
+        raise InputError(f"{' and '.join(given)}: only with --pty (they drive the served "
+                         f"beam)")
+    if args.save_calibration is not None and (args.ik_only or args.calibration is not None):
+        raise InputError("--save-calibration saves the calibration this run makes: not with "
+                         "--ik-only (none is made) or --calibration (the file is loaded)")
+    if args.calibration is not None:
+        if args.ik_only:
+            raise InputError("--calibration cannot go with --ik-only (no shape change uses it)")
+        cal = calib.load(args.calibration)
+        if cal.n != args.nodes:
+            raise InputError(f"--calibration {args.calibration} has tables for {cal.n} "
+                             f"elements but --nodes is {args.nodes}")
+        return cal
+    return None
+
+
 def run(args: argparse.Namespace) -> int:
-    goal, what, goal_kappa = _goal(args)
-    faults = _faults(args.link_faults)
-    stop = _node_at(args.stop_node, "--stop-node", args.nodes)
-    reset = _node_at(args.reset_node, "--reset-node", args.nodes)
+    loaded = check_args(args)
+    faults, stop, reset = args.link_faults, args.stop_node, args.reset_node
     if args.pty:
         from ..sim.serve import serve_pty
 
-        return serve_pty(args.nodes, seed=args.seed, bus=args.bus, speed=args.speed,
-                         calibration=args.calibration,
-                         sensor_fault=_sensor_fault(args.sensor_fault, args.nodes))
+        return serve_pty(args.nodes, seed=args.seed, bus=args.bus,
+                         speed=1.0 if args.speed is None else args.speed,
+                         sensor_fault=args.sensor_fault, link_faults=faults,
+                         stop_node=stop, reset_node=reset)
+    goal, what, goal_kappa = _goal(args)
     from ..sim.shape import BeamSim, ShapeOptions, stderr_progress
 
     options = ShapeOptions() if args.hold_s is None else ShapeOptions(hold_s=args.hold_s)
@@ -180,7 +209,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         sim.enumerate()
         if not args.ik_only:
-            cal = calib.load(args.calibration) if args.calibration else sim.calibrate()
+            cal = loaded if loaded is not None else sim.calibrate()
             if args.save_calibration:
                 cal.save(args.save_calibration)
             upload = sim.upload(cal)
@@ -272,7 +301,6 @@ def plot_run(path: Path, sim: Any, goal: np.ndarray, start_kappa: np.ndarray,
     from ..plotting import beam_points
 
     plt = pyplot()
-    path.parent.mkdir(parents=True, exist_ok=True)
     fig, (ax, axt) = plt.subplots(1, 2, figsize=(11, 4.8))
     n, length = sim.n, DEFAULT_LENGTH_M
     zeros = np.zeros(n)
@@ -304,5 +332,7 @@ def plot_run(path: Path, sim: Any, goal: np.ndarray, start_kappa: np.ndarray,
         if n <= 10:
             axt.legend(fontsize=7, ncol=2)
     fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    try:
+        v.savefig(fig, path, dpi=100)
+    finally:
+        plt.close(fig)

@@ -7,7 +7,9 @@ coupled as in a normal run, and the test rig's two tendon servos follow the shap
 the host broadcasts (the phase node 0 is in): the positive tendon holds the calibration
 load during a positive phase, the negative one during a negative phase, both are slack
 otherwise. The host program enumerates and uploads calibration tables itself
-(``robomat console PORT``: ``calib upload FILE``), as it would on a real beam.
+(``robomat console PORT``: ``calib upload FILE``), as it would on a real beam, so
+``robomat sim --pty`` refuses ``--calibration``; the fault drills (``link_faults``,
+``stop_node``, ``reset_node``, ``sensor_fault``) apply as in a normal run.
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from __future__ import annotations
 import signal
 import sys
 import threading
-from pathlib import Path
+from typing import Any
 
 from ..plant import weight_tension_n
 from ..ptybridge import PtyBridge, StreamEndpoint
@@ -52,16 +54,25 @@ class RigSim(BeamSim):
 
 
 def serve_pty(n: int, seed: int = 0, bus: str = "uart", speed: float = 1.0,
-              calibration: Path | None = None, ready: threading.Event | None = None,
-              stop: threading.Event | None = None,
-              sensor_fault: tuple[int, float, float] | None = None) -> int:
-    """Serve until Ctrl-C (or ``stop`` is set); prints the pty path on stdout first."""
-    if not speed > 0:
-        raise ValueError(f"--speed must be > 0, got {speed}")
-    del calibration  # the host program uploads tables over the link, as on hardware
-    sim = RigSim(n, seed=seed, bus=bus, options=ShapeOptions(),
-                 chain_kwargs={"host": "raw"})
+              ready: threading.Event | None = None, stop: threading.Event | None = None,
+              sensor_fault: tuple[int, float, float] | None = None,
+              link_faults: Any = None, stop_node: tuple[int, float] | None = None,
+              reset_node: tuple[int, float] | None = None) -> int:
+    """Serve until Ctrl-C (or ``stop`` is set); prints the pty path on stdout first.
+
+    ``link_faults`` (a :class:`robomat.sim.links.LinkFaults`) applies to every link;
+    ``stop_node`` / ``reset_node`` = (node, simulated seconds) schedule those drills."""
+    if not 0 < speed < float("inf"):
+        raise ValueError(f"--speed must be > 0 and finite, got {speed}")
+    chain_kwargs: dict[str, Any] = {"host": "raw"}
+    if link_faults is not None:
+        chain_kwargs["link_faults"] = link_faults
+    sim = RigSim(n, seed=seed, bus=bus, options=ShapeOptions(), chain_kwargs=chain_kwargs)
     sim.sensor_fault = sensor_fault
+    if stop_node is not None:
+        sim.chain.stop(stop_node[0], at_s=stop_node[1])
+    if reset_node is not None:
+        sim.chain.reset(reset_node[0], at_s=reset_node[1])
     endpoint = StreamEndpoint(sim.chain.host_stream, sim.chain.run)
     bridge = PtyBridge(endpoint, speed=speed)
     path = bridge.start()
