@@ -9,7 +9,10 @@ it, so no dependency is added). Commands (``help`` lists them): ``status``, ``su
 
 Errors never surface as tracebacks: a :class:`~robomat.errors.RobomatError` or a
 ``ValueError`` from a command becomes ``Result.error``, one line saying what failed and
-where; a lost port also ends the session (``Result.fatal``).
+where; a lost port also ends the session (``Result.fatal``). Every argument of a command is
+checked by :mod:`robomat.validate` (the same checkers as the command line's options) before
+anything is sent; such a refusal is ``Result.refused`` (exit status 2 with ``--cmd``, where
+a command the beam refused or a goal not reached gives 1).
 """
 
 from __future__ import annotations
@@ -18,7 +21,6 @@ import cmd
 import csv
 import datetime as _dt
 import json
-import math
 import os
 import shlex
 import sys
@@ -31,6 +33,7 @@ from typing import IO, Any
 
 from . import configurations
 from . import protocol as proto
+from . import validate as v
 from .beamlink import Beam, IkStatus, NodeVersion, Telemetry, host_firmware_version
 from .calibration import DIRECTIONS, Calibration
 from .errors import InputError, LinkError, RobomatError
@@ -51,6 +54,7 @@ class Result:
     text: str = ""
     error: str | None = None
     fatal: bool = False  # the port is gone: nothing else can work
+    refused: bool = False  # bad input, refused before anything was sent
 
     def to_json(self) -> dict[str, Any]:
         out: dict[str, Any] = {"command": self.command, "ok": self.ok, **self.data}
@@ -63,21 +67,40 @@ def _fault_bits(mask: int) -> list[int]:
     return [b for b in range(16) if mask >> b & 1]
 
 
-def _float(word: str, what: str) -> float:
-    try:
-        value = float(word)
-    except ValueError:
-        raise InputError(f"{what} {word!r} is not a number") from None
-    if not math.isfinite(value):
-        raise InputError(f"{what} {word!r} must be finite")
-    return value
+#: Ranges of the console's numeric arguments (seconds: an hour is a hang, not a wait).
+INTERVAL_MAX_S = 3600.0
+WATCH_COUNT_MAX = 100_000
+#: SETPOINT values are Q16.16 on the wire; the node checks its own range (RM_ERR_RANGE).
+SETPOINT_MAX = 32767.0
+
+
+def _float(word: str, what: str, lo: float | None = None, hi: float | None = None, *,
+           lo_open: bool = False, unit: str = "") -> float:
+    return v.check_float(what, word, lo, hi, lo_open=lo_open, unit=unit)
+
+
+def _seconds(word: str, what: str) -> float:
+    return _float(word, what, 0.0, INTERVAL_MAX_S, lo_open=True, unit="s")
 
 
 def _node(word: str) -> int:
-    try:
-        return int(word)
-    except ValueError:
-        raise InputError(f"node {word!r} is not an index (0, 1, ...)") from None
+    return v.check_int("node", word, 0, v.NODE_INDEX_MAX,
+                       hint="a node index 0, 1, ... or all")
+
+
+def _planar(pose: Any) -> bool:
+    """The goal lies in the x-z plane and turns about y only (what a planar beam reaches)."""
+    import numpy as np
+
+    return bool(abs(pose[1, 3]) < 1e-12 and np.allclose(pose[:3, 1], [0.0, 1.0, 0.0]))
+
+
+def _error_text(errors: dict[str, Any]) -> str:
+    dp, dw = errors["position_error_m"], errors["orientation_error_rad"]
+    if dp is None or dw is None:
+        return "tip error not measured yet"
+    at_most = "at most " if errors["error_source"] == "bound" else ""
+    return f"tip error {at_most}{dp * 1e3:.2f} mm / {at_most}{dw * 1e3:.2f} mrad"
 
 
 class Console:
@@ -123,14 +146,14 @@ class Console:
         try:
             words = shlex.split(line)
         except ValueError as exc:
-            return Result(line, ok=False, error=f"cannot parse {line!r}: {exc}")
+            return Result(line, ok=False, error=f"cannot parse {line!r}: {exc}", refused=True)
         if not words:
             return Result(line)
         name, args = words[0].lower(), words[1:]
         handler = getattr(self, "cmd_" + name.replace("-", "_"), None)
         if handler is None:
-            return Result(line, ok=False, error=f"unknown command {name!r}; try: "
-                                                f"{', '.join(self.COMMANDS)}")
+            return Result(line, ok=False, refused=True,
+                          error=f"unknown command {name!r}; try: {', '.join(self.COMMANDS)}")
         result = Result(line)
         try:
             handler(args, result)
@@ -141,8 +164,9 @@ class Console:
             result.ok, result.error = False, f"{name}:{where}: {exc.strerror or exc}"
         except (RobomatError, ValueError) as exc:
             result.ok = False
-            result.error = f"{name}: {exc}"
+            result.error = f"{name}: {' '.join(str(exc).split())}"
             result.fatal = self.beam.lost is not None
+            result.refused = isinstance(exc, InputError) and not result.fatal
         return result
 
     def close(self) -> None:
@@ -242,16 +266,46 @@ class Console:
                                 timeout_s=self.goal_timeout_s, progress=progress,
                                 length_m=self.length_m)
         elapsed = time.monotonic() - start
-        r.data = {"goal": what, "position": [float(v) for v in pos],
-                  "quaternion": [float(v) for v in quat], "position_only": position_only,
-                  **status.to_dict(), "elapsed_s": round(elapsed, 3)}
+        errors = self._tip_errors(pose, status)
+        r.data = {"goal": what, "position": [float(x) for x in pos],
+                  "quaternion": [float(x) for x in quat], "position_only": position_only,
+                  **status.to_dict(), **errors, "elapsed_s": round(elapsed, 3)}
         word = self._paint(status.status, _GREEN if status.converged else _RED)
-        r.text = (f"IK {word} after {status.sweeps} sweeps, error {status.error:.4g} "
+        r.text = (f"IK {word} after {status.sweeps} sweeps, {_error_text(errors)} "
                   f"({elapsed:.2f} s)")
         if not status.converged:
             r.ok = False
             r.error = (f"goal {what}: the beam reported {status.status} after "
-                       f"{status.sweeps} sweeps (error {status.error:.4g})")
+                       f"{status.sweeps} sweeps ({_error_text(errors)})")
+
+    def _tip_errors(self, pose: Any, status: IkStatus) -> dict[str, Any]:
+        """The tip's position error [m] and orientation error [rad], as `robomat sim`
+        reports them. For a planar goal they are computed from the curvature targets the
+        nodes report (a planar beam has no twist); otherwise the nodes only tell the
+        scaled error e = sqrt(|w dp / L|^2 + |dw|^2) (w = ik.POSITION_WEIGHT, L the beam's
+        length), which bounds them: dp <= e L / w, dw <= e."""
+        from . import kinematics as kin
+        from .ik import POSITION_WEIGHT
+
+        count = self.beam.node_count()
+        if status.error >= 255.0:  # 0xFFFFFFFF on the wire: not measured yet
+            return {"position_error_m": None, "orientation_error_rad": None,
+                    "error_source": "not measured"}
+        if _planar(pose):
+            try:
+                tel = self.beam.telemetry()
+            except LinkError:
+                tel = {}
+            if len(tel) == count:
+                import numpy as np
+
+                kappa = np.array([tel[i].kappa_target for i in sorted(tel)])
+                dp, dw = kin.pose_error(kin.tip_pose(kappa, np.zeros(count), self.length_m),
+                                        pose)
+                return {"position_error_m": float(dp), "orientation_error_rad": float(dw),
+                        "error_source": "curvatures"}
+        return {"position_error_m": status.error * count * self.length_m / POSITION_WEIGHT,
+                "orientation_error_rad": status.error, "error_source": "bound"}
 
     def cmd_goal(self, args: Sequence[str], r: Result) -> None:
         """goal X Y Z [RX RY RZ]: tip position [m] and optional rotation vector [rad]."""
@@ -259,16 +313,18 @@ class Console:
 
         if len(args) not in (3, 6):
             raise InputError(f"goal needs X Y Z [RX RY RZ] (3 or 6 numbers), got {len(args)}")
-        values = [_float(a, "goal value") for a in args]
-        rotvec = values[3:] if len(values) == 6 else None
-        self._run_goal(kin.pose(values[:3], rotvec), rotvec is None,
-                       " ".join(args), r)
+        position = v.goal_position_m("goal", args[:3])
+        rotvec = v.rotvec_rad("goal", args[3:]) if len(args) == 6 else None
+        self._run_goal(kin.pose(position, rotvec), rotvec is None, " ".join(args), r)
 
     def cmd_config(self, args: Sequence[str], r: Result) -> None:
         """config a..j: the tip pose of a configuration of shared/configurations.json."""
         if len(args) != 1:
             raise InputError(f"config needs one name ({', '.join(configurations.load())})")
-        cfg = configurations.get(args[0])
+        try:
+            cfg = configurations.get(args[0])
+        except ValueError as exc:
+            raise InputError(str(exc)) from None
         pose = cfg.goal(self.beam.node_count(), self.length_m)
         self._run_goal(pose, False, f"configuration {cfg.name}", r)
 
@@ -292,11 +348,9 @@ class Console:
             if word == "--watch":
                 watch = True
             elif word == "--interval":
-                interval = _float(next(it, "?"), "interval")
-                if interval <= 0:
-                    raise InputError(f"interval {interval} s must be > 0")
+                interval = _seconds(next(it, "?"), "temps --interval")
             elif word == "--count":
-                count = int(_float(next(it, "?"), "count"))
+                count = v.check_int("temps --count", next(it, "?"), 1, WATCH_COUNT_MAX)
                 watch = True
             else:
                 raise InputError(f"temps: unknown option {word!r} (--watch, --interval S, "
@@ -335,14 +389,17 @@ class Console:
         if len(args) < 2 or (args[1].lower() != "off" and len(args) != 3):
             raise InputError("usage: set NODE|all kappa|temp VALUE, or set NODE|all off")
         kind = args[1].lower()
-        value = _float(args[2], f"{kind} value") if kind != "off" else 0.0
+        if kind not in ("kappa", "temp", "off"):
+            raise InputError(f"set: kind {args[1]!r} must be kappa, temp or off")
+        unit = {"kappa": "1/m", "temp": "C"}.get(kind, "")
+        value = _float(args[2], f"set {kind} value", -SETPOINT_MAX, SETPOINT_MAX,
+                       unit=unit) if kind != "off" else 0.0
         nodes = list(range(self.beam.node_count())) if args[0] == "all" else [_node(args[0])]
         for node in nodes:
             self.beam.set_setpoint(node, kind, value)
-        unit = {"kappa": " 1/m", "temp": " C"}.get(kind, "")
         r.data = {"nodes": nodes, "kind": kind, "value": value}
         r.text = (f"node{'s' if len(nodes) > 1 else ''} {','.join(map(str, nodes))}: "
-                  + (f"{kind} {value:g}{unit}" if kind != "off" else "off") + " accepted")
+                  + (f"{kind} {value:g} {unit}" if kind != "off" else "off") + " accepted")
 
     def cmd_clear_fault(self, args: Sequence[str], r: Result) -> None:
         """clear-fault NODE|all: clear latched faults (refused while the cause persists)."""
@@ -368,14 +425,14 @@ class Console:
         JSON, as written by `robomat calibrate`)."""
         if len(args) != 2 or args[0] not in ("upload", "download"):
             raise InputError("usage: calib upload FILE | calib download FILE")
-        path = Path(args[1])
+        if args[0] == "upload":
+            # the one calibration-file validator, as `robomat sim --calibration` uses
+            cal = Calibration.load(args[1])
+            path = Path(args[1])
+        else:
+            path = v.check_output_file("calib download FILE", args[1])
         count = self.beam.node_count()
         if args[0] == "upload":
-            try:
-                cal = Calibration.load(path)
-            except (KeyError, TypeError, AttributeError) as exc:
-                raise InputError(f"{path} is not a robomat-calibration file ({exc!r} "
-                                 "missing or malformed)") from None
             if cal.n != count:
                 raise InputError(f"{path} has tables for {cal.n} elements but the beam has "
                                  f"{count} nodes")
@@ -425,14 +482,15 @@ class Console:
         """log FILE [--every S] | log off: write every TELEMETRY received to a CSV file
         (appending); at the prompt, telemetry is requested every S seconds (default 1)."""
         args = list(args)
+        every = self.log_every_s
         if len(args) == 3 and args[1] == "--every":
-            every = _float(args.pop(2), "log interval")
+            every = _seconds(args.pop(2), "log --every")
             args.pop(1)
-            if every <= 0:
-                raise InputError(f"log interval {every} s must be > 0")
-            self.log_every_s = every
         if len(args) != 1:
             raise InputError("usage: log FILE [--every S] | log off")
+        if args[0] != "off":
+            v.check_output_file("log FILE", args[0])
+        self.log_every_s = every
         if args[0] == "off":
             path, rows = self.log_path, self.log_rows
             self._stop_log()
@@ -501,8 +559,9 @@ def report(result: Result, out: IO[str], err: IO[str], as_json: bool) -> None:
 
 def run_commands(console: Console, lines: Sequence[str], *, as_json: bool = False,
                  out: IO[str] | None = None, err: IO[str] | None = None) -> int:
-    """Run ``lines`` in order; 0 if all succeeded, 1 if one failed (a lost port stops the
-    run: the commands after it are not attempted)."""
+    """Run ``lines`` in order; 0 if all succeeded, 2 if one was refused as bad input, else
+    1 if one failed (the beam refused it, a goal was not reached); a lost port stops the
+    run: the commands after it are not attempted."""
     out = out or sys.stdout
     err = err or sys.stderr
     status = 0
@@ -510,7 +569,7 @@ def run_commands(console: Console, lines: Sequence[str], *, as_json: bool = Fals
         result = console.execute(line)
         report(result, out, err, as_json)
         if not result.ok:
-            status = 1
+            status = max(status, 2 if result.refused else 1)
             if result.fatal:
                 break
     return status

@@ -146,6 +146,13 @@ def rotvec_rad(what: str, values: Any) -> list[float]:
             for axis, v in zip(("RX", "RY", "RZ"), values, strict=True)]
 
 
+def _path_text(what: str, text: str | os.PathLike[str]) -> str:
+    raw = os.fspath(text)
+    if "\0" in raw:
+        raise InputError(f"{what} {raw!r} must not contain a NUL character")
+    return raw
+
+
 def _nearest_existing(path: Path) -> Path:
     for parent in path.parents:
         if parent.exists():
@@ -159,7 +166,7 @@ def check_output_file(what: str, text: str | os.PathLike[str],
     a writable directory, and its suffix one of ``suffixes`` if given. Missing folders
     are allowed (they are created when the file is written, as the defaults under
     ``build/`` need)."""
-    raw = os.fspath(text)
+    raw = _path_text(what, text)
     if not raw or raw.endswith(("/", os.sep)):
         raise InputError(f"{what} {raw!r} must be a file name, not empty or a folder")
     path = Path(raw)
@@ -179,7 +186,7 @@ def check_output_file(what: str, text: str | os.PathLike[str],
 
 def check_output_dir(what: str, text: str | os.PathLike[str]) -> Path:
     """A folder we may write files into (existing, or creatable)."""
-    raw = os.fspath(text)
+    raw = _path_text(what, text)
     if not raw:
         raise InputError(f"{what} must be a folder, got ''")
     path = Path(raw)
@@ -195,10 +202,10 @@ def check_output_dir(what: str, text: str | os.PathLike[str]) -> Path:
 
 def check_input_file(what: str, text: str | os.PathLike[str]) -> Path:
     """An existing, readable regular file."""
-    raw = os.fspath(text)
+    raw = _path_text(what, text)
     path = Path(raw)
     if not raw or not path.exists():
-        raise InputError(f"{what} {raw!r}: no such file")
+        raise InputError(f"{what} {raw!r}: No such file")
     if path.is_dir():
         raise InputError(f"{what} {raw!r} is a directory, not a file")
     if not path.is_file():
