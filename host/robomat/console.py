@@ -88,6 +88,14 @@ def _node(word: str) -> int:
                        hint="a node index 0, 1, ... or all")
 
 
+def _nodes(word: str, count: int) -> list[int]:
+    """``all`` or one node index of a beam of ``count`` nodes (a node past the tip would
+    only time out)."""
+    if word == "all":
+        return list(range(count))
+    return [v.check_node("node", _node(word), count)]
+
+
 def _planar(pose: Any) -> bool:
     """The goal lies in the x-z plane and turns about y only (what a planar beam reaches)."""
     import numpy as np
@@ -97,10 +105,11 @@ def _planar(pose: Any) -> bool:
 
 def _error_text(errors: dict[str, Any]) -> str:
     dp, dw = errors["position_error_m"], errors["orientation_error_rad"]
-    if dp is None or dw is None:
+    if dp is None:
         return "tip error not measured yet"
     at_most = "at most " if errors["error_source"] == "bound" else ""
-    return f"tip error {at_most}{dp * 1e3:.2f} mm / {at_most}{dw * 1e3:.2f} mrad"
+    turn = "position only" if dw is None else f"{at_most}{dw * 1e3:.2f} mrad"
+    return f"tip error {at_most}{dp * 1e3:.2f} mm / {turn}"
 
 
 class Console:
@@ -245,7 +254,7 @@ class Console:
     def cmd_ping(self, args: Sequence[str], r: Result) -> None:
         """ping [NODE|all]: round-trip time to a node (default 0) or to each."""
         which = args[0] if args else "0"
-        nodes = range(self.beam.node_count()) if which == "all" else [_node(which)]
+        nodes = _nodes(which, self.beam.node_count())
         rtts = {n: self.beam.ping(n) for n in nodes}
         r.data = {"rtt_ms": {str(n): round(t * 1e3, 3) for n, t in rtts.items()}}
         r.text = "\n".join(f"node {n}: {t * 1e3:.2f} ms" for n, t in rtts.items())
@@ -260,13 +269,15 @@ class Console:
         start = time.monotonic()
 
         def progress(s: IkStatus) -> None:
-            self._say(f"  running: sweep {s.sweeps}, error {s.error:.4g}")
+            # no telemetry round while the chain is busy solving: the bounds will do
+            self._say(f"  running: sweep {s.sweeps}, "
+                      f"{_error_text(self._bounds(s, position_only))}")
 
         status = self.beam.goal(list(quat), list(pos), position_only=position_only,
                                 timeout_s=self.goal_timeout_s, progress=progress,
                                 length_m=self.length_m)
         elapsed = time.monotonic() - start
-        errors = self._tip_errors(pose, status)
+        errors = self._tip_errors(pose, status, position_only)
         r.data = {"goal": what, "position": [float(x) for x in pos],
                   "quaternion": [float(x) for x in quat], "position_only": position_only,
                   **status.to_dict(), **errors, "elapsed_s": round(elapsed, 3)}
@@ -278,20 +289,17 @@ class Console:
             r.error = (f"goal {what}: the beam reported {status.status} after "
                        f"{status.sweeps} sweeps ({_error_text(errors)})")
 
-    def _tip_errors(self, pose: Any, status: IkStatus) -> dict[str, Any]:
+    def _tip_errors(self, pose: Any, status: IkStatus, position_only: bool) -> dict[str, Any]:
         """The tip's position error [m] and orientation error [rad], as `robomat sim`
         reports them. For a planar goal they are computed from the curvature targets the
         nodes report (a planar beam has no twist); otherwise the nodes only tell the
         scaled error e = sqrt(|w dp / L|^2 + |dw|^2) (w = ik.POSITION_WEIGHT, L the beam's
-        length), which bounds them: dp <= e L / w, dw <= e."""
+        length), which bounds them: dp <= e L / w, dw <= e. A position-only goal has no
+        orientation error (None)."""
         from . import kinematics as kin
-        from .ik import POSITION_WEIGHT
 
         count = self.beam.node_count()
-        if status.error >= 255.0:  # 0xFFFFFFFF on the wire: not measured yet
-            return {"position_error_m": None, "orientation_error_rad": None,
-                    "error_source": "not measured"}
-        if _planar(pose):
+        if status.error < 255.0 and _planar(pose):
             try:
                 tel = self.beam.telemetry()
             except LinkError:
@@ -302,10 +310,21 @@ class Console:
                 kappa = np.array([tel[i].kappa_target for i in sorted(tel)])
                 dp, dw = kin.pose_error(kin.tip_pose(kappa, np.zeros(count), self.length_m),
                                         pose)
-                return {"position_error_m": float(dp), "orientation_error_rad": float(dw),
+                return {"position_error_m": float(dp),
+                        "orientation_error_rad": None if position_only else float(dw),
                         "error_source": "curvatures"}
+        return self._bounds(status, position_only)
+
+    def _bounds(self, status: IkStatus, position_only: bool) -> dict[str, Any]:
+        from .ik import POSITION_WEIGHT
+
+        if status.error >= 255.0:  # 0xFFFFFFFF on the wire: not measured yet
+            return {"position_error_m": None, "orientation_error_rad": None,
+                    "error_source": "not measured"}
+        count = self.beam.count or 1
         return {"position_error_m": status.error * count * self.length_m / POSITION_WEIGHT,
-                "orientation_error_rad": status.error, "error_source": "bound"}
+                "orientation_error_rad": None if position_only else status.error,
+                "error_source": "bound"}
 
     def cmd_goal(self, args: Sequence[str], r: Result) -> None:
         """goal X Y Z [RX RY RZ]: tip position [m] and optional rotation vector [rad]."""
@@ -313,8 +332,8 @@ class Console:
 
         if len(args) not in (3, 6):
             raise InputError(f"goal needs X Y Z [RX RY RZ] (3 or 6 numbers), got {len(args)}")
-        position = v.goal_position_m("goal", args[:3])
-        rotvec = v.rotvec_rad("goal", args[3:]) if len(args) == 6 else None
+        position = v.goal_position_m("", args[:3])
+        rotvec = v.rotvec_rad("", args[3:]) if len(args) == 6 else None
         self._run_goal(kin.pose(position, rotvec), rotvec is None, " ".join(args), r)
 
     def cmd_config(self, args: Sequence[str], r: Result) -> None:
@@ -348,9 +367,9 @@ class Console:
             if word == "--watch":
                 watch = True
             elif word == "--interval":
-                interval = _seconds(next(it, "?"), "temps --interval")
+                interval = _seconds(next(it, "?"), "--interval")
             elif word == "--count":
-                count = v.check_int("temps --count", next(it, "?"), 1, WATCH_COUNT_MAX)
+                count = v.check_int("--count", next(it, "?"), 1, WATCH_COUNT_MAX)
                 watch = True
             else:
                 raise InputError(f"temps: unknown option {word!r} (--watch, --interval S, "
@@ -392,9 +411,9 @@ class Console:
         if kind not in ("kappa", "temp", "off"):
             raise InputError(f"set: kind {args[1]!r} must be kappa, temp or off")
         unit = {"kappa": "1/m", "temp": "C"}.get(kind, "")
-        value = _float(args[2], f"set {kind} value", -SETPOINT_MAX, SETPOINT_MAX,
+        value = _float(args[2], f"{kind} value", -SETPOINT_MAX, SETPOINT_MAX,
                        unit=unit) if kind != "off" else 0.0
-        nodes = list(range(self.beam.node_count())) if args[0] == "all" else [_node(args[0])]
+        nodes = _nodes(args[0], self.beam.node_count())
         for node in nodes:
             self.beam.set_setpoint(node, kind, value)
         r.data = {"nodes": nodes, "kind": kind, "value": value}
@@ -405,7 +424,7 @@ class Console:
         """clear-fault NODE|all: clear latched faults (refused while the cause persists)."""
         if len(args) != 1:
             raise InputError("usage: clear-fault NODE|all")
-        nodes = list(range(self.beam.node_count())) if args[0] == "all" else [_node(args[0])]
+        nodes = _nodes(args[0], self.beam.node_count())
         for node in nodes:
             self.beam.clear_fault(node)
         r.data = {"nodes": nodes}
@@ -430,7 +449,7 @@ class Console:
             cal = Calibration.load(args[1])
             path = Path(args[1])
         else:
-            path = v.check_output_file("calib download FILE", args[1])
+            path = v.check_output_file("download FILE", args[1])
         count = self.beam.node_count()
         if args[0] == "upload":
             if cal.n != count:
@@ -484,12 +503,12 @@ class Console:
         args = list(args)
         every = self.log_every_s
         if len(args) == 3 and args[1] == "--every":
-            every = _seconds(args.pop(2), "log --every")
+            every = _seconds(args.pop(2), "--every")
             args.pop(1)
         if len(args) != 1:
             raise InputError("usage: log FILE [--every S] | log off")
         if args[0] != "off":
-            v.check_output_file("log FILE", args[0])
+            v.check_output_file("FILE", args[0])
         self.log_every_s = every
         if args[0] == "off":
             path, rows = self.log_path, self.log_rows

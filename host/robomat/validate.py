@@ -135,13 +135,13 @@ def check_node(what: str, index: int, n: int) -> int:
 
 def goal_position_m(what: str, values: Any) -> list[float]:
     """X Y Z of a goal tip position [m]: three finite numbers within the wire's range."""
-    return [check_float(f"{what} {axis}", v, -GOAL_POSITION_MAX_M, GOAL_POSITION_MAX_M,
+    return [check_float(f"{what} {axis}".strip(), v, -GOAL_POSITION_MAX_M, GOAL_POSITION_MAX_M,
                         unit="m") for axis, v in zip("XYZ", values, strict=True)]
 
 
 def rotvec_rad(what: str, values: Any) -> list[float]:
     """RX RY RZ of a goal orientation (rotation vector) [rad]."""
-    return [check_float(f"{what} {axis}", v, -ROTVEC_MAX_RAD, ROTVEC_MAX_RAD, unit="rad",
+    return [check_float(f"{what} {axis}".strip(), v, -ROTVEC_MAX_RAD, ROTVEC_MAX_RAD, unit="rad",
                         hint="a rotation vector: longer ones are the same rotation")
             for axis, v in zip(("RX", "RY", "RZ"), values, strict=True)]
 

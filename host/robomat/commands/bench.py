@@ -37,7 +37,18 @@ OPTION_TYPES: dict[str, Callable[[str], Any]] = {
 CONFIG_OPTIONS = ("--config", "--configs")
 
 
-def constrain(parser: argparse.ArgumentParser) -> None:
+def _methods(allowed: tuple[str, ...]) -> Callable[[str], str]:
+    """--methods words: names of ``allowed``, also comma-separated (``a,b``)."""
+    def convert(text: str) -> str:
+        for item in text.replace(",", " ").split() or [text]:
+            if item not in allowed:
+                raise argparse.ArgumentTypeError(f"{item!r} must be one of {', '.join(allowed)}")
+        return text
+    convert.__name__ = "methods"
+    return convert
+
+
+def constrain(parser: argparse.ArgumentParser, module: Any) -> None:
     """Give the options of a bench parser their ranges (:data:`OPTION_TYPES`)."""
     for action in parser._actions:  # argparse has no public way to reach its actions
         for option in action.option_strings:
@@ -45,6 +56,8 @@ def constrain(parser: argparse.ArgumentParser) -> None:
                 action.type = OPTION_TYPES[option]
             elif option in CONFIG_OPTIONS:
                 action.choices = list(configurations.load())
+            elif option == "--methods" and hasattr(module, "METHODS"):
+                action.type = _methods(tuple(module.METHODS))
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -59,5 +72,5 @@ def register(sub: argparse._SubParsersAction) -> None:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
         common.add_common_arguments(bp, name)
         module.register(bp)
-        constrain(bp)
+        constrain(bp, module)
         bp.set_defaults(func=module.run)

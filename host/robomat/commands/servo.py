@@ -50,9 +50,11 @@ def parse_ids(words: list[str]) -> list[int]:
         try:
             first, last = int(low), int(high or low)
         except ValueError:
-            raise InputError(f"servo id {word!r} is not a number, a range a-b or 'all'") from None
+            raise InputError(f"--ids {word!r} must be an id, a range a-b or 'all' (ids "
+                             f"0..{MAX_ID})") from None
         if not 0 <= first <= last <= MAX_ID:
-            raise InputError(f"servo ids {word} out of range 0..{MAX_ID}")
+            raise InputError(f"--ids {word} must be ids in 0..{MAX_ID} (a range a-b with "
+                             f"a <= b)")
         ids.extend(range(first, last + 1))
     return list(dict.fromkeys(ids))
 
