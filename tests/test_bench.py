@@ -101,9 +101,9 @@ def test_quality_quick_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str],
 
 def test_quality_rejects_bad_options(capsys: pytest.CaptureFixture[str]) -> None:
     assert cli.main(["bench", "quality", "--configs", "z", "--out", "/nonexistent"]) == 2
-    assert "unknown configuration 'z'" in capsys.readouterr().err
+    assert "--configs: invalid choice: 'z'" in capsys.readouterr().err
     assert cli.main(["bench", "scaling", "--methods", "magic", "--out", "/nonexistent"]) == 2
-    assert "unknown method 'magic'" in capsys.readouterr().err
+    assert "--methods: 'magic' must be one of" in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------------ firmware hook

@@ -115,18 +115,20 @@ def test_shape_change_with_a_short_hold_runs_both_tendon_phases() -> None:
 
 
 @pytest.mark.parametrize(("args", "message"), [
-    (["--nodes", "0"], "--nodes must be >= 1"),
-    (["--config", "zz"], "unknown configuration"),
+    (["--nodes", "0"], "--nodes/-n: must be in 1..1000, got 0"),
+    (["--nodes", "301"], "--nodes 301 must be in 1..300 for a shape change"),
+    (["--config", "zz"], "--config: invalid choice: 'zz'"),
     (["--config", "c"], "has twist"),
     (["--goal", "0.1", "0.2", "0.3"], "Y must be 0"),
     (["--goal", "0.1", "0", "0.3", "--rotvec", "0.1", "0", "0"], "about y"),
-    (["--link-faults", "bogus=1"], "unknown fault"),
-    (["--stop-node", "99@1"], "node must be in"),
+    (["--link-faults", "bogus=1"], "'bogus=1' must be NAME=NUMBER with NAME one of corrupt"),
+    (["--stop-node", "99@1"], "--stop-node NODE must be in 0..9, got 99"),
 ])
 def test_sim_bad_input_is_one_line(args: list[str], message: str) -> None:
     out = run_cli("sim", *args)
     assert out.returncode == 2
     assert message in out.stderr
+    assert len(out.stderr.splitlines()) == 1
     assert "Traceback" not in out.stderr
 
 

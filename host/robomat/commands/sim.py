@@ -28,10 +28,11 @@ DEFAULT_LENGTH_M = 0.05
 
 
 #: Measured on this 2-core machine (README "The command line"): 1,000 nodes enumerate and
-#: solve the IK over the UART chain in 7 s wall (--ik-only), a whole shape change of 100
-#: nodes takes 8 s; beyond 1,000 a run takes minutes, and the CAN bus already saturates
-#: at 300 (docs/sim.md).
+#: solve the IK over the UART chain in 7 s wall (--ik-only); a whole shape change takes
+#: 8 s at 100 nodes but 9 minutes at 1,000 (the wall time grows as n^1.8), so a shape
+#: change stops at 300 nodes (about a minute). The CAN bus saturates at 300 anyway.
 MAX_NODES = 1000
+MAX_SHAPE_NODES = 300
 MAX_HOLD_S = 3600.0
 MAX_SPEED = 1000.0
 PTY_ONLY = ("sensor_fault", "speed")
@@ -44,7 +45,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("sim", help="run N copies of the firmware on a simulated beam",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--nodes", "-n", type=v.int_in(1, MAX_NODES), default=10,
-                   help=f"number of elements, 1..{MAX_NODES:,} (default 10)")
+                   help=f"number of elements, 1..{MAX_SHAPE_NODES} for a shape change, "
+                        f"1..{MAX_NODES:,} with --ik-only or --pty (default 10)")
     goal = p.add_mutually_exclusive_group()
     goal.add_argument("--config", choices=list(configurations.load()),
                       help="configuration a..j whose tip pose is the goal "
@@ -163,6 +165,10 @@ def check_args(args: argparse.Namespace) -> Any:
                              f"--pty takes --nodes, --bus, --seed, --link-faults, "
                              f"--stop-node, --reset-node, --speed and --sensor-fault")
         return None
+    if args.nodes > MAX_SHAPE_NODES and not args.ik_only:
+        raise InputError(f"--nodes {args.nodes} must be in 1..{MAX_SHAPE_NODES} for a shape "
+                         f"change (1,000 nodes take 9 minutes), or add --ik-only (up to "
+                         f"{MAX_NODES:,})")
     given = [f"--{d.replace('_', '-')}" for d in PTY_ONLY if getattr(args, d) is not None]
     if given:
         raise InputError(f"{' and '.join(given)}: only with --pty (they drive the served "
