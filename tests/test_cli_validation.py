@@ -485,3 +485,20 @@ def check_goal_output(port: str, capsys: pytest.CaptureFixture[str]) -> None:
     # a goal with twist: the nodes report no twist, so the scaled error's bounds
     assert twisted["error_source"] == "bound"
     assert twisted["orientation_error_rad"] == pytest.approx(twisted["error"])
+
+
+@pytest.mark.parametrize(("content", "message"), [
+    ("[1]", "the top level must be an object"),
+    ('{"parameters": 5}', "parameters must be an object"),
+    ('{"parameters": {}, "trials": [{"n": 10}]}', "trials[0].method must be a string"),
+    ('{"parameters": {}, "trials": [{"n": 10, "method": "centralized", "status": "x", '
+     '"converged": true, "elapsed_s": NaN}]}', "trials[0].elapsed_s must be a finite number"),
+    ("\xff", "cannot read it as JSON"),
+])
+def test_bench_merge_file_is_checked_before_the_run(
+        content: str, message: str, guarded: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = guarded / "earlier.json"
+    path.write_text(content, encoding="latin-1")
+    rc = main(["bench", "scaling", "--quick", "--out", str(guarded / "s"), "--merge", str(path)])
+    err = capsys.readouterr().err
+    assert rc == 2 and len(err.splitlines()) == 1 and message in err, err

@@ -9,11 +9,79 @@ from __future__ import annotations
 import argparse
 import math
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 from .. import bench, configurations
 from .. import validate as v
 from ..bench import common
+
+CONFIG_OPTIONS = ("--config", "--configs")
+
+
+#: Fields of one trial of scaling.json that merging reads (robomat.bench.scaling.summarise).
+TRIAL_NUMBERS = ("elapsed_s", "iterations", "local_solves", "position_error_m",
+                 "orientation_error_rad", "messages", "bytes")
+TRIAL_OPTIONAL_NUMBERS = ("local_solves_per_node_per_sweep", "time_per_iteration_s",
+                          "tail_rate")
+
+
+def scaling_results_file(text: str) -> Path:
+    """argparse type of ``bench scaling --merge``: an earlier scaling.json, checked whole
+    here so that a wrong file is refused before the benchmark runs, not after."""
+    import json
+
+    path = v.input_file(text)
+
+    def bad(where: str, must: str) -> argparse.ArgumentTypeError:
+        return argparse.ArgumentTypeError(f"{text!r}: {where} must be {must} (not a "
+                                          f"scaling.json of `robomat bench scaling`)")
+
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError, RecursionError) as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: cannot read it as JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise bad("the top level", "an object")
+    if not isinstance(data.get("parameters"), dict):
+        raise bad("parameters", "an object")
+    trials = data.get("trials", [])
+    if not isinstance(trials, list):
+        raise bad("trials", "a list")
+
+    def number(x: Any) -> bool:
+        return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+
+    for i, trial in enumerate(trials):
+        if not isinstance(trial, dict):
+            raise bad(f"trials[{i}]", "an object")
+        if not (isinstance(trial.get("n"), int) and not isinstance(trial.get("n"), bool)
+                and trial["n"] >= 1):
+            raise bad(f"trials[{i}].n", "an integer >= 1")
+        for key in ("method", "status"):
+            if not isinstance(trial.get(key), str):
+                raise bad(f"trials[{i}].{key}", "a string")
+        if not isinstance(trial.get("converged"), bool):
+            raise bad(f"trials[{i}].converged", "true or false")
+        for key in TRIAL_NUMBERS:
+            if not number(trial.get(key)):
+                raise bad(f"trials[{i}].{key}", "a finite number")
+        for key in TRIAL_OPTIONAL_NUMBERS:
+            if trial.get(key) is not None and not number(trial[key]):
+                raise bad(f"trials[{i}].{key}", "a finite number or null")
+    return path
+
+
+def _methods(allowed: tuple[str, ...]) -> Callable[[str], str]:
+    """--methods words: names of ``allowed``, also comma-separated (``a,b``)."""
+    def convert(text: str) -> str:
+        for item in text.replace(",", " ").split() or [text]:
+            if item not in allowed:
+                raise argparse.ArgumentTypeError(f"{item!r} must be one of {', '.join(allowed)}")
+        return text
+    convert.__name__ = "methods"
+    return convert
+
 
 #: The range of every bench option, applied to whichever bench declares it, so the bench
 #: modules keep declaring their options and this one place refuses bad values before a
@@ -32,22 +100,8 @@ OPTION_TYPES: dict[str, Callable[[str], Any]] = {
     "--length": v.float_in(0.0, v.LENGTH_MAX_M, lo_open=True, hi_open=True, unit="m"),
     "--twist-range": v.float_in(0.0, math.pi, unit="rad"),
     "--budget-s": v.float_in(0.0, v.TIMEOUT_MAX_S, lo_open=True, unit="s"),
-    "--merge": v.input_file,
+    "--merge": scaling_results_file,
 }
-CONFIG_OPTIONS = ("--config", "--configs")
-
-
-def _methods(allowed: tuple[str, ...]) -> Callable[[str], str]:
-    """--methods words: names of ``allowed``, also comma-separated (``a,b``)."""
-    def convert(text: str) -> str:
-        for item in text.replace(",", " ").split() or [text]:
-            if item not in allowed:
-                raise argparse.ArgumentTypeError(f"{item!r} must be one of {', '.join(allowed)}")
-        return text
-    convert.__name__ = "methods"
-    return convert
-
-
 def constrain(parser: argparse.ArgumentParser, module: Any) -> None:
     """Give the options of a bench parser their ranges (:data:`OPTION_TYPES`)."""
     for action in parser._actions:  # argparse has no public way to reach its actions
