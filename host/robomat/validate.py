@@ -66,6 +66,12 @@ class ArgumentParser(argparse.ArgumentParser):
 # ------------------------------------------------------------------ plain checkers
 
 
+def _shown(value: Any) -> str:
+    """``repr`` of a refused value, cut short: the refusal stays one readable line."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:48] + "..." + text[-8:]
+
+
 def _num(x: float) -> str:
     return str(x) if isinstance(x, int) else f"{x:g}"
 
@@ -93,11 +99,12 @@ def check_int(what: str, value: Any, lo: int | None = None, hi: int | None = Non
     if isinstance(value, str):
         try:
             value = int(value.strip(), 10)
-        except ValueError:
+        except ValueError:  # also digits beyond int()'s 4300
             limits = f" {_range_text(lo, hi)}" if lo is not None or hi is not None else ""
-            raise InputError(f"{what} must be an integer{limits}, got {value!r}{tail}") from None
+            raise InputError(f"{what} must be an integer{limits}, got {_shown(value)}{tail}") \
+                from None
     if not isinstance(value, int):
-        raise InputError(f"{what} must be an integer, got {value!r}")
+        raise InputError(f"{what} must be an integer, got {_shown(value)}")
     if (lo is not None and value < lo) or (hi is not None and value > hi):
         shown = str(value) if abs(value) < 10**30 else f"{value:.3e}"
         raise InputError(f"{what} must be {_range_text(lo, hi)}, got {shown}{tail}")
@@ -116,15 +123,15 @@ def check_float(what: str, value: Any, lo: float | None = None, hi: float | None
     try:
         number = float(value.strip() if isinstance(value, str) else value)
     except (TypeError, ValueError, OverflowError):
-        raise InputError(f"{what} must be a number {allowed}{suffix}, got {value!r}{tail}") \
-            from None
+        raise InputError(f"{what} must be a number {allowed}{suffix}, got {_shown(value)}"
+                         f"{tail}") from None
     bad = (not math.isfinite(number)
            or (lo is not None and (number <= lo if lo_open else number < lo))
            or (hi is not None and (number >= hi if hi_open else number > hi)))
     if bad:
+        shown = _shown(value) if isinstance(value, str) else repr(number)
         raise InputError(f"{what} must be {'finite, ' if lo is hi is None else ''}"
-                         f"{allowed}{suffix}, got {value if isinstance(value, str) else number!r}"
-                         f"{tail}")
+                         f"{allowed}{suffix}, got {shown}{tail}")
     return number
 
 
