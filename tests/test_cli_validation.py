@@ -190,7 +190,7 @@ OPTIONS: list[tuple[list[str], str, Any]] = [
     (PTY, "--stop-node", bad_node_at(4)),
     (PTY, "--link-faults", BAD_LINK_FAULTS),
     (PTY, "--sensor-fault", bad_node_window(4)),
-    (PTY, "--speed", bad_float(0.0, 1000.0, lo_open=True)),
+    (PTY, "--speed", bad_float(0.01, 1000.0)),
     (PTY, "--seed", bad_int(0, 2**32 - 1)),
     (PTY, "--nodes", bad_int(1, 1000)),
     (SIM, "--plot", st.sampled_from(BAD_IMAGE)),

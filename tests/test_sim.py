@@ -116,7 +116,7 @@ def test_shape_change_with_a_short_hold_runs_both_tendon_phases() -> None:
 
 @pytest.mark.parametrize(("args", "message"), [
     (["--nodes", "0"], "--nodes/-n: must be in 1..1000, got 0"),
-    (["--nodes", "301"], "--nodes 301 must be in 1..300 for a shape change"),
+    (["--nodes", "201"], "--nodes 201 must be in 1..200 for a shape change"),
     (["--config", "zz"], "--config: invalid choice: 'zz'"),
     (["--config", "c"], "has twist"),
     (["--goal", "0.1", "0.2", "0.3"], "Y must be 0"),

@@ -29,12 +29,13 @@ DEFAULT_LENGTH_M = 0.05
 
 #: Measured on this 2-core machine (README "The command line"): 1,000 nodes enumerate and
 #: solve the IK over the UART chain in 7 s wall (--ik-only); a whole shape change takes
-#: 8 s at 100 nodes but 9 minutes at 1,000 (the wall time grows as n^1.8), so a shape
-#: change stops at 300 nodes (about a minute). The CAN bus saturates at 300 anyway.
+#: 8 s at 100 nodes, 90 s at 200, 3 min at 300 and 9 min at 1,000, so a shape change
+#: stops at 200. The CAN bus saturates at 300 anyway (docs/sim.md).
 MAX_NODES = 1000
-MAX_SHAPE_NODES = 300
+MAX_SHAPE_NODES = 200
 MAX_HOLD_S = 3600.0
-MAX_SPEED = 1000.0
+#: Slower than 1/100 of real time, a served beam looks dead to the console's timeouts.
+MIN_SPEED, MAX_SPEED = 0.01, 1000.0
 PTY_ONLY = ("sensor_fault", "speed")
 NOT_WITH_PTY = {"config": "--config", "goal": "--goal", "rotvec": "--rotvec",
                 "calibration": "--calibration", "save_calibration": "--save-calibration",
@@ -85,9 +86,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--sensor-fault", metavar="I@T1:T2", type=v.node_window,
                    help="with --pty: node I's thermistor is open from T1 to T2 simulated "
                         "seconds (a fault drill for the console)")
-    p.add_argument("--speed", type=v.float_in(0.0, MAX_SPEED, lo_open=True), default=None,
-                   help=f"with --pty: simulated seconds per wall second, (0, {MAX_SPEED:g}] "
-                        "(default 1)")
+    p.add_argument("--speed", type=v.float_in(MIN_SPEED, MAX_SPEED), default=None,
+                   help=f"with --pty: simulated seconds per wall second, {MIN_SPEED:g}.."
+                        f"{MAX_SPEED:g} (default 1)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
     p.add_argument("--plot", type=v.image_file(),
                    help="write start, goal and final shapes and the temperatures here")
@@ -167,7 +168,7 @@ def check_args(args: argparse.Namespace) -> Any:
         return None
     if args.nodes > MAX_SHAPE_NODES and not args.ik_only:
         raise InputError(f"--nodes {args.nodes} must be in 1..{MAX_SHAPE_NODES} for a shape "
-                         f"change (1,000 nodes take 9 minutes), or add --ik-only (up to "
+                         f"change (300 nodes take 3 minutes), or add --ik-only (up to "
                          f"{MAX_NODES:,})")
     given = [f"--{d.replace('_', '-')}" for d in PTY_ONLY if getattr(args, d) is not None]
     if given:
