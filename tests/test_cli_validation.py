@@ -312,6 +312,7 @@ def test_bad_option_values_are_one_line_and_exit_2(
     (["sim", "--hold-s", "-5"], "--hold-s: must be in 0..3600 s, got '-5'"),
     (["ik", "--nodes", "4", "--config", "a", "--max-iterations", "-1"], "--max-iterations"),
     (["calibrate", "--load-kg", "1e6"], "--load-kg: must be in (0, 37] kg"),
+    (["calibrate", "--nodes", "201", "--upload"], "--nodes 201 with --upload must be in 1..200"),
     (["console", PORT, "--timeout", "inf"], "--timeout: must be in (0, 3600] s, got 'inf'"),
     (["servo", PORT, "ping", "--timeout", "inf"], "--timeout"),
     (["sim", "--seed", "-1"], "--seed: must be in 0..4294967295, got -1"),

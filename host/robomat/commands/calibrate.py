@@ -16,6 +16,7 @@ from pathlib import Path
 
 from .. import calibration
 from .. import validate as v
+from ..errors import InputError
 from ..plant import BeamPlant, weight_tension_n
 from ..tendon import TendonConfig
 
@@ -23,6 +24,8 @@ DEFAULT_OUT = Path("build/calibration.json")
 #: 1,000 elements calibrate in 3 s wall (measured); the simulated beam stops there too
 #: (``robomat sim --nodes``) and a calibration file holds at most that many.
 MAX_NODES = calibration.MAX_ELEMENTS
+#: --upload runs the simulated chain: 25 s at 200 nodes, over 5 minutes at 1,000.
+MAX_UPLOAD_NODES = 200
 #: The heaviest weight an RX-64 tendon holds: its load cap (700 of 1023 raw) times the
 #: stall torque over the spool radius, in kilograms (about 37 kg with the defaults).
 MAX_LOAD_KG = TendonConfig(1).max_tension_n / weight_tension_n(1.0)
@@ -32,7 +35,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("calibrate", help="calibrate a simulated beam (curvature vs temperature)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--nodes", "-n", type=v.int_in(1, MAX_NODES), default=10,
-                   help=f"number of elements, 1..{MAX_NODES:,} (default 10)")
+                   help=f"number of elements, 1..{MAX_NODES:,}, with --upload "
+                        f"1..{MAX_UPLOAD_NODES} (default 10)")
     p.add_argument("--seed", type=v.int_in(0, v.SEED_MAX), default=0,
                    help="seed of the simulated beam's manufacturing variation (default 0)")
     p.add_argument("--load-kg", type=v.float_in(0.0, round(MAX_LOAD_KG, 1), lo_open=True,
@@ -54,6 +58,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     v.check_output_file("--out", args.out)  # the default is not converted by argparse
+    if args.upload and args.nodes > MAX_UPLOAD_NODES:
+        raise InputError(f"--nodes {args.nodes} with --upload must be in "
+                           f"1..{MAX_UPLOAD_NODES} (the upload runs the simulated chain: 25 s "
+                           f"at 200 nodes, minutes beyond); calibrate without --upload up to "
+                           f"{MAX_NODES:,}")
     plant = BeamPlant(args.nodes, seed=args.seed)
     started = time.perf_counter()
     if not args.json:

@@ -21,6 +21,7 @@ import sys
 from .. import validate as v
 from ..beamlink import DEFAULT_BAUD, Beam
 from ..console import DEFAULT_LENGTH_M, Console, Shell, run_commands
+from ..errors import InputError
 
 #: What pyserial and USB-UART adapters support; 0 is not a rate.
 BAUD_MIN, BAUD_MAX = 50, 4_000_000
@@ -59,7 +60,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     if args.json and not args.cmd:
-        raise v.InputError("--json needs at least one --cmd")
+        raise InputError("--json needs at least one --cmd")
     def level(value: str | None) -> bool | None:
         return None if value is None else value == "on"
 
