@@ -16,11 +16,12 @@ from ..errors import InputError
 from ..plotting import Shape, plot_beams
 
 DEFAULT_LENGTH_M = 0.05
-#: The largest beam each method solves on this 2-core machine in well under a minute and
-#: a few hundred MB (measured, README "The command line"): centralized 5.3 s at 100,000,
-#: distributed (Python) 4.3 s at 2,000 and 37 s at 10,000, generic 3.5 s at 1,000 (its
-#: finite differences grow with n^2 per iteration).
-MAX_NODES = {"centralized": 100_000, "distributed": 10_000, "generic": 1_000}
+#: The largest beam each method solves on this 2-core machine in seconds, and in well
+#: under a minute for a hard goal (measured, README "The command line"): centralized 5 s
+#: at 100,000 (136 MB); distributed (the Python reference) 4.3 s at 2,000 and 14 s for a
+#: hard goal, but 37-100 s at 10,000; generic 3.5-15 s at 1,000 (its finite differences
+#: cost n^2 per iteration).
+MAX_NODES = {"centralized": 100_000, "distributed": 2_000, "generic": 1_000}
 MAX_WINDOW = 10
 MAX_ITERATIONS = 10_000
 
