@@ -29,6 +29,8 @@ def beam_points(kappa: FloatArray, tau: FloatArray, length: float,
     kappa = np.asarray(kappa, dtype=float)
     tau = np.asarray(tau, dtype=float)
     f = kin.frames(kappa, tau, length)
+    if samples <= 1:  # the element ends only: the frames have them
+        return np.array(f[:, :3, 3])
     fractions = np.linspace(1.0 / samples, 1.0, samples)
     pts = [f[0, :3, 3]]
     for i in range(kappa.shape[0]):
@@ -37,6 +39,12 @@ def beam_points(kappa: FloatArray, tau: FloatArray, length: float,
             part = kin.element_transform(kappa[i], tau[i], frac * length)
             pts.append((f[i] @ part)[:3, 3])
     return np.array(pts)
+
+
+def samples_for(n: int) -> int:
+    """Points per element for a drawing of ``n`` elements: past 1,000 elements the arcs
+    within one are below a pixel, and sampling them cost 2 minutes at 100,000."""
+    return 8 if n <= 1000 else 1
 
 
 @dataclass
@@ -57,7 +65,7 @@ def plot_beams(path: Path, shapes: Sequence[Shape], length: float,
     ax = fig.add_subplot(projection="3d")
     n = max(len(s.kappa) for s in shapes)
     for shape in shapes:
-        pts = beam_points(shape.kappa, shape.tau, length)
+        pts = beam_points(shape.kappa, shape.tau, length, samples_for(len(shape.kappa)))
         ax.plot(pts[:, 0], pts[:, 1], pts[:, 2], shape.style, color=shape.color, lw=2,
                 label=shape.label)
     span = n * length
