@@ -238,7 +238,7 @@ OPTIONS: list[tuple[list[str], str, Any]] = [
     (SCALING, "--generic-max-n", bad_int(1, 1000)),
     (SCALING, "--budget-s", bad_float(0.0, 3600.0, lo_open=True)),
     (SCALING, "--merge", st.sampled_from(BAD_INPUT)),
-    (BSIM, "--shape-nodes", bad_int(1, 1000)),
+    (BSIM, "--shape-nodes", bad_int(1, 200)),
     (BSIM, "--config", bad_choice(CONFIGS)),
     (BSIM, "--seed", bad_int(0, 2**32 - 1)),
 ]

@@ -86,15 +86,16 @@ def _methods(allowed: tuple[str, ...]) -> Callable[[str], str]:
 #: The range of every bench option, applied to whichever bench declares it, so the bench
 #: modules keep declaring their options and this one place refuses bad values before a
 #: bench starts. Sizes stop where the README's measurements do (10,000 elements for the
-#: scaling bench, whose distributed method takes 37 s there; 1,000 for a quality or sim
-#: beam, where each of hundreds of trials is a whole solve or simulation).
+#: scaling bench, whose distributed method takes 37 s there; 1,000 for a quality beam,
+#: where each of hundreds of trials is a whole solve; 200 for the sim bench's shape
+#: change, as for `robomat sim`).
 OPTION_TYPES: dict[str, Callable[[str], Any]] = {
     "--out": v.output_dir,
     "--trials": v.int_in(1, 1000),
     "--seed": v.int_in(0, v.SEED_MAX),
     "--nodes": v.int_in(1, 1000),
     "--sizes": v.int_in(1, 10_000),
-    "--shape-nodes": v.int_in(1, 1000),
+    "--shape-nodes": v.int_in(1, 200),
     "--generic-max-n": v.int_in(1, 1000),
     "--window": v.int_in(1, 10),
     "--length": v.float_in(0.0, v.LENGTH_MAX_M, lo_open=True, hi_open=True, unit="m"),
