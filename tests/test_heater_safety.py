@@ -2,7 +2,9 @@
 
 The rig runs the firmware's control loop the way a node does (sample -> PID -> safety
 update every 0.5 s) and the PWM timer's tick every 100 ms, on the lumped element model;
-faults are injected into the sensor, the heater or the loop itself.
+faults are injected into the sensor, the heater or the loop itself. Its ADC has +-1 count
+of noise, as a real one does (a reading that never moves while the heater drives hard is
+the SENSOR_STUCK fault); ``frozen`` freezes it.
 """
 
 from __future__ import annotations
@@ -35,19 +37,29 @@ DEADLINE_US = 3 * S
 MAXTEMP_C = 75.0
 MAX_TARGET_C = 65.0
 DUTY_MAX = 13653 / 32768  # 1 W from a 12 V rail into 60 ohm
+# plausibility (beyond Marlin)
+AMBIENT_EST_C = 18.0
+R_TH_C_PER_W = 10667 / 256  # 41.67 K/W
+FULL_POWER_W = 614 / 256  # 2.40 W
+POWER_MARGIN = 1.25
+POWER_US = 60 * S
+STUCK_DUTY = 6827 / 32768  # 0.5 W
+STUCK_US = 30 * S
+AVG_SAMPLES = 64  # the power check's duty average: 2^6 updates, 32 s
 
 
 class Rig:
     """One element, its firmware loop, and switches to break things."""
 
     def __init__(self, element: LumpedElement | None = None, start_us: int = 0,
-                 noise_counts: int = 0, seed: int = 0) -> None:
+                 noise_counts: int = 1, seed: int = 0, config: object = None) -> None:
         self.element = element or LumpedElement()
         self.t0 = start_us
         self.now = start_us  # unwrapped; the binding wraps to uint32
-        self.heater = thermal.HeaterSafety(start_us)
+        self.heater = thermal.HeaterSafety(start_us, config)
         self.pid = thermal.Pid()
-        self.adc_override: int | None = None
+        self.adc_override: int | None = None  # the sensor reads this (plus the noise)
+        self.frozen: int | None = None  # the ADC returns exactly this code
         self.sampling = True  # the ADC delivers new samples
         self.looping = True  # the control loop runs
         self.heater_works = True  # power reaches the nichrome
@@ -57,9 +69,12 @@ class Rig:
         self.ticks = 0
 
     def adc(self) -> int:
+        if self.frozen is not None:
+            return self.frozen
         if self.adc_override is not None:
-            return self.adc_override
-        code = TH.adc_from_temperature(self.element.temp_c)
+            code = self.adc_override
+        else:
+            code = TH.adc_from_temperature(self.element.temp_c)
         if self.noise:
             code += self.rng.randint(-self.noise, self.noise)
         return min(max(code, 0), 4095)
@@ -114,11 +129,17 @@ def test_defaults_are_the_documented_ones() -> None:
     assert (cfg.runaway_period_us, cfg.hysteresis_c_q8 / 256) == (RUNAWAY_US, HYST_C)
     assert (cfg.stale_us, cfg.max_duration_us) == (STALE_US, DEADLINE_US)
     assert cfg.duty_max_q15 / 32768 == DUTY_MAX
+    assert (cfg.ambient_c_q8 / 256, cfg.r_th_c_per_w_q8 / 256) == (AMBIENT_EST_C, R_TH_C_PER_W)
+    assert (cfg.full_power_w_q8 / 256, cfg.power_margin_q8 / 256) == (FULL_POWER_W, POWER_MARGIN)
+    assert (cfg.power_us, cfg.stuck_duty_q15 / 32768, cfg.stuck_us) == (POWER_US, STUCK_DUTY,
+                                                                        STUCK_US)
+    # the model's own numbers: 1 W is the cap, and 12 V into 60 ohm is 2.4 W
+    assert FULL_POWER_W * DUTY_MAX == pytest.approx(1.0, abs=0.002)
 
 
-def heated_to(setpoint: float, start_us: int = 0) -> Rig:
+def heated_to(setpoint: float, start_us: int = 0, config: object = None) -> Rig:
     """A rig already at its setpoint, past first heating (runaway check armed)."""
-    rig = Rig(LumpedElement(temp_c=setpoint + 0.2), start_us=start_us)
+    rig = Rig(LumpedElement(temp_c=setpoint + 0.2), start_us=start_us, config=config)
     rig.run(1.0)
     assert rig.set_target(setpoint) == 0
     rig.run(30.0)
@@ -126,7 +147,15 @@ def heated_to(setpoint: float, start_us: int = 0) -> Rig:
     return rig
 
 
-FAULTS = ["maxtemp", "open", "short", "stale", "deadline", "watch", "runaway"]
+def no_power_check() -> object:
+    """The default config with the power check out of reach (a test of another check)."""
+    cfg = thermal.HeaterSafety.default_config()
+    cfg.power_margin_q8 = 32767
+    return cfg
+
+
+FAULTS = ["maxtemp", "open", "short", "stale", "deadline", "watch", "runaway", "power",
+          "stuck"]
 
 
 @given(kind=st.sampled_from(FAULTS), setpoint=st.floats(35.0, 60.0),
@@ -146,7 +175,8 @@ def test_each_fault_turns_the_heater_off_in_time_and_latches(
         rig.heater_works = True
         cause_persists = False
     else:
-        rig = heated_to(setpoint, start_us)
+        # runaway is tested on its own: the power check would see the same fault sooner
+        rig = heated_to(setpoint, start_us, no_power_check() if kind == "runaway" else None)
         rig.run(inject_s)
         t_inject = rig.elapsed()
         if kind == "maxtemp":
@@ -164,9 +194,17 @@ def test_each_fault_turns_the_heater_off_in_time_and_latches(
         elif kind == "deadline":
             rig.looping = False
             limit = DEADLINE_US + DT_US
-        else:  # runaway: the thermistor falls off the element and reads the room
+        elif kind == "runaway":  # the thermistor falls off the element and reads the room
             rig.adc_override = TH.adc_from_temperature(rig.element.ambient_c)
             limit = RUNAWAY_US + DT_US
+        elif kind == "power":  # the same, with the power check on: it is faster
+            rig.adc_override = TH.adc_from_temperature(rig.element.ambient_c)
+            # the duty average crosses the need of a room-temperature reading within a few
+            # samples (the PID saturates at once); then POWER_US
+            limit = POWER_US + 10 * S
+        else:  # stuck: the ADC freezes on a code 2 C below the target (inside hysteresis)
+            rig.frozen = TH.adc_from_temperature(setpoint - 2.0)
+            limit = STUCK_US + DT_US
         if kind == "deadline":
             # the tick keeps the duty until the deadline, then forces 0 at once
             while rig.tick() != 0.0 or rig.heater.struct.duty_q15 == 0:
@@ -180,12 +218,12 @@ def test_each_fault_turns_the_heater_off_in_time_and_latches(
             t_fault = rig.run_until_fault(limit / S + 1)
             t_off = t_fault
         assert t_fault - t_inject <= limit
-        # watch, runaway, deadline: nothing observable persists; a clear turns it off
+        # watch, runaway, deadline, power, stuck: nothing observable persists at a clear
         cause_persists = kind in ("maxtemp", "open", "short", "stale")
     assert rig.heater.fault == HeaterFault[{
         "maxtemp": "MAXTEMP", "open": "SENSOR_OPEN", "short": "SENSOR_SHORT",
         "stale": "SENSOR_STALE", "deadline": "DEADLINE", "watch": "WATCH",
-        "runaway": "RUNAWAY"}[kind]]
+        "runaway": "RUNAWAY", "power": "HEATER_POWER", "stuck": "SENSOR_STUCK"}[kind]]
     t_off = t_fault if kind != "deadline" else t_off
     rig.run(5.0)
     rig.assert_off_since(t_off)
@@ -196,6 +234,7 @@ def test_each_fault_turns_the_heater_off_in_time_and_latches(
         rig.assert_off_since(t_off)
     # cause removed: the fault still latches until the explicit clear
     rig.adc_override = None
+    rig.frozen = None
     rig.sampling = True
     rig.run(5.0)
     rig.assert_off_since(t_off)
@@ -245,7 +284,7 @@ def test_setpoint_before_the_first_sample_still_arms_the_watch() -> None:
     assert h.update(0.4, 100_000) == 0.0  # no sample yet: off
     t = 200_000
     while h.fault == HeaterFault.NONE and t < WATCH_US + 5 * S:
-        h.sample(TH.adc_from_temperature(25.0), t)  # the element never warms
+        h.sample(TH.adc_from_temperature(25.0) + (t // DT_US) % 2, t)  # never warms (noisy)
         h.update(0.4, t)
         t += DT_US
     assert h.fault == HeaterFault.WATCH
@@ -269,7 +308,8 @@ def test_first_heating_stays_guarded_in_the_last_degrees() -> None:
 
 
 def test_runaway_timer_rearms_while_near_target() -> None:
-    rig = heated_to(50.0)
+    # (2 C low at 1 W for 4 min is what the power check catches: off for this test)
+    rig = heated_to(50.0, config=no_power_check())
     # a sensor that reads 2 C low (inside the hysteresis) for longer than the period: fine
     rig.adc_override = TH.adc_from_temperature(48.0)
     rig.run(RUNAWAY_US / S * 2)
@@ -283,7 +323,7 @@ def test_runaway_timer_rearms_while_near_target() -> None:
 
 
 def test_maxtemp_is_immediate_even_with_the_heater_off() -> None:
-    rig = Rig(LumpedElement(temp_c=30.0))
+    rig = Rig(LumpedElement(temp_c=30.0), noise_counts=0)  # heater off: nothing is stuck
     rig.run(2.0)
     rig.adc_override = TH.adc_from_temperature(MAXTEMP_C + 0.1)
     rig.run(0.5)

@@ -20,7 +20,7 @@ static int32_t rm_heater_elapsed_us(uint32_t now_us, uint32_t then_us)
 
 void rm_heater_config_default(rm_heater_config_t *cfg)
 {
-    /* One struct copy from flash: smaller than nine stores of constants. */
+    /* One struct copy from flash: smaller than sixteen stores of constants. */
     static const rm_heater_config_t defaults = {
         RM_HEATER_C_Q8(RM_HEATER_DEFAULT_MAXTEMP_C),
         RM_HEATER_C_Q8(RM_HEATER_DEFAULT_MAX_TARGET_C),
@@ -31,6 +31,13 @@ void rm_heater_config_default(rm_heater_config_t *cfg)
         RM_HEATER_DEFAULT_RUNAWAY_PERIOD_US,
         RM_HEATER_DEFAULT_STALE_US,
         RM_HEATER_DEFAULT_MAX_DURATION_US,
+        RM_HEATER_DEFAULT_AMBIENT_C_Q8,
+        RM_HEATER_DEFAULT_R_TH_C_PER_W_Q8,
+        RM_HEATER_DEFAULT_FULL_POWER_W_Q8,
+        RM_HEATER_DEFAULT_POWER_MARGIN_Q8,
+        RM_HEATER_DEFAULT_STUCK_DUTY_Q15,
+        RM_HEATER_DEFAULT_POWER_US,
+        RM_HEATER_DEFAULT_STUCK_US,
     };
     *cfg = defaults;
 }
@@ -43,7 +50,8 @@ static int rm_heater_period_ok(uint32_t period_us)
 int32_t rm_heater_init(rm_heater_t *h, const rm_heater_config_t *cfg, uint32_t now_us)
 {
     if (!rm_heater_period_ok(cfg->watch_period_us) || !rm_heater_period_ok(cfg->runaway_period_us)
-        || !rm_heater_period_ok(cfg->stale_us) || !rm_heater_period_ok(cfg->max_duration_us)) {
+        || !rm_heater_period_ok(cfg->stale_us) || !rm_heater_period_ok(cfg->max_duration_us)
+        || !rm_heater_period_ok(cfg->power_us) || !rm_heater_period_ok(cfg->stuck_us)) {
         return RM_ERR_INVAL;
     }
     if (cfg->max_target_c_q8 <= 0 || cfg->maxtemp_c_q8 <= cfg->max_target_c_q8
@@ -51,11 +59,18 @@ int32_t rm_heater_init(rm_heater_t *h, const rm_heater_config_t *cfg, uint32_t n
         || cfg->duty_max_q15 < 0) {
         return RM_ERR_INVAL;
     }
+    if (cfg->r_th_c_per_w_q8 <= 0 || cfg->full_power_w_q8 <= 0 || cfg->power_margin_q8 < 256
+        || cfg->stuck_duty_q15 <= 0) {
+        return RM_ERR_INVAL;
+    }
     h->cfg = *cfg;
     h->last_sample_us = now_us;
     h->last_update_us = now_us;
     h->watch_deadline_us = now_us;
     h->runaway_deadline_us = now_us;
+    h->power_since_us = now_us;
+    h->stuck_since_us = now_us;
+    h->duty_avg_q23 = 0;
     h->temp_c_q8 = 0;
     h->target_c_q8 = 0;
     h->watch_temp_c_q8 = 0;
@@ -118,6 +133,9 @@ static uint8_t rm_heater_sample_fault(const rm_heater_t *h)
 int32_t rm_heater_sample(rm_heater_t *h, uint16_t adc_counts, uint32_t now_us)
 {
     uint8_t fault;
+    /* A sensor in contact with a heated element moves by a count within seconds (the ADC's
+     * own noise is a count or more): the stuck timer runs from the last change. */
+    if (!h->has_sample || adc_counts != h->adc_counts) h->stuck_since_us = now_us;
     h->adc_counts = adc_counts;
     h->temp_c_q8 = rm_ntc_temp_c_q8(adc_counts);
     h->last_sample_us = now_us;
@@ -166,9 +184,42 @@ static void rm_heater_check_target(rm_heater_t *h, uint32_t now_us)
     }
 }
 
+/*
+ * The power model: is the averaged applied power implausibly high for the reading? The
+ * element's steady state is T = ambient + P r_th; the power P (W Q8) = avg duty (Q1.15)
+ * * full_power (W Q8) >> 15 would hold it P r_th (K Q8, >> 8 of the Q16 product) above the
+ * ambient; implausible when that exceeds margin (Q8) * (T - ambient) (K Q8, >> 8). Ranges:
+ * see rm_heater.h (int32 throughout, no saturation needed); a reading below the ambient
+ * estimate makes any positive power implausible (the element cannot sit below its room
+ * while heated).
+ */
+static int rm_heater_power_implausible(const rm_heater_t *h)
+{
+    int32_t power_w_q8 = ((h->duty_avg_q23 >> 8) * (int32_t)h->cfg.full_power_w_q8) >> 15;
+    int32_t rise_c_q8 = (power_w_q8 * (int32_t)h->cfg.r_th_c_per_w_q8) >> 8;
+    int32_t over_c_q8 = (int32_t)h->temp_c_q8 - (int32_t)h->cfg.ambient_c_q8;
+    return rise_c_q8 > ((over_c_q8 * (int32_t)h->cfg.power_margin_q8) >> 8);
+}
+
+/* HEATER_POWER: only in the stable state, where the PID holds the reading at the target
+ * and the power is the steady state's (while heating up, the heat capacity takes most of
+ * it, and the watch guards that phase). */
+static void rm_heater_check_power(rm_heater_t *h, uint32_t now_us)
+{
+    if (h->tr_state != RM_HEATER_TR_STABLE || !rm_heater_power_implausible(h)) {
+        h->power_since_us = now_us;
+    } else if (rm_heater_elapsed_us(now_us, h->power_since_us) >= (int32_t)h->cfg.power_us) {
+        rm_heater_trip(h, RM_HEATER_FAULT_HEATER_POWER);
+    }
+}
+
 q1_15_t rm_heater_update(rm_heater_t *h, q1_15_t duty_request_q15, uint32_t now_us)
 {
     q1_15_t duty = duty_request_q15;
+
+    /* The average of the duty applied since the last update (0..32767 << 8: the step
+     * (x - avg) >> 6 keeps it in range, no overflow). */
+    h->duty_avg_q23 += (((int32_t)h->duty_q15 << 8) - h->duty_avg_q23) >> RM_HEATER_POWER_AVG_SHIFT;
 
     if (h->deadline_tripped) rm_heater_trip(h, RM_HEATER_FAULT_DEADLINE);
     /* Before the first sample last_sample_us is the init time: a grace of stale_us. */
@@ -177,10 +228,19 @@ q1_15_t rm_heater_update(rm_heater_t *h, q1_15_t duty_request_q15, uint32_t now_
         rm_heater_trip(h, RM_HEATER_FAULT_SENSOR_STALE);
     }
     if (h->fault == RM_HEATER_FAULT_NONE && h->target_c_q8 > 0) rm_heater_check_target(h, now_us);
+    if (h->fault == RM_HEATER_FAULT_NONE) rm_heater_check_power(h, now_us);
 
     if (duty < 0) duty = 0;
     if (duty > h->cfg.duty_max_q15) duty = h->cfg.duty_max_q15;
     if (h->fault != RM_HEATER_FAULT_NONE || h->target_c_q8 <= 0 || !h->has_sample) duty = 0;
+    /* SENSOR_STUCK: driving hard, the element's temperature (and the ADC's noise) must move
+     * the code; a light duty (or none) re-arms the timer. */
+    if (duty < h->cfg.stuck_duty_q15) {
+        h->stuck_since_us = now_us;
+    } else if (rm_heater_elapsed_us(now_us, h->stuck_since_us) >= (int32_t)h->cfg.stuck_us) {
+        rm_heater_trip(h, RM_HEATER_FAULT_SENSOR_STUCK);
+        duty = 0;
+    }
     /* The duty first, then the stamp: an ISR in between applies the new duty with the old
      * stamp, which is at worst one update early for the deadline, never late. */
     h->duty_q15 = duty;
@@ -212,6 +272,8 @@ int32_t rm_heater_clear(rm_heater_t *h, uint32_t now_us)
     h->watch_pending = 0;
     h->duty_q15 = 0;
     h->last_update_us = now_us;
+    h->power_since_us = now_us;
+    h->stuck_since_us = now_us;
     return RM_OK;
 }
 

@@ -29,7 +29,11 @@
  * Temperatures are int16 Q8 C (rm_ntc.h); duties Q1.15. Overflow: temperature arithmetic
  * is done in int32 from int16 values and cannot overflow; the watch's demanded temperature
  * (reading + increase) is only formed below target - increase, so it fits int16; requested
- * duties outside [0, duty_max] are clamped.
+ * duties outside [0, duty_max] are clamped. The power check (rm_heater.c,
+ * rm_heater_power_implausible) stays in int32 without saturating, because every operand
+ * is bounded by the config's int16 fields: the averaged duty (<= 32767) times full_power
+ * (<= 32767) is below 2^30, the power (< 2^15 W Q8) times r_th (< 2^15) below 2^30, and
+ * (T - ambient) (|.| <= 65535) times the margin (<= 32767) below 2^31 - 1.
  *
  * Concurrency: rm_heater_pwm_tick (timer ISR) only reads the struct and writes the one
  * byte `deadline_tripped`; every other function runs in the main loop. Reads of aligned
@@ -52,7 +56,12 @@ enum rm_heater_fault {
     RM_HEATER_FAULT_SENSOR_STALE = 4, /* no new sample for stale_us */
     RM_HEATER_FAULT_WATCH = 5,        /* heating failed: no rise after a new setpoint */
     RM_HEATER_FAULT_RUNAWAY = 6,      /* stable-state thermal runaway */
-    RM_HEATER_FAULT_DEADLINE = 7      /* control loop stopped: refresh deadline passed */
+    RM_HEATER_FAULT_DEADLINE = 7,     /* control loop stopped: refresh deadline passed */
+    /* 8 and 9 are the node's own FAULT_REPORT codes (shared/protocol.json node_fault): the
+     * heater's codes share that space (and TELEMETRY.faults' 16 bits), so they skip them. */
+    RM_HEATER_FAULT_HEATER_POWER = 10, /* holding needs far more power than the model allows
+                                        * for the reading: sensor detached or heater misplaced */
+    RM_HEATER_FAULT_SENSOR_STUCK = 11  /* ADC code unchanged for stuck_us while driving hard */
 };
 
 /* Thermal-runaway state machine (Marlin's TRState). */
@@ -72,6 +81,17 @@ enum rm_heater_tr_state {
 #define RM_HEATER_DEFAULT_STALE_US 2000000
 #define RM_HEATER_DEFAULT_MAX_DURATION_US 3000000
 #define RM_HEATER_PERIOD_MAX_US 2147483647
+/* Plausibility (beyond Marlin; docs/heater.md derives each number from the plant). */
+#define RM_HEATER_DEFAULT_AMBIENT_C_Q8 4608         /* 18 C: the coldest ambient specified */
+#define RM_HEATER_DEFAULT_R_TH_C_PER_W_Q8 10667     /* 41.67 K/W: 1 / (0.020 + 2 * 0.002) W/K */
+#define RM_HEATER_DEFAULT_FULL_POWER_W_Q8 614       /* 2.40 W: 12 V into 60 ohm at 100 % */
+#define RM_HEATER_DEFAULT_POWER_MARGIN_Q8 320       /* 1.25 */
+#define RM_HEATER_DEFAULT_POWER_US 60000000
+#define RM_HEATER_DEFAULT_STUCK_DUTY_Q15 6827       /* 0.5 W: half the 1 W cap */
+#define RM_HEATER_DEFAULT_STUCK_US 30000000
+/* The power check's average of the applied duty: an exponential average over 2^6 updates
+ * (32 s at the 0.5 s control period), so the PID's sample-to-sample ripple does not count. */
+#define RM_HEATER_POWER_AVG_SHIFT 6
 
 typedef struct rm_heater_config {
     int16_t maxtemp_c_q8;        /* at or above: MAXTEMP fault */
@@ -83,6 +103,17 @@ typedef struct rm_heater_config {
     uint32_t runaway_period_us;
     uint32_t stale_us;           /* a sample older than this at an update: STALE */
     uint32_t max_duration_us;    /* no update for longer: the tick forces 0, DEADLINE */
+    /* Power plausibility (HEATER_POWER): the element's steady state is
+     * T = ambient + P * r_th, so a reading T needs about (T - ambient) / r_th of power. In
+     * the stable state, an averaged power P with P * r_th > power_margin * (T - ambient)
+     * for power_us latches the fault. */
+    int16_t ambient_c_q8;        /* ambient estimate (Q8 C): the coldest one specified */
+    int16_t r_th_c_per_w_q8;     /* thermal resistance to ambient (Q8 K/W), 1..127.99 */
+    int16_t full_power_w_q8;     /* heater power at 100 % duty (Q8 W), 1..127.99 */
+    int16_t power_margin_q8;     /* plausible up to this times the model's need (Q8), >= 1 */
+    int16_t stuck_duty_q15;      /* "drives hard": duty at or above this (Q1.15), > 0 */
+    uint32_t power_us;           /* implausible power sustained this long: HEATER_POWER */
+    uint32_t stuck_us;           /* ADC code unchanged this long while driving hard: STUCK */
 } rm_heater_config_t;
 
 typedef struct rm_heater {
@@ -103,12 +134,16 @@ typedef struct rm_heater {
     uint32_t last_update_us;
     uint32_t watch_deadline_us;
     uint32_t runaway_deadline_us;
+    int32_t duty_avg_q23;       /* average applied duty, Q1.15 << 8 (0..32767 << 8) */
+    uint32_t power_since_us;    /* the power has been implausible since (re-armed otherwise) */
+    uint32_t stuck_since_us;    /* the ADC code or a light duty was last seen then */
 } rm_heater_t;
 
 void rm_heater_config_default(rm_heater_config_t *cfg);
 
 /* Validate `cfg` (periods in 1..2^31-1 us, maxtemp > max_target > 0, increase and
- * hysteresis > 0, duty_max in 0..32767) and start with the heater off, no fault, and the
+ * hysteresis > 0, duty_max in 0..32767, r_th and full_power > 0, power_margin >= 1.0,
+ * stuck_duty > 0) and start with the heater off, no fault, and the
  * stale/deadline clocks running from `now_us`. RM_OK or RM_ERR_INVAL (h untouched). */
 int32_t rm_heater_init(rm_heater_t *h, const rm_heater_config_t *cfg, uint32_t now_us);
 
@@ -122,9 +157,9 @@ int32_t rm_heater_set_target(rm_heater_t *h, int16_t target_c_q8, uint32_t now_u
  * SENSOR_SHORT or MAXTEMP at once. Returns the latched fault (0 if none). */
 int32_t rm_heater_sample(rm_heater_t *h, uint16_t adc_counts, uint32_t now_us);
 
-/* The control loop's step: runs the stale, watch and runaway checks, then returns (and
- * stores for the tick) the duty to apply: `duty_request_q15` clamped to [0, duty_max],
- * or 0 when off or faulted. Also re-arms the refresh deadline. */
+/* The control loop's step: runs the stale, watch, runaway, power and stuck checks, then
+ * returns (and stores for the tick) the duty to apply: `duty_request_q15` clamped to
+ * [0, duty_max], or 0 when off or faulted. Also re-arms the refresh deadline. */
 q1_15_t rm_heater_update(rm_heater_t *h, q1_15_t duty_request_q15, uint32_t now_us);
 
 /* PWM timer side: the duty to apply now; 0 if faulted or if the last update is more than

@@ -18,6 +18,11 @@ RM_NODE_CHECK(queue, sizeof(((rm_node_t *)0)->queue.item)
                          && sizeof(((rm_node_queued_t *)0)->buf) == RM_LINK_PAYLOAD_MAX);
 RM_NODE_CHECK(index_none, RM_NODE_INDEX_NONE == 0xFFFF); /* is_tip */
 RM_NODE_CHECK(ports, RM_PORT_BASE == 0 && RM_PORT_TIP == 1); /* neighbour_event */
+/* FAULT_REPORT codes and TELEMETRY.faults bits: the heater's codes and the node's share
+ * one space of 16 (fault_bits); the heater skips the node's 8 and 9. */
+RM_NODE_CHECK(fault_codes, RM_HEATER_FAULT_SENSOR_STUCK < 16
+                               && RM_HEATER_FAULT_DEADLINE < RM_NODE_FAULT_NEIGHBOUR_LOST
+                               && RM_HEATER_FAULT_HEATER_POWER > RM_NODE_FAULT_NEIGHBOUR_RESET);
 RM_NODE_CHECK(zero_init, RM_NODE_UNASSIGNED == 0 && RM_SHAPE_PHASE_HOLD == 0);
 RM_NODE_CHECK(upload, sizeof(((rm_node_t *)0)->upload.temp_c_q8)
                           == RM_CALIB_MAX_POINTS * sizeof(int16_t));

@@ -36,7 +36,8 @@ GAIN_Q = 1 << 24  # Q8.24
 
 
 class HeaterFault(IntEnum):
-    """``enum rm_heater_fault`` (tests/test_heater_safety.py checks the values agree)."""
+    """``enum rm_heater_fault`` (tests/test_heater_safety.py checks the values agree with the C
+    enum, stay clear of the node's codes and have a name in ``robomat.sim.shape``)."""
 
     NONE = 0
     MAXTEMP = 1
@@ -46,6 +47,9 @@ class HeaterFault(IntEnum):
     WATCH = 5
     RUNAWAY = 6
     DEADLINE = 7
+    # 8 and 9 are the node's FAULT_REPORT codes (shared/protocol.json ``node_fault``).
+    HEATER_POWER = 10
+    SENSOR_STUCK = 11
 
 
 class CalibStatus(IntEnum):

@@ -45,7 +45,9 @@ DIRECTIONS = (("positive", 1, 0), ("negative", -1, 1))   # (phase, sign, table i
 FAULT_NAMES = {1: "over-temperature (MAXTEMP)", 2: "thermistor open", 3: "thermistor shorted",
                4: "stale temperature reading", 5: "no temperature rise after a setpoint",
                6: "thermal runaway", 7: "heater refresh deadline missed",
-               8: "neighbour stopped answering", 9: "neighbour reset"}
+               8: "neighbour stopped answering", 9: "neighbour reset",
+               10: "heater power implausible for the reading (sensor detached?)",
+               11: "thermistor reading stuck while heating"}
 
 
 def describe_fault(fields: dict[str, Any]) -> str:
