@@ -27,16 +27,19 @@ STUCK_US = 30 * S
 ONE_WATT = 13653 / 32768
 
 
-def avg_step(avg_q23: int, applied_duty_q15: int) -> int:
-    """The firmware's duty average, step for step (arithmetic shift, as in rm_heater.c)."""
-    return avg_q23 + (((applied_duty_q15 << 8) - avg_q23) >> 6)
+def avg_step(avg: int, value: int) -> int:
+    """The firmware's 32 s averages (value << 8), step for step (arithmetic shift)."""
+    return avg + (((value << 8) - avg) >> 6)
 
 
-def implausible(avg_q23: int, temp_c_q8: int, cfg: object) -> bool:
+def implausible(avg_q23: int, temp_c_q8: int, temp_avg_c_q16: int, cfg: object) -> bool:
     """The power model of docs/heater.md in the firmware's integer steps."""
     power_w_q8 = ((avg_q23 >> 8) * cfg.full_power_w_q8) >> 15
     rise_c_q8 = (power_w_q8 * cfg.r_th_c_per_w_q8) >> 8
-    return rise_c_q8 > (((temp_c_q8 - cfg.ambient_c_q8) * cfg.power_margin_q8) >> 8)
+    avg_c_q8 = temp_avg_c_q16 >> 8
+    credit_c_q8 = min(max(temp_c_q8 - avg_c_q8, 0) * cfg.heat_tau_s >> 5, 32767)
+    over_c_q8 = avg_c_q8 - cfg.ambient_c_q8 + credit_c_q8
+    return rise_c_q8 > ((over_c_q8 * cfg.power_margin_q8) >> 8)
 
 
 def hold_at(reading_c: float, duty_w: float, seconds: float, target_c: float | None = None,
@@ -44,7 +47,7 @@ def hold_at(reading_c: float, duty_w: float, seconds: float, target_c: float | N
             ) -> tuple[thermal.HeaterSafety, int | None, list[tuple[int, int]]]:
     """A heater whose sensor reads ``reading_c`` (one count of wiggle, as real noise) and
     whose controller asks ``duty_w`` watts; returns it, the fault time and the trace of
-    (duty average, temperature) after each update."""
+    (duty average, temperature, temperature average) after each update."""
     h = thermal.HeaterSafety(0)
     code = TH.adc_from_temperature(reading_c)
     h.sample(code, 0)
@@ -55,7 +58,8 @@ def hold_at(reading_c: float, duty_w: float, seconds: float, target_c: float | N
         t += DT_US
         h.sample(code + ((t // DT_US) % 2 if wiggle else 0), t)
         h.update(duty_w * ONE_WATT, t)
-        trace.append((int(h.struct.duty_avg_q23), int(h.struct.temp_c_q8)))
+        trace.append((int(h.struct.duty_avg_q23), int(h.struct.temp_c_q8),
+                      int(h.struct.temp_avg_c_q16)))
         if h.fault != HeaterFault.NONE:
             return h, t, trace
     return h, None, trace
@@ -69,7 +73,12 @@ def test_power_model_agrees_with_its_documented_form() -> None:
     t40 = round(thermal.ntc_temperature_c(TH.adc_from_temperature(40.0)) * 256)
     for watts, expected in ((0.64, False), (0.68, True)):
         avg = round(watts * ONE_WATT * 32768) << 8
-        assert implausible(avg, t40, cfg) is expected
+        assert implausible(avg, t40, t40 << 8, cfg) is expected  # a steady reading
+    # a reading rising 0.05 C/s is 1.6 C above its 32 s average: the heat capacity takes
+    # heat_tau / 32 s * 1.6 C = 20 K worth of power more (400 s * 0.05 K/s / 41.67 K/W)
+    avg = round(0.9 * ONE_WATT * 32768) << 8
+    assert implausible(avg, t40, t40 << 8, cfg)
+    assert not implausible(avg, t40, (t40 - round(1.6 * 256)) << 8, cfg)
 
 
 def test_implausible_power_latches_after_the_documented_time() -> None:
@@ -80,13 +89,17 @@ def test_implausible_power_latches_after_the_documented_time() -> None:
     cfg = h.config
     # replay the average: the last update at which the power was still plausible
     avg, applied, last_plausible_us = 0, 0, 0
-    for k, (avg_c, temp_c_q8) in enumerate(trace):
+    temp_avg = round(thermal.ntc_temperature_c(TH.adc_from_temperature(40.0)) * 256) << 8
+    for k, (avg_c, temp_c_q8, temp_avg_c) in enumerate(trace):
         avg = avg_step(avg, applied)
-        assert avg == avg_c  # the mirror is exact
+        temp_avg = avg_step(temp_avg, temp_c_q8)
+        assert (avg, temp_avg) == (avg_c, temp_avg_c)  # the mirror is exact
         applied = round(0.70 * ONE_WATT * 32768)
-        if not implausible(avg, temp_c_q8, cfg):
+        if not implausible(avg, temp_c_q8, temp_avg, cfg):
             last_plausible_us = (k + 1) * DT_US
-    assert 60 * S < last_plausible_us < 100 * S  # the average needs ~2.2 of its 32 s
+    # the average needs ~2.2 of its 32 s to reach the limit; the one-count wiggle of the
+    # reading earns a little heat-capacity credit on every rising sample, which re-arms it
+    assert 60 * S < last_plausible_us < 150 * S
     assert t_fault - last_plausible_us == POWER_US  # 0.5 s updates land on it exactly
     assert h.update(0.4, t_fault + DT_US) == 0.0 and h.pwm_tick(t_fault + DT_US) == 0.0
 
@@ -99,8 +112,8 @@ def test_plausible_power_never_trips() -> None:
     assert h.fault == HeaterFault.HEATER_POWER
 
 
-def test_power_check_waits_for_the_stable_state() -> None:
-    # first heating (target above the reading): 1 W at 30 C is a heat-up, not a fault
+def test_power_check_waits_for_the_reading_near_the_target() -> None:
+    # 20 C below the target: 1 W at 30 C is a heat-up, not a fault (the watch guards it)
     h, t_fault, _ = hold_at(30.0, 1.0, 600, target_c=50.0)
     assert h.fault != HeaterFault.HEATER_POWER  # (the watch trips: the reading never rises)
     assert h.fault == HeaterFault.WATCH
@@ -165,7 +178,8 @@ def test_stuck_check_needs_the_heater_driving_hard() -> None:
     assert h.fault == HeaterFault.SENSOR_STUCK and t == 20 * S + STUCK_US
 
 
-@pytest.mark.parametrize("field,value", [("power_margin_q8", 255), ("r_th_c_per_w_q8", 0),
+@pytest.mark.parametrize("field,value", [("power_margin_q8", 255), ("power_margin_q8", 1025),
+                                         ("heat_tau_s", 4097), ("r_th_c_per_w_q8", 0),
                                          ("full_power_w_q8", -1), ("stuck_duty_q15", 0),
                                          ("power_us", 0), ("stuck_us", 2**31)])
 def test_bad_plausibility_config_rejected(field: str, value: int) -> None:

@@ -150,12 +150,13 @@ def heated_to(setpoint: float, start_us: int = 0, config: object = None) -> Rig:
 def no_power_check() -> object:
     """The default config with the power check out of reach (a test of another check)."""
     cfg = thermal.HeaterSafety.default_config()
-    cfg.power_margin_q8 = 32767
+    cfg.r_th_c_per_w_q8 = 1  # 1/256 K/W: no power looks like more than a hair of rise
     return cfg
 
 
-FAULTS = ["maxtemp", "open", "short", "stale", "deadline", "watch", "runaway", "power",
-          "stuck"]
+# HEATER_POWER needs a reading held near the target by too much power (contact loss):
+# tests/test_heater_plausibility.py and tests/test_heater_sim.py
+FAULTS = ["maxtemp", "open", "short", "stale", "deadline", "watch", "runaway", "stuck"]
 
 
 @given(kind=st.sampled_from(FAULTS), setpoint=st.floats(35.0, 60.0),
@@ -175,8 +176,7 @@ def test_each_fault_turns_the_heater_off_in_time_and_latches(
         rig.heater_works = True
         cause_persists = False
     else:
-        # runaway is tested on its own: the power check would see the same fault sooner
-        rig = heated_to(setpoint, start_us, no_power_check() if kind == "runaway" else None)
+        rig = heated_to(setpoint, start_us)
         rig.run(inject_s)
         t_inject = rig.elapsed()
         if kind == "maxtemp":
@@ -197,11 +197,6 @@ def test_each_fault_turns_the_heater_off_in_time_and_latches(
         elif kind == "runaway":  # the thermistor falls off the element and reads the room
             rig.adc_override = TH.adc_from_temperature(rig.element.ambient_c)
             limit = RUNAWAY_US + DT_US
-        elif kind == "power":  # the same, with the power check on: it is faster
-            rig.adc_override = TH.adc_from_temperature(rig.element.ambient_c)
-            # the duty average crosses the need of a room-temperature reading within a few
-            # samples (the PID saturates at once); then POWER_US
-            limit = POWER_US + 10 * S
         else:  # stuck: the ADC freezes on a code 2 C below the target (inside hysteresis)
             rig.frozen = TH.adc_from_temperature(setpoint - 2.0)
             limit = STUCK_US + DT_US
@@ -223,7 +218,7 @@ def test_each_fault_turns_the_heater_off_in_time_and_latches(
     assert rig.heater.fault == HeaterFault[{
         "maxtemp": "MAXTEMP", "open": "SENSOR_OPEN", "short": "SENSOR_SHORT",
         "stale": "SENSOR_STALE", "deadline": "DEADLINE", "watch": "WATCH",
-        "runaway": "RUNAWAY", "power": "HEATER_POWER", "stuck": "SENSOR_STUCK"}[kind]]
+        "runaway": "RUNAWAY", "stuck": "SENSOR_STUCK"}[kind]]
     t_off = t_fault if kind != "deadline" else t_off
     rig.run(5.0)
     rig.assert_off_since(t_off)

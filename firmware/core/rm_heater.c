@@ -36,6 +36,7 @@ void rm_heater_config_default(rm_heater_config_t *cfg)
         RM_HEATER_DEFAULT_FULL_POWER_W_Q8,
         RM_HEATER_DEFAULT_POWER_MARGIN_Q8,
         RM_HEATER_DEFAULT_STUCK_DUTY_Q15,
+        RM_HEATER_DEFAULT_HEAT_TAU_S,
         RM_HEATER_DEFAULT_POWER_US,
         RM_HEATER_DEFAULT_STUCK_US,
     };
@@ -60,7 +61,7 @@ int32_t rm_heater_init(rm_heater_t *h, const rm_heater_config_t *cfg, uint32_t n
         return RM_ERR_INVAL;
     }
     if (cfg->r_th_c_per_w_q8 <= 0 || cfg->full_power_w_q8 <= 0 || cfg->power_margin_q8 < 256
-        || cfg->stuck_duty_q15 <= 0) {
+        || cfg->power_margin_q8 > 1024 || cfg->stuck_duty_q15 <= 0 || cfg->heat_tau_s > 4096) {
         return RM_ERR_INVAL;
     }
     h->cfg = *cfg;
@@ -71,6 +72,7 @@ int32_t rm_heater_init(rm_heater_t *h, const rm_heater_config_t *cfg, uint32_t n
     h->power_since_us = now_us;
     h->stuck_since_us = now_us;
     h->duty_avg_q23 = 0;
+    h->temp_avg_c_q16 = 0;
     h->temp_c_q8 = 0;
     h->target_c_q8 = 0;
     h->watch_temp_c_q8 = 0;
@@ -138,6 +140,7 @@ int32_t rm_heater_sample(rm_heater_t *h, uint16_t adc_counts, uint32_t now_us)
     if (!h->has_sample || adc_counts != h->adc_counts) h->stuck_since_us = now_us;
     h->adc_counts = adc_counts;
     h->temp_c_q8 = rm_ntc_temp_c_q8(adc_counts);
+    if (!h->has_sample) h->temp_avg_c_q16 = (int32_t)h->temp_c_q8 * 256; /* (no << of a negative) */
     h->last_sample_us = now_us;
     h->has_sample = 1;
     fault = rm_heater_sample_fault(h);
@@ -185,28 +188,39 @@ static void rm_heater_check_target(rm_heater_t *h, uint32_t now_us)
 }
 
 /*
- * The power model: is the averaged applied power implausibly high for the reading? The
- * element's steady state is T = ambient + P r_th; the power P (W Q8) = avg duty (Q1.15)
- * * full_power (W Q8) >> 15 would hold it P r_th (K Q8, >> 8 of the Q16 product) above the
- * ambient; implausible when that exceeds margin (Q8) * (T - ambient) (K Q8, >> 8). Ranges:
- * see rm_heater.h (int32 throughout, no saturation needed); a reading below the ambient
- * estimate makes any positive power implausible (the element cannot sit below its room
- * while heated).
+ * The power model: is the averaged applied power implausibly high for the reading? For a
+ * first-order element, C dT/dt = P - (T - ambient) / r_th, and the same 32 s average of
+ * both sides gives r_th Pavg = (Tavg - ambient) + r_th C (T - Tavg) / 32 s exactly (the
+ * derivative of an average is (T - Tavg) / its time constant). So the power P (W Q8) =
+ * avg duty (Q1.15) * full_power (W Q8) >> 15 would account for P r_th (K Q8, >> 8 of the
+ * Q16 product); implausible when that exceeds margin (Q8) times the steady rise
+ * (Tavg - ambient) plus the credit of a rising reading, heat_tau (s) * (T - Tavg) >> 5
+ * (the 32 s = 2^5 s average), K Q8. Only a rising reading earns credit: while it falls the
+ * steady term alone is the larger bound. Ranges: rm_heater.h (int32, the credit saturated
+ * at 128 K); a reading below the ambient estimate makes any positive power implausible.
  */
 static int rm_heater_power_implausible(const rm_heater_t *h)
 {
     int32_t power_w_q8 = ((h->duty_avg_q23 >> 8) * (int32_t)h->cfg.full_power_w_q8) >> 15;
     int32_t rise_c_q8 = (power_w_q8 * (int32_t)h->cfg.r_th_c_per_w_q8) >> 8;
-    int32_t over_c_q8 = (int32_t)h->temp_c_q8 - (int32_t)h->cfg.ambient_c_q8;
+    int32_t avg_c_q8 = h->temp_avg_c_q16 >> 8;
+    int32_t rising_c_q8 = (int32_t)h->temp_c_q8 - avg_c_q8;
+    int32_t credit_c_q8 = rising_c_q8 > 0 ? (rising_c_q8 * (int32_t)h->cfg.heat_tau_s) >> 5 : 0;
+    int32_t over_c_q8;
+    if (credit_c_q8 > 32767) credit_c_q8 = 32767;
+    over_c_q8 = avg_c_q8 - (int32_t)h->cfg.ambient_c_q8 + credit_c_q8;
     return rise_c_q8 > ((over_c_q8 * (int32_t)h->cfg.power_margin_q8) >> 8);
 }
 
-/* HEATER_POWER: only in the stable state, where the PID holds the reading at the target
- * and the power is the steady state's (while heating up, the heat capacity takes most of
- * it, and the watch guards that phase). */
+/* HEATER_POWER: only with the reading near the target (at or above target - hysteresis,
+ * the runaway check's band), where the PID holds it and the power is the steady state's;
+ * further below, the heat capacity takes most of the power, and the watch guards that.
+ * Not only in the stable state: a PID may approach the target from below for minutes. */
 static void rm_heater_check_power(rm_heater_t *h, uint32_t now_us)
 {
-    if (h->tr_state != RM_HEATER_TR_STABLE || !rm_heater_power_implausible(h)) {
+    int32_t band_c_q8 = (int32_t)h->target_c_q8 - h->cfg.hysteresis_c_q8;
+    if (h->target_c_q8 <= 0 || (int32_t)h->temp_c_q8 < band_c_q8
+        || !rm_heater_power_implausible(h)) {
         h->power_since_us = now_us;
     } else if (rm_heater_elapsed_us(now_us, h->power_since_us) >= (int32_t)h->cfg.power_us) {
         rm_heater_trip(h, RM_HEATER_FAULT_HEATER_POWER);
@@ -220,6 +234,8 @@ q1_15_t rm_heater_update(rm_heater_t *h, q1_15_t duty_request_q15, uint32_t now_
     /* The average of the duty applied since the last update (0..32767 << 8: the step
      * (x - avg) >> 6 keeps it in range, no overflow). */
     h->duty_avg_q23 += (((int32_t)h->duty_q15 << 8) - h->duty_avg_q23) >> RM_HEATER_POWER_AVG_SHIFT;
+    h->temp_avg_c_q16 += ((int32_t)h->temp_c_q8 * 256 - h->temp_avg_c_q16)
+                         >> RM_HEATER_POWER_AVG_SHIFT;
 
     if (h->deadline_tripped) rm_heater_trip(h, RM_HEATER_FAULT_DEADLINE);
     /* Before the first sample last_sample_us is the init time: a grace of stale_us. */

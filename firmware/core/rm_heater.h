@@ -31,9 +31,11 @@
  * (reading + increase) is only formed below target - increase, so it fits int16; requested
  * duties outside [0, duty_max] are clamped. The power check (rm_heater.c,
  * rm_heater_power_implausible) stays in int32 without saturating, because every operand
- * is bounded by the config's int16 fields: the averaged duty (<= 32767) times full_power
- * (<= 32767) is below 2^30, the power (< 2^15 W Q8) times r_th (< 2^15) below 2^30, and
- * (T - ambient) (|.| <= 65535) times the margin (<= 32767) below 2^31 - 1.
+ * is bounded by the config's validated fields: the averaged duty (<= 32767) times
+ * full_power (<= 32767) is below 2^30, the power (< 2^15 W Q8) times r_th (< 2^15) below
+ * 2^30, the rise credit (T - Tavg <= 65535, times heat_tau <= 4096) below 2^28 and
+ * saturated at 128 K, and (Tavg - ambient + credit) (|.| < 2^17) times the margin (<= 1024)
+ * below 2^27.
  *
  * Concurrency: rm_heater_pwm_tick (timer ISR) only reads the struct and writes the one
  * byte `deadline_tripped`; every other function runs in the main loop. Reads of aligned
@@ -89,8 +91,10 @@ enum rm_heater_tr_state {
 #define RM_HEATER_DEFAULT_POWER_US 60000000
 #define RM_HEATER_DEFAULT_STUCK_DUTY_Q15 6827       /* 0.5 W: half the 1 W cap */
 #define RM_HEATER_DEFAULT_STUCK_US 30000000
-/* The power check's average of the applied duty: an exponential average over 2^6 updates
- * (32 s at the 0.5 s control period), so the PID's sample-to-sample ripple does not count. */
+#define RM_HEATER_DEFAULT_HEAT_TAU_S 1200           /* 60 K/W * 20 J/K: the slowest element */
+/* The power check's averages of the applied duty and of the reading: exponential, over 2^6
+ * updates (32 s at the 0.5 s control period, which heat_tau's ">> 5" assumes), so the PID's
+ * sample-to-sample ripple and the ADC's noise do not count. */
 #define RM_HEATER_POWER_AVG_SHIFT 6
 
 typedef struct rm_heater_config {
@@ -104,14 +108,19 @@ typedef struct rm_heater_config {
     uint32_t stale_us;           /* a sample older than this at an update: STALE */
     uint32_t max_duration_us;    /* no update for longer: the tick forces 0, DEADLINE */
     /* Power plausibility (HEATER_POWER): the element's steady state is
-     * T = ambient + P * r_th, so a reading T needs about (T - ambient) / r_th of power. In
-     * the stable state, an averaged power P with P * r_th > power_margin * (T - ambient)
-     * for power_us latches the fault. */
+     * T = ambient + P * r_th, so a reading T needs about (T - ambient) / r_th of power, plus
+     * C dT/dt while it rises. In the runaway check's band (T >= target - hysteresis), a
+     * 32 s average P of the applied power with
+     *     P * r_th > power_margin * ((Tavg - ambient) + heat_tau * max(0, T - Tavg) / 32 s)
+     * for power_us latches the fault (Tavg: the reading's 32 s average; for a first-order
+     * element, T - Tavg is 32 s times its rise rate, and heat_tau = r_th C). */
     int16_t ambient_c_q8;        /* ambient estimate (Q8 C): the coldest one specified */
     int16_t r_th_c_per_w_q8;     /* thermal resistance to ambient (Q8 K/W), 1..127.99 */
     int16_t full_power_w_q8;     /* heater power at 100 % duty (Q8 W), 1..127.99 */
-    int16_t power_margin_q8;     /* plausible up to this times the model's need (Q8), >= 1 */
+    int16_t power_margin_q8;     /* plausible up to this times the model's need (Q8), 1..4 */
     int16_t stuck_duty_q15;      /* "drives hard": duty at or above this (Q1.15), > 0 */
+    uint16_t heat_tau_s;         /* r_th C of the heaviest element (s), 0..4096: credits
+                                  * a rising reading with the power its heat capacity takes */
     uint32_t power_us;           /* implausible power sustained this long: HEATER_POWER */
     uint32_t stuck_us;           /* ADC code unchanged this long while driving hard: STUCK */
 } rm_heater_config_t;
@@ -135,6 +144,7 @@ typedef struct rm_heater {
     uint32_t watch_deadline_us;
     uint32_t runaway_deadline_us;
     int32_t duty_avg_q23;       /* average applied duty, Q1.15 << 8 (0..32767 << 8) */
+    int32_t temp_avg_c_q16;     /* average reading, Q8 C << 8 (same 32 s average) */
     uint32_t power_since_us;    /* the power has been implausible since (re-armed otherwise) */
     uint32_t stuck_since_us;    /* the ADC code or a light duty was last seen then */
 } rm_heater_t;
@@ -142,8 +152,8 @@ typedef struct rm_heater {
 void rm_heater_config_default(rm_heater_config_t *cfg);
 
 /* Validate `cfg` (periods in 1..2^31-1 us, maxtemp > max_target > 0, increase and
- * hysteresis > 0, duty_max in 0..32767, r_th and full_power > 0, power_margin >= 1.0,
- * stuck_duty > 0) and start with the heater off, no fault, and the
+ * hysteresis > 0, duty_max in 0..32767, r_th and full_power > 0, power_margin in
+ * 1.0..4.0, stuck_duty > 0, heat_tau <= 4096 s) and start with the heater off, no fault, and the
  * stale/deadline clocks running from `now_us`. RM_OK or RM_ERR_INVAL (h untouched). */
 int32_t rm_heater_init(rm_heater_t *h, const rm_heater_config_t *cfg, uint32_t now_us);
 
