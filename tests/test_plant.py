@@ -416,3 +416,91 @@ def test_reheating_under_load_starts_from_the_frozen_shape() -> None:
     cool(melted, 1200.0)
     hold(melted, 50.0, 1200.0, tension_pos_n=LOAD_N)
     assert melted.kappa_per_m[0] == pytest.approx(straight.kappa_per_m[0], abs=0.05)
+
+
+# -- sensor failures and thermal spread (the heater's plausibility checks) -------------------
+
+def test_contact_loss_ramps_the_reading_toward_ambient() -> None:
+    params = PlantParams(adc_noise_counts=0.0)
+    plant, healthy = BeamPlant(3, params=params), BeamPlant(3, params=params)
+    for p in (plant, healthy):
+        p.set_state(temperatures_c=[50.0, 50.0, 50.0])
+    plant.lose_contact(1, start_s=10.0, ramp_s=100.0, final_coupling=0.2)
+    amb = params.ambient_c
+    coupling = {}
+    for k in range(200):
+        plant.step(1.0, 0.0)
+        healthy.step(1.0, 0.0)
+        coupling[k + 1] = plant.sensor_coupling()[1]
+    assert (coupling[10], coupling[60], coupling[110], coupling[200]) == pytest.approx(
+        (1.0, 0.6, 0.2, 0.2))
+    readings_c = temperature_from_adc(plant.adc_counts())
+    true_c = plant.temperatures_c
+    # elements 0 and 2 read their own temperature; 1 reads amb + c (T - amb) with c = 0.2
+    np.testing.assert_allclose(readings_c[[0, 2]], true_c[[0, 2]], atol=0.05)
+    assert readings_c[1] == pytest.approx(amb + 0.2 * (true_c[1] - amb), abs=0.05)
+    assert true_c[1] - amb > 10.0  # (still warm: the reading is well off)
+    # the element itself does not notice: only its sensor moved
+    np.testing.assert_array_equal(true_c, healthy.temperatures_c)
+
+
+def test_frozen_adc_returns_one_code_without_noise() -> None:
+    plant = BeamPlant(2, seed=5)  # 2 counts of noise
+    plant.freeze_adc(0, at_s=5.0)
+    codes = []
+    for _ in range(60):
+        plant.step(0.5, plant.params.one_watt_duty)
+        codes.append(plant.adc_counts())
+    c = np.array(codes)
+    frozen = c[plant_index_at(5.0):, 0]
+    assert np.all(frozen == frozen[0]) and len(frozen) > 40
+    assert len(set(c[:, 1])) > 20  # the other element heats and its code moves
+    assert len(set(c[:plant_index_at(5.0), 0])) > 3  # element 0 moved before the freeze
+
+
+def plant_index_at(t_s: float, dt_s: float = 0.5) -> int:
+    """Index of the first reading taken at or after t_s (readings after each step)."""
+    return round(t_s / dt_s) - 1
+
+
+def test_sensor_failures_leave_the_noise_stream_alone() -> None:
+    healthy = BeamPlant(3, seed=2)
+    broken = BeamPlant(3, seed=2)
+    broken.freeze_adc(1, at_s=0.0)
+    for _ in range(50):
+        healthy.step(0.5, 0.3)
+        broken.step(0.5, 0.3)
+        a, b = healthy.adc_counts(), broken.adc_counts()
+        np.testing.assert_array_equal(a[[0, 2]], b[[0, 2]])
+
+
+def test_sensor_failure_arguments_are_checked() -> None:
+    plant = BeamPlant(2)
+    with pytest.raises(InputError, match="element"):
+        plant.lose_contact(2, 0.0, 10.0)
+    with pytest.raises(InputError, match="final_coupling"):
+        plant.lose_contact(0, 0.0, 10.0, final_coupling=1.5)
+    with pytest.raises(InputError, match="ramp_s"):
+        plant.lose_contact(0, 0.0, -1.0)
+    with pytest.raises(InputError, match="at_s"):
+        plant.freeze_adc(0, float("nan"))
+
+
+def test_thermal_spread_is_off_by_default_and_seeded_when_set() -> None:
+    base = BeamPlant(50, seed=1)
+    np.testing.assert_array_equal(base.build.heat_capacity_factor, 1.0)
+    np.testing.assert_array_equal(base.build.ambient_conductance_factor, 1.0)
+    p = PlantParams(heat_capacity_sigma=0.1, ambient_conductance_sigma=0.05)
+    spread = BeamPlant(50, seed=1, params=p)
+    # the mechanical build of the seed is unchanged (the thermal factors are drawn last)
+    np.testing.assert_array_equal(spread.build.stiffness_pos, base.build.stiffness_pos)
+    assert np.std(np.log(spread.build.heat_capacity_factor)) == pytest.approx(0.1, abs=0.03)
+    assert np.std(np.log(spread.build.ambient_conductance_factor)) == pytest.approx(0.05,
+                                                                                   abs=0.015)
+    # a lossier element settles lower at the same power: T - amb = P / G
+    one = BeamPlant(1, params=PlantParams(rib_conductance_w_per_k=0.0,
+                                          ambient_conductance_sigma=0.3), seed=4)
+    for _ in range(3000):
+        one.step(1.0, one.params.one_watt_duty)
+    g = one.params.ambient_conductance_w_per_k * one.build.ambient_conductance_factor[0]
+    assert one.temperatures_c[0] - one.params.ambient_c == pytest.approx(1.0 / g, rel=1e-3)

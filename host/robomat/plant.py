@@ -54,7 +54,14 @@ constant inputs) and stable for any dt.
 
 **Sensing**: the NTC divider of ``shared/thermistor.json`` seen by the 12-bit ADC, with
 Gaussian noise of ``adc_noise_counts`` (seeded) added before quantisation, using the
-truncating ADC convention of :mod:`robomat.thermistor`.
+truncating ADC convention of :mod:`robomat.thermistor`. The thermistor reads
+``T_s = T_amb + c_i (T_i - T_amb)``: a massless sensor between the element and the air,
+whose share ``c_i`` of the element (its thermal coupling, 1 when glued in) is what
+:meth:`BeamPlant.lose_contact` ramps down.
+
+**Sensor failures** (injected, for the heater's plausibility checks): contact loss (the
+coupling ramps linearly from 1 to ``final_coupling`` over ``ramp_s``) and a frozen ADC
+(from ``at_s`` on, the code read then, with no noise). Neither touches the noise stream.
 """
 
 from __future__ import annotations
@@ -112,6 +119,11 @@ class PlantParams:
     stiffness_sigma_common: float = 0.25
     stiffness_sigma_direction: float = 0.35
     softening_sigma_c: float = 2.0
+    # element-to-element thermal spread (log-normal factors on C and on the loss to the air;
+    # 0 by default, so that a beam's temperatures do not depend on them; the heater bench
+    # sets them, docs/plant.md)
+    heat_capacity_sigma: float = 0.0
+    ambient_conductance_sigma: float = 0.0
 
     def __post_init__(self) -> None:
         positive = ("element_length_m", "heat_capacity_j_per_k", "ambient_conductance_w_per_k",
@@ -124,7 +136,8 @@ class PlantParams:
                 raise InputError(f"PlantParams.{name} must be finite and > 0, got {value}")
         non_negative = ("rib_conductance_w_per_k", "crystallisation_lag_k", "adc_noise_counts",
                         "relax_exponent", "stiffness_sigma_common", "stiffness_sigma_direction",
-                        "softening_sigma_c")
+                        "softening_sigma_c", "heat_capacity_sigma",
+                        "ambient_conductance_sigma")
         for name in non_negative:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
@@ -232,6 +245,8 @@ class Manufacturing:
     stiffness_neg: FloatArray   # factor on E*I when bending toward -x
     softening_offset_c: FloatArray
     friction_factor: FloatArray  # g_i: share of the tendon moment that bends element i
+    heat_capacity_factor: FloatArray  # on heat_capacity_j_per_k
+    ambient_conductance_factor: FloatArray  # on ambient_conductance_w_per_k
 
     @classmethod
     def draw(cls, n: int, params: PlantParams, rng: np.random.Generator) -> Manufacturing:
@@ -241,7 +256,10 @@ class Manufacturing:
         offset = rng.normal(0.0, params.softening_sigma_c, n)
         pos_along = np.arange(n) / (n - 1) if n > 1 else np.ones(1)
         g = params.friction_factor_base + (1.0 - params.friction_factor_base) * pos_along
-        return cls(pos, neg, offset, g)
+        # drawn last, so the mechanical build of a seed does not depend on them
+        c_factor = np.exp(rng.normal(0.0, params.heat_capacity_sigma, n))
+        g_factor = np.exp(rng.normal(0.0, params.ambient_conductance_sigma, n))
+        return cls(pos, neg, offset, g, c_factor, g_factor)
 
 
 @dataclass
@@ -287,7 +305,13 @@ class BeamPlant:
         # Constants of the update, once.
         neighbours = np.full(self.n, 2.0)
         neighbours[-1] -= 1.0  # the tip has no tip-side neighbour
-        self._g_total = p.ambient_conductance_w_per_k + p.rib_conductance_w_per_k * neighbours
+        self._g_ambient = p.ambient_conductance_w_per_k * self.build.ambient_conductance_factor
+        self._g_total = self._g_ambient + p.rib_conductance_w_per_k * neighbours
+        self._heat_capacity = p.heat_capacity_j_per_k * self.build.heat_capacity_factor
+        # sensor failures: coupling ramps (element -> (start_s, ramp_s, final)), frozen codes
+        self._contact_loss: dict[int, tuple[float, float, float]] = {}
+        self._freeze_at_s: dict[int, float] = {}
+        self._frozen_code: dict[int, int] = {}
         self._ln_e_lo, self._ln_e_hi = p.log_modulus_plateaus()
         self._ln_e_span = self._ln_e_hi - self._ln_e_lo
         self._ln_e_ref = math.log(p.modulus_hot_mpa * 1e6)
@@ -374,13 +398,62 @@ class BeamPlant:
 
     # -- sensing --------------------------------------------------------------------------
 
+    def _element(self, element: int) -> int:
+        if isinstance(element, bool) or not isinstance(element, int | np.integer) \
+                or not 0 <= element < self.n:
+            raise InputError(f"element must be an index in 0..{self.n - 1}, got {element!r}")
+        return int(element)
+
+    def lose_contact(self, element: int, start_s: float, ramp_s: float,
+                     final_coupling: float = 0.0) -> None:
+        """From ``start_s`` (plant time) the thermistor of ``element`` loses thermal contact:
+        its coupling ramps linearly from 1 to ``final_coupling`` over ``ramp_s`` seconds (it
+        then reads ``T_amb + c (T - T_amb)``: low, so a controller heats harder)."""
+        i = self._element(element)
+        if not (math.isfinite(start_s) and math.isfinite(ramp_s) and ramp_s >= 0.0):
+            raise InputError(f"contact loss needs finite start_s and ramp_s >= 0 s, got "
+                             f"{start_s} and {ramp_s}")
+        if not 0.0 <= final_coupling <= 1.0:
+            raise InputError(f"final_coupling must be within 0..1, got {final_coupling}")
+        self._contact_loss[i] = (float(start_s), float(ramp_s), float(final_coupling))
+
+    def freeze_adc(self, element: int, at_s: float) -> None:
+        """From ``at_s`` (plant time) the ADC of ``element`` returns the code it read then,
+        unchanged and without noise (a frozen converter or a stuck DMA buffer)."""
+        i = self._element(element)
+        if not math.isfinite(at_s):
+            raise InputError(f"at_s must be finite, got {at_s}")
+        self._freeze_at_s[i] = float(at_s)
+        self._frozen_code.pop(i, None)
+
+    def sensor_coupling(self) -> FloatArray:
+        """Each thermistor's thermal coupling to its element now (1: in full contact)."""
+        c = np.ones(self.n)
+        for i, (start, ramp, final) in self._contact_loss.items():
+            done = 1.0 if ramp == 0.0 else min(max((self.time_s - start) / ramp, 0.0), 1.0)
+            c[i] = 1.0 - (1.0 - final) * done if self.time_s >= start else 1.0
+        return c
+
+    @property
+    def sensor_temperatures_c(self) -> FloatArray:
+        """What each thermistor is at [C]: the element's temperature, unless it lost contact."""
+        if not self._contact_loss:
+            return self._temp_c.copy()
+        amb = self.params.ambient_c
+        return amb + self.sensor_coupling() * (self._temp_c - amb)
+
     def adc_counts(self) -> NDArray[np.int64]:
         """One noisy 12-bit reading of each element's NTC divider (codes 0..4095)."""
         full = _ntc().full_scale
-        analog = adc_ratio_from_temperature(self._temp_c) * full
+        sensed = self._temp_c if not self._contact_loss else self.sensor_temperatures_c
+        analog = adc_ratio_from_temperature(sensed) * full
         if self.params.adc_noise_counts > 0.0:
             analog = analog + self._adc_rng.normal(0.0, self.params.adc_noise_counts, self.n)
-        return np.clip(np.floor(analog), 0, full - 1).astype(np.int64)
+        counts = np.clip(np.floor(analog), 0, full - 1).astype(np.int64)
+        for i, at_s in self._freeze_at_s.items():
+            if self.time_s >= at_s:
+                counts[i] = self._frozen_code.setdefault(i, int(counts[i]))
+        return counts
 
     # -- dynamics -------------------------------------------------------------------------
 
@@ -405,7 +478,7 @@ class BeamPlant:
         cache = self._cache
         if cache.dt_s != dt_s:
             cache.dt_s = dt_s
-            cache.thermal_decay = np.exp(-dt_s * self._g_total / p.heat_capacity_j_per_k)
+            cache.thermal_decay = np.exp(-dt_s * self._g_total / self._heat_capacity)
         # Thermal: exponential step with the neighbours frozen (convex: stable for any dt).
         temp = self._temp_c
         nb = self._nb
@@ -413,7 +486,7 @@ class BeamPlant:
         nb[1:] += temp[:-1]
         nb[:-1] += temp[1:]
         nb[0] += p.ambient_c  # the base mount
-        steady = (power + p.ambient_conductance_w_per_k * p.ambient_c
+        steady = (power + self._g_ambient * p.ambient_c
                   + p.rib_conductance_w_per_k * nb) / self._g_total
         temp = steady + (temp - steady) * cache.thermal_decay
         self._temp_c = temp
