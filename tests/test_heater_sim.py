@@ -23,11 +23,15 @@ class Recorder:
         self.updates: list[dict[str, Any]] = []
         self.duty_after_fault: list[float] = []
         self._last_update = -1
+        self._next_us = 0
         self._inner = sim.chain.on_tick
         sim.chain.on_tick = self
 
     def __call__(self, chain: Any) -> None:
         self._inner(chain)
+        if chain.now_us < self._next_us:  # look at 10 Hz: every update (2 Hz) is seen
+            return
+        self._next_us = chain.now_us + 100_000
         h = chain.nodes[NODE].heater
         if h.fault:
             self.duty_after_fault.append(float(chain.duties()[NODE]))
@@ -76,9 +80,9 @@ def assert_latched_until_cleared(sim: BeamSim, rec: Recorder, code: int) -> None
 
 def test_contact_loss_is_caught_by_the_power_check() -> None:
     # 45 C held, then the thermistor's coupling ramps 1 -> 0 over 10 min. The PID keeps
-    # the reading at 45 C and heats ever harder: without the check, the watch catches it
-    # only when the reading has fallen 5 C below the target, at ~60 C true (480 s).
-    sim, rec = beam_holding(45.0, 400.0)
+    # the reading at 45 C and heats ever harder: without the check (a run before it
+    # existed) the watch caught it once the reading had fallen 5 C below, 480 s, 60 C true.
+    sim, rec = beam_holding(45.0, 300.0)
     assert rec.updates[-1]["in_band"] and not rec.updates[-1]["implausible"]
     start_s = sim.plant.time_s
     sim.plant.lose_contact(NODE, start_s=start_s, ramp_s=600.0)
@@ -88,7 +92,7 @@ def test_contact_loss_is_caught_by_the_power_check() -> None:
     before = [u for u in rec.updates if u["t_us"] < fault["t_us"]]
     last_plausible = max(u["t_us"] for u in before if not (u["in_band"] and u["implausible"]))
     assert POWER_US <= fault["t_us"] - last_plausible <= POWER_US + HALF_S_US
-    # measured: 160 s after the ramp began, at 50.9 C true
+    # measured: 152 s after the ramp began, at 50.8 C true
     assert fault["t_us"] / 1e6 - start_s < 240.0
     assert fault["true_c"] < 53.0
     assert_latched_until_cleared(sim, rec, HeaterFault.HEATER_POWER)
@@ -114,8 +118,8 @@ def test_frozen_adc_is_caught_by_the_stuck_check() -> None:
 def test_above_51_c_the_power_check_cannot_see_it_and_the_watch_does() -> None:
     # (documented limit: above ambient_est + r_th * 1 W / margin = 51.3 C the model allows
     # the whole 1 W; the cap then bounds the element, and the reading falls out of band)
-    sim, rec = beam_holding(55.0, 500.0)
-    sim.plant.lose_contact(NODE, start_s=sim.plant.time_s, ramp_s=1200.0)
+    sim, rec = beam_holding(55.0, 300.0)
+    sim.plant.lose_contact(NODE, start_s=sim.plant.time_s, ramp_s=600.0)
     fault = run_until_fault(sim, rec, 900.0)
     assert fault["fault"] == HeaterFault.WATCH
     assert max(u["true_c"] for u in rec.updates) < 22.0 + 41.7 + 0.5  # 1 W, cold neighbours

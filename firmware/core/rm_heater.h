@@ -1,14 +1,15 @@
 /*
  * rm_heater.h - heater safety of one element (Marlin's thermal protection, Klipper's
- * raw ADC limits and max_duration). The reasoning behind every default is in
- * docs/heater.md; the 1 W cap is what makes minute-scale timeouts acceptable here (the
+ * raw ADC limits and max_duration, and two plausibility checks beyond them: the power the
+ * reading can account for, and a reading that never moves). The reasoning behind every
+ * default is in docs/heater.md; the 1 W cap is what makes minute-scale timeouts acceptable here (the
  * element cannot get more than ~50 K above ambient even with the sensor off the element).
  *
  * Flow (main loop, once per control period, RM_PID_DEFAULT_PERIOD_US = 0.5 s):
  *
  *     rm_heater_sample(&h, hal->adc_read(ctx), now_us);           // raw limits, MAXTEMP
  *     duty = rm_pid_update(&pid, rm_heater_target_c_q8(&h), rm_heater_temp_c_q8(&h));
- *     duty = rm_heater_update(&h, duty, now_us);                   // stale, watch, runaway
+ *     duty = rm_heater_update(&h, duty, now_us);   // stale, watch, runaway, power, stuck
  *
  * and from the PWM timer's interrupt (or the node tick), every period of the PWM:
  *
