@@ -140,7 +140,8 @@ int32_t rm_heater_sample(rm_heater_t *h, uint16_t adc_counts, uint32_t now_us)
     if (!h->has_sample || adc_counts != h->adc_counts) h->stuck_since_us = now_us;
     h->adc_counts = adc_counts;
     h->temp_c_q8 = rm_ntc_temp_c_q8(adc_counts);
-    if (!h->has_sample) h->temp_avg_c_q16 = (int32_t)h->temp_c_q8 * 256; /* (no << of a negative) */
+    /* the reading's average starts at the first reading (* 256: no << of a negative) */
+    if (!h->has_sample) h->temp_avg_c_q16 = (int32_t)h->temp_c_q8 * 256;
     h->last_sample_us = now_us;
     h->has_sample = 1;
     fault = rm_heater_sample_fault(h);
@@ -233,7 +234,8 @@ q1_15_t rm_heater_update(rm_heater_t *h, q1_15_t duty_request_q15, uint32_t now_
 
     /* The average of the duty applied since the last update (0..32767 << 8: the step
      * (x - avg) >> 6 keeps it in range, no overflow). */
-    h->duty_avg_q23 += (((int32_t)h->duty_q15 << 8) - h->duty_avg_q23) >> RM_HEATER_POWER_AVG_SHIFT;
+    h->duty_avg_q23 += (((int32_t)h->duty_q15 << 8) - h->duty_avg_q23)
+                       >> RM_HEATER_POWER_AVG_SHIFT;
     h->temp_avg_c_q16 += ((int32_t)h->temp_c_q8 * 256 - h->temp_avg_c_q16)
                          >> RM_HEATER_POWER_AVG_SHIFT;
 

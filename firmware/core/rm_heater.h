@@ -2,8 +2,8 @@
  * rm_heater.h - heater safety of one element (Marlin's thermal protection, Klipper's
  * raw ADC limits and max_duration, and two plausibility checks beyond them: the power the
  * reading can account for, and a reading that never moves). The reasoning behind every
- * default is in docs/heater.md; the 1 W cap is what makes minute-scale timeouts acceptable here (the
- * element cannot get more than ~50 K above ambient even with the sensor off the element).
+ * default is in docs/heater.md; the 1 W cap is what makes minute-scale timeouts acceptable
+ * here (the element cannot get more than ~50 K above ambient even with the sensor off it).
  *
  * Flow (main loop, once per control period, RM_PID_DEFAULT_PERIOD_US = 0.5 s):
  *
