@@ -33,12 +33,16 @@ sim: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check host tests tools
 
+# pytest runs outside make's own variables: the tests that run make themselves would
+# otherwise be sub-makes of this one (their messages "make[1]: ...", our MAKEFLAGS).
+PYTEST := env -u MAKELEVEL -u MAKEFLAGS -u MFLAGS $(PY) -m pytest -q -n $(PYTEST_WORKERS)
+
 pytest: $(STAMP)
-	$(PY) -m pytest -q -n $(PYTEST_WORKERS)
+	$(PYTEST)
 
 # deps first: it installs the system packages the firmware, qemu and fuzz steps need.
 test: deps $(STAMP) lint $(TEST_DEPS)
-	$(PY) -m pytest -q -n $(PYTEST_WORKERS)
+	$(PYTEST)
 
 clean:
 	rm -rf $(BUILD)

@@ -33,10 +33,7 @@ def bindir(tmp_path: Path) -> Path:
 
 def deps(bindir: Path, checks: str, uid: int) -> subprocess.CompletedProcess:
     stub(bindir, "id", f"echo {uid}")
-    # Outside a parent make's variables (make test runs pytest): they would make this make
-    # a sub-make, whose messages read "make[1]: ..." and whose flags are the parent's.
-    env = {k: v for k, v in os.environ.items() if k not in ("MAKELEVEL", "MAKEFLAGS", "MFLAGS")}
-    env["PATH"] = f"{bindir}:{os.environ['PATH']}"
+    env = {**os.environ, "PATH": f"{bindir}:{os.environ['PATH']}"}
     return subprocess.run(["make", "--no-print-directory", "deps", f"DEPS_CHECKS={checks}"],
                           cwd=ROOT, capture_output=True, text=True, env=env)
 
