@@ -127,6 +127,53 @@ def test_bad_arguments_raise_clear_errors():
         fk.solve_distributed(np.eye(3), 5, LENGTH)
 
 
+def test_every_configuration_converges_from_the_straight_start():
+    """The firmware (C chain driver) from the default straight start, configurations a-j at
+    n = 3, 5, 10, 30 (n = 100 .. 1,000: robomat bench quality); d at n = 10 needs the
+    stall escape, taken on the same sweep as the float distributed method's."""
+    for n in (3, 5, 10, 30):
+        for name in "abcdefghij":
+            goal = configurations.get(name).goal(n, LENGTH)
+            got = fk.solve_distributed(goal, n, LENGTH)
+            assert got.status == "converged", (n, name, got.status, got.iterations)
+            assert got.escapes == (1 if (n, name) == (10, "d") else 0), (n, name)
+    goal = configurations.get("d").goal(10, LENGTH)
+    ref = ik.solve(goal, 10, LENGTH)
+    got = fk.solve_distributed(goal, 10, LENGTH)
+    assert (got.iterations, got.escapes) == (ref.iterations, ref.escapes) == (13, 1)
+
+
+def test_simulated_mcus_escape_the_stall_bit_for_bit():
+    """The escape lives in the C node step, so the simulated chain of MCUs (rm_node over
+    the wire) takes it on the same sweep and ends in the same values as solve_distributed;
+    the Python stepwise driver too."""
+    from robomat.sim import Chain
+
+    n = 10
+    goal = configurations.get("d").goal(n, LENGTH)
+    chain = Chain(n)
+    assert chain.enumerate() == n
+    res = chain.solve(goal, LENGTH)
+    ref = fk.solve_distributed(goal, n, LENGTH)
+    step = fk.solve_distributed_stepwise(goal, n, LENGTH)
+    assert res.status == ref.status == step.status == "converged"
+    assert res.sweeps == ref.iterations == step.iterations
+    np.testing.assert_array_equal(res.kappa, ref.kappa)
+    np.testing.assert_array_equal(res.tau, ref.tau)
+    assert np.array_equal(step.kappa, ref.kappa) and step.history == ref.history
+
+
+def test_unreachable_goals_escape_like_the_float_method():
+    goal = kin.pose([0.2, 0.1, 0.6])  # beyond the 0.5 m beam: no escape
+    got = fk.solve_distributed(goal, 10, LENGTH)
+    assert (got.status, got.escapes) == ("unreachable", 0)
+    goal = kin.pose([0.05, 0.0, 0.15])  # within reach, orientation not (test_ik)
+    goal[:3, :3] = [[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]]
+    got = fk.solve_distributed(goal, 5, LENGTH)
+    ref = ik.solve(goal, 5, LENGTH)
+    assert (got.status, got.escapes) == (ref.status, ref.escapes) == ("local_minimum", 2)
+
+
 @pytest.fixture(scope="module")
 def fw():
     mod = _native.load()

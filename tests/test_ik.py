@@ -210,3 +210,61 @@ def test_goals_at_the_bend_limit_are_reached_from_random_starts(name: str) -> No
         res = ik.solve(goal, n, L, method="distributed", kappa0=kappa0, tau0=tau0)
         solved += res.converged
     assert solved >= 5
+
+
+# ------------------------------------------------------- the straight start (issue 14)
+
+STRAIGHT_START_NODES = (3, 5, 10, 30)  # n = 100 .. 1,000: robomat bench quality
+
+
+@pytest.mark.parametrize("method", ["distributed", "centralized"])
+def test_every_configuration_converges_from_the_straight_start(method: str) -> None:
+    """The default start (straight) reaches every configuration's tip a-j: d at n = 10
+    needs the stall escape (ik.MAX_ESCAPES), the others do not."""
+    escaped = []
+    for n in STRAIGHT_START_NODES:
+        for name in "abcdefghij":
+            goal = configurations.get(name).goal(n, L)
+            res = ik.solve(goal, n, L, method=method)
+            assert res.status == "converged", (n, name, res.status, res.iterations)
+            if res.escapes:
+                escaped.append((n, name))
+    assert escaped == [(10, "d")]
+
+
+@pytest.mark.parametrize("method", ["distributed", "centralized"])
+def test_stall_escape_is_what_rescues_configuration_d(method: str,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    """d at n = 10 curls 5 rad: the rotation log pulls a straight beam the short way round
+    into the bend limit on the wrong side. One mirror of the bends gets out of it; without
+    escapes the same solve ends in a local minimum 0.25 m from the goal."""
+    goal = configurations.get("d").goal(10, L)
+    res = ik.solve(goal, 10, L, method=method)
+    assert (res.status, res.escapes) == ("converged", 1)
+    monkeypatch.setattr(ik, "MAX_ESCAPES", 0)
+    stuck = ik.solve(goal, 10, L, method=method)
+    assert (stuck.status, stuck.escapes) == ("local_minimum", 0)
+    assert stuck.position_error_m > 0.2
+
+
+def test_goal_beyond_reach_takes_no_escape() -> None:
+    goal = kin.pose([0.2, 0.1, 0.6])  # beyond the 0.5 m beam
+    for method in ("distributed", "centralized"):
+        res = ik.solve(goal, 10, L, method=method)
+        assert (res.status, res.escapes) == ("unreachable", 0)
+
+
+@pytest.mark.parametrize("method", ["distributed", "centralized"])
+def test_unreachable_within_reach_escapes_twice_then_stops(method: str) -> None:
+    """A goal within reach whose orientation needs more bending than the limit allows
+    (pointing back at the base: pi of bending, 2.5 rad possible): both escapes are spent,
+    then a local minimum; the centralized method returns the best pose of all of them."""
+    n = 5
+    goal = kin.pose([0.05, 0.0, 0.15])
+    goal[:3, :3] = [[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]]
+    res = ik.solve(goal, n, L, method=method)
+    assert (res.status, res.escapes) == ("local_minimum", ik.MAX_ESCAPES)
+    if method == "centralized":
+        prob = ik._problem(goal, n, L, ik.IKOptions())
+        final = math.sqrt(prob.cost(kin.tip_pose(res.kappa, res.tau, L)))
+        assert final == pytest.approx(min(res.history), rel=1e-12)

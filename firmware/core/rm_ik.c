@@ -51,6 +51,7 @@ void rm_ik_options_default(rm_ik_options_t *opts)
     opts->max_step_rad_q28 = 67108864;            /* 0.25 */
     opts->damping_q24 = 838861;                   /* 0.05 */
     opts->local_iterations = 4;
+    opts->stall_sweeps = 8;
 }
 
 uint32_t rm_ik_node_size(void)
@@ -71,6 +72,16 @@ rm_ik_pair_t rm_ik_node_value(const rm_ik_node_t *node)
 uint32_t rm_ik_node_local_solves(const rm_ik_node_t *node)
 {
     return node->local_solves;
+}
+
+uint8_t rm_ik_node_stalled(const rm_ik_node_t *node)
+{
+    return node->stalled;
+}
+
+uint8_t rm_ik_node_escapes(const rm_ik_node_t *node)
+{
+    return node->escapes;
 }
 
 /* Position difference [m] Q32.32 over the beam n l, Q4.28, saturated at +-4. */
@@ -105,7 +116,8 @@ int32_t rm_ik_node_init(rm_ik_node_t *node, uint32_t index, uint32_t n, uint8_t 
     }
     if (node->opts.theta_max_rad_q28 <= 0 || node->opts.theta_max_rad_q28 > Q4_28_PI
         || node->opts.max_step_rad_q28 <= 0 || node->opts.max_step_rad_q28 > (4 << 28)
-        || node->opts.local_iterations < 1u || node->opts.damping_q24 == 0u
+        || node->opts.local_iterations < 1u || node->opts.stall_sweeps < 1u
+        || node->opts.damping_q24 == 0u
         || node->opts.orientation_tolerance_rad_q28 <= 0) {
         return RM_ERR_RANGE;
     }
@@ -155,6 +167,21 @@ int32_t rm_ik_set_goal(rm_ik_node_t *node, const rm_ik_goal_msg_t *goal)
     pose_from_msg(&node->goal, goal);
     node->flags = goal->flags;
     node->has_goal = 1;
+    /* A new goal starts the stall rule afresh: nothing measured, no escape taken. */
+    node->best_q24 = RM_IK_ERROR_UNMEASURED;
+    node->best_at = 0;
+    node->passes = 0;
+    node->escapes = 0;
+    node->mirror_pending = 0;
+    node->stalled = 0;
+    /* |p*|^2 / (n l)^2 <= 1: each scaled coordinate Q4.28 saturates at 4, so the sum of
+     * squares (Q56) stays below 3 2^60: no overflow. */
+    uint64_t reach_q56 = 0;
+    for (unsigned i = 0; i < 3; i++) {
+        int64_t c = scaled_q28(node, node->goal.p_q32[i]);
+        reach_q56 += (uint64_t)(c * c);
+    }
+    node->within_reach = reach_q56 <= (1ULL << 56);
     return RM_OK;
 }
 
@@ -629,7 +656,58 @@ void rm_ik_make_suffix(const rm_ik_node_t *node, uint32_t error_q24, uint8_t don
     out->sweep = sweep;
 }
 
-/* Node.on_suffix: keep what the backward message says about the chain ahead. */
+/*
+ * ik.Node.note_error: the stall rule on the tip error after sweep `sweep` (>= 1; sweep 0
+ * is the first backward pass, nothing measured). No 1e-4 relative progress on the best
+ * error (margin = best RM_IK_PROGRESS_RELATIVE_Q26 2^-26, floored: Q8.24 x Q6.26 -> Q8.24
+ * in 64 bits, always < best) for stall_sweeps sweeps, the goal not met, is a stall: it
+ * arms an escape while RM_IK_MAX_ESCAPES allow and the goal is within reach (the progress
+ * bookkeeping starts afresh), else marks the node stalled. Every node sees the same errors
+ * (the tip measures them, the backward pass carries them), so all agree on every stall.
+ */
+static RM_NOINLINE void note_error(rm_ik_node_t *node, uint32_t error_q24, uint8_t done,
+                                   uint16_t sweep)
+{
+    if (sweep == 0u) return;
+    uint64_t margin = ((uint64_t)node->best_q24 * RM_IK_PROGRESS_RELATIVE_Q26) >> 26;
+    if ((uint64_t)error_q24 < node->best_q24 - margin) {
+        node->best_q24 = error_q24;
+        node->best_at = sweep;
+    }
+    if (done || (uint16_t)(sweep - node->best_at) < node->opts.stall_sweeps) return;
+    if (node->escapes < RM_IK_MAX_ESCAPES && node->within_reach) {
+        node->escapes++;
+        node->mirror_pending = 1;
+        node->best_q24 = RM_IK_ERROR_UNMEASURED;
+        node->best_at = sweep;
+    } else {
+        node->stalled = 1;
+    }
+}
+
+/*
+ * The escape (ik.Node._mirror): every bend negated, this node's own and the ones ahead,
+ * and the suffix turned to match, D S D with D = Rz(pi) = diag(-1, -1, 1), since
+ * T(-kappa, tau) = D T(kappa, tau) D: the entries that mix z with x or y and the x, y of
+ * the position change sign. Exact (negations); -INT32_MIN saturates (rm_sat32), though a
+ * bend is within +-4 rad and a wire quaternion's entries within +-1.
+ */
+static RM_NOINLINE void mirror(rm_ik_node_t *node)
+{
+    rm_pose_t *s = &node->suffix;
+    for (unsigned i = 0; i <= node->ahead_count; i++) {
+        node->q[i].kappa_q16 = rm_sat32(-(int64_t)node->q[i].kappa_q16);
+    }
+    for (unsigned i = 0; i < 2u; i++) {
+        s->r[i][2] = rm_sat32(-(int64_t)s->r[i][2]);
+        s->r[2][i] = rm_sat32(-(int64_t)s->r[2][i]);
+        s->p_q32[i] = -s->p_q32[i]; /* |p| < 2^62: the beam's bound (rm_ik_node_init) */
+    }
+    node->mirror_pending = 0;
+}
+
+/* Node.on_suffix: keep what the backward message says about the chain ahead, and note
+ * the tip error it carries (the stall rule). */
 int32_t rm_ik_on_suffix(rm_ik_node_t *node, const rm_ik_suffix_msg_t *msg)
 {
     if (node == 0 || msg == 0) return RM_ERR_INVAL;
@@ -637,13 +715,16 @@ int32_t rm_ik_on_suffix(rm_ik_node_t *node, const rm_ik_suffix_msg_t *msg)
     int32_t count = get_msg(node, msg, &node->suffix, &node->q[1]);
     if (count < 0) return count;
     node->ahead_count = (uint8_t)count;
+    note_error(node, msg->error_q24, msg->done, msg->sweep);
     return RM_OK;
 }
 
 /*
- * Node.on_prefix: the forward step. msg is NULL at the base. Returns 1 with `out` written
- * (the message to node index + 1), or 0 at the tip with the tip's scaled error norm and
- * done flag (which the backward pass carries to the base); negative RM_ERR_* on bad input.
+ * Node.on_prefix: the forward step. msg is NULL at the base (its sweep number is the count
+ * of its forward steps for this goal). Returns 1 with `out` written (the message to node
+ * index + 1), or 0 at the tip with the tip's scaled error norm and done flag (which the
+ * backward pass carries to the base, and which the tip notes for the stall rule); negative
+ * RM_ERR_* on bad input. An armed escape mirrors the bends first.
  */
 int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg,
                         rm_ik_prefix_msg_t *out, uint32_t *tip_error_q24, uint8_t *tip_done)
@@ -654,15 +735,17 @@ int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg,
     unsigned m = node->window;
     values = node->scratch.io.values;
     unsigned count = 1u + node->ahead_count;
-    uint16_t sweep = 0;
+    uint16_t sweep = msg != 0 ? msg->sweep : ++node->passes;
+    /* (a message rejected below leaves the node mirrored: that is the state it holds in
+     * the mirrored chain either way) */
+    if (node->mirror_pending) mirror(node);
     /* own value and the ones ahead (the entries beyond count are never read), the window's
-     * first values replaced by the prefix's */
+     * first values replaced by the prefix's (already mirrored by the node before) */
     memcpy(values, node->q, sizeof node->q);
     rm_pose_identity(&prefix);
     if (msg != 0) {
         int32_t c = get_msg(node, msg, &prefix, values);
         if (c < 0) return c;
-        sweep = msg->sweep;
         if ((unsigned)c > count) count = (unsigned)c;
     }
     if (node->index + m <= node->n) {
@@ -673,7 +756,12 @@ int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg,
     (void)rm_kin_advance_kappa(&prefix, values[0].kappa_q16, values[0].tau_q16,
                                node->length_m_q30);
     if (node->index == node->n - 1u) {
-        report_error(node, &prefix, tip_error_q24, tip_done);
+        uint32_t error_q24;
+        uint8_t done;
+        report_error(node, &prefix, &error_q24, &done);
+        note_error(node, error_q24, done, sweep);
+        if (tip_error_q24 != 0) *tip_error_q24 = error_q24;
+        if (tip_done != 0) *tip_done = done;
         return 0;
     }
     if (out == 0) return RM_ERR_INVAL;
@@ -709,12 +797,13 @@ int32_t rm_ik_chain_error(const rm_ik_node_t *nodes, uint32_t n, uint32_t *error
 /*
  * ik._solve_distributed over an array of initialised nodes: goal broadcast, a first
  * backward pass that only distributes suffixes, then forward + backward sweeps until the
- * tip meets the goal, max_sweeps, or stall_sweeps sweeps without 1e-4 relative progress.
+ * tip meets the goal, max_sweeps, or node 0 is stalled (the stall rule of note_error, with
+ * its escapes, and the nodes' stall_sweeps option).
  * Only the per-node handlers run on the nodes; this function is the wire between them.
  * history_q24 (NULL or max_sweeps + 1 entries) receives the error after every sweep.
  */
 int32_t rm_ik_chain_solve(rm_ik_node_t *nodes, uint32_t n, const rm_ik_goal_msg_t *goal,
-                          uint32_t max_sweeps, uint32_t stall_sweeps, uint32_t *history_q24,
+                          uint32_t max_sweeps, uint32_t *history_q24,
                           rm_ik_chain_result_t *result)
 {
     rm_ik_suffix_msg_t smsg;
@@ -732,11 +821,10 @@ int32_t rm_ik_chain_solve(rm_ik_node_t *nodes, uint32_t n, const rm_ik_goal_msg_
         if (err) return err;
     }
     messages += n - 1u;
-    uint32_t error = 0, best, best_at = 0, sweeps = 0;
+    uint32_t error = 0, sweeps = 0;
     uint8_t converged = 0, stalled = 0;
     err = rm_ik_chain_error(nodes, n, &error, 0);
     if (err) return err;
-    best = error;
     if (history_q24 != 0) history_q24[0] = error;
     while (!converged && sweeps < max_sweeps) {
         uint32_t tip_error = 0;
@@ -759,12 +847,7 @@ int32_t rm_ik_chain_solve(rm_ik_node_t *nodes, uint32_t n, const rm_ik_goal_msg_
         error = tip_error;
         converged = tip_done;
         if (history_q24 != 0) history_q24[sweeps] = error;
-        uint64_t margin = ((uint64_t)best * (uint64_t)RM_IK_PROGRESS_RELATIVE_Q26) >> 26;
-        if ((uint64_t)error < (uint64_t)best - margin) {
-            best = error;
-            best_at = sweeps;
-        }
-        if (!converged && sweeps - best_at >= stall_sweeps) {
+        if (!converged && nodes[0].stalled) {
             stalled = 1;
             break;
         }
@@ -777,5 +860,6 @@ int32_t rm_ik_chain_solve(rm_ik_node_t *nodes, uint32_t n, const rm_ik_goal_msg_
     result->error_q24 = error;
     result->converged = converged;
     result->stalled = stalled;
+    result->escapes = nodes[0].escapes;
     return RM_OK;
 }

@@ -39,6 +39,7 @@
 #define RM_IK_DAMPING_MIN_Q24 1678          /* ik.DAMPING_MIN = 1e-4 */
 #define RM_IK_PROGRESS_RELATIVE_Q26 6711    /* ik.PROGRESS_RELATIVE = 1e-4 */
 #define RM_IK_DAMPING_MAX_Q24 4294967295    /* ik.WINDOW_DAMPING_MAX = 256, less 2^-24 */
+#define RM_IK_MAX_ESCAPES 2                 /* ik.MAX_ESCAPES: stall escapes per solve */
 
 typedef struct rm_ik_pair {
     q16_16_t kappa_q16; /* [1/m] */
@@ -80,6 +81,7 @@ typedef struct rm_ik_options {
     q4_28_t max_step_rad_q28;              /* 0.25, in (0, 4] */
     uint32_t damping_q24;                  /* 0.05 */
     uint8_t local_iterations;              /* 4, >= 1 */
+    uint16_t stall_sweeps;                 /* 8, >= 1: sweeps without progress = a stall */
 } rm_ik_options_t;
 
 /* Opaque to Python: allocate rm_ik_node_size() bytes per node, index with rm_ik_node_at. */
@@ -92,6 +94,7 @@ typedef struct rm_ik_chain_result {
     uint32_t error_q24;
     uint8_t converged;
     uint8_t stalled;
+    uint8_t escapes;      /* stall escapes taken (RM_IK_MAX_ESCAPES at most) */
 } rm_ik_chain_result_t;
 
 void rm_ik_options_default(rm_ik_options_t *opts);
@@ -107,10 +110,12 @@ uint32_t rm_ik_node_size(void);
 rm_ik_node_t *rm_ik_node_at(rm_ik_node_t *nodes, uint32_t index);
 rm_ik_pair_t rm_ik_node_value(const rm_ik_node_t *node);
 uint32_t rm_ik_node_local_solves(const rm_ik_node_t *node);
+uint8_t rm_ik_node_stalled(const rm_ik_node_t *node);
+uint8_t rm_ik_node_escapes(const rm_ik_node_t *node);
 int32_t rm_ik_chain_error(const rm_ik_node_t *nodes, uint32_t n, uint32_t *error_q24,
                           uint8_t *done);
 int32_t rm_ik_chain_solve(rm_ik_node_t *nodes, uint32_t n, const rm_ik_goal_msg_t *goal,
-                          uint32_t max_sweeps, uint32_t stall_sweeps, uint32_t *history_q24,
+                          uint32_t max_sweeps, uint32_t *history_q24,
                           rm_ik_chain_result_t *result);
 /* cffi:end */
 
@@ -167,6 +172,14 @@ struct rm_ik_node {
     rm_pose_t suffix;
     rm_pose_t goal;
     rm_ik_scratch_t scratch;      /* rm_ik_on_prefix's window solve only */
+    /* The stall rule (ik.Node.note_error), from the tip errors this node sees: */
+    uint32_t best_q24;            /* best error since the start or the last escape */
+    uint16_t best_at;             /* its sweep */
+    uint16_t passes;              /* forward steps of this goal: node 0's sweep number */
+    uint8_t escapes;              /* escapes taken */
+    uint8_t mirror_pending;       /* mirror the bends at the next forward step */
+    uint8_t stalled;              /* a stall with no escape left */
+    uint8_t within_reach;         /* |p*| <= n l: escapes are worth trying */
 };
 
 /*

@@ -356,32 +356,20 @@ static RM_NOINLINE void send_suffix(rm_node_t *node, uint32_t error_q24, uint8_t
 
 /*
  * Node 0's verdict after a backward pass of sweep >= 1 (robomat.ik._solve_distributed):
- * converged when the tip met the goal; else stalled after stall_sweeps sweeps without
- * 1e-4 relative progress on the best error; else stop at max_sweeps. Returns 1 when the
- * solve goes on. The reference starts `best` from the start configuration's error, which
- * no node measures: here the first sweep's error is the first best (see docs/node.md).
+ * converged when the tip met the goal; else a stall with no escape left (rm_ik's stall
+ * rule, which every node keeps from the errors it sees: no 1e-4 relative progress on the
+ * best error for stall_sweeps sweeps, escaped by mirroring the bends at most
+ * RM_IK_MAX_ESCAPES times) is a local minimum; else stop at max_sweeps. Returns 1 when the
+ * solve goes on.
  */
-RM_NODE_CHECK(progress, RM_IK_PROGRESS_RELATIVE_Q26 > 0 && RM_IK_PROGRESS_RELATIVE_Q26 < 65536);
-
 static int base_decide(rm_node_t *node, uint32_t error_q24, uint8_t done)
 {
-    /* margin = best * RM_IK_PROGRESS_RELATIVE_Q26 >> 26 (Q8.24 times Q6.26 -> Q8.24, always
-     * < best), exactly, without a 64-bit product: with best = hi * 2^16 + lo, both halves
-     * times the constant (< 2^16) fit 32 bits, and floor((a * 2^16 + b) / 2^26) equals
-     * floor((a + floor(b / 2^16)) / 2^10). */
-    uint32_t best = node->ik_best_q24;
-    uint32_t margin = ((best >> 16) * RM_IK_PROGRESS_RELATIVE_Q26
-                       + (((best & 0xFFFFu) * RM_IK_PROGRESS_RELATIVE_Q26) >> 16)) >> 10;
     node->ik_error_q24 = error_q24;
-    if (error_q24 < best - margin) {
-        node->ik_best_q24 = error_q24;
-        node->ik_best_at = node->ik_sweeps;
-    }
     if (done) {
         ik_finish(node, RM_IK_STATUS_CONVERGED);
         return 0;
     }
-    if ((uint16_t)(node->ik_sweeps - node->ik_best_at) >= node->ik_stall_sweeps) {
+    if (rm_ik_node_stalled(ik_of(node))) {
         ik_finish(node, RM_IK_STATUS_LOCAL_MINIMUM);
         return 0;
     }
@@ -429,8 +417,6 @@ static void on_goal(rm_node_t *node, const uint8_t *raw, uint16_t len)
         node->state = RM_NODE_IK;
         node->ik_status = RM_IK_STATUS_RUNNING;
         node->ik_sweeps = 0;
-        node->ik_best_q24 = RM_IK_ERROR_UNMEASURED;
-        node->ik_best_at = 0;
         node->ik_error_q24 = RM_IK_ERROR_UNMEASURED;
         node->ik_started_us = now_of(node);
     }
@@ -640,7 +626,7 @@ static void ik_config(rm_node_t *node, const uint8_t *p)
     node->length_m_q30 = (q2_30_t)rm_get_le32(&p[RM_MSG_IK_CONFIG_LENGTH_AT]);
     node->ik_window = p[RM_MSG_IK_CONFIG_WINDOW_AT];
     node->ik_max_sweeps = (uint16_t)rm_get_le16(&p[RM_MSG_IK_CONFIG_MAX_SWEEPS_AT]);
-    node->ik_stall_sweeps = (uint16_t)rm_get_le16(&p[RM_MSG_IK_CONFIG_STALL_SWEEPS_AT]);
+    o->stall_sweeps = (uint16_t)rm_get_le16(&p[RM_MSG_IK_CONFIG_STALL_SWEEPS_AT]);
     o->local_iterations = p[RM_MSG_IK_CONFIG_LOCAL_ITERATIONS_AT];
     /* theta_max, max_step, damping: a run of 32-bit words both here and on the wire */
     words_in((uint8_t *)(void *)&o->theta_max_rad_q28, &p[RM_MSG_IK_CONFIG_THETA_MAX_AT], 3);
@@ -920,8 +906,6 @@ int32_t rm_node_init(rm_node_t *node, const rm_hal_t *hal)
     node->ik_status = RM_IK_STATUS_RUNNING;
     node->ik_window = RM_IK_WINDOW_MAX;
     node->ik_max_sweeps = 100;
-    node->ik_stall_sweeps = 8;
-    node->ik_best_q24 = RM_IK_ERROR_UNMEASURED;
     node->ik_error_q24 = RM_IK_ERROR_UNMEASURED;
     rm_ik_options_default(&node->ik_opts);
     /* None of the inits below can fail: the links need only the uart_write checked above,

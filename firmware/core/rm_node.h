@@ -51,7 +51,7 @@
 #define RM_NODE_IK_HOP_US 50000          /* this per node for a sweep before it aborts */
 #define RM_NODE_INDEX_NONE 65535
 #define RM_NODE_QUEUE 2                  /* payloads held while a link window is full */
-#define RM_NODE_IK_WORDS 53              /* uint64 words reserved for the rm_ik_node_t */
+#define RM_NODE_IK_WORDS 55              /* uint64 words reserved for the rm_ik_node_t */
 
 enum rm_node_state {
     RM_NODE_UNASSIGNED = 0, /* no index yet (after init) */
@@ -121,8 +121,6 @@ typedef struct rm_node {
     uint16_t ik_sweeps;     /* sweeps of the last or running solve */
     uint16_t node_faults;   /* bits 1 << RM_NODE_FAULT_* */
     uint16_t ik_max_sweeps;
-    uint16_t ik_stall_sweeps;
-    uint16_t ik_best_at;    /* node 0: sweep of the best error */
     uint16_t timeouts_mark[2]; /* per port: link timeouts at the last frame received */
     int16_t temp_target_c_q8;  /* temperature target handed to the heater (0 = off) */
     q1_15_t duty_q15;       /* duty given to pwm_set at the last tick */
@@ -132,7 +130,6 @@ typedef struct rm_node {
     q16_16_t tau_q16;       /* committed twist [rad] */
     q16_16_t setpoint_q16;  /* SETPOINT value: kappa [1/m] or temperature [C] */
     q16_16_t kappa_target_q16; /* curvature the heater works toward (IK or SETPOINT) */
-    uint32_t ik_best_q24;   /* node 0: best error so far (RM_IK_ERROR_UNMEASURED: none) */
     uint32_t ik_error_q24;  /* node 0: error after the last sweep */
     uint32_t ik_started_us; /* node 0: when the current pass pair started (watchdog) */
     q2_30_t length_m_q30;   /* element length */
@@ -150,7 +147,7 @@ typedef struct rm_node {
     rm_pid_t pid;
     rm_calib_t calib;
     rm_link_t link[2];       /* RM_PORT_COUNT */
-    uint64_t ik_storage[53]; /* RM_NODE_IK_WORDS: the rm_ik_node_t (opaque to cffi) */
+    uint64_t ik_storage[55]; /* RM_NODE_IK_WORDS: the rm_ik_node_t (opaque to cffi) */
 } rm_node_t;
 
 /* Start (or restart) a node: everything off and forgotten, index unknown, heater off;

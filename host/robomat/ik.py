@@ -21,8 +21,11 @@ The distributed method (the protocol the firmware implements, message for messag
   problem for the tip with prefix and suffix fixed (at most ``local_iterations`` steps),
   commits its own q_s and sends ``PrefixMsg(prefix @ T_s, q_{s+1} .. q_{s+m-1})`` on.
   Nodes past the last window only commit the value handed to them.
-* The base node decides after each backward pass: converged, out of sweeps, or no
-  progress over ``stall_sweeps`` sweeps (local minimum); else it starts the next forward
+* Every node notes the tip error the backward pass carries (the tip notes the one it
+  measures): no 1e-4 relative progress on the best error over ``stall_sweeps`` sweeps is a
+  stall. A stall is escaped (see :data:`MAX_ESCAPES`): every node mirrors its bends at its
+  next forward step. The base node decides after each backward pass: converged, out of
+  sweeps, or a stall with no escape left (local minimum); else it starts the next forward
   pass. A sweep is one forward and one backward pass: 2 (n - 1) messages.
 
 Each node does at most one window solve per sweep and keeps a constant amount of state:
@@ -77,7 +80,9 @@ class IKOptions:
     max_step_rad: largest change of any bend angle or twist in one step [rad].
     damping: initial damping lambda (unitless, on the scaled problem).
     local_iterations: distributed only: DLS steps of one window solve at most.
-    stall_iterations: iterations (sweeps) without 1e-4 relative progress -> local minimum.
+    stall_iterations: iterations (sweeps) without 1e-4 relative progress on the best error
+        -> a stall (default 30 iterations, 8 sweeps): escaped by mirroring the bends at most
+        MAX_ESCAPES times while the goal is within reach, then local minimum.
     """
 
     position_tolerance_m: float | None = None
@@ -105,6 +110,19 @@ DAMPING_MAX = 1e4
 PROGRESS_RELATIVE = 1e-4
 #: A window's damping saturates here (the firmware's Q8.24 damping cannot exceed 256).
 WINDOW_DAMPING_MAX = 256.0
+#: Stall escapes per solve. A stall (``stall_iterations`` iterations or sweeps without
+#: PROGRESS_RELATIVE progress on the best error, the goal not met) while the goal is within
+#: reach (|p*| <= n l) mirrors the bends, theta -> -theta for every element (the beam turned
+#: by pi about the base axis: T(-kappa, tau) = Rz(pi) T(kappa, tau) Rz(-pi)), and restarts
+#: the progress bookkeeping; a stall with no escape left is a local minimum. Why a mirror:
+#: the orientation error is the rotation log, the shortest turn to the goal, so a goal that
+#: needs more than pi of bending (configuration d at n = 10 curls 5 rad) pulls a straight
+#: beam the short way round into the bend limit on the wrong side, a constrained minimum no
+#: damping leaves; the mirror puts every element on the other side at once. Deterministic
+#: and the same in the float methods and the firmware (exact in fixed point: negations).
+#: From the straight start it rescued configuration d at n = 10 (both methods) and 3 of 200
+#: random reachable goals (distributed); a second escape was needed once in those 200.
+MAX_ESCAPES = 2
 
 
 @dataclass
@@ -126,6 +144,8 @@ class IKResult:
     messages: int = 0
     bytes: int = 0
     history: list[float] = field(default_factory=list)
+    #: stall escapes taken (ik.MAX_ESCAPES: mirrors of the bends)
+    escapes: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict with the same field names."""
@@ -231,6 +251,7 @@ class _Problem:
     pos_tol: float
     ori_tol: float
     max_step: float
+    within_reach: bool = True  # |p*| <= n l: stall escapes are worth trying
 
     def scaled_error(self, tip: FloatArray) -> FloatArray:
         e = kin.twist_error(tip, self.goal)
@@ -273,7 +294,8 @@ def _problem(goal: FloatArray, n: int, length: float, opts: IKOptions) -> _Probl
                     position_scale_m=beam / POSITION_WEIGHT, theta_max=opts.theta_max,
                     rows=rows, planar=opts.planar, position_only=opts.position_only,
                     pos_tol=float(pos_tol), ori_tol=float(opts.orientation_tolerance_rad),
-                    max_step=float(opts.max_step_rad))
+                    max_step=float(opts.max_step_rad),
+                    within_reach=bool(np.linalg.norm(goal[:3, 3]) <= beam))
 
 
 def dls_step(js: FloatArray, e: FloatArray, damping: float) -> FloatArray:
@@ -358,11 +380,14 @@ def _finish(prob: _Problem, kappa: FloatArray, tau: FloatArray, converged: bool,
 
 def _solve_centralized(prob: _Problem, kappa: FloatArray, tau: FloatArray, length: float,
                        max_iterations: int, stall: int, generic: bool,
-                       ) -> tuple[FloatArray, FloatArray, bool, bool, int, list[float]]:
+                       ) -> tuple[FloatArray, FloatArray, bool, bool, int, int, list[float]]:
     """Levenberg-Marquardt on all 2n DOF with the 6x6 DLS form (O(n) per iteration).
 
     ``generic`` swaps in a finite-difference Jacobian and a full SVD pseudoinverse: the
     textbook solver whose growth curve the paper reports, kept as a separate method.
+    A stall is escaped like the distributed method's (MAX_ESCAPES mirrors of the bends);
+    a solve that ends without converging returns the best pose of all its escapes.
+    Returns (kappa, tau, converged, stalled, iterations, escapes, history).
     """
     theta = kappa * length
     damping = 0.05
@@ -371,9 +396,10 @@ def _solve_centralized(prob: _Problem, kappa: FloatArray, tau: FloatArray, lengt
     cost = prob.cost(tip)
     history = [math.sqrt(cost)]
     best_cost, best_at = cost, 0
+    kept = (cost, theta, tau)  # the best pose over all escapes
     converged = prob.done(tip)
     stalled = False
-    iterations = 0
+    iterations = escapes = 0
     while not converged and iterations < max_iterations:
         iterations += 1
         if generic:
@@ -397,10 +423,23 @@ def _solve_centralized(prob: _Problem, kappa: FloatArray, tau: FloatArray, lengt
         history.append(math.sqrt(cost))
         if cost < best_cost * (1.0 - PROGRESS_RELATIVE):
             best_cost, best_at = cost, iterations
-        if damping > DAMPING_MAX or iterations - best_at >= stall:
+        if cost < kept[0]:
+            kept = (cost, theta, tau)
+        if not converged and (damping > DAMPING_MAX or iterations - best_at >= stall):
+            if escapes < MAX_ESCAPES and prob.within_reach and not generic:
+                # The stall escape (MAX_ESCAPES): mirror every bend, start afresh.
+                escapes += 1
+                theta = -theta
+                f = kin.frames(theta / length, tau, length)
+                tip, cost, damping = f[-1], prob.cost(f[-1]), 0.05
+                best_cost, best_at = cost, iterations
+                converged = prob.done(tip)
+                continue
             stalled = True
             break
-    return theta / length, wrap_angle(tau), converged, stalled, iterations, history
+    if not converged and kept[0] < cost:
+        theta, tau = kept[1], kept[2]
+    return theta / length, wrap_angle(tau), converged, stalled, iterations, escapes, history
 
 
 def _fd_jacobian(prob: _Problem, kappa: FloatArray, tau: FloatArray,
@@ -514,11 +553,13 @@ class Node:
     """One element's share of the distributed IK: constant state, three handlers.
 
     State: own (kappa, tau); ``ahead`` = values of the next m-1 elements; ``suffix`` = pose of
-    the elements beyond this node's window; the goal (as a problem); counters.
+    the elements beyond this node's window; the goal (as a problem); counters; the progress
+    bookkeeping of the stall rule (every node keeps the same from the errors it sees, so all
+    agree on a stall and its escape without a message of its own).
     """
 
     def __init__(self, index: int, n: int, window: int, prob: _Problem, kappa: float,
-                 tau: float, opts: IKOptions) -> None:
+                 tau: float, opts: IKOptions, stall: int = 8) -> None:
         self.index = index
         self.n = n
         self.window = window
@@ -529,6 +570,41 @@ class Node:
         self.ahead: list[tuple[float, float]] = []
         self.suffix = np.eye(4)
         self.local_solves = 0
+        self.stall = stall
+        self.passes = 0
+        self.best_error = math.inf  # nothing measured yet
+        self.best_at = 0
+        self.escapes = 0
+        self.mirror_pending = False
+        self.stalled = False  # a stall with no escape left: the base stops (local minimum)
+
+    def note_error(self, error: float, done: bool, sweep: int) -> None:
+        """The stall rule on the tip error after sweep ``sweep`` (>= 1): no PROGRESS_RELATIVE
+        progress on the best error for ``stall`` sweeps, the goal not met, is a stall; it
+        arms an escape (MAX_ESCAPES, the goal within reach) or marks the solve stalled. The
+        first measured error is the first best (no node measures the start)."""
+        if sweep < 1:
+            return
+        if error < self.best_error * (1.0 - PROGRESS_RELATIVE):
+            self.best_error, self.best_at = error, sweep
+        if done or sweep - self.best_at < self.stall:
+            return
+        if self.escapes < MAX_ESCAPES and self.prob.within_reach:
+            self.escapes += 1
+            self.mirror_pending = True
+            self.best_error, self.best_at = math.inf, sweep
+        else:
+            self.stalled = True
+
+    def _mirror(self) -> None:
+        """The escape: every bend negated, this node's own and the ones ahead, and the suffix
+        turned to match (D S D with D = Rz(pi) = diag(-1, -1, 1)). The values handed on by
+        the prefix are already mirrored by the node before."""
+        self.kappa = -self.kappa
+        self.ahead = [(-k, t) for k, t in self.ahead]
+        d = np.diag([-1.0, -1.0, 1.0, 1.0])
+        self.suffix = d @ self.suffix @ d
+        self.mirror_pending = False
 
     # The tip starts the backward pass; every other node relays it.
     def make_suffix(self, error: float, done: bool, sweep: int) -> SuffixMsg:
@@ -544,16 +620,21 @@ class Node:
         return SuffixMsg(quat, pos, values[: m - 1], error, done, sweep)
 
     def on_suffix(self, msg: SuffixMsg) -> None:
-        """Keep what the backward message says about the chain ahead."""
+        """Keep what the backward message says about the chain ahead; note its error."""
         self.suffix = pose_from_wire(msg.quat, msg.position)
         self.ahead = list(msg.ahead)
+        self.note_error(msg.error, msg.done, msg.sweep)
 
     def on_prefix(self, msg: PrefixMsg | None) -> tuple[PrefixMsg | None, float, bool]:
         """Forward step. Returns (message to the tip, or None at the tip; and at the tip the
         tip cost and whether the goal is met, which the backward pass carries to the base)."""
         m, length = self.window, self.prob.length
         prefix = np.eye(4) if msg is None else pose_from_wire(msg.quat, msg.position)
-        sweep = 0 if msg is None else msg.sweep
+        if msg is None:  # the base counts its forward passes: the sweep number
+            self.passes += 1
+        sweep = self.passes if msg is None else msg.sweep
+        if self.mirror_pending:
+            self._mirror()
         values = [(self.kappa, self.tau)] + self.ahead
         if msg is not None:
             handed = list(msg.window)
@@ -564,7 +645,9 @@ class Node:
         self.kappa, self.tau = values[0]
         new_prefix = prefix @ kin.element_transform(self.kappa, self.tau, length)
         if self.index == self.n - 1:
-            return None, math.sqrt(self.prob.cost(new_prefix)), self.prob.done(new_prefix)
+            error, done = math.sqrt(self.prob.cost(new_prefix)), self.prob.done(new_prefix)
+            self.note_error(error, done, sweep)
+            return None, error, done
         quat, pos = pose_to_wire(new_prefix)
         return PrefixMsg(quat, pos, values[1:m], sweep), 0.0, False
 
@@ -608,9 +691,10 @@ class Node:
 def _solve_distributed(prob: _Problem, kappa: FloatArray, tau: FloatArray, window: int,
                        opts: IKOptions, max_sweeps: int, stall: int,
                        ) -> tuple[FloatArray, FloatArray, bool, bool, int, int, int, int,
-                                  list[float]]:
+                                  int, list[float]]:
     n = kappa.shape[0]
-    nodes = [Node(i, n, window, prob, float(kappa[i]), float(tau[i]), opts) for i in range(n)]
+    nodes = [Node(i, n, window, prob, float(kappa[i]), float(tau[i]), opts, stall)
+             for i in range(n)]
     messages = 0
     nbytes = 0
     # Goal broadcast, base -> tip.
@@ -634,7 +718,6 @@ def _solve_distributed(prob: _Problem, kappa: FloatArray, tau: FloatArray, windo
     converged = False
     stalled = False
     sweeps = 0
-    best_error, best_at = error, 0
     while not converged and sweeps < max_sweeps:
         sweeps += 1
         msg: PrefixMsg | None = None
@@ -646,18 +729,18 @@ def _solve_distributed(prob: _Problem, kappa: FloatArray, tau: FloatArray, windo
         messages += n - 1
         nbytes += (n - 1) * prefix_bytes
         backward(tip_error, tip_done, sweeps)
-        # The base node decides from what the backward pass carried: the tip's error and flag.
+        # The base node decides from what the backward pass carried: the tip's error and
+        # flag, and its own stall bookkeeping (Node.note_error).
         error, converged = tip_error, tip_done
         history.append(error)
-        if error < best_error * (1.0 - PROGRESS_RELATIVE):
-            best_error, best_at = error, sweeps
-        if not converged and sweeps - best_at >= stall:
+        if not converged and nodes[0].stalled:
             stalled = True
             break
     k_out = np.array([nd.kappa for nd in nodes])
     t_out = np.array([nd.tau for nd in nodes])
     local_solves = sum(nd.local_solves for nd in nodes)
-    return k_out, t_out, converged, stalled, sweeps, local_solves, messages, nbytes, history
+    return (k_out, t_out, converged, stalled, sweeps, local_solves, messages, nbytes,
+            nodes[0].escapes, history)
 
 
 # ------------------------------------------------------------------------------- front door
@@ -691,14 +774,14 @@ def solve(goal: Any, n: int, length: float, method: str = "distributed", window:
     if method == "distributed":
         max_sweeps = opts.max_iterations if opts.max_iterations is not None else 100
         stall = opts.stall_iterations if opts.stall_iterations is not None else 8
-        (k, t, converged, stalled, iterations, local_solves, messages, nbytes,
+        (k, t, converged, stalled, iterations, local_solves, messages, nbytes, escapes,
          history) = _solve_distributed(prob, k, t, window, opts, max_sweeps, stall)
     else:
         # 1000: near the bend limit (configurations d, e) LM creeps for 250-400 iterations
         # before it converges; an iteration costs O(n), and easy goals take 4-13.
         max_it = opts.max_iterations if opts.max_iterations is not None else 1000
         stall = opts.stall_iterations if opts.stall_iterations is not None else 30
-        k, t, converged, stalled, iterations, history = _solve_centralized(
+        k, t, converged, stalled, iterations, escapes, history = _solve_centralized(
             prob, k, t, length, max_it, stall, generic=(method == "generic"))
         local_solves = iterations
     elapsed = time.perf_counter() - start
@@ -706,4 +789,5 @@ def solve(goal: Any, n: int, length: float, method: str = "distributed", window:
     return IKResult(kappa=k, tau=t, converged=converged, status=status,
                     iterations=iterations, local_solves=local_solves, position_error_m=dp,
                     orientation_error_rad=dw, elapsed_s=elapsed, method=method, nodes=n,
-                    length_m=length, messages=messages, bytes=nbytes, history=history)
+                    length_m=length, messages=messages, bytes=nbytes, history=history,
+                    escapes=escapes)

@@ -127,6 +127,11 @@ def _options(opts: ik.IKOptions, ffi: Any, lib: Any) -> Any:
         raise ValueError(f"local_iterations must be in 1..255 for the firmware, got "
                          f"{opts.local_iterations}")
     c.local_iterations = int(opts.local_iterations)
+    stall = opts.stall_iterations if opts.stall_iterations is not None else 8
+    if not 1 <= stall <= 65535:
+        raise ValueError(f"stall_iterations must be in 1..65535 sweeps for the firmware, got "
+                         f"{stall}")
+    c.stall_sweeps = int(stall)
     return c
 
 
@@ -159,7 +164,6 @@ class _Chain:
         self.opts, self.goal, self.n, self.length, self.window = opts, g, n, length, window
         self.prob = ik._problem(g, n, length, opts)
         self.max_sweeps = opts.max_iterations if opts.max_iterations is not None else 100
-        self.stall = opts.stall_iterations if opts.stall_iterations is not None else 8
         copts = _options(opts, self.ffi, self.lib)
         lq = _length_q30(length)
         size = self.lib.rm_ik_node_size()
@@ -191,6 +195,7 @@ class _Chain:
 
     def result(self, converged: bool, stalled: bool, sweeps: int, messages: int,
                history_q24: list[int], start: float) -> ik.IKResult:
+        escapes = int(self.lib.rm_ik_node_escapes(self.node(0)))
         k, t = self.values()
         local_solves = self.local_solves()
         elapsed = time.perf_counter() - start
@@ -205,7 +210,7 @@ class _Chain:
                            iterations=sweeps, local_solves=local_solves, position_error_m=dp,
                            orientation_error_rad=dw, elapsed_s=elapsed, method="firmware",
                            nodes=self.n, length_m=self.length, messages=messages, bytes=nbytes,
-                           history=[h / Q24 for h in history_q24])
+                           history=[h / Q24 for h in history_q24], escapes=escapes)
 
 
 def solve_distributed(goal: Any, n: int, length: float, window: int = 3, kappa0: Any = None,
@@ -225,7 +230,7 @@ def solve_distributed(goal: Any, n: int, length: float, window: int = 3, kappa0:
     history = ffi.new("uint32_t[]", chain.max_sweeps + 1)
     res = ffi.new("rm_ik_chain_result_t *")
     err = lib.rm_ik_chain_solve(chain.nodes, chain.n, chain.goal_msg, chain.max_sweeps,
-                                chain.stall, history, res)
+                                history, res)
     if err != 0:
         raise RuntimeError(f"rm_ik_chain_solve failed with error {err}")
     hist = [int(history[i]) for i in range(res.sweeps + 1)]
@@ -262,7 +267,7 @@ def solve_distributed_stepwise(goal: Any, n: int, length: float, window: int = 3
     lib.rm_ik_chain_error(chain.nodes, n, err_p, done_p)
     error = int(err_p[0])
     history = [error]
-    best, best_at, sweeps = error, 0, 0
+    sweeps = 0
     converged = stalled = False
     msgs = [ffi.new("rm_ik_prefix_msg_t *"), ffi.new("rm_ik_prefix_msg_t *")]
     while not converged and sweeps < chain.max_sweeps:
@@ -283,9 +288,8 @@ def solve_distributed_stepwise(goal: Any, n: int, length: float, window: int = 3
         backward(tip_error, tip_done, sweeps)
         error, converged = tip_error, bool(tip_done)
         history.append(error)
-        if error < best - ((best * lib.RM_IK_PROGRESS_RELATIVE_Q26) >> 26):
-            best, best_at = error, sweeps
-        if not converged and sweeps - best_at >= chain.stall:
+        # node 0's stall rule (rm_ik's note_error, with its escapes) decides a stall
+        if not converged and lib.rm_ik_node_stalled(chain.node(0)):
             stalled = True
             break
     return chain.result(converged, stalled, sweeps, messages, history, start)
