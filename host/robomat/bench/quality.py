@@ -9,6 +9,11 @@ every method) are solved by each method with the default tolerances of :mod:`rob
 median and 95th-percentile final position and orientation errors, median iterations
 (sweeps), the status counts. The solutions for configuration g are drawn in Cartesian
 space (Figure 10).
+
+Next to the random starts, the straight start a user gets by default (issue 14): every
+configuration from kappa = tau = 0 at n = 3, 5, 10, 30, 100, 300 and 1,000 (``--straight``),
+by every method, with the iterations (centralized) or sweeps (distributed, firmware)
+needed and the stall escapes taken (``robomat.ik.MAX_ESCAPES``).
 """
 
 from __future__ import annotations
@@ -40,6 +45,9 @@ SCATTER_CONFIG = "g"
 #: Configurations that both methods must solve at least this often (issue 2).
 SMOOTH_CONFIGS = ("a", "b", "c", "d", "e", "f")
 TARGET_SUCCESS = 0.95
+#: Beam sizes of the straight-start column (issue 14); --quick runs the small ones.
+STRAIGHT_NODES = (3, 5, 10, 30, 100, 300, 1000)
+QUICK_STRAIGHT_NODES = (3, 10)
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -55,6 +63,10 @@ def register(parser: argparse.ArgumentParser) -> None:
                              "with a note until robomat.firmware.solve_distributed exists)")
     parser.add_argument("--window", type=common.positive_int, default=3,
                         help="distributed window m (default 3)")
+    parser.add_argument("--straight", type=common.positive_int, nargs="*", default=None,
+                        help="n of the straight-start column (default "
+                             f"{' '.join(map(str, STRAIGHT_NODES))}; --quick: "
+                             f"{' '.join(map(str, QUICK_STRAIGHT_NODES))}; none: skip it)")
     parser.add_argument("--twist-range", type=float, default=math.pi,
                         help="initial twists are uniform in [-R, R) rad (default pi: any "
                              "bending plane)")
@@ -74,6 +86,10 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--twist-range must be in [0, pi] rad, got {args.twist_range}")
     data = measure(names, methods, trials, args.seed, args.nodes, args.length, args.window,
                    args.twist_range)
+    straight_nodes = (args.straight if args.straight is not None
+                      else list(QUICK_STRAIGHT_NODES if args.quick else STRAIGHT_NODES))
+    data["straight"] = measure_straight(names, methods, straight_nodes, args.length,
+                                        args.window)
     data["argv"] = sys.argv[1:]
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -144,6 +160,31 @@ def measure(names: list[str], methods: list[str], trials: int, seed: int, n: int
         "summary": summarise(raw),
         "trials": raw,
     }
+
+
+def measure_straight(names: list[str], methods: list[str], sizes: list[int], length: float,
+                     window: int) -> dict[str, Any]:
+    """Every configuration from the straight start (the default) at every n of ``sizes``:
+    one solve per (configuration, n, method); the records as the random starts' plus the
+    stall escapes taken."""
+    solvers, skipped = common.load_solvers(methods, window, length)
+    sizes = [n for n in sizes if n >= window]
+    progress = common.Progress(len(names) * len(solvers) * len(sizes), f"{NAME} straight")
+    raw: list[dict[str, Any]] = []
+    for n in sizes:
+        for name in names:
+            cfg = configurations.get(name)
+            goal = cfg.goal(n, length)
+            kwargs: dict[str, Any] = {}
+            if cfg.theta_max != ik.IKOptions.theta_max:
+                kwargs["theta_max"] = cfg.theta_max
+            for method, solver in solvers.items():
+                res = common.solve_with(method, solver, goal, n, length, window, **kwargs)
+                rec = {"config": name, "method": method, "nodes": n,
+                       **common.result_record(res), "escapes": int(res.escapes)}
+                raw.append(compact(rec))
+                progress.step(f"{name} n={n} {method} {res.status}")
+    return {"nodes": sizes, "skipped": skipped, "trials": raw}
 
 
 def compact(rec: dict[str, Any]) -> dict[str, Any]:
@@ -217,9 +258,40 @@ def report(data: dict[str, Any]) -> str:
         lines.append(f"{method}: skipped ({why})")
     if data["skipped"]:
         lines.append("")
-    lines += ["Targets (issue 2):", ""]
+    straight = data.get("straight")
+    if straight and straight["trials"]:
+        lines += [straight_report(straight), ""]
+    lines += ["Targets (issues 2 and 14):", ""]
     lines += [f"- {t['target']}: {t['measured']} -> {t['verdict']}" for t in targets(data)]
     return "\n".join(lines)
+
+
+def straight_cell(rec: dict[str, Any]) -> str:
+    """'13*' = converged in 13 iterations or sweeps, one star per stall escape; a failure
+    names its status."""
+    if rec["converged"]:
+        return f"{rec['iterations']}" + "*" * rec.get("escapes", 0)
+    return f"{rec['status']} ({rec['iterations']})"
+
+
+def straight_report(straight: dict[str, Any]) -> str:
+    """One row per configuration, one column per n; each cell the iterations (centralized)
+    or sweeps (distributed, firmware) to converge from the straight start, the methods in
+    METHODS order separated by slashes."""
+    raw = straight["trials"]
+    sizes = straight["nodes"]
+    by = {(r["config"], r["method"], r["nodes"]): r for r in raw}
+    configs = list(dict.fromkeys(r["config"] for r in raw))
+    methods = [m for m in METHODS if any(r["method"] == m for r in raw)]
+    headers = ["config"] + [f"n = {n:,}" for n in sizes]
+    rows = [[c] + [" / ".join(straight_cell(by[(c, m, n)]) if (c, m, n) in by else "-"
+                              for m in methods) for n in sizes]
+            for c in configs]
+    ok = sum(r["converged"] for r in raw)
+    return "\n".join([
+        f"From the straight start: {ok} of {len(raw)} converged; {' / '.join(methods)} "
+        "(iterations for centralized, sweeps otherwise; * = a stall escape)", "",
+        common.format_table(headers, rows)])
 
 
 def targets(data: dict[str, Any]) -> list[dict[str, str]]:
@@ -238,6 +310,17 @@ def targets(data: dict[str, Any]) -> list[dict[str, str]]:
             "verdict": "met" if not worse else "MISSED on " + ", ".join(
                 f"{c} ({100 * by[(c, 'distributed')]['success_rate']:.0f}% < "
                 f"{100 * by[(c, 'centralized')]['success_rate']:.0f}%)" for c in worse)})
+    straight = data.get("straight")
+    if straight and straight["trials"]:
+        raw = straight["trials"]
+        failed = [r for r in raw if not r["converged"]]
+        out.append({
+            "target": "every configuration converges from the straight start at n = "
+                      + ", ".join(f"{n:,}" for n in straight["nodes"]) + " (issue 14)",
+            "measured": f"{len(raw) - len(failed)} of {len(raw)}",
+            "verdict": "met" if not failed else "MISSED on " + ", ".join(
+                f"{r['config']} n={r['nodes']} {r['method']} ({r['status']})"
+                for r in failed)})
     for method in dict.fromkeys(r["method"] for r in summary):
         smooth = [c for c in configs if c in SMOOTH_CONFIGS]
         if not smooth:
