@@ -27,7 +27,9 @@ FW_LDSCRIPT := $(FW_BOARD_DIR)/stm32f042f6.ld
 
 # Issue 3's budgets, not the part's (32 KiB flash, 6 KiB RAM). docs/board.md has the measured
 # figures and where the bytes go; override one for an experiment: make firmware FW_..._BUDGET=
-FW_FLASH_BUDGET ?= 16384
+# Flash: 24 KiB (issue 12's flash map: the application gets 24 KiB of the part's 32); issue
+# 14's stall escape and saturating sums in the IK took the image past issue 3's 16 KiB.
+FW_FLASH_BUDGET ?= 24576
 FW_RAM_BUDGET ?= 2048
 FW_STACK_BUDGET ?= 1024
 

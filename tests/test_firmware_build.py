@@ -65,14 +65,14 @@ def symbol(build: Path, name: str) -> int:
 def test_image_is_within_every_budget(build):
     r = report(build)
     assert r["problems"] == []
-    # issue 3's budgets: 16 KiB flash, 2 KiB static RAM, 1 KiB stack
-    assert 0 < r["size"]["flash"] <= 16384
+    # 24 KiB flash (issue 12's flash map), issue 3's 2 KiB static RAM and 1 KiB stack
+    assert 0 < r["size"]["flash"] <= 24576
     assert r["size"]["flash"] == r["size"]["text"] + r["size"]["data"]
     assert 0 < r["size"]["ram"] <= 2048
     assert 0 < r["analysis"]["stack"]["worst_bytes"] <= 1024
     assert r["analysis"]["float_helpers"] == []
     out = (build / "stdout.txt").read_text()
-    assert re.search(r"flash \(text\+data\)\s+\d+\s+16384\s+32768", out)
+    assert re.search(r"flash \(text\+data\)\s+\d+\s+24576\s+32768", out)
     assert "worst-case stack" in out and "software divides linked" in out
 
 

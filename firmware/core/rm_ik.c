@@ -33,6 +33,23 @@ static RM_NOINLINE int32_t clamp32(int64_t x, int32_t limit)
     return (int32_t)x;
 }
 
+/* a + b and a - b saturated to int64. The Cholesky and the substitutions add values that
+ * reach the int64 range only when a pivot sits at its floor (damping 0 or a degenerate
+ * window: 1 / L_ii saturates), and then a wrap would flip the step's sign; one copy each. */
+static RM_NOINLINE int64_t add_sat64(int64_t a, int64_t b)
+{
+    if (b > 0 && a > INT64_MAX - b) return INT64_MAX;
+    if (b < 0 && a < INT64_MIN - b) return INT64_MIN;
+    return a + b;
+}
+
+static RM_NOINLINE int64_t sub_sat64(int64_t a, int64_t b)
+{
+    if (b < 0 && a > INT64_MAX + b) return INT64_MAX;
+    if (b > 0 && a < INT64_MIN + b) return INT64_MIN;
+    return a - b;
+}
+
 /* round(a b 2^-shift) for any formats (rm_mul64x32_shift: shift 0..94), saturated to
  * int32 (+-INT32_MAX): the file's one multiply-round-shift-saturate sequence. With b,
  * shift from an rm_recip_t (b = r.m, shift = r.shift - extra) it is rm_recip_apply. */
@@ -438,7 +455,9 @@ static void dls_solve(solve_t *s)
             /* A' in Q60, exact: |A| <= maxdiag < 2^(30 + sh), sh <= 10 (J J^T <= 24 and
              * lambda^2 <= 25.6^2, Q32 < 2^40) */
             int64_t acc = a_entry_q32(s, i, j) * ((int64_t)1 << (30 - sh));
-            for (const int32_t *a = li, *b = lj; b != lj + j;) acc -= (int64_t)*a++ * *b++;
+            for (const int32_t *a = li, *b = lj; b != lj + j;) {
+                acc = sub_sat64(acc, (int64_t)*a++ * *b++);
+            }
             if (j < i) {
                 li[j] = mul_sat(acc, lj[j], shift[j]);
             } else {
@@ -450,7 +469,9 @@ static void dls_solve(solve_t *s)
             lj += j + 1u;
         }
         int64_t acc = z[i];
-        for (unsigned k = 0; k < i; k++) acc -= rm_mul64x32_shift(z[k], li[k], 30);
+        for (unsigned k = 0; k < i; k++) {
+            acc = sub_sat64(acc, rm_mul64x32_shift(z[k], li[k], 30));
+        }
         z[i] = rm_mul64x32_shift(acc, li[i], shift[i] - 30);
         li += i + 1u;
     }
@@ -459,7 +480,9 @@ static void dls_solve(solve_t *s)
     for (unsigned i = nrows; i-- > 0;) {
         li -= i + 1u;
         z[i] = rm_mul64x32_shift(z[i], li[i], shift[i] - 30);
-        for (unsigned k = 0; k < i; k++) z[k] -= rm_mul64x32_shift(z[i], li[k], 30);
+        for (unsigned k = 0; k < i; k++) {
+            z[k] = sub_sat64(z[k], rm_mul64x32_shift(z[i], li[k], 30));
+        }
     }
     /* y = z 2^(2-sh): the normalisation is undone in dq_of's shift. */
     s->y_shift = (int8_t)(26 + sh);
@@ -472,7 +495,9 @@ static int64_t dq_of(const solve_t *s, unsigned k)
     int64_t acc = 0;
     const int64_t *y = s->a->step.y, *end = y + s->nrows;
     const int32_t *j = &s->a->step.js[0][k]; /* down column k */
-    for (; y != end; y++, j += COLS_MAX) acc += rm_mul64x32_shift(*y, *j, s->y_shift);
+    for (; y != end; y++, j += COLS_MAX) {
+        acc = add_sat64(acc, rm_mul64x32_shift(*y, *j, s->y_shift));
+    }
     return acc;
 }
 

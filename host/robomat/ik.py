@@ -253,6 +253,14 @@ class _Problem:
     max_step: float
     within_reach: bool = True  # |p*| <= n l: stall escapes are worth trying
 
+    @property
+    def limit_slack(self) -> float:
+        """How close to the bend limit counts as at it [rad]: one Q16.16 curvature LSB in
+        theta (l 2^-16 / 2, the rounding of a curvature on the wire) and one Q4.28 LSB, the
+        firmware's rule, so that both freeze the same elements at the same inputs (a
+        bend within 1e-12 of the limit, as before, told apart values the wire cannot)."""
+        return self.length * 2.0**-17 + 2.0**-28
+
     def scaled_error(self, tip: FloatArray) -> FloatArray:
         e = kin.twist_error(tip, self.goal)
         e[:3] /= self.position_scale_m
@@ -324,7 +332,7 @@ def _constrained_step(prob: _Problem, js: FloatArray, e: FloatArray, damping: fl
     no angle moves more than max_step, and bends are clipped to the limit.
     """
     limit = prob.theta_max
-    at_limit = np.abs(theta) >= limit * (1.0 - 1e-12)
+    at_limit = np.abs(theta) >= limit - prob.limit_slack
     active = np.ones(js.shape[1], dtype=bool)
     kappa_cols = np.arange(js.shape[1]) if prob.planar else np.arange(0, js.shape[1], 2)
     for _ in range(theta.shape[0] + 1):

@@ -261,7 +261,7 @@ def report(data: dict[str, Any]) -> str:
     straight = data.get("straight")
     if straight and straight["trials"]:
         lines += [straight_report(straight), ""]
-    lines += ["Targets (issues 2 and 14):", ""]
+    lines += ["Targets (issue 2) and the straight start (issue 14):", ""]
     lines += [f"- {t['target']}: {t['measured']} -> {t['verdict']}" for t in targets(data)]
     return "\n".join(lines)
 
