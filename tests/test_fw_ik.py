@@ -174,6 +174,44 @@ def test_unreachable_goals_escape_like_the_float_method():
     assert (got.status, got.escapes) == (ref.status, ref.escapes) == ("local_minimum", 2)
 
 
+def test_stall_rule_ignores_late_and_repeated_suffixes(fw):
+    """Every node keeps the stall rule from the suffixes it sees; one from an older sweep
+    (late or repeated on a lossy link) is no progress information: it neither arms an
+    escape nor (by a wrapped sweep difference) a local minimum."""
+    ffi, lib = fw
+    buf = ffi.new("uint8_t[]", lib.rm_ik_node_size())
+    node = ffi.cast("rm_ik_node_t *", buf)
+    opts = ffi.new("rm_ik_options_t *")
+    lib.rm_ik_options_default(opts)
+    opts.stall_sweeps = 2
+    pair = ffi.new("rm_ik_pair_t *")
+    assert lib.rm_ik_node_init(node, 1, 5, 3, int(LENGTH * 2**30), pair[0], opts) == 0
+    goal = ffi.new("rm_ik_goal_msg_t *")
+    goal.quat_q30[0] = 1 << 30
+    goal.position_q16[0] = int(0.1 * 2**16)  # within the 0.25 m reach
+    assert lib.rm_ik_set_goal(node, goal) == 0
+    smsg = ffi.new("rm_ik_suffix_msg_t *")
+    smsg.quat_q30[0] = 1 << 30
+
+    def suffix(sweep: int) -> None:
+        smsg.sweep, smsg.error_q24 = sweep, 1 << 24
+        assert lib.rm_ik_on_suffix(node, smsg) == 0
+
+    for sweep in (1, 2, 3):  # no progress after sweep 1: a stall at 3, the first escape
+        suffix(sweep)
+    assert (lib.rm_ik_node_escapes(node), lib.rm_ik_node_stalled(node)) == (1, 0)
+    for sweep in (3, 1, 2):  # repeated, then late
+        suffix(sweep)
+    assert (lib.rm_ik_node_escapes(node), lib.rm_ik_node_stalled(node)) == (1, 0)
+    # after an escape the next sweep's error is the first best: the second escape at 6,
+    # then stalled at 9
+    for sweep in (4, 5, 6, 7, 8):
+        suffix(sweep)
+    assert (lib.rm_ik_node_escapes(node), lib.rm_ik_node_stalled(node)) == (2, 0)
+    suffix(9)
+    assert (lib.rm_ik_node_escapes(node), lib.rm_ik_node_stalled(node)) == (2, 1)
+
+
 @pytest.fixture(scope="module")
 def fw():
     mod = _native.load()

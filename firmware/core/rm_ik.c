@@ -188,6 +188,7 @@ int32_t rm_ik_set_goal(rm_ik_node_t *node, const rm_ik_goal_msg_t *goal)
     node->best_q24 = RM_IK_ERROR_UNMEASURED;
     node->best_at = 0;
     node->passes = 0;
+    node->noted_at = 0;
     node->escapes = 0;
     node->mirror_pending = 0;
     node->stalled = 0;
@@ -682,8 +683,8 @@ void rm_ik_make_suffix(const rm_ik_node_t *node, uint32_t error_q24, uint8_t don
 }
 
 /*
- * ik.Node.note_error: the stall rule on the tip error after sweep `sweep` (>= 1; sweep 0
- * is the first backward pass, nothing measured). No 1e-4 relative progress on the best
+ * ik.Node.note_error: the stall rule on the tip error after sweep `sweep` (later than the
+ * last one noted; sweep 0 is the first backward pass, nothing measured). No 1e-4 relative progress on the best
  * error (margin = best RM_IK_PROGRESS_RELATIVE_Q26 2^-26, floored: Q8.24 x Q6.26 -> Q8.24
  * in 64 bits, always < best) for stall_sweeps sweeps, the goal not met, is a stall: it
  * arms an escape while RM_IK_MAX_ESCAPES allow and the goal is within reach (the progress
@@ -693,7 +694,9 @@ void rm_ik_make_suffix(const rm_ik_node_t *node, uint32_t error_q24, uint8_t don
 static RM_NOINLINE void note_error(rm_ik_node_t *node, uint32_t error_q24, uint8_t done,
                                    uint16_t sweep)
 {
-    if (sweep == 0u) return;
+    /* sweep 0 measured nothing; an older sweep's message (late, repeated) says nothing new */
+    if (sweep <= node->noted_at) return;
+    node->noted_at = sweep;
     uint64_t margin = ((uint64_t)node->best_q24 * RM_IK_PROGRESS_RELATIVE_Q26) >> 26;
     if ((uint64_t)error_q24 < node->best_q24 - margin) {
         node->best_q24 = error_q24;

@@ -176,6 +176,8 @@ struct rm_ik_node {
     uint32_t best_q24;            /* best error since the start or the last escape */
     uint16_t best_at;             /* its sweep */
     uint16_t passes;              /* forward steps of this goal: node 0's sweep number */
+    uint16_t noted_at;            /* the last sweep noted (later ones only: a stale or
+                                   * repeated suffix is not progress information) */
     uint8_t escapes;              /* escapes taken */
     uint8_t mirror_pending;       /* mirror the bends at the next forward step */
     uint8_t stalled;              /* a stall with no escape left */

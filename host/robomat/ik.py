@@ -580,6 +580,7 @@ class Node:
         self.local_solves = 0
         self.stall = stall
         self.passes = 0
+        self.noted_at = 0
         self.best_error = math.inf  # nothing measured yet
         self.best_at = 0
         self.escapes = 0
@@ -587,12 +588,14 @@ class Node:
         self.stalled = False  # a stall with no escape left: the base stops (local minimum)
 
     def note_error(self, error: float, done: bool, sweep: int) -> None:
-        """The stall rule on the tip error after sweep ``sweep`` (>= 1): no PROGRESS_RELATIVE
+        """The stall rule on the tip error after sweep ``sweep`` (a later one than the last
+        noted; sweep 0 measured nothing): no PROGRESS_RELATIVE
         progress on the best error for ``stall`` sweeps, the goal not met, is a stall; it
         arms an escape (MAX_ESCAPES, the goal within reach) or marks the solve stalled. The
         first measured error is the first best (no node measures the start)."""
-        if sweep < 1:
+        if sweep <= self.noted_at:  # sweep 0 measured nothing; an older sweep, nothing new
             return
+        self.noted_at = sweep
         if error < self.best_error * (1.0 - PROGRESS_RELATIVE):
             self.best_error, self.best_at = error, sweep
         if done or sweep - self.best_at < self.stall:
