@@ -48,6 +48,7 @@ class Beam:
     planar: bool
     position_only: bool
     window: int
+    node: int = 0             # the window solve's node s (0 <= s <= n - window)
 
     @property
     def length(self) -> float:

@@ -70,18 +70,18 @@ def beams(draw: st.DrawFn, max_n: int = 64) -> P.Beam:
         direction = rng.normal(size=3)
         goal = kin.pose(direction / np.linalg.norm(direction) * n * length
                         * rng.uniform(1.2, 3.0), rng.normal(size=3))
-    return P.Beam(n, length_q30, kappa_q16, tau_q16, goal, planar, position_only, window)
+    node = draw(st.integers(0, n - min(window, n)))
+    return P.Beam(n, length_q30, kappa_q16, tau_q16, goal, planar, position_only, window, node)
 
 
 def _wrapped(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
-def _window_setup(beam: P.Beam, data: st.DataObject, damping: float
+def _window_setup(beam: P.Beam, damping: float
                   ) -> tuple[P.WindowCase, ik.IKOptions, P.StepBound]:
-    m = beam.window = min(beam.window, beam.n)
-    s = data.draw(st.integers(0, beam.n - m), label="node")
-    case = P.window_case(beam, s)
+    beam.window = min(beam.window, beam.n)
+    case = P.window_case(beam, beam.node)
     opts = beam.options(local_iterations=1, damping=damping)
     bound = P.step_bound(beam, case, opts)
     # Where the float's own decisions sit within the C's error of a threshold, the two may
@@ -98,13 +98,25 @@ def _window_setup(beam: P.Beam, data: st.DataObject, damping: float
 # -------------------------------------------------------------- one window solve
 
 
+#: Found before the float reference took the firmware's at-limit slack (ik._Problem.
+#: limit_slack): element 1 sits 1.2e-7 rad inside the bend limit after the wire's
+#: rounding; the C froze it, the float (1e-12 relative slack) moved and clipped it, and
+#: the two steps differed by 0.28 rad.
+AT_LIMIT_SLACK = P.Beam(
+    8, 85670925, [291742, -322934, 410692, 238306, -184970, 410692, 150532, 410692],
+    [-49410, -200531, 134965, -1547, -26387, 41917, 144133, -85954],
+    P.unwire([841592437, -589991440, 231557900, 207206936], [1904, 23672, 31070]),
+    False, False, 3, 1)
+
+
 @settings(max_examples=examples(150))
-@given(beam=beams(), damping=DAMPINGS, data=st.data())
+@given(beam=beams(), damping=DAMPINGS)
+@example(beam=AT_LIMIT_SLACK, damping=0.05)
 def test_window_step_is_within_the_derived_bound_of_the_float_step(
-        beam: P.Beam, damping: float, data: st.DataObject) -> None:
+        beam: P.Beam, damping: float) -> None:
     """Every value the window solve leaves (own and the ones handed on) is within the
     bound of the float node's at the same inputs; twists compared modulo 2 pi."""
-    case, opts, bound = _window_setup(beam, data, damping)
+    case, opts, bound = _window_setup(beam, damping)
     c = P.c_window(beam, case, opts)
     f = P.float_window(beam, case, opts)
     assert len(c.values) == len(f.values)
@@ -116,13 +128,13 @@ def test_window_step_is_within_the_derived_bound_of_the_float_step(
 
 
 @settings(max_examples=examples(100))
-@given(beam=beams(), damping=DAMPINGS, data=st.data())
+@given(beam=beams(), damping=DAMPINGS)
 def test_window_step_never_raises_the_error_beyond_the_bound_where_the_float_lowers_it(
-        beam: P.Beam, damping: float, data: st.DataObject) -> None:
+        beam: P.Beam, damping: float) -> None:
     """Where the float step lowers the weighted tip error, the C's step leaves it at most
     |J| times the step bound above its start (float kinematics, the window's prefix and
     suffix as the wire carries them)."""
-    case, opts, bound = _window_setup(beam, data, damping)
+    case, opts, bound = _window_setup(beam, damping)
     node, prob = P.float_node(beam, case, opts)
     prefix = P.unwire(case.prefix_q, case.prefix_p) if case.s else np.eye(4)
 
@@ -149,14 +161,14 @@ def W_ROWS(prob: ik._Problem) -> float:  # noqa: N802 - a formula's name
 
 
 @settings(max_examples=examples(100))
-@given(beam=beams(), damping=DAMPINGS, data=st.data())
+@given(beam=beams(), damping=DAMPINGS)
 def test_message_after_the_solve_decodes_to_the_float_nodes_message(
-        beam: P.Beam, damping: float, data: st.DataObject) -> None:
+        beam: P.Beam, damping: float) -> None:
     """The prefix message a node sends on: its values are the solve's (within the step
     bound, above), its pose decodes to prefix @ T(q_s) of the value it committed within
     the wire's resolution (half a Q16.16 LSB per coordinate, the Q2.30 quaternion's
     rounding) plus the element's arithmetic error."""
-    case, opts, bound = _window_setup(beam, data, damping)
+    case, opts, bound = _window_setup(beam, damping)
     c = P.c_window(beam, case, opts)
     if c.prefix_q is None:  # the tip sends a suffix, checked below
         assert c.tip_error is not None and c.tip_error >= 0.0
