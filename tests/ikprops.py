@@ -241,6 +241,7 @@ class StepBound:
     frozen_margin: float    # smallest |d theta| of an element at the limit (inf: none)
     limit_margin: float     # smallest distance of |theta| to (limit - slack) [rad]
     done_margin: float      # relative distance of the start's errors to the tolerances
+    float_step: float = 0.0  # largest change of a value by the float step [rad]
 
 
 def step_bound(beam: Beam, case: WindowCase, opts: ik.IKOptions) -> StepBound:
@@ -314,7 +315,8 @@ def step_bound(beam: Beam, case: WindowCase, opts: ik.IKOptions) -> StepBound:
     # the reciprocal's 2e-9 relative), tau rounded to Q16.16 (2^-17 rad).
     theta_b = arith + length * 2.0**-17 + 2e-9 * prob.theta_max
     tau_b = arith + 2.0**-17
-    new_theta, _ = ik._constrained_step(prob, js, e, lam, theta, t)
+    new_theta, new_tau = ik._constrained_step(prob, js, e, lam, theta, t)
+    float_step = float(max(np.max(np.abs(new_theta - theta)), np.max(np.abs(new_tau - t))))
     frozen = [abs(d) for d, th in zip(ik._theta_tau(full_dq, prob.planar)[0], theta,
                                       strict=True)
               if abs(th) >= prob.theta_max - prob.limit_slack]
@@ -331,7 +333,8 @@ def step_bound(beam: Beam, case: WindowCase, opts: ik.IKOptions) -> StepBound:
         margins.append(abs(dw - prob.ori_tol) / prob.ori_tol)
     return StepBound(theta_b, tau_b, arith, math.sqrt(cost),
                      abs(new_cost - cost) / max(cost, 1e-300),
-                     min(frozen) if frozen else math.inf, limit_margin, min(margins))
+                     min(frozen) if frozen else math.inf, limit_margin, min(margins),
+                     float_step)
 
 
 def _active_columns(prob: ik._Problem, js: np.ndarray, e: np.ndarray, lam: float,

@@ -88,7 +88,9 @@ def _window_setup(beam: P.Beam, damping: float
     # take different branches (accept or reject the step, freeze an element at the limit
     # or not, done or not): the bound covers the arithmetic, not a different branch.
     rel_cost = 4.0 * bound.arithmetic_rad + 1e-9
-    assume(bound.decided_by > rel_cost)
+    # (a float step of exactly zero, every bend frozen at the limit and the twists without
+    # a gradient, leaves nothing to decide: the C's step is then within B of zero)
+    assume(bound.decided_by > rel_cost or bound.float_step == 0.0)
     assume(bound.frozen_margin > 2.0 * bound.arithmetic_rad)
     assume(bound.limit_margin > 2.0**-26)
     assume(bound.done_margin > 1e-4)
@@ -109,9 +111,26 @@ AT_LIMIT_SLACK = P.Beam(
     False, False, 3, 1)
 
 
+def _configured(n: int, bend: float, twist: float, goal_config: str, node: int) -> P.Beam:
+    """A uniform beam of 5 cm elements (bend as a fraction of the limit) solving for a
+    configuration's tip: the corners the strategy may rarely hit exactly."""
+    from robomat import configurations
+
+    length_q30 = int(round(0.05 * P.Q30))
+    kq = int(round(bend * THETA_MAX / 0.05 * P.Q16))
+    tq = int(round(twist * P.Q16))
+    goal = configurations.get(goal_config).goal(n, 0.05)
+    return P.Beam(n, length_q30, [kq] * n, [tq] * n, goal, False, False, 3, node)
+
+
 @settings(max_examples=examples(150))
 @given(beam=beams(), damping=DAMPINGS)
 @example(beam=AT_LIMIT_SLACK, damping=0.05)
+@example(beam=_configured(10, 0.0, 0.0, "d", 0), damping=0.2)        # straight, kappa = 0
+@example(beam=_configured(10, 1e-7, 0.0, "a", 2), damping=0.05)      # next to kappa = 0
+@example(beam=_configured(10, -1.0, 0.0, "d", 4), damping=0.05)      # at the limit, wrong side
+@example(beam=_configured(12, 0.3, math.pi - 1e-5, "c", 5), damping=0.05)  # twist wrap
+@example(beam=_configured(12, 0.3, -math.pi, "j", 2), damping=0.05)  # twist wrap
 def test_window_step_is_within_the_derived_bound_of_the_float_step(
         beam: P.Beam, damping: float) -> None:
     """Every value the window solve leaves (own and the ones handed on) is within the
