@@ -1,0 +1,228 @@
+"""The centralized IK compiled: ``host/csrc/rm_fastik.c`` (double precision) through cffi.
+
+``robomat.ik.solve(method="centralized")`` runs this by default (``IKResult.backend ==
+"c"``); ``backend="numpy"`` runs the numpy reference ``robomat.ik._solve_centralized``
+instead, which stays as it is and checks this one: tests/test_fastik.py holds them together
+to 1e-12 on drawn beams and goals (tip pose, Jacobian, solved curvatures, iterations,
+status). The C is a step-for-step mirror of the reference (same damping schedule, step
+clamping, bend-limit active set and termination), so it takes the same iterations; what it
+removes is numpy's per-call overhead on small arrays (about 1.6 ms per iteration at
+n = 100 in ``chain_prefix``, ``jacobian_from_frames``, ``cross`` and ``moveaxis``).
+
+The kernel is host-only: it is not part of ``firmware/core/`` (fixed point, no float) and
+is built as its own small cffi module, the way :mod:`robomat._native` builds the firmware
+library: compiled on first use into ``build/host/<name>_<tag>/`` with the project's strict
+flags (``-Wall -Wextra -Werror -pedantic``), rebuilt whenever its source or the flags
+change. It allocates nothing: every call passes a numpy workspace.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import importlib.util
+import warnings
+from functools import cache
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from ._native import BASE_CFLAGS, SANITIZE_FLAGS, _cdef, _tag, sanitizing
+from .errors import BuildError
+from .kinematics import FloatArray
+from .paths import ROOT, build_dir
+
+#: The host-only C of this module (never compiled into the M0 image).
+CSRC = ROOT / "host" / "csrc"
+SOURCES = ("rm_fastik.c",)
+HEADERS = ("rm_fastik.h",)
+
+#: Values of ``IKOptions.backend``: ``auto`` = the C kernel if it builds, else numpy.
+BACKENDS = ("auto", "c", "numpy")
+
+#: ik._solve_centralized starts every solve at this damping (a literal there: the
+#: centralized method does not read IKOptions.damping, which configures the windows).
+INITIAL_DAMPING = 0.05
+
+
+@cache
+def load() -> ModuleType:
+    """Compile (if needed) and import the kernel's cffi module (``.ffi``, ``.lib``)."""
+    sources = [CSRC / s for s in SOURCES]
+    headers = [CSRC / h for h in HEADERS]
+    flags = BASE_CFLAGS + (SANITIZE_FLAGS if sanitizing() else [])
+    tag = _tag(sources + headers, flags)
+    name = f"_robomat_fastik_{'asan' if sanitizing() else 'plain'}_{tag}"
+    out = build_dir() / "host" / name
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / ".lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        built = sorted(out.glob(f"{name}*.so"))
+        if not built:
+            _compile(name, out, sources, headers, flags)
+            built = sorted(out.glob(f"{name}*.so"))
+        if not built:
+            raise BuildError(f"cffi produced no library in {out}")
+    spec = importlib.util.spec_from_file_location(name, built[0])
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _compile(name: str, out: Any, sources: list[Any], headers: list[Any],
+             flags: list[str]) -> None:
+    """The kernel with the project's strict flags; cffi's wrapper with its defaults."""
+    import subprocess
+
+    from cffi import FFI
+
+    objects = []
+    for source in sources:
+        obj = out / f"{source.stem}.o"
+        cmd = ["gcc", *flags, "-fPIC", f"-I{CSRC}", "-c", str(source), "-o", str(obj)]
+        result = subprocess.run(cmd, capture_output=True, text=True)
+        if result.returncode != 0:
+            raise BuildError(f"compiling {source.name} failed:\n{result.stderr}")
+        objects.append(str(obj))
+    ffi = FFI()
+    ffi.cdef(_cdef(headers))
+    sanitize = SANITIZE_FLAGS if sanitizing() else []
+    ffi.set_source(name, "".join(f'#include "{h.name}"\n' for h in headers),
+                   include_dirs=[str(CSRC)], extra_objects=objects, libraries=["m"],
+                   extra_compile_args=sanitize, extra_link_args=sanitize)
+    try:
+        ffi.compile(tmpdir=str(out), verbose=False)
+    except Exception as exc:  # distutils raises several unrelated types
+        raise BuildError(f"building the fast IK kernel failed: {exc}") from exc
+
+
+@cache
+def _auto() -> str:
+    """``"c"`` if the kernel builds and loads here, else ``"numpy"`` (with one warning)."""
+    try:
+        load()
+    except Exception as exc:  # no compiler, no cffi backend: the reference still works
+        warnings.warn(f"robomat.fastik unavailable, the centralized IK runs on numpy: "
+                      f"{type(exc).__name__}: {exc}", RuntimeWarning, stacklevel=3)
+        return "numpy"
+    return "c"
+
+
+def backend_for(method: str, backend: str) -> str:
+    """Which implementation runs ``method``: ``"c"`` or ``"numpy"``.
+
+    Only the centralized method has a compiled path; ``backend`` is ``IKOptions.backend``
+    (``auto``, ``c``, ``numpy``). ValueError names a bad value.
+    """
+    if backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if method != "centralized" or backend == "numpy":
+        return "numpy"
+    return "c" if backend == "c" else _auto()
+
+
+# ----------------------------------------------------------------------- kinematics
+
+
+def _profile(kappa: ArrayLike, tau: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    k = np.ascontiguousarray(np.atleast_1d(np.asarray(kappa, dtype=float)))
+    t = np.ascontiguousarray(np.atleast_1d(np.asarray(tau, dtype=float)))
+    if k.ndim != 1 or t.shape != k.shape or k.shape[0] < 1:
+        raise ValueError(f"kappa and tau must be non-empty 1-D arrays of one length, got "
+                         f"shapes {k.shape} and {t.shape}")
+    return k, t
+
+
+def _homogeneous(affine: FloatArray) -> FloatArray:
+    """(m, 12) row-major 3x4 transforms -> (m, 4, 4)."""
+    out = np.zeros((affine.shape[0], 4, 4))
+    out[:, :3, :] = affine.reshape(-1, 3, 4)
+    out[:, 3, 3] = 1.0
+    return out
+
+
+def frames(kappa: ArrayLike, tau: ArrayLike, length: float) -> FloatArray:
+    """Frames ``F_0 .. F_n``, shape (n+1, 4, 4), like :func:`robomat.kinematics.frames`."""
+    k, t = _profile(kappa, tau)
+    mod = load()
+    n = k.shape[0]
+    out = np.empty((n + 1, 12))
+    mod.lib.rm_fastik_frames(n, _ptr(mod, k), _ptr(mod, t), float(length), _ptr(mod, out))
+    return _homogeneous(out)
+
+
+def tip_pose(kappa: ArrayLike, tau: ArrayLike, length: float) -> FloatArray:
+    """Tip pose ``F_n`` (4, 4), like :func:`robomat.kinematics.tip_pose`."""
+    return frames(kappa, tau, length)[-1]
+
+
+def jacobian(kappa: ArrayLike, tau: ArrayLike, length: float) -> FloatArray:
+    """Geometric Jacobian (6, 2n), like :func:`robomat.kinematics.jacobian`."""
+    k, t = _profile(kappa, tau)
+    mod = load()
+    n = k.shape[0]
+    fr = np.empty((n + 1, 12))
+    mod.lib.rm_fastik_frames(n, _ptr(mod, k), _ptr(mod, t), float(length), _ptr(mod, fr))
+    jac = np.empty((6, 2 * n))
+    mod.lib.rm_fastik_jacobian(n, _ptr(mod, k), _ptr(mod, t), float(length), _ptr(mod, fr),
+                               _ptr(mod, jac))
+    return jac
+
+
+def _ptr(mod: ModuleType, arr: FloatArray) -> Any:
+    return mod.ffi.from_buffer("double[]", arr)
+
+
+# ------------------------------------------------------------------------------ solver
+
+
+def solve_centralized(prob: Any, kappa: FloatArray, tau: FloatArray, length: float,
+                      max_iterations: int, stall: int, generic: bool = False,
+                      ) -> tuple[FloatArray, FloatArray, bool, bool, int, list[float]]:
+    """The C twin of ``robomat.ik._solve_centralized`` (same arguments and return value:
+    kappa [1/m], wrapped tau [rad], converged, stalled, iterations, history of the scaled
+    error norm). ``prob`` is an ``ik._Problem``."""
+    from . import ik  # not at import time: ik imports this module
+
+    if generic:
+        raise ValueError("the generic method has no compiled path")
+    mod = load()
+    ffi, lib = mod.ffi, mod.lib
+    n = int(kappa.shape[0])
+    p = ffi.new("rm_fastik_problem_t *")
+    p.n = n
+    p.length_m = float(length)
+    p.position_scale_m = float(prob.position_scale_m)
+    p.theta_max_rad = float(prob.theta_max)
+    p.pos_tol_m = float(prob.pos_tol)
+    p.ori_tol_rad = float(prob.ori_tol)
+    p.max_step_rad = float(prob.max_step)
+    p.damping = INITIAL_DAMPING
+    p.damping_min = ik.DAMPING_MIN
+    p.damping_max = ik.DAMPING_MAX
+    p.progress_relative = ik.PROGRESS_RELATIVE
+    p.planar = 1 if prob.planar else 0
+    p.position_only = 1 if prob.position_only else 0
+    p.max_iterations = int(max_iterations)
+    p.stall_iterations = int(stall)
+    goal = np.ascontiguousarray(prob.goal, dtype=float).reshape(16)
+    ffi.memmove(p.goal, ffi.from_buffer("double[]", goal), 16 * 8)
+    k_in = np.ascontiguousarray(kappa, dtype=float)
+    t_io = np.array(tau, dtype=float)
+    theta = np.empty(n)
+    history = np.empty(max(int(max_iterations), 0) + 1)
+    size = int(lib.rm_fastik_work_doubles(n))
+    work = np.empty(size)
+    res = ffi.new("rm_fastik_result_t *")
+    err = lib.rm_fastik_solve(p, _ptr(mod, k_in), _ptr(mod, t_io), _ptr(mod, theta),
+                              _ptr(mod, history), _ptr(mod, work), size, res)
+    if err != lib.RM_FASTIK_OK:
+        raise ValueError(f"rm_fastik_solve rejected its arguments (error {err}): n = {n}, "
+                         f"length = {length} m, max_iterations = {max_iterations}, "
+                         f"stall = {stall}")
+    iterations = int(res.iterations)
+    hist = history[:iterations + 1].tolist()
+    return (theta / length, ik.wrap_angle(t_io), bool(res.converged), bool(res.stalled),
+            iterations, hist)
