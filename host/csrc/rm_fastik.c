@@ -266,6 +266,27 @@ static double scaled_error(const rm_fastik_problem_t *p, const int *rows, int nr
     return cost;
 }
 
+/* kinematics.pose_error: (position error [m], orientation error [rad]) of tip vs goal. */
+static void pose_error(const double tip[12], const double goal[16], double *dp, double *dw)
+{
+    double d[3], rel[9], skew[3], cos_angle;
+    int i, j;
+    for (i = 0; i < 3; i++) {
+        d[i] = tip[4 * i + 3] - goal[4 * i + 3];
+        for (j = 0; j < 3; j++) {
+            /* rel = R_goal^T R */
+            rel[3 * i + j] = goal[i] * tip[j] + goal[4 + i] * tip[4 + j]
+                             + goal[8 + i] * tip[8 + j];
+        }
+    }
+    *dp = norm3(d);
+    cos_angle = clip((rel[0] + rel[4] + rel[8] - 1.0) * 0.5, -1.0, 1.0);
+    skew[0] = rel[7] - rel[5];
+    skew[1] = rel[2] - rel[6];
+    skew[2] = rel[3] - rel[1];
+    *dw = atan2(0.5 * norm3(skew), cos_angle);
+}
+
 /* _Problem.done: the tip meets the tolerances (in-plane parts only when planar). */
 static int done(const rm_fastik_problem_t *p, const double tip[12])
 {
@@ -276,22 +297,7 @@ static int done(const rm_fastik_problem_t *p, const double tip[12])
         dp = hypot(e[0], e[2]);
         dw = fabs(e[4]);
     } else {
-        double d[3], rel[9], skew[3], cos_angle;
-        int i, j;
-        for (i = 0; i < 3; i++) {
-            d[i] = tip[4 * i + 3] - p->goal[4 * i + 3];
-            for (j = 0; j < 3; j++) {
-                /* rel = R_goal^T R */
-                rel[3 * i + j] = p->goal[i] * tip[j] + p->goal[4 + i] * tip[4 + j]
-                                 + p->goal[8 + i] * tip[8 + j];
-            }
-        }
-        dp = norm3(d);
-        cos_angle = clip((rel[0] + rel[4] + rel[8] - 1.0) * 0.5, -1.0, 1.0);
-        skew[0] = rel[7] - rel[5];
-        skew[1] = rel[2] - rel[6];
-        skew[2] = rel[3] - rel[1];
-        dw = atan2(0.5 * norm3(skew), cos_angle);
+        pose_error(tip, p->goal, &dp, &dw);
     }
     return dp <= p->pos_tol_m && (p->position_only || dw <= p->ori_tol_rad);
 }
@@ -546,5 +552,7 @@ int rm_fastik_solve(const rm_fastik_problem_t *p, const double *kappa_per_m,
     result->stalled = stalled;
     result->iterations = it;
     result->cost = cost;
+    pose_error(w.frames_cur + 12 * n, p->goal, &result->position_error_m,
+               &result->orientation_error_rad);
     return RM_FASTIK_OK;
 }

@@ -53,6 +53,8 @@ typedef struct {
     int stalled;                 /* stopped for lack of progress or damping overflow */
     int iterations;              /* LM iterations run */
     double cost;                 /* scaled cost of the returned configuration */
+    double position_error_m;     /* |p - p_goal| of the returned configuration */
+    double orientation_error_rad; /* rotation angle of R_goal^T R (kinematics.pose_error) */
 } rm_fastik_result_t;
 
 /* Doubles of workspace rm_fastik_solve needs for n elements. */

@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import fcntl
 import importlib.util
+import time
 import warnings
+from dataclasses import replace
 from functools import cache
 from types import ModuleType
 from typing import Any
@@ -178,16 +180,11 @@ def _ptr(mod: ModuleType, arr: FloatArray) -> Any:
 # ------------------------------------------------------------------------------ solver
 
 
-def solve_centralized(prob: Any, kappa: FloatArray, tau: FloatArray, length: float,
-                      max_iterations: int, stall: int, generic: bool = False,
-                      ) -> tuple[FloatArray, FloatArray, bool, bool, int, list[float]]:
-    """The C twin of ``robomat.ik._solve_centralized`` (same arguments and return value:
-    kappa [1/m], wrapped tau [rad], converged, stalled, iterations, history of the scaled
-    error norm). ``prob`` is an ``ik._Problem``."""
+def _kernel(prob: Any, kappa: FloatArray, tau: FloatArray, length: float,
+            max_iterations: int, stall: int) -> tuple[FloatArray, FloatArray, FloatArray, Any]:
+    """Run rm_fastik_solve: (bend angles theta [rad], raw twists [rad], history, result)."""
     from . import ik  # not at import time: ik imports this module
 
-    if generic:
-        raise ValueError("the generic method has no compiled path")
     mod = load()
     ffi, lib = mod.ffi, mod.lib
     n = int(kappa.shape[0])
@@ -222,7 +219,63 @@ def solve_centralized(prob: Any, kappa: FloatArray, tau: FloatArray, length: flo
         raise ValueError(f"rm_fastik_solve rejected its arguments (error {err}): n = {n}, "
                          f"length = {length} m, max_iterations = {max_iterations}, "
                          f"stall = {stall}")
+    return theta, t_io, history[:int(res.iterations) + 1], res
+
+
+def solve_centralized(prob: Any, kappa: FloatArray, tau: FloatArray, length: float,
+                      max_iterations: int, stall: int, generic: bool = False,
+                      ) -> tuple[FloatArray, FloatArray, bool, bool, int, list[float]]:
+    """The C twin of ``robomat.ik._solve_centralized`` (same arguments and return value:
+    kappa [1/m], wrapped tau [rad], converged, stalled, iterations, history of the scaled
+    error norm). ``prob`` is an ``ik._Problem``."""
+    from . import ik
+
+    if generic:
+        raise ValueError("the generic method has no compiled path")
+    theta, tau_raw, history, res = _kernel(prob, kappa, tau, length, max_iterations, stall)
+    return (theta / length, ik.wrap_angle(tau_raw), bool(res.converged), bool(res.stalled),
+            int(res.iterations), history.tolist())
+
+
+def solve(goal: Any, n: int, length: float, window: int, kappa0: Any, tau0: Any,
+          planar: bool, position_only: bool, options: Any,
+          overrides: dict[str, Any]) -> Any:
+    """``robomat.ik.solve(method="centralized")`` on the kernel, or None when the options
+    pick the numpy reference (``backend="numpy"``, or ``"auto"`` where the kernel does not
+    build). Same arguments, validation and errors as ik.solve, and the same IKResult
+    (``backend="c"``); its pose errors come from the kernel's last frames, which agree with
+    the reference's recomputed tip to rounding. Options are merged with
+    ``dataclasses.replace`` instead of ik's ``asdict`` (a deep copy, 15 us a call)."""
+    from . import ik
+
+    opts = options or ik.IKOptions()
+    unknown = set(overrides) - set(ik.IKOptions.__dataclass_fields__)
+    if unknown:
+        raise ValueError(f"unknown IK option(s): {', '.join(sorted(unknown))}")
+    opts = replace(opts, **{**overrides, "planar": planar, "position_only": position_only})
+    if backend_for("centralized", opts.backend) != "c":
+        return None
+    g, n, length, window, k, t = ik._validate(goal, n, length, window, kappa0, tau0, opts)
+    prob = ik._problem(g, n, length, opts)
+    max_it = opts.max_iterations if opts.max_iterations is not None else 1000
+    stall = opts.stall_iterations if opts.stall_iterations is not None else 30
+    start = time.perf_counter()
+    theta, tau_raw, history, res = _kernel(prob, k, t, length, max_it, stall)
+    elapsed = time.perf_counter() - start
+    converged, stalled = bool(res.converged), bool(res.stalled)
+    # ik._finish's verdict, on the kernel's errors.
+    if prob.planar and ik._off_plane(prob):
+        converged, status = False, "unreachable"
+    elif converged:
+        status = "converged"
+    elif float(np.linalg.norm(g[:3, 3])) > n * length * (1.0 + 1e-9):
+        status = "unreachable"
+    else:
+        status = "local_minimum" if stalled else "max_iterations"
     iterations = int(res.iterations)
-    hist = history[:iterations + 1].tolist()
-    return (theta / length, ik.wrap_angle(t_io), bool(res.converged), bool(res.stalled),
-            iterations, hist)
+    return ik.IKResult(kappa=theta / length, tau=ik.wrap_angle(tau_raw), converged=converged,
+                       status=status, iterations=iterations, local_solves=iterations,
+                       position_error_m=float(res.position_error_m),
+                       orientation_error_rad=float(res.orientation_error_rad),
+                       elapsed_s=elapsed, method="centralized", nodes=n, length_m=length,
+                       history=history.tolist(), backend="c")
