@@ -37,7 +37,7 @@ load hits all columns alike. Solvers that take more than a second run once.
 
 Pinocchio's ``Data`` holds second-order derivative tensors of nv x nv x nv (nv = 2n): about
 64 (2n)^3 bytes, measured 0.51 GB at n = 100, 4.0 GB at n = 200, 13.4 GB at n = 300. The
-benchmark skips Pinocchio where that exceeds ``--pin-max-gb`` or half the free memory and
+benchmark skips Pinocchio where that exceeds ``--pin-max-gb`` (6) or half the free memory and
 says so (n = 2000 would need 4 TB).
 
 Pinocchio (``pin`` on PyPI) and ikpy are the optional ``bench`` extra
@@ -100,8 +100,8 @@ def register(parser: argparse.ArgumentParser) -> None:
                              "uses 0.1)")
     parser.add_argument("--pin-damping", type=float, default=1e-12,
                         help="Pinocchio's damping 'damp' (default 1e-12, its documentation's)")
-    parser.add_argument("--pin-max-gb", type=float, default=4.0,
-                        help="largest Pinocchio Data to allocate [GB] (default 4)")
+    parser.add_argument("--pin-max-gb", type=float, default=6.0,
+                        help="largest Pinocchio Data to allocate [GB] (default 6: n = 200)")
     parser.add_argument("--ikpy-max-s", type=float, default=5.0,
                         help="no ikpy at larger n once its median solve took this long [s] "
                              "(default 5)")
@@ -333,7 +333,7 @@ def _solvers_at(n: int, length: float, solvers: list[str], pin: Any, ikpy_here: 
 
 def measure(sizes: list[int], trials: int, repeats: int, modes: list[str],
             solvers: list[str], length: float, seed: int, pin_dt: float = 1.0,
-            pin_damping: float = 1e-12, pin_max_gb: float = 4.0, ikpy_max_s: float = 5.0,
+            pin_damping: float = 1e-12, pin_max_gb: float = 6.0, ikpy_max_s: float = 5.0,
             budget_s: float = 40.0) -> dict[str, Any]:
     """Every (n, mode, solver, goal): success, iterations, errors, median wall time."""
     notes: list[str] = []
