@@ -101,3 +101,15 @@ def test_ikpy_chain_is_the_same_chain() -> None:
     full = np.concatenate([[0.0], q, [0.0]])
     np.testing.assert_allclose(chain.forward_kinematics(full)[:3, 3],
                                data.oMf[tip].translation, atol=1e-12)
+
+
+def test_quick_run_times_the_c_path_against_its_reference(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(["bench", "compare", "--quick", "--out", str(tmp_path), "--sizes", "10",
+                     "--modes", "pose", "--solvers", "robomat", "numpy"]) == 0
+    capsys.readouterr()
+    data = json.loads((tmp_path / "compare.json").read_text())
+    trials = {t["solver"]: t for t in data["trials"]}
+    assert (trials["robomat"]["backend"], trials["numpy"]["backend"]) == ("c", "numpy")
+    assert trials["robomat"]["converged"] and trials["numpy"]["converged"]
+    assert trials["robomat"]["iterations"] == trials["numpy"]["iterations"]

@@ -187,3 +187,70 @@ def test_unknown_backend_is_named() -> None:
     assert fastik.backend_for("distributed", "c") == "numpy"
     assert fastik.backend_for("centralized", "numpy") == "numpy"
     assert fastik.backend_for("centralized", "auto") == "c"
+
+
+# ------------------------------------------------------------- robomat.ik.solve dispatch
+
+
+def test_solve_runs_the_c_path_by_default_and_says_so() -> None:
+    from robomat import configurations
+
+    n, length = 12, 0.05
+    goal = configurations.get("g").goal(n, length)
+    fast = ik.solve(goal, n, length, method="centralized")
+    ref = ik.solve(goal, n, length, method="centralized", backend="numpy")
+    assert (fast.backend, ref.backend) == ("c", "numpy")
+    assert fast.to_dict()["backend"] == "c"
+    assert (fast.status, fast.iterations) == (ref.status, ref.iterations) == ("converged",
+                                                                              ref.iterations)
+    np.testing.assert_allclose(fast.kappa * length, ref.kappa * length, rtol=0, atol=TOL)
+    np.testing.assert_allclose(fast.tau, ref.tau, rtol=0, atol=TOL)
+    assert fast.position_error_m == pytest.approx(ref.position_error_m, abs=TOL)
+    assert ik.solve(goal, n, length, method="centralized", backend="c").backend == "c"
+    # Only the centralized method has a compiled path.
+    assert ik.solve(goal, n, length, method="distributed").backend == "numpy"
+
+
+def test_solve_names_an_unknown_backend() -> None:
+    with pytest.raises(ValueError, match="backend must be one of auto, c, numpy"):
+        ik.solve(np.eye(4), 3, 0.05, method="centralized", backend="gpu")
+
+
+@pytest.mark.parametrize(("goal_xyz", "planar", "position_only", "max_iterations"), [
+    ((0.1, 0.05, 0.4), False, True, None),       # reachable, position only
+    ((0.0, 0.0, 0.9), False, False, None),       # beyond reach: unreachable
+    ((0.1, 0.1, 0.4), True, True, None),         # off the plane of a planar beam
+    (None, True, False, None),                   # planar, full pose, reachable
+    ((0.3, 0.1, 0.2), False, False, 2),          # out of iterations
+])
+def test_solve_statuses_and_errors_match_the_reference(goal_xyz: tuple[float, ...] | None,
+                                                       planar: bool, position_only: bool,
+                                                       max_iterations: int | None) -> None:
+    """(Not a local minimum: where LM stalls on a plateau, the stall count is not even
+    reproducible by the reference itself; one ulp on the goal changes it from 30 to 29.)"""
+    n, length = 10, 0.05
+    if goal_xyz is None:
+        goal = kin.tip_pose(np.linspace(-0.2, 0.45, n) / length, np.zeros(n), length)
+    else:
+        goal = kin.pose(goal_xyz, [0.0, 0.3, 0.0])
+    kw = {"planar": planar, "position_only": position_only}
+    if max_iterations is not None:
+        kw["max_iterations"] = max_iterations
+    fast = ik.solve(goal, n, length, method="centralized", **kw)
+    ref = ik.solve(goal, n, length, method="centralized", backend="numpy", **kw)
+    assert fast.backend == "c"
+    assert (fast.status, fast.converged, fast.iterations) == (ref.status, ref.converged,
+                                                              ref.iterations)
+    assert fast.position_error_m == pytest.approx(ref.position_error_m, abs=TOL)
+    assert fast.orientation_error_rad == pytest.approx(ref.orientation_error_rad, abs=TOL)
+    np.testing.assert_allclose(fast.history, ref.history, rtol=0, atol=TOL)
+
+
+def test_solve_rejects_what_the_reference_rejects() -> None:
+    for kwargs, message in (({"n": 2}, "window must be in 1..n"),
+                            ({"n": 4, "theta_max": 4.0}, "theta_max must be in"),
+                            ({"n": 4, "bogus": 1}, "unknown IK option")):
+        for backend in ("c", "numpy"):
+            with pytest.raises(ValueError, match=message):
+                ik.solve(np.eye(4), length=0.05, method="centralized", backend=backend,
+                         **kwargs)

@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from . import fastik
 from . import kinematics as kin
 from .kinematics import FloatArray
 
@@ -78,6 +79,8 @@ class IKOptions:
     damping: initial damping lambda (unitless, on the scaled problem).
     local_iterations: distributed only: DLS steps of one window solve at most.
     stall_iterations: iterations (sweeps) without 1e-4 relative progress -> local minimum.
+    backend: centralized only: "auto" (the C kernel robomat.fastik if it builds), "c" or
+        "numpy" (the float reference of this module); IKResult.backend says which ran.
     """
 
     position_tolerance_m: float | None = None
@@ -90,6 +93,7 @@ class IKOptions:
     stall_iterations: int | None = None
     planar: bool = False
     position_only: bool = False
+    backend: str = "auto"
 
 
 #: Position rows are divided by L / POSITION_WEIGHT (L = n * l): a tip error of a tenth of
@@ -126,6 +130,7 @@ class IKResult:
     messages: int = 0
     bytes: int = 0
     history: list[float] = field(default_factory=list)
+    backend: str = "numpy"  # "c": the centralized method ran in robomat.fastik
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict with the same field names."""
@@ -676,6 +681,11 @@ def solve(goal: Any, n: int, length: float, method: str = "distributed", window:
     :class:`IKOptions` (e.g. ``theta_max=0.4``). Raises ``ValueError`` on bad input; an
     unreachable goal returns the best configuration found, status ``"unreachable"``.
     """
+    if method == "centralized":  # robomat.fastik unless the options pick backend="numpy"
+        fast = fastik.solve(goal, n, length, window, kappa0, tau0, planar, position_only,
+                            options, overrides)
+        if fast is not None:
+            return fast
     if method not in METHODS:
         raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
     opts = options or IKOptions()
