@@ -1,0 +1,1 @@
+"""The image engine: N emulated STM32F042s running the real firmware image."""
