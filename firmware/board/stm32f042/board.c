@@ -77,6 +77,12 @@ void SysTick_Handler(void)
     }
 }
 
+/* Only the wake-up from rm_board_sleep_until: clear the compare flag, nothing else. */
+void TIM2_IRQHandler(void)
+{
+    TIM_SR(TIM2_BASE) = ~TIM_SR_CC1IF;
+}
+
 static int32_t board_uart_write(void *context, uint8_t port, const uint8_t *data, uint16_t len)
 {
     rm_board_t *board = context;
@@ -203,6 +209,7 @@ rm_board_t *rm_board_init(void)
     /* The microsecond clock: TIM2 is 32 bits wide, at 1 MHz it wraps at 2^32 us, exactly
      * the HAL's contract. */
     timer_start(TIM2_BASE, RM_BOARD_SYSCLK_HZ / 1000000u - 1u, 0xFFFFFFFFu, TIM_CR1_CEN);
+    TIM_DIER(TIM2_BASE) = TIM_DIER_CC1IE;
 
     uart_setup(&board->uart[RM_PORT_BASE], USART1_BASE);  /* the ROM bootloader's port */
     uart_setup(&board->uart[RM_PORT_TIP], USART2_BASE);
@@ -236,7 +243,7 @@ rm_board_t *rm_board_init(void)
     SYST_RVR = RM_BOARD_SYSCLK_HZ / RM_BOARD_SYSTICK_HZ - 1u;  /* 479999 < 2^24 */
     SYST_CVR = 0;
     SYST_CSR = SYST_CSR_ENABLE | SYST_CSR_TICKINT | SYST_CSR_CLKSOURCE;
-    NVIC_ISER = (1u << IRQ_USART1) | (1u << IRQ_USART2);
+    NVIC_ISER = (1u << IRQ_USART1) | (1u << IRQ_USART2) | (1u << IRQ_TIM2);
     return board;
 }
 
@@ -282,6 +289,19 @@ void rm_board_watchdog_start(void)
     for (spins = 0; spins < WAIT_SPINS && (IWDG_SR & 0x7u) != 0u; spins++) {
     }
     IWDG_KR = IWDG_KEY_REFRESH;
+}
+
+void rm_board_sleep_until(rm_board_t *board, uint32_t wake_us)
+{
+    __asm volatile("cpsid i" ::: "memory");
+    if (board->uart[RM_PORT_BASE].rx_in == board->uart[RM_PORT_BASE].rx_out
+        && board->uart[RM_PORT_TIP].rx_in == board->uart[RM_PORT_TIP].rx_out) {
+        TIM_CCR1(TIM2_BASE) = wake_us;
+        TIM_SR(TIM2_BASE) = ~TIM_SR_CC1IF;
+        /* CC1IF is set when CNT reaches CCR1: a time already passed would never match */
+        if ((int32_t)(TIM_CNT(TIM2_BASE) - wake_us) < 0) __asm volatile("wfi" ::: "memory");
+    }
+    __asm volatile("cpsie i" ::: "memory");
 }
 
 void rm_board_heater_kill(void)

@@ -72,6 +72,14 @@ uint16_t rm_board_rx_take(rm_board_t *board, uint8_t port, uint8_t *out, uint16_
 /* The main loop completed a tick: re-arm the heater deadline and refresh the watchdog. */
 void rm_board_loop_alive(rm_board_t *board);
 void rm_board_watchdog_start(void);
+/*
+ * Sleep (WFI) until a UART interrupt, SysTick or TIM2 reaching `wake_us`, unless a byte
+ * arrived since the main loop last looked or `wake_us` has already passed. Interrupts are
+ * masked around the check, so a byte or the compare match between the check and the WFI
+ * still wakes it (a pending interrupt ends WFI even while masked); their handlers run
+ * right after.
+ */
+void rm_board_sleep_until(rm_board_t *board, uint32_t wake_us);
 /* Heater off by the shortest path (PA6 driven low as a GPIO), for fault handlers. */
 void rm_board_heater_kill(void);
 
@@ -79,5 +87,6 @@ void rm_board_heater_kill(void);
 void USART1_IRQHandler(void);
 void USART2_IRQHandler(void);
 void SysTick_Handler(void);
+void TIM2_IRQHandler(void);
 
 #endif

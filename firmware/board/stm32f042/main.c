@@ -55,6 +55,10 @@ int main(void)
             next_tick_us += RM_NODE_TICK_US;
             if ((int32_t)(now_us - next_tick_us) >= 0) next_tick_us = now_us + RM_NODE_TICK_US;
             rm_board_loop_alive(board);  /* heater deadline and watchdog */
+        } else {
+            /* Nothing to do until a byte or the next tick: a spinning M0 at 48 MHz draws
+             * several mA, a beam of 100 elements shares one supply. */
+            rm_board_sleep_until(board, next_tick_us);
         }
     }
 }

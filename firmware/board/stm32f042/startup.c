@@ -48,7 +48,8 @@ const rm_vector_table_t rm_vector_table = {
     },
     {
         D, D, D, D, D, D, D, D,  /* 0..7: WWDG, PVD_VDDIO2, RTC, FLASH, RCC_CRS, EXTI x3 */
-        D, D, D, D, D, D, D, D,  /* 8..15: TSC, DMA x3, ADC_COMP, TIM1 x2, TIM2 */
+        D, D, D, D, D, D, D,     /* 8..14: TSC, DMA x3, ADC_COMP, TIM1 x2 */
+        TIM2_IRQHandler,         /* 15: the main loop's wake-up (board.c) */
         D, D, D, D, D, D, D, D,  /* 16..23: TIM3, -, -, TIM14, -, TIM16, TIM17, I2C1 */
         D, D, D,                 /* 24..26: -, SPI1, SPI2 */
         USART1_IRQHandler,       /* 27 */

@@ -136,6 +136,8 @@ typedef struct rm_reg_block {
 
 /* ---- TIM2 (32-bit) and TIM3 (16-bit) general-purpose timers (RM0091 18.4) ---- */
 #define TIM_CR1(base)         RM_REG(base, 0x00u)
+#define TIM_DIER(base)        RM_REG(base, 0x0Cu)
+#define TIM_SR(base)          RM_REG(base, 0x10u)
 #define TIM_EGR(base)         RM_REG(base, 0x14u)
 #define TIM_CCMR1(base)       RM_REG(base, 0x18u)
 #define TIM_CCER(base)        RM_REG(base, 0x20u)
@@ -145,6 +147,8 @@ typedef struct rm_reg_block {
 #define TIM_CCR1(base)        RM_REG(base, 0x34u)
 #define TIM_CR1_CEN           (1u << 0)
 #define TIM_CR1_ARPE          (1u << 7)
+#define TIM_DIER_CC1IE        (1u << 1)   /* compare 1 interrupt: the main loop's wake-up */
+#define TIM_SR_CC1IF          (1u << 1)   /* rc_w0: write 0 clears, 1 leaves as is */
 #define TIM_EGR_UG            (1u << 0)
 #define TIM_CCMR1_OC1M_PWM1   (0x6u << 4) /* OC1M = 110: PWM mode 1 (high while CNT < CCR1) */
 #define TIM_CCMR1_OC1PE       (1u << 3)   /* CCR1 preload: new duty at the next period */
@@ -170,6 +174,7 @@ typedef struct rm_reg_block {
 #define NVIC_ISER             RM_REG(SCS_BASE, 0x100u)
 
 /* IRQ numbers of the STM32F04x vector table (RM0091 table 37). */
+#define IRQ_TIM2              15u
 #define IRQ_USART1            27u
 #define IRQ_USART2            28u
 #define IRQ_COUNT             32u
