@@ -1,0 +1,379 @@
+"""N emulated STM32F042s running the firmware image, wired as the host engine wires nodes.
+
+:class:`ImageChain` is a :class:`robomat.sim.chain.Chain` whose nodes are :class:`Mcu`
+instances instead of the host-compiled core: the same wires (``links.Wire``: 115200 baud,
+latency, seeded faults, names ``"host>0"``, ``"i>i+1"``...), the same host link, commands,
+``solve``, counters and ``on_tick`` coupling, so the plant, tendons, sequencing, JSON and
+plots of ``robomat sim`` run on either engine.
+
+Bytes: a node's USART shifts each byte out in 10 bit times (BRR); the chain cuts the stream
+into frames by their length byte and puts each frame on its wire when its last byte is out,
+as one chunk started when its first byte was (the host engine's chunks are whole frames too,
+``uart_write`` being all or nothing). The receiver's USART gets the chunk's bytes one byte
+time apart from the chunk's arrival on (so a frame reaches the receiving core one frame time
+later than in the host engine, where a chunk is handed over at once).
+
+Time: every chip runs from its own instruction-derived clock (``mcu.py``); the chain
+advances all of them in lock step to the next global event (a wire arrival, an action, the
+coupling tick every ``tick_us``), never further than ``latency_us`` past the earliest
+moment a chip may be awake: a frame written in that window cannot arrive before its end,
+so no chip ever sees a byte late. Sleeping chips cost nothing until their next event.
+
+Node state (``kappa()``, ``tau()``, ``temps_c()``, link and node counters) is read from each
+chip's SRAM at the address of main's ``node`` with the field offsets from the image's DWARF,
+as a debugger would over SWD; ``set_state`` writes it there.
+"""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import heapq
+from collections import deque
+from collections.abc import Callable, Iterable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ... import ik
+from ... import protocol as P
+from ...errors import InputError
+from ...paths import build_dir
+from ...thermistor import load as load_thermistor
+from ..chain import LINK_STAT_FIELDS, Chain, _HostStream
+from ..links import LinkFaults, Wire, byte_time_us
+from .elf import Image, Member, load_image
+from .mcu import Mcu
+
+__all__ = ["ImageChain", "default_firmware", "cached_image"]
+
+Q16 = float(1 << 16)
+
+
+def default_firmware() -> Path:
+    return build_dir() / "fw" / "robomat.elf"
+
+
+@functools.lru_cache(maxsize=4)
+def _cached(path: str, mtime_ns: int) -> Image:
+    return load_image(path)
+
+
+def cached_image(path: Path | str | None = None) -> Image:
+    """The image at ``path`` (default ``build/fw/robomat.elf``), parsed once per version."""
+    p = Path(path) if path is not None else default_firmware()
+    if not p.exists():
+        raise InputError(f"firmware image {p} does not exist (make firmware builds it)")
+    return _cached(str(p.resolve()), p.stat().st_mtime_ns)
+
+
+class _Framer:
+    """Cuts one USART's byte stream into link frames by their length byte."""
+
+    def __init__(self, emit: Callable[[bytes, int], None]) -> None:
+        self.buf = bytearray()
+        self.start_cycle = 0
+        self.emit = emit
+
+    def byte(self, value: int, start_cycle: int) -> None:
+        if not self.buf:
+            self.start_cycle = start_cycle
+        self.buf.append(value)
+        length = self.buf[0]
+        if length < 5 or len(self.buf) >= length:  # a malformed length goes out alone
+            data, self.buf = bytes(self.buf), bytearray()
+            self.emit(data, self.start_cycle)
+
+
+class ImageChain(Chain):
+    """See the module docstring; the constructor takes Chain's arguments and ``firmware``
+    (an ELF path, default ``build/fw/robomat.elf``)."""
+
+    engine = "image"
+
+    def __init__(self, n: int, seed: int = 0, baud: int = 115200, latency_us: int = 50,
+                 tick_us: int = 10_000,
+                 link_faults: LinkFaults | dict[str, LinkFaults] | None = None,
+                 temp_c: float = 22.0, host: str = "link",
+                 length_m: float | None = None, firmware: Path | str | None = None,
+                 boot: bool = True) -> None:
+        if host not in ("link", "raw"):
+            raise InputError(f"host must be 'link' or 'raw', got {host!r}")
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise InputError(f"n must be an integer >= 1 node, got {n!r}")
+        if tick_us <= 0:
+            raise InputError(f"tick_us must be > 0, got {tick_us}")
+        self.host_mode = host
+        self.length_m = length_m
+        self.n = int(n)
+        self.seed = int(seed)
+        self.tick_us = int(tick_us)
+        self.image = cached_image(firmware)
+        self.build_id = self.image.build_id
+        self.now_us = 0
+        self._seq = 0
+        self._arrivals: list[tuple[int, int, int]] = []
+        self._actions: list[tuple[int, int, str, int]] = []
+        self._next_tick = 0
+        self.on_tick: Callable[[Chain], None] | None = None
+        self._wires: list[Wire] = []
+        self._dest: list[tuple[int, int]] = []
+        self._out: dict[tuple[int, int], int] = {}
+        self._quantum_us = max(1, int(latency_us))
+        self._byte_us = byte_time_us(baud)
+
+        def make(name: str, dest: tuple[int, int]) -> int:
+            f = link_faults.get(name) if isinstance(link_faults, dict) else link_faults
+            self._wires.append(Wire(name, baud, latency_us, self.seed, f))
+            self._dest.append(dest)
+            return len(self._wires) - 1
+
+        self._host_wire = make("host>0", (0, 0))
+        self._out[(0, 0)] = make("0>host", (-1, 0))
+        for i in range(self.n - 1):
+            self._out[(i, 1)] = make(f"{i}>{i + 1}", (i + 1, 0))
+            self._out[(i + 1, 0)] = make(f"{i + 1}>{i}", (i, 1))
+        self.unconnected_bytes = 0
+        self._counts = [[0, 0, 0, 0] for _ in range(self.n)]
+        self._node_addr = self.image.symbol("node.0")
+        self._node_layout = self.image.layout("rm_node_t")
+        self._room_adc = load_thermistor().adc_from_temperature(temp_c)
+        self.mcus: list[Mcu] = []
+        self.first_frame_us: list[int | None] = [None] * self.n
+        for i in range(self.n):
+            mcu = Mcu(self.image, f"node {i}")
+            mcu.adc.counts = self._room_adc
+            for port, usart in ((0, mcu.usart1), (1, mcu.usart2)):
+                framer = _Framer(functools.partial(self._emit, i, port))
+                usart.on_tx_byte = framer.byte
+            self.mcus.append(mcu)
+        self.running = np.ones(self.n, dtype=np.uint8)
+        self.host_stream = _HostStream(self)
+        self.link = P.Link(self.host_stream, clock_us=lambda: self.now_us)
+        self.inbox: list[P.Message] = []
+        self._host_out: deque[bytes] = deque()
+        self._digest = hashlib.sha256()
+        if boot:
+            # every chip through its startup and first tick: bytes sent to a USART that is
+            # not enabled yet would be lost (the link would recover, later)
+            self.run(2 * self.tick_us / 1e6)
+
+    # ------------------------------------------------------------------ bytes out
+    def _emit(self, i: int, port: int, data: bytes, start_cycle: int) -> None:
+        start_us = start_cycle * 1_000_000 // Mcu.CLOCK_HZ
+        if self.first_frame_us[i] is None:
+            self.first_frame_us[i] = start_us
+        self._count_frames(i, data)
+        wid = self._out.get((i, port))
+        if wid is None:
+            self.unconnected_bytes += len(data)
+            return
+        t = self._wires[wid].send(start_us, data)
+        if t is not None:
+            self._seq += 1
+            heapq.heappush(self._arrivals, (max(t, self.now_us), self._seq, wid))
+
+    def _deliver(self, wid: int, now: int) -> None:
+        data = self._wires[wid].take(now)
+        if not data:
+            return
+        self._digest.update(f"{now}:{wid}:".encode() + data)
+        node, port = self._dest[wid]
+        if node < 0:
+            self.host_stream._rx += data
+            self._pump_host()
+            return
+        if not self.running[node]:
+            return
+        mcu = self.mcus[node]
+        (mcu.usart1 if port == 0 else mcu.usart2).receive(data, now * 48)
+
+    # ------------------------------------------------------------------ the scheduler
+    def _advance(self, t_us: int) -> None:
+        end = t_us * (Mcu.CLOCK_HZ // 1_000_000)
+        for i, mcu in enumerate(self.mcus):
+            if self.running[i]:
+                mcu.run_until(end)
+            else:
+                mcu.cycles = max(mcu.cycles, end)
+
+    def _earliest_awake_us(self) -> int | None:
+        best: int | None = None
+        for i, mcu in enumerate(self.mcus):
+            if not self.running[i] or mcu.halted:
+                continue
+            if not mcu.sleeping:
+                return self.now_us
+            c = mcu.next_event_cycle()
+            if c is not None:
+                t = c // (Mcu.CLOCK_HZ // 1_000_000)
+                best = t if best is None or t < best else best
+        return best
+
+    def _tick(self) -> None:
+        self._next_tick += self.tick_us
+        if self.on_tick is not None:
+            self.on_tick(self)
+
+    def step(self) -> None:
+        """Advance every chip to the next event (an arrival, an action, the coupling tick,
+        or ``latency_us`` past the earliest awake chip) and handle it."""
+        t = self._next_tick
+        if self._arrivals and self._arrivals[0][0] < t:
+            t = self._arrivals[0][0]
+        if self._actions and self._actions[0][0] < t:
+            t = self._actions[0][0]
+        awake = self._earliest_awake_us()
+        if awake is not None:
+            t = min(t, max(awake, self.now_us) + self._quantum_us)
+        t = max(t, self.now_us)
+        if t > self.now_us:
+            self._advance(t)
+            self.now_us = t
+        now = self.now_us
+        while self._actions and self._actions[0][0] <= now:
+            _, _, kind, i = heapq.heappop(self._actions)
+            self._do_action(kind, i)
+        while self._arrivals and self._arrivals[0][0] <= now:
+            _, _, wid = heapq.heappop(self._arrivals)
+            self._deliver(wid, now)
+        if self._next_tick <= now:
+            self._tick()
+
+    def run(self, dt_s: float) -> None:
+        end = self.now_us + int(round(dt_s * 1e6))
+        while self.now_us < end:
+            t = min([self._next_tick] + [a[0] for a in self._arrivals[:1]]
+                    + [a[0] for a in self._actions[:1]])
+            if t > end:
+                # nothing global before the end: the chips still run up to it
+                awake = self._earliest_awake_us()
+                step_to = end if awake is None else min(end, max(awake, self.now_us)
+                                                        + self._quantum_us)
+                self._advance(step_to)
+                self.now_us = step_to
+                continue
+            self.step()
+
+    def _do_action(self, kind: str, i: int) -> None:
+        mcu = self.mcus[i]
+        if kind == "stop":
+            self.running[i] = 0
+            mcu.halted = True
+        elif kind == "reset":
+            for wid, (node, _) in enumerate(self._dest):
+                if node == i:
+                    self._wires[wid].clear()
+            self.running[i] = 1
+            mcu.cycles = max(mcu.cycles, self.now_us * 48)
+            mcu.pin_reset()
+        elif kind == "hang":
+            self._hang(i)
+
+    # ------------------------------------------------------------------ image-only faults
+    def hang(self, i: int, at_s: float | None = None) -> None:
+        """Node i's main loop hangs (a branch to itself; interrupts still run): its SysTick
+        deadline must cut the heater, then its IWDG must reset the chip."""
+        self._schedule("hang", i, at_s)
+
+    def _hang(self, i: int) -> None:
+        from unicorn import arm_const as A
+
+        mcu = self.mcus[i]
+        # `b .` at the bottom of the stack region, which the stack never reaches (the
+        # static bound is 1 KiB of 4 KiB free): the thread continues there, handlers run.
+        spin = mcu.stack_bottom
+        mcu.uc.mem_write(spin, b"\xfe\xe7")
+        if mcu.active:  # in a handler: the thread resumes at the spin on return
+            sp = mcu.uc.reg_read(A.UC_ARM_REG_SP)
+            # the thread's frame is the outermost one; with nesting it sits above others
+            depth = len(mcu.active) - 1
+            frame = sp + 32 * depth
+            mcu.uc.mem_write(frame + 24, spin.to_bytes(4, "little"))
+        else:
+            mcu.uc.reg_write(A.UC_ARM_REG_PC, spin)
+            mcu.uc.reg_write(A.UC_ARM_REG_PRIMASK, 0)
+        mcu.sleeping = False
+
+    # ------------------------------------------------------------------ node state in SRAM
+    def _member(self, *path: Any) -> Member:
+        m = self._node_layout.get(tuple(path))
+        if m is None:
+            raise KeyError(f"rm_node_t has no field {'.'.join(map(str, path))}")
+        return m
+
+    def _read(self, i: int, m: Member, base: int | None = None) -> int:
+        addr = (self._node_addr if base is None else base) + m.offset
+        raw = bytes(self.mcus[i].uc.mem_read(addr, m.size))
+        return int.from_bytes(raw, "little", signed=m.signed)
+
+    def node_value(self, i: int, *path: Any) -> int:
+        """One scalar field of node i's rm_node_t, read from its SRAM."""
+        return self._read(i, self._member(*path))
+
+    def _node_field(self, name: str) -> np.ndarray:
+        m = self._member("stats", name)
+        return np.array([self._read(i, m) for i in range(self.n)], dtype=np.int64)
+
+    def kappa(self) -> np.ndarray:
+        m = self._member("kappa_q16")
+        return np.array([self._read(i, m) / Q16 for i in range(self.n)])
+
+    def tau(self) -> np.ndarray:
+        m = self._member("tau_q16")
+        return np.array([self._read(i, m) / Q16 for i in range(self.n)])
+
+    def temps_c(self) -> np.ndarray:
+        m = self._member("heater", "temp_c_q8")
+        return np.array([self._read(i, m) / 256.0 for i in range(self.n)])
+
+    def set_state(self, kappa: Iterable[float], tau: Iterable[float]) -> None:
+        k, t = list(kappa), [float(ik.wrap_angle(v)) for v in tau]
+        if len(k) != self.n or len(t) != self.n:
+            raise InputError(f"need {self.n} curvatures and twists")
+        mk, mt = self._member("kappa_q16"), self._member("tau_q16")
+        for i in range(self.n):
+            uc = self.mcus[i].uc
+            uc.mem_write(self._node_addr + mk.offset,
+                         int(round(k[i] * Q16)).to_bytes(4, "little", signed=True))
+            uc.mem_write(self._node_addr + mt.offset,
+                         int(round(t[i] * Q16)).to_bytes(4, "little", signed=True))
+
+    def link_stats(self) -> list[dict[str, dict[str, int]]]:
+        return [{name: {f: self.node_value(i, "link", p, "stats", f) for f in LINK_STAT_FIELDS}
+                 for p, name in ((0, "base"), (1, "tip"))} for i in range(self.n)]
+
+    def node_stats(self) -> list[dict[str, int]]:
+        names = ("rx_messages", "tx_messages", "rx_bytes", "tx_bytes", "ik_messages",
+                 "ik_bytes", "forwarded", "dropped")
+        return [{k: self.node_value(i, "stats", k) for k in names} for i in range(self.n)]
+
+    # ------------------------------------------------------------------ the plant's side
+    def set_adc(self, i: int, counts: int) -> None:
+        if not 0 <= int(counts) <= 4095:
+            raise InputError(f"ADC counts {counts} outside 0..4095")
+        self.mcus[i].adc.counts = int(counts)
+
+    def set_adc_all(self, counts: Iterable[int] | np.ndarray) -> None:
+        c = np.clip(np.asarray(counts, dtype=np.int64), 0, 4095)
+        if c.shape != (self.n,):
+            raise InputError(f"need {self.n} ADC values, got shape {c.shape}")
+        for mcu, v in zip(self.mcus, c.tolist(), strict=True):
+            mcu.adc.counts = v
+
+    def duties(self) -> np.ndarray:
+        """Each chip's heater gate duty, from its TIM3 and GPIOA registers."""
+        return np.array([m.heater_duty() for m in self.mcus])
+
+    def adc_for_temp(self, temp_c: float) -> int:
+        return load_thermistor().adc_from_temperature(temp_c)
+
+    # ------------------------------------------------------------------ image figures
+    def executed_cycles(self) -> np.ndarray:
+        """Cycles every chip spent executing since power-on (its clock minus its sleep;
+        one cycle per executed half-word of code, see mcu.py)."""
+        return np.array([m.executed_cycles for m in self.mcus], dtype=np.int64)
+
+    def stack_high_water_bytes(self) -> list[int]:
+        return [m.stack_high_water_bytes() for m in self.mcus]

@@ -1,0 +1,437 @@
+"""One emulated STM32F042F6P6: Unicorn's Cortex-M0 (Thumb, M-class) and ST's peripherals.
+
+Memory: 32 KiB flash at 0x08000000 (from the ELF's PT_LOAD segments; stores only through
+the flash interface's PG), 6 KiB SRAM at 0x20000000, the peripherals through ``mmio_map``
+(a read hook on plain memory cannot change what the CPU reads). Unicorn has no NVIC, so
+this class is it: between runs it takes the highest-priority pending, enabled exception
+(PRIMASK and the active exception's priority permitting), pushes the 8-word frame, sets
+IPSR and LR = EXC_RETURN and jumps to the vector; a branch to EXC_RETURN stops Unicorn
+with UC_ERR_EXCEPTION at pc 0xfffffff8 / 0xfffffff0, where the frame is popped here.
+
+Cycle model (deterministic, from executed instructions only): one cycle per 16-bit
+half-word of code executed (a 16-bit instruction 1, BL 2), charged when a translation
+block starts; 16 cycles per exception entry and per return (the M0's figures); no flash
+wait states, no bus stalls. A run stops at the first block boundary at or after the next
+peripheral event (a byte, a compare match, SysTick, the watchdog), so events are handled
+within one block of their time. WFI stops the run (Unicorn does); the chip then sleeps
+and its clock jumps to the next event, which is why the firmware's main loop sleeps.
+"""
+
+from __future__ import annotations
+
+import heapq
+import struct
+from collections.abc import Callable
+
+from unicorn import (
+    UC_ARCH_ARM,
+    UC_ERR_EXCEPTION,
+    UC_HOOK_BLOCK,
+    UC_HOOK_MEM_WRITE,
+    UC_MODE_MCLASS,
+    UC_MODE_THUMB,
+    Uc,
+    UcError,
+)
+from unicorn import arm_const as A
+
+from . import peripherals as per
+from . import svd
+from .elf import Image
+
+__all__ = ["Mcu", "STACK_PAINT"]
+
+STACK_PAINT = 0xA5A5A5A5
+_FRAME_REGS = (A.UC_ARM_REG_R0, A.UC_ARM_REG_R1, A.UC_ARM_REG_R2, A.UC_ARM_REG_R3,
+               A.UC_ARM_REG_R12, A.UC_ARM_REG_LR, A.UC_ARM_REG_PC, A.UC_ARM_REG_XPSR)
+_MMIO_WINDOWS = ((0x40000000, 0x8000), (0x40010000, 0x4000), (0x40020000, 0x4000),
+                 (0x48000000, 0x1800))
+_WFI = 0xBF30
+_HARDFAULT = 3
+_SYSTICK = 15
+
+
+class Mcu:
+    CLOCK_HZ = 48_000_000
+    FLASH_BASE = 0x08000000
+    FLASH_BYTES = 32 * 1024
+    SRAM_BASE = 0x20000000
+    SRAM_BYTES = 6 * 1024
+
+    def __init__(self, image: Image, name: str = "mcu") -> None:
+        self.image = image
+        self.name = name
+        self.cycles = 0
+        self._events: list[tuple[int, int, Callable[[], None]]] = []
+        self._seq = 0
+        self.halted = False          # powered off (Chain.stop) or locked up
+        self.sleeping = False
+        self.active: list[int] = []  # exception numbers, innermost last
+        self.faults: list[str] = []  # HardFaults taken, with their cause
+        self.resets = 0
+        self.watchdog_resets = 0
+        self.exceptions_taken = 0
+        self.executed_cycles = 0     # cycles spent executing (the clock minus sleep)
+        self.runs = 0
+        self._error: BaseException | None = None
+        self._reset_request: str | None = None
+        self._stopped = False
+        self.stop_cycles = 0
+        self.uc = uc = Uc(UC_ARCH_ARM, UC_MODE_THUMB | UC_MODE_MCLASS)
+        uc.mem_map(self.FLASH_BASE, self.FLASH_BYTES)
+        uc.mem_write(self.FLASH_BASE, image.flash_bytes(self.FLASH_BASE, self.FLASH_BYTES))
+        uc.mem_map(self.SRAM_BASE, self.SRAM_BYTES)
+        self.models = per.MODELS(self)
+        self.by_name = {m.name: m for m in self.models}
+        self.rcc: per.Rcc = self.by_name["RCC"]  # type: ignore[assignment]
+        self.flash: per.FlashInterface = self.by_name["Flash"]  # type: ignore[assignment]
+        self.gpioa: per.Gpio = self.by_name["GPIOA"]  # type: ignore[assignment]
+        self.usart1: per.Usart = self.by_name["USART1"]  # type: ignore[assignment]
+        self.usart2: per.Usart = self.by_name["USART2"]  # type: ignore[assignment]
+        self.adc: per.Adc = self.by_name["ADC"]  # type: ignore[assignment]
+        self.tim2: per.Timer = self.by_name["TIM2"]  # type: ignore[assignment]
+        self.tim3: per.Timer = self.by_name["TIM3"]  # type: ignore[assignment]
+        self.iwdg: per.Iwdg = self.by_name["IWDG"]  # type: ignore[assignment]
+        self.scs = per.Scs(self)
+        dev = svd.load()
+        self._irq_of = [(m, dev.interrupt(m.name)) for m in
+                        (self.usart1, self.usart2, self.tim2, self.tim3)]
+        self._blocks: dict[int, per.Peripheral] = {}
+        for m in self.models:
+            for off in range(0, m.SIZE, 0x400):
+                self._blocks[m.base + off] = m
+        for base, size in _MMIO_WINDOWS:
+            uc.mmio_map(base, size, self._mmio_read, base, self._mmio_write, base)
+        uc.mmio_map(self.scs.base, 0x1000, self._scs_read, None, self._scs_write, None)
+        uc.hook_add(UC_HOOK_BLOCK, self._block)
+        uc.hook_add(UC_HOOK_MEM_WRITE, self._flash_store, begin=self.FLASH_BASE,
+                    end=self.FLASH_BASE + self.FLASH_BYTES - 1)
+        self._vectors = image.flash_bytes(self.FLASH_BASE, 0xC0)
+        self.stack_bottom = image.symbol("_ebss")
+        self.stack_top = image.symbol("_estack")
+        # power-on: SRAM is painted below the initial stack, so the high-water mark is the
+        # lowest word the image ever changed (startup only clears .data and .bss)
+        paint = struct.pack("<I", STACK_PAINT) * ((self.stack_top - self.stack_bottom) // 4)
+        uc.mem_write(self.stack_bottom, paint)
+        self.rcc.set_reset_flag("PORRSTF")
+        self._core_reset()
+
+    # ------------------------------------------------------------------ time & events
+    def at(self, cycle: int, callback: Callable[[], None]) -> None:
+        """Run ``callback`` when the chip's clock reaches ``cycle``."""
+        self._seq += 1
+        heapq.heappush(self._events, (cycle, self._seq, callback))
+
+    def next_event_cycle(self) -> int | None:
+        return self._events[0][0] if self._events else None
+
+    @property
+    def time_us(self) -> int:
+        return self.cycles * 1_000_000 // self.CLOCK_HZ
+
+    def _run_events(self) -> None:
+        ev = self._events
+        while ev and ev[0][0] <= self.cycles:
+            _, _, cb = heapq.heappop(ev)
+            cb()
+            if self._reset_request:
+                self._do_reset()
+
+    # ------------------------------------------------------------------ memory hooks
+    def _fail(self, exc: BaseException) -> None:
+        if self._error is None:
+            self._error = exc
+        self.uc.emu_stop()
+
+    def _model(self, address: int) -> per.Peripheral:
+        m = self._blocks.get(address & ~0x3FF)
+        if m is None:
+            dev = svd.load()
+            owner = next((p.name for p in dev.peripherals.values()
+                          if p.base <= address < p.base + 0x400), None)
+            raise per.UnimplementedRegister(
+                f"access to {owner or 'unmapped peripheral space'} at {address:#010x}: "
+                f"no model implements it")
+        return m
+
+    def _mmio_read(self, uc: Uc, offset: int, size: int, base: int) -> int:
+        address = base + offset
+        try:
+            m = self._model(address)
+            return m.read(address - m.base, size)
+        except BaseException as exc:  # noqa: BLE001 - re-raised after emu_start returns
+            self._fail(exc)
+            return 0
+
+    def _mmio_write(self, uc: Uc, offset: int, size: int, value: int, base: int) -> None:
+        address = base + offset
+        try:
+            m = self._model(address)
+            m.write(address - m.base, size, value)
+        except BaseException as exc:  # noqa: BLE001
+            self._fail(exc)
+
+    def _scs_read(self, uc: Uc, offset: int, size: int, _: object) -> int:
+        try:
+            return self.scs.read(offset, size)
+        except BaseException as exc:  # noqa: BLE001
+            self._fail(exc)
+            return 0
+
+    def _scs_write(self, uc: Uc, offset: int, size: int, value: int, _: object) -> None:
+        try:
+            self.scs.write(offset, size, value)
+        except BaseException as exc:  # noqa: BLE001
+            self._fail(exc)
+
+    def _flash_store(self, uc: Uc, access: int, address: int, size: int, value: int,
+                     _: object) -> None:
+        try:
+            self.flash.program(address, size, value)
+        except BaseException as exc:  # noqa: BLE001
+            self._fail(exc)
+
+    def flash_read(self, address: int, size: int) -> bytes:
+        return bytes(self.uc.mem_read(address, size))
+
+    def flash_write(self, address: int, data: bytes) -> None:
+        self.uc.mem_write(address, data)
+
+    def read_u32(self, address: int) -> int:
+        return int.from_bytes(self.uc.mem_read(address, 4), "little")
+
+    def _block(self, uc: Uc, address: int, size: int, _: object) -> None:
+        if self.cycles >= self.stop_cycles:
+            self._stopped = True
+            uc.emu_stop()
+            return
+        self.cycles += size >> 1
+        self.executed_cycles += size >> 1
+
+    # ------------------------------------------------------------------ exceptions
+    def irq_lines(self) -> int:
+        lines = 0
+        for m, irq in self._irq_of:
+            if m.irq_line():
+                lines |= 1 << irq
+        return lines
+
+    def _priority(self, exc: int) -> int:
+        if exc == 2:
+            return -2
+        if exc == _HARDFAULT:
+            return -1
+        if exc == _SYSTICK:
+            return self.scs.systick_priority()
+        if exc >= 16:
+            return self.scs.irq_priority(exc - 16)
+        return self.scs.shpr2 >> 30 if exc == 11 else 0
+
+    def _pending(self) -> list[int]:
+        out = [_SYSTICK] if self.scs.systick_pending else []
+        bits = (self.scs.pending | self.irq_lines()) & self.scs.enabled
+        irq = 0
+        while bits:
+            if bits & 1:
+                out.append(16 + irq)
+            bits >>= 1
+            irq += 1
+        return out
+
+    def icsr(self) -> int:
+        active = self.active[-1] if self.active else 0
+        pend = self._pending()
+        return active | ((min(pend) if pend else 0) << 12) | (
+            (1 << 26) if self.scs.systick_pending else 0)
+
+    def _take_exception(self) -> bool:
+        pend = self._pending()
+        if not pend:
+            return False
+        current = min((self._priority(e) for e in self.active), default=4)
+        if self.uc.reg_read(A.UC_ARM_REG_PRIMASK) & 1:
+            current = min(current, 0)
+        best = min(pend, key=lambda e: (self._priority(e), e))
+        if self._priority(best) >= current:
+            return False
+        self._enter(best)
+        return True
+
+    def _enter(self, exc: int) -> None:
+        uc = self.uc
+        if exc == _SYSTICK:
+            self.scs.systick_pending = False
+        elif exc >= 16:
+            self.scs.pending &= ~(1 << (exc - 16))
+        values = [uc.reg_read(r) for r in _FRAME_REGS]
+        sp = uc.reg_read(A.UC_ARM_REG_SP)
+        xpsr = values[7] | 0x01000000
+        if sp & 4:  # the frame is 8-byte aligned; bit 9 of the stacked xPSR says so
+            sp -= 4
+            xpsr |= 1 << 9
+        sp -= 32
+        if sp < self.SRAM_BASE:
+            self._lockup(f"stack overflow into {sp:#010x} on exception {exc} entry")
+            return
+        values[7] = xpsr
+        uc.mem_write(sp, struct.pack("<8I", *values))
+        uc.reg_write(A.UC_ARM_REG_SP, sp)
+        ipsr = values[7] & 0x1FF
+        uc.reg_write(A.UC_ARM_REG_LR, 0xFFFFFFF9 if ipsr == 0 else 0xFFFFFFF1)
+        uc.reg_write(A.UC_ARM_REG_XPSR, 0x01000000 | exc)
+        vector = struct.unpack_from("<I", self._vectors, 4 * exc)[0]
+        uc.reg_write(A.UC_ARM_REG_PC, vector & ~1)
+        self.active.append(exc)
+        self.sleeping = False
+        self.exceptions_taken += 1
+        self.cycles += 16
+        self.executed_cycles += 16
+
+    def _return(self, pc: int) -> None:
+        uc = self.uc
+        if not self.active:
+            raise per.ImageError(f"{self.name}: exception return to {pc:#x} in thread mode")
+        if pc & 0xF not in (0x8, 0x0):
+            raise per.ImageError(f"{self.name}: EXC_RETURN {pc | 1:#x} (process stack) is "
+                                 f"not used by this firmware")
+        sp = uc.reg_read(A.UC_ARM_REG_SP)
+        values = struct.unpack("<8I", uc.mem_read(sp, 32))
+        for reg, v in zip(_FRAME_REGS[:7], values[:7], strict=True):
+            uc.reg_write(reg, v)
+        sp += 32 + (4 if values[7] & (1 << 9) else 0)
+        uc.reg_write(A.UC_ARM_REG_SP, sp)
+        uc.reg_write(A.UC_ARM_REG_XPSR, values[7] & ~(1 << 9))
+        uc.reg_write(A.UC_ARM_REG_PC, values[6] & ~1)
+        self.active.pop()
+        self.cycles += 16
+        self.executed_cycles += 16
+
+    def _lockup(self, why: str) -> None:
+        self.faults.append(why)
+        self.halted = True
+
+    def _hardfault(self, why: str) -> None:
+        if _HARDFAULT in self.active or 2 in self.active:
+            self._lockup(f"lockup: {why} inside the HardFault handler")
+            return
+        self.faults.append(why)
+        self._enter(_HARDFAULT)
+
+    # ------------------------------------------------------------------ reset
+    def _core_reset(self) -> None:
+        uc = self.uc
+        sp, pc = struct.unpack_from("<II", self._vectors, 0)
+        for r in range(A.UC_ARM_REG_R0, A.UC_ARM_REG_R12 + 1):
+            uc.reg_write(r, 0)
+        uc.reg_write(A.UC_ARM_REG_SP, sp)
+        uc.reg_write(A.UC_ARM_REG_LR, 0xFFFFFFFF)
+        uc.reg_write(A.UC_ARM_REG_PRIMASK, 0)
+        uc.reg_write(A.UC_ARM_REG_XPSR, 0x01000000)
+        uc.reg_write(A.UC_ARM_REG_PC, pc & ~1)
+        self.active = []
+        self.sleeping = False
+
+    def chip_reset(self, flag: str) -> None:
+        """A system reset (IWDG, AIRCR.SYSRESETREQ, NRST): flag is the RCC_CSR flag it
+        sets. Taken at the next instruction boundary."""
+        self._reset_request = flag
+        self.uc.emu_stop()
+
+    def _do_reset(self) -> None:
+        flag = self._reset_request or "PINRSTF"
+        self._reset_request = None
+        self._events = []
+        for m in self.models:
+            m.reset()
+        self.scs.reset()
+        self.rcc.set_reset_flag(flag)
+        if flag == "IWDGRSTF":
+            self.watchdog_resets += 1
+        self.resets += 1
+        self.halted = False
+        self._core_reset()
+
+    def pin_reset(self) -> None:
+        """NRST pulled low and released."""
+        self._reset_request = "PINRSTF"
+        self._do_reset()
+
+    # ------------------------------------------------------------------ running
+    def run_until(self, end_cycles: int) -> None:
+        """Execute (or sleep) until the chip's clock reaches ``end_cycles``."""
+        while not self.halted:
+            if self._events and self._events[0][0] <= self.cycles:
+                self._run_events()
+            if self.cycles >= end_cycles:
+                return
+            if self.sleeping:
+                if not self._pending():
+                    nxt = self.next_event_cycle()
+                    self.cycles = end_cycles if nxt is None or nxt > end_cycles else nxt
+                    continue
+                self.sleeping = False
+                if self.uc.reg_read(A.UC_ARM_REG_PRIMASK) & 1:
+                    # woken with interrupts masked (the board's sleep): run to the next
+                    # block boundary, past its CPSIE, so the interrupt is taken there
+                    self._execute(self.cycles + 1)
+                    continue
+            self._take_exception()
+            if self.halted:
+                return
+            nxt = self.next_event_cycle()
+            self._execute(end_cycles if nxt is None or nxt > end_cycles else nxt)
+        self.cycles = max(self.cycles, end_cycles)
+
+    def _execute(self, stop_cycles: int) -> None:
+        uc = self.uc
+        self.stop_cycles = stop_cycles
+        self._stopped = False
+        pc = uc.reg_read(A.UC_ARM_REG_PC)
+        self.runs += 1
+        try:
+            uc.emu_start(pc | 1, 0)
+        except UcError as exc:
+            pc = uc.reg_read(A.UC_ARM_REG_PC)
+            if self._error is not None:
+                pass
+            elif exc.errno == UC_ERR_EXCEPTION and pc >= 0xFFFFFFF0:
+                self._return(pc)
+                return
+            else:
+                self._hardfault(f"{exc} at pc {pc:#010x}")
+                return
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise err
+        if self._reset_request:
+            self._do_reset()
+            return
+        if self._stopped:
+            return
+        pc = uc.reg_read(A.UC_ARM_REG_PC)
+        if int.from_bytes(uc.mem_read(pc - 2, 2), "little") == _WFI:
+            self.sleeping = True
+            return
+        raise per.ImageError(f"{self.name}: emulation stopped at {pc:#010x} for no reason")
+
+    # ------------------------------------------------------------------ what the plant sees
+    def heater_duty(self) -> float:
+        """The MOSFET gate's duty: TIM3 CH1 when PA6 is AF1, the ODR bit when it is an
+        output, off (gate pull-down) otherwise."""
+        if self.halted:
+            return 0.0
+        mode = self.gpioa.mode(6)
+        if mode == 2 and self.gpioa.af(6) == 1:
+            return self.tim3.pwm_duty()
+        if mode == 1:
+            return 1.0 if self.gpioa.regs["ODR"] & (1 << 6) else 0.0
+        return 0.0
+
+    def stack_high_water_bytes(self) -> int:
+        """Deepest stack use since power-on: bytes below the top that are not the paint."""
+        data = bytes(self.uc.mem_read(self.stack_bottom, self.stack_top - self.stack_bottom))
+        words = struct.unpack(f"<{len(data) // 4}I", data)
+        for k, w in enumerate(words):
+            if w != STACK_PAINT:
+                return self.stack_top - (self.stack_bottom + 4 * k)
+        return 0

@@ -1,0 +1,778 @@
+"""Models of the STM32F042 peripherals the board drives, register for register.
+
+Each model is a :class:`Peripheral`: its registers, their offsets and reset values come from
+the SVD (``svd.py``); a model lists the registers it implements (plain storage unless it has
+a ``read_X`` / ``write_X`` method) and any other access raises
+:class:`UnimplementedRegister` naming the register, never a silent zero. Time is the chip's
+cycle counter (``mcu.cycles``, 48 MHz); a model that must act later (a byte leaving the shift
+register, a compare match, the watchdog running out) puts an event on the chip's queue with
+``mcu.at(cycle, callback)`` and cancels stale ones with a generation number.
+
+How to add a peripheral: subclass :class:`Peripheral` with its SVD name and ``IMPLEMENTED``
+registers, write ``read_<REG>`` / ``write_<REG>`` for those with behaviour (``value`` is the
+whole 32-bit register; byte and half-word accesses are merged by the base class), and list
+it in ``mcu.MODELS``. Its interrupt line is ``irq_line()``, polled by the NVIC model.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Callable
+from typing import TYPE_CHECKING
+
+from . import svd
+
+if TYPE_CHECKING:
+    from .mcu import Mcu
+
+__all__ = ["ImageError", "UnimplementedRegister", "Peripheral", "MODELS"]
+
+
+class ImageError(RuntimeError):
+    """The emulated chip did something the models cannot follow."""
+
+
+class UnimplementedRegister(ImageError):
+    """The image touched a register (or address) no model implements."""
+
+
+class Peripheral:
+    SVD_NAME = ""
+    IMPLEMENTED: frozenset[str] = frozenset()
+    SIZE = 0x400
+
+    def __init__(self, mcu: Mcu, svd_name: str | None = None) -> None:
+        self.mcu = mcu
+        self.svd = svd.load()[svd_name or self.SVD_NAME]
+        self.name = self.svd.name
+        self.base = self.svd.base
+        self.by_offset: dict[int, str] = {}
+        for reg in self.svd.registers.values():
+            # CCMR1_Output / CCMR1_Input share an offset: the header's name is the prefix
+            self.by_offset.setdefault(reg.offset, reg.name.split("_Output")[0]
+                                      .split("_Input")[0])
+        self.regs: dict[str, int] = {}
+        self.reset()
+
+    def reset(self) -> None:
+        self.regs = {}
+        for reg in self.svd.registers.values():
+            self.regs.setdefault(self.by_offset[reg.offset], reg.reset_value)
+
+    def field(self, reg: str, name: str) -> svd.Field:
+        for r in self.svd.registers.values():
+            if r.name.startswith(reg) and name in r.fields:
+                return r.fields[name]
+        raise KeyError(f"{self.name}.{reg}.{name}")
+
+    def bit(self, reg: str, name: str) -> int:
+        return self.field(reg, name).mask
+
+    def _reg(self, offset: int, write: bool) -> str:
+        name = self.by_offset.get(offset & ~3)
+        if name is None or name not in self.IMPLEMENTED:
+            what = f"{self.name}.{name}" if name else f"{self.name}+{offset:#x}"
+            raise UnimplementedRegister(
+                f"{'write to' if write else 'read of'} {what} ({self.base + offset:#010x}): "
+                f"not implemented by the {type(self).__name__} model")
+        return name
+
+    def read(self, offset: int, size: int) -> int:
+        name = self._reg(offset, False)
+        fn = getattr(self, "read_" + name, None)
+        value = fn() if fn is not None else self.regs[name]
+        shift = 8 * (offset & 3)
+        return (value >> shift) & ((1 << (8 * size)) - 1)
+
+    def write(self, offset: int, size: int, value: int) -> None:
+        name = self._reg(offset, True)
+        if size < 4:  # a narrow store replaces its bytes of the register
+            shift = 8 * (offset & 3)
+            mask = ((1 << (8 * size)) - 1) << shift
+            value = (self.regs[name] & ~mask) | ((value << shift) & mask)
+        fn = getattr(self, "write_" + name, None)
+        if fn is not None:
+            fn(value & 0xFFFFFFFF)
+        else:
+            self.regs[name] = value & 0xFFFFFFFF
+
+    def irq_line(self) -> bool:
+        return False
+
+
+class Rcc(Peripheral):
+    """Ready flags follow their enables at once; SWS follows SW; CSR's reset flags."""
+
+    SVD_NAME = "RCC"
+    IMPLEMENTED = frozenset({"CR", "CFGR", "CIR", "AHBENR", "APB2ENR", "APB1ENR", "CSR",
+                             "CR2", "CFGR2", "CFGR3", "BDCR", "AHBRSTR", "APB1RSTR",
+                             "APB2RSTR"})
+
+    def reset(self) -> None:
+        flags = self.regs.get("CSR", 0) & 0xFF000000 if self.regs else 0
+        super().reset()
+        self.regs["CSR"] |= flags
+
+    def write_CR(self, value: int) -> None:
+        for on, rdy in (("HSION", "HSIRDY"), ("HSEON", "HSERDY"), ("PLLON", "PLLRDY")):
+            value = (value | self.bit("CR", rdy)) if value & self.bit("CR", on) \
+                else (value & ~self.bit("CR", rdy))
+        self.regs["CR"] = value
+
+    def write_CFGR(self, value: int) -> None:
+        sw = self.field("CFGR", "SW")
+        sws = self.field("CFGR", "SWS")
+        value = (value & ~sws.mask) | (((value & sw.mask) >> sw.bit_offset) << sws.bit_offset)
+        self.regs["CFGR"] = value
+
+    def write_CR2(self, value: int) -> None:
+        if value & self.bit("CR2", "HSI14ON"):
+            value |= self.bit("CR2", "HSI14RDY")
+        self.regs["CR2"] = value
+
+    def write_CSR(self, value: int) -> None:
+        flags = self.regs["CSR"] & 0xFE000000
+        if value & self.bit("CSR", "RMVF"):
+            flags = 0
+        if value & self.bit("CSR", "LSION"):
+            value |= self.bit("CSR", "LSIRDY")
+        else:
+            value &= ~self.bit("CSR", "LSIRDY")
+        self.regs["CSR"] = (value & 0x00FFFFFF) | flags
+
+    def set_reset_flag(self, name: str) -> None:
+        self.regs["CSR"] = (self.regs["CSR"] & ~self.bit("CSR", "RMVF")) \
+            | self.bit("CSR", name)
+
+
+class FlashInterface(Peripheral):
+    """ACR; KEYR unlock sequence; page erase (PER, AR, STRT) and half-word programming (PG)
+    of the main flash, with EOP / PGERR / WRPRTERR as in RM0091 3.2."""
+
+    SVD_NAME = "Flash"
+    IMPLEMENTED = frozenset({"ACR", "KEYR", "SR", "CR", "AR", "OBR", "WRPR"})
+    KEYS = (0x45670123, 0xCDEF89AB)
+    PAGE_BYTES = 1024
+
+    def reset(self) -> None:
+        super().reset()
+        self._key_step = 0
+
+    def write_ACR(self, value: int) -> None:
+        # PRFTBS (read-only) follows PRFTBE
+        prft = self.bit("ACR", "PRFTBE")
+        value = (value & ~self.bit("ACR", "PRFTBS")) | (
+            self.bit("ACR", "PRFTBS") if value & prft else 0)
+        self.regs["ACR"] = value
+
+    def write_KEYR(self, value: int) -> None:
+        if value == self.KEYS[self._key_step]:
+            self._key_step += 1
+            if self._key_step == 2:
+                self.regs["CR"] &= ~self.bit("CR", "LOCK")
+                self._key_step = 0
+        else:  # a wrong key locks the interface until the next reset (RM0091 3.2.2)
+            self._key_step = 0
+            self.regs["CR"] |= self.bit("CR", "LOCK")
+
+    def write_SR(self, value: int) -> None:
+        clear = value & (self.bit("SR", "EOP") | self.bit("SR", "PGERR")
+                         | self.bit("SR", "WRPRT"))
+        self.regs["SR"] &= ~clear
+
+    def write_CR(self, value: int) -> None:
+        if self.regs["CR"] & self.bit("CR", "LOCK"):
+            value = self.regs["CR"] | (value & self.bit("CR", "LOCK"))
+            self.regs["CR"] = value
+            return
+        self.regs["CR"] = value
+        if value & self.bit("CR", "STRT") and value & self.bit("CR", "PER"):
+            page = (self.regs["AR"] - self.mcu.FLASH_BASE) // self.PAGE_BYTES
+            if 0 <= page < self.mcu.FLASH_BYTES // self.PAGE_BYTES:
+                self.mcu.flash_write(self.mcu.FLASH_BASE + page * self.PAGE_BYTES,
+                                     b"\xff" * self.PAGE_BYTES)
+                self.regs["SR"] |= self.bit("SR", "EOP")
+            self.regs["CR"] &= ~self.bit("CR", "STRT")
+
+    def program(self, address: int, size: int, value: int) -> None:
+        """A store to main flash (the chip's write hook calls this)."""
+        if not self.regs["CR"] & self.bit("CR", "PG") or self.regs["CR"] & self.bit("CR",
+                                                                                    "LOCK"):
+            raise ImageError(f"store to flash {address:#010x} without FLASH_CR.PG "
+                             f"(the bus would fault)")
+        if size != 2 or address & 1:
+            raise ImageError(f"flash programming is by aligned half-words, got a {size}-byte "
+                             f"store at {address:#010x}")
+        old = int.from_bytes(self.mcu.flash_read(address, 2), "little")
+        if old != 0xFFFF and value != 0:
+            self.regs["SR"] |= self.bit("SR", "PGERR")
+            return
+        self.mcu.flash_write(address, (value & 0xFFFF).to_bytes(2, "little"))
+        self.regs["SR"] |= self.bit("SR", "EOP")
+
+
+class Syscfg(Peripheral):
+    SVD_NAME = "SYSCFG"
+    IMPLEMENTED = frozenset({"CFGR1"})
+
+
+class Gpio(Peripheral):
+    """Pin configuration as stored, BSRR/BRR onto ODR, IDR = ODR for outputs, pulls for
+    inputs (the board's inputs are UART RX lines, idle high)."""
+
+    SVD_NAME = "GPIOA"
+    IMPLEMENTED = frozenset({"MODER", "OTYPER", "OSPEEDR", "PUPDR", "IDR", "ODR", "BSRR",
+                             "LCKR", "AFRL", "AFRH", "BRR"})
+
+    def write_BSRR(self, value: int) -> None:
+        self.regs["ODR"] = (self.regs["ODR"] | (value & 0xFFFF)) & ~(value >> 16)
+
+    def read_BSRR(self) -> int:
+        return 0
+
+    def write_BRR(self, value: int) -> None:
+        self.regs["ODR"] &= ~(value & 0xFFFF)
+
+    def write_IDR(self, value: int) -> None:
+        pass  # read-only
+
+    def read_IDR(self) -> int:
+        idr = 0
+        for pin in range(16):
+            mode = (self.regs["MODER"] >> (2 * pin)) & 3
+            if mode == 1:
+                idr |= self.regs["ODR"] & (1 << pin)
+            elif ((self.regs["PUPDR"] >> (2 * pin)) & 3) != 2:
+                idr |= 1 << pin
+        return idr
+
+    def mode(self, pin: int) -> int:
+        return (self.regs["MODER"] >> (2 * pin)) & 3
+
+    def af(self, pin: int) -> int:
+        reg = "AFRL" if pin < 8 else "AFRH"
+        return (self.regs[reg] >> (4 * (pin & 7))) & 0xF
+
+
+class Usart(Peripheral):
+    """8N1 at BRR cycles a bit (oversampling by 16): a byte takes 10 * BRR cycles.
+
+    TX: TDR -> shift register (TXE set again at once), the byte is on the wire when its
+    stop bit ends (``on_tx_byte(byte, start_cycle)``), TC when the shift register runs empty.
+    RX: ``receive(bytes, cycle)`` queues bytes a byte time apart; each sets RXNE (RDR read
+    clears it); a byte arriving while RXNE is set is lost and sets ORE (RM0091 27.5.3).
+    The interrupt line is RXNEIE & (RXNE | ORE) | TXEIE & TXE | TCIE & TC.
+    """
+
+    IMPLEMENTED = frozenset({"CR1", "CR2", "CR3", "BRR", "ISR", "ICR", "RDR", "TDR", "RQR",
+                             "GTPR", "RTOR"})
+
+    def __init__(self, mcu: Mcu, svd_name: str) -> None:
+        self.on_tx_byte: Callable[[int, int], None] | None = None
+        self.rx_queue: deque[int] = deque()
+        super().__init__(mcu, svd_name)
+        self.SVD_NAME = svd_name
+        b = self.svd.registers["ISR"].fields
+        self.TXE, self.TC, self.RXNE, self.ORE = (b["TXE"].mask, b["TC"].mask,
+                                                  b["RXNE"].mask, b["ORE"].mask)
+        c = self.svd.registers["CR1"].fields
+        self.UE, self.TE, self.RE = c["UE"].mask, c["TE"].mask, c["RE"].mask
+        self.TXEIE, self.TCIE, self.RXNEIE = c["TXEIE"].mask, c["TCIE"].mask, c["RXNEIE"].mask
+
+    def reset(self) -> None:
+        super().reset()
+        self.tdr_full = False
+        self.tdr = 0
+        self.shifting = False
+        self.gen = getattr(self, "gen", 0) + 1  # stale events of before the reset die
+        self.rx_queue = deque()
+        self.rx_gen = getattr(self, "rx_gen", 0) + 1
+        self.rx_busy = False
+        self.overruns = 0
+        self.tx_bytes = 0
+
+    def byte_cycles(self) -> int:
+        return 10 * max(16, self.regs["BRR"] & 0xFFFF)
+
+    def read_RDR(self) -> int:
+        self.regs["ISR"] &= ~self.RXNE
+        return self.regs["RDR"]
+
+    def write_RDR(self, value: int) -> None:
+        pass  # read-only
+
+    def read_TDR(self) -> int:
+        return self.tdr
+
+    def write_ISR(self, value: int) -> None:
+        pass  # read-only
+
+    def read_ICR(self) -> int:
+        return 0
+
+    def write_ICR(self, value: int) -> None:
+        f = self.svd.registers["ISR"].fields
+        clear = 0
+        for icr_name, isr_name in (("PECF", "PE"), ("FECF", "FE"), ("NCF", "NF"),
+                                   ("ORECF", "ORE"), ("IDLECF", "IDLE"), ("TCCF", "TC")):
+            if value & self.svd.registers["ICR"].fields[icr_name].mask:
+                clear |= f[isr_name].mask
+        self.regs["ISR"] &= ~clear
+
+    def write_CR1(self, value: int) -> None:
+        self.regs["CR1"] = value
+        if value & self.UE:
+            f = self.svd.registers["ISR"].fields
+            ack = (f["TEACK"].mask if value & self.TE else 0) | (
+                f["REACK"].mask if value & self.RE else 0)
+            self.regs["ISR"] = (self.regs["ISR"] & ~(f["TEACK"].mask | f["REACK"].mask)) | ack
+            if not self.shifting and not self.tdr_full:
+                self.regs["ISR"] |= self.TXE
+
+    def write_TDR(self, value: int) -> None:
+        cr1 = self.regs["CR1"]
+        if not (cr1 & self.UE and cr1 & self.TE):
+            raise ImageError(f"{self.name}: TDR written with UE/TE off (the byte is lost)")
+        self.tdr = value & 0xFF
+        self.regs["ISR"] &= ~(self.TC | self.TXE)
+        self.tdr_full = True
+        if not self.shifting:
+            self._start_shift()
+
+    def _start_shift(self) -> None:
+        byte = self.tdr
+        self.tdr_full = False
+        self.shifting = True
+        self.regs["ISR"] |= self.TXE
+        self.gen += 1
+        gen = self.gen
+        start = self.mcu.cycles
+        self.mcu.at(start + self.byte_cycles(), lambda: self._shift_done(gen, byte, start))
+
+    def _shift_done(self, gen: int, byte: int, start: int) -> None:
+        if gen != self.gen:
+            return
+        self.shifting = False
+        self.tx_bytes += 1
+        if self.on_tx_byte is not None:
+            self.on_tx_byte(byte, start)
+        if self.tdr_full:
+            self._start_shift()
+        else:
+            self.regs["ISR"] |= self.TC
+
+    # ---- the line into RX
+    def receive(self, data: bytes, cycle: int) -> None:
+        """Bytes on the RX pin, the first one complete at ``cycle``, the rest a byte apart."""
+        self.rx_queue.extend(data)
+        if not self.rx_busy:
+            self.rx_busy = True
+            gen = self.rx_gen
+            self.mcu.at(max(cycle, self.mcu.cycles), lambda: self._rx_byte(gen))
+
+    def _rx_byte(self, gen: int) -> None:
+        if gen != self.rx_gen or not self.rx_queue:
+            self.rx_busy = False
+            return
+        byte = self.rx_queue.popleft()
+        cr1 = self.regs["CR1"]
+        if cr1 & self.UE and cr1 & self.RE:
+            if self.regs["ISR"] & self.RXNE:
+                self.regs["ISR"] |= self.ORE
+                self.overruns += 1
+            else:
+                self.regs["RDR"] = byte
+                self.regs["ISR"] |= self.RXNE
+        if self.rx_queue:
+            self.mcu.at(self.mcu.cycles + self.byte_cycles(), lambda: self._rx_byte(gen))
+        else:
+            self.rx_busy = False
+
+    def irq_line(self) -> bool:
+        isr, cr1 = self.regs["ISR"], self.regs["CR1"]
+        return bool((cr1 & self.RXNEIE and isr & (self.RXNE | self.ORE))
+                    or (cr1 & self.TXEIE and isr & self.TXE)
+                    or (cr1 & self.TCIE and isr & self.TC))
+
+
+class Adc(Peripheral):
+    """Calibration (ADCAL clears after 83 ADC clocks), ADEN -> ADRDY, conversions of the
+    selected channel: DR holds the newest sample of ``counts`` (the plant's thermistor
+    divider as 12-bit counts), taken when software reads it in continuous mode."""
+
+    SVD_NAME = "ADC"
+    IMPLEMENTED = frozenset({"ISR", "IER", "CR", "CFGR1", "CFGR2", "SMPR", "TR", "CHSELR",
+                             "DR", "CCR"})
+    CAL_CYCLES = 83 * 4  # ADC clock = PCLK / 4
+
+    def reset(self) -> None:
+        super().reset()
+        self.counts = 0
+        self.cal_done = 0
+        self.started = False
+        self.conversions = 0
+
+    def read_CR(self) -> int:
+        cr = self.regs["CR"]
+        if cr & self.bit("CR", "ADCAL") and self.mcu.cycles >= self.cal_done:
+            cr &= ~self.bit("CR", "ADCAL")
+            self.regs["CR"] = cr
+        return cr
+
+    def write_CR(self, value: int) -> None:
+        cr = self.read_CR()
+        if value & self.bit("CR", "ADCAL"):
+            if cr & self.bit("CR", "ADEN"):
+                raise ImageError("ADC: ADCAL set while ADEN is set (RM0091 13.4.1 forbids it)")
+            self.cal_done = self.mcu.cycles + self.CAL_CYCLES
+            cr |= self.bit("CR", "ADCAL")
+        if value & self.bit("CR", "ADEN"):
+            if not cr & self.bit("CR", "ADCAL"):
+                cr |= self.bit("CR", "ADEN")
+                self.regs["ISR"] |= self.bit("ISR", "ADRDY")
+        if value & self.bit("CR", "ADDIS"):
+            cr &= ~(self.bit("CR", "ADEN") | self.bit("CR", "ADSTART"))
+            self.regs["ISR"] &= ~self.bit("ISR", "ADRDY")
+            self.started = False
+        if value & self.bit("CR", "ADSTART") and cr & self.bit("CR", "ADEN"):
+            cr |= self.bit("CR", "ADSTART")
+            self.started = True
+        self.regs["CR"] = cr
+
+    def write_ISR(self, value: int) -> None:
+        self.regs["ISR"] &= ~value  # rc_w1
+
+    def read_DR(self) -> int:
+        if not self.started:
+            return self.regs["DR"]
+        if not self.regs["CFGR1"] & self.bit("CFGR1", "CONT"):
+            self.started = False
+            self.regs["CR"] &= ~self.bit("CR", "ADSTART")
+        self.conversions += 1
+        self.regs["DR"] = self.counts & 0xFFF
+        return self.regs["DR"]
+
+
+class Timer(Peripheral):
+    """Up-counting TIM2/TIM3: CNT = cycles / (PSC + 1) since the last write of CNT or UG,
+    compare 1 sets CC1IF (and interrupts with CC1IE) when CNT reaches CCR1; PWM mode 1 on
+    CH1: the duty is CCR1 / (ARR + 1) (above ARR: always on). PSC and ARR take effect at
+    UG (the board writes UG after them); CCR1 preload is applied at once (a period is
+    0.68 ms, the plant's step is 10 ms)."""
+
+    IMPLEMENTED = frozenset({"CR1", "CR2", "SMCR", "DIER", "SR", "EGR", "CCMR1", "CCMR2",
+                             "CCER", "CNT", "PSC", "ARR", "CCR1", "CCR2", "CCR3", "CCR4"})
+
+    def __init__(self, mcu: Mcu, svd_name: str, width_bits: int) -> None:
+        self.width_mask = (1 << width_bits) - 1
+        super().__init__(mcu, svd_name)
+
+    def reset(self) -> None:
+        super().reset()
+        self.origin = 0          # cycle at which CNT was cnt0
+        self.cnt0 = 0
+        self.psc = 0             # the prescaler in effect
+        self.running = False
+        self.gen = getattr(self, "gen", 0) + 1
+
+    def _cnt(self) -> int:
+        if not self.running:
+            return self.cnt0
+        ticks = (self.mcu.cycles - self.origin) // (self.psc + 1)
+        arr = self.regs["ARR"] & self.width_mask
+        return (self.cnt0 + ticks) % (arr + 1) if arr else 0
+
+    def read_CNT(self) -> int:
+        return self._cnt()
+
+    def _rebase(self, cnt: int) -> None:
+        self.cnt0 = cnt
+        self.origin = self.mcu.cycles
+        self._schedule()
+
+    def write_CNT(self, value: int) -> None:
+        self._rebase(value & self.width_mask)
+
+    def write_PSC(self, value: int) -> None:
+        self.regs["PSC"] = value & 0xFFFF
+
+    def write_EGR(self, value: int) -> None:
+        if value & self.bit("EGR", "UG"):
+            self.psc = self.regs["PSC"]
+            self._rebase(0)
+
+    def write_CR1(self, value: int) -> None:
+        cnt = self._cnt()
+        self.regs["CR1"] = value
+        self.running = bool(value & self.bit("CR1", "CEN"))
+        self._rebase(cnt)
+
+    def write_CCR1(self, value: int) -> None:
+        self.regs["CCR1"] = value & self.width_mask
+        self._schedule()
+
+    def write_DIER(self, value: int) -> None:
+        self.regs["DIER"] = value
+        self._schedule()
+
+    def write_SR(self, value: int) -> None:
+        self.regs["SR"] &= value  # rc_w0
+
+    def write_ARR(self, value: int) -> None:
+        self.regs["ARR"] = value & self.width_mask
+        self._schedule()
+
+    def _schedule(self) -> None:
+        """The next compare-1 match as an event (only needed when it interrupts)."""
+        self.gen += 1
+        if not self.running or not self.regs["DIER"] & self.bit("DIER", "CC1IE"):
+            return
+        arr = self.regs["ARR"] & self.width_mask
+        target = self.regs["CCR1"]
+        if target > arr:
+            return
+        now = self._cnt()
+        ticks = (target - now) % (arr + 1)
+        if ticks == 0:
+            ticks = arr + 1
+        tick_cycles = self.psc + 1
+        # cycle at which CNT becomes `target`: the counter advanced at origin + k * (psc+1)
+        elapsed = (self.mcu.cycles - self.origin) // tick_cycles
+        at = self.origin + (elapsed + ticks) * tick_cycles
+        gen = self.gen
+        self.mcu.at(at, lambda: self._match(gen))
+
+    def _match(self, gen: int) -> None:
+        if gen != self.gen:
+            return
+        self.regs["SR"] |= self.bit("SR", "CC1IF")
+        self._schedule()
+
+    def irq_line(self) -> bool:
+        return bool(self.regs["DIER"] & self.regs["SR"] & self.bit("SR", "CC1IF"))
+
+    def pwm_duty(self) -> float:
+        """Fraction of the period CH1 is high (PWM mode 1, CC1E set, counter running)."""
+        if not self.running or not self.regs["CCER"] & self.bit("CCER", "CC1E"):
+            return 0.0
+        oc1m = (self.regs["CCMR1"] >> 4) & 7
+        if oc1m != 6:
+            return 0.0
+        period = (self.regs["ARR"] & self.width_mask) + 1
+        return min(1.0, self.regs["CCR1"] / period)
+
+
+class Iwdg(Peripheral):
+    """KR keys (start, unlock, refresh), PR/RLR write-protected until unlocked, the down
+    counter at the LSI's nominal 40 kHz / prescaler: at zero the chip resets."""
+
+    SVD_NAME = "IWDG"
+    IMPLEMENTED = frozenset({"KR", "PR", "RLR", "SR", "WINR"})
+    LSI_HZ = 40_000
+
+    def reset(self) -> None:
+        super().reset()
+        self.started = False
+        self.unlocked = False
+        self.gen = getattr(self, "gen", 0) + 1
+        self.expiry = 0
+        self.refreshes = 0
+
+    def read_KR(self) -> int:
+        return 0
+
+    def write_KR(self, value: int) -> None:
+        key = value & 0xFFFF
+        if key == 0xCCCC:
+            self.started = True
+            self._reload()
+        elif key == 0xAAAA:
+            self.refreshes += 1
+            if self.started:
+                self._reload()
+        elif key == 0x5555:
+            self.unlocked = True
+        else:
+            self.unlocked = False
+
+    def _guard(self, name: str, value: int) -> None:
+        if self.unlocked:
+            self.regs[name] = value
+
+    def write_PR(self, value: int) -> None:
+        self._guard("PR", value & 7)
+
+    def write_RLR(self, value: int) -> None:
+        self._guard("RLR", value & 0xFFF)
+
+    def write_WINR(self, value: int) -> None:
+        self._guard("WINR", value & 0xFFF)
+
+    def write_SR(self, value: int) -> None:
+        pass
+
+    def timeout_cycles(self) -> int:
+        divider = 4 << min(self.regs["PR"], 6)
+        return (self.regs["RLR"] + 1) * divider * self.mcu.CLOCK_HZ // self.LSI_HZ
+
+    def _reload(self) -> None:
+        self.gen += 1
+        gen = self.gen
+        self.expiry = self.mcu.cycles + self.timeout_cycles()
+        self.mcu.at(self.expiry, lambda: self._expired(gen))
+
+    def _expired(self, gen: int) -> None:
+        if gen == self.gen and self.started:
+            self.mcu.chip_reset("IWDGRSTF")
+
+
+class Scs(Peripheral):
+    """The Cortex-M0 system control space: SysTick, NVIC, SCB (ICSR, AIRCR, SCR, SHPR).
+
+    SysTick counts the processor clock down from RVR; reaching zero sets COUNTFLAG and
+    pends the exception when TICKINT is set. The NVIC state (enable, pending, priority) is
+    kept here and read by the chip's exception logic.
+    """
+
+    SIZE = 0x1000
+
+    def __init__(self, mcu: Mcu) -> None:
+        dev = svd.load()
+        self.parts = {name: dev[name] for name in ("STK", "NVIC", "SCB")}
+        self.mcu = mcu
+        self.name = "SCS"
+        self.base = 0xE000E000
+        self.reset()
+
+    def reset(self) -> None:
+        self.stk_csr = 0
+        self.rvr = 0
+        self.origin = 0
+        self.gen = getattr(self, "gen", 0) + 1
+        self.enabled = 0     # NVIC ISER
+        self.pending = 0     # NVIC ISPR (software and latched peripheral pends)
+        self.ipr = [0] * 8
+        self.shpr2 = 0
+        self.shpr3 = 0
+        self.systick_pending = False
+        self.scr = 0
+
+    def _name(self, offset: int) -> str:
+        address = self.base + offset
+        for pname, p in self.parts.items():
+            for r in p.registers.values():
+                if p.base + r.offset == address & ~3:
+                    return f"{pname}.{r.name}"
+        return f"SCS+{offset:#x}"
+
+    def _systick_period(self) -> int:
+        return (self.rvr & 0xFFFFFF) + 1
+
+    def _schedule_tick(self) -> None:
+        self.gen += 1
+        if not self.stk_csr & 1 or self.rvr == 0:
+            return
+        gen = self.gen
+        period = self._systick_period()
+        k = (self.mcu.cycles - self.origin) // period + 1
+        self.mcu.at(self.origin + k * period, lambda: self._tick(gen))
+
+    def _tick(self, gen: int) -> None:
+        if gen != self.gen:
+            return
+        self.stk_csr |= 1 << 16
+        if self.stk_csr & 2:
+            self.systick_pending = True
+        self._schedule_tick()
+
+    def read(self, offset: int, size: int) -> int:
+        if size != 4 or offset & 3:
+            raise UnimplementedRegister(f"{size}-byte access to {self._name(offset)}")
+        if offset == 0x010:
+            v = self.stk_csr
+            self.stk_csr &= ~(1 << 16)
+            return v
+        if offset == 0x014:
+            return self.rvr
+        if offset == 0x018:
+            if not self.stk_csr & 1:
+                return 0
+            period = self._systick_period()
+            return (period - 1 - (self.mcu.cycles - self.origin) % period) & 0xFFFFFF
+        if offset == 0x01C:
+            return 0x4000_0000 | (self.mcu.CLOCK_HZ // 100 - 1)  # NOREF, 10 ms = TENMS
+        if offset in (0x100, 0x180):
+            return self.enabled
+        if offset in (0x200, 0x280):
+            return self.pending | self.mcu.irq_lines()
+        if 0x400 <= offset < 0x420:
+            return self.ipr[(offset - 0x400) // 4]
+        if offset == 0xD00:
+            return 0x410CC200  # CPUID: Cortex-M0 r0p0
+        if offset == 0xD04:
+            return self.mcu.icsr()
+        if offset == 0xD0C:
+            return 0xFA050000
+        if offset == 0xD10:
+            return self.scr
+        if offset == 0xD1C:
+            return self.shpr2
+        if offset == 0xD20:
+            return self.shpr3
+        raise UnimplementedRegister(f"read of {self._name(offset)} ({self.base + offset:#010x}):"
+                                    f" not implemented by the Scs model")
+
+    def write(self, offset: int, size: int, value: int) -> None:
+        if size != 4 or offset & 3:
+            raise UnimplementedRegister(f"{size}-byte access to {self._name(offset)}")
+        if offset == 0x010:
+            self.stk_csr = value & 0x7
+            self.origin = self.mcu.cycles
+            self._schedule_tick()
+        elif offset == 0x014:
+            self.rvr = value & 0xFFFFFF
+        elif offset == 0x018:
+            self.origin = self.mcu.cycles  # any write clears the counter (reloads)
+            self.stk_csr &= ~(1 << 16)
+            self._schedule_tick()
+        elif offset == 0x100:
+            self.enabled |= value
+        elif offset == 0x180:
+            self.enabled &= ~value
+        elif offset == 0x200:
+            self.pending |= value
+        elif offset == 0x280:
+            self.pending &= ~value
+        elif 0x400 <= offset < 0x420:
+            self.ipr[(offset - 0x400) // 4] = value & 0xC0C0C0C0
+        elif offset == 0xD04:
+            if value & (1 << 25):
+                self.systick_pending = False
+            if value & (1 << 26):
+                self.systick_pending = True
+        elif offset == 0xD0C:
+            if value >> 16 == 0x05FA and value & 4:
+                self.mcu.chip_reset("SFTRSTF")
+        elif offset == 0xD10:
+            self.scr = value & 0x16
+        elif offset == 0xD1C:
+            self.shpr2 = value & 0xC0000000
+        elif offset == 0xD20:
+            self.shpr3 = value & 0xC0C00000
+        else:
+            raise UnimplementedRegister(f"write to {self._name(offset)} "
+                                        f"({self.base + offset:#010x}): not implemented by "
+                                        f"the Scs model")
+
+    def irq_priority(self, irq: int) -> int:
+        return (self.ipr[irq // 4] >> (8 * (irq % 4) + 6)) & 3
+
+    def systick_priority(self) -> int:
+        return (self.shpr3 >> 30) & 3
+
+
+def MODELS(mcu: Mcu) -> list[Peripheral]:
+    """Every peripheral of the chip the image may touch."""
+    return [Rcc(mcu), FlashInterface(mcu), Syscfg(mcu), Gpio(mcu), Usart(mcu, "USART1"),
+            Usart(mcu, "USART2"), Adc(mcu), Timer(mcu, "TIM2", 32), Timer(mcu, "TIM3", 16),
+            Iwdg(mcu)]
