@@ -107,6 +107,11 @@ class Mcu:
         uc.hook_add(UC_HOOK_MEM_WRITE, self._flash_store, begin=self.FLASH_BASE,
                     end=self.FLASH_BASE + self.FLASH_BYTES - 1)
         self._vectors = image.flash_bytes(self.FLASH_BASE, 0xC0)
+        flash = image.flash_bytes(self.FLASH_BASE, self.FLASH_BYTES)
+        self.spin_addresses = {self.FLASH_BASE + k for k in range(0, len(flash) - 1, 2)
+                               if flash[k] == 0xFE and flash[k + 1] == 0xE7}
+        self._spinning = False
+        self.busy_waiting = False
         self.stack_bottom = image.symbol("_ebss")
         self.stack_top = image.symbol("_estack")
         # power-on: SRAM is painted below the initial stack, so the high-water mark is the
@@ -205,6 +210,13 @@ class Mcu:
             self._stopped = True
             uc.emu_stop()
             return
+        if size == 2 and address in self.spin_addresses:
+            # `b .`: nothing changes until an interrupt, so the chip is treated as asleep
+            # but busy (its cycles count as executed); 48 M hook calls a second saved
+            self._spinning = True
+            self._stopped = True
+            uc.emu_stop()
+            return
         self.cycles += size >> 1
         self.executed_cycles += size >> 1
 
@@ -282,7 +294,7 @@ class Mcu:
         vector = struct.unpack_from("<I", self._vectors, 4 * exc)[0]
         uc.reg_write(A.UC_ARM_REG_PC, vector & ~1)
         self.active.append(exc)
-        self.sleeping = False
+        self.sleeping = self.busy_waiting = False
         self.exceptions_taken += 1
         self.cycles += 16
         self.executed_cycles += 16
@@ -329,7 +341,7 @@ class Mcu:
         uc.reg_write(A.UC_ARM_REG_XPSR, 0x01000000)
         uc.reg_write(A.UC_ARM_REG_PC, pc & ~1)
         self.active = []
-        self.sleeping = False
+        self.sleeping = self.busy_waiting = False
 
     def chip_reset(self, flag: str) -> None:
         """A system reset (IWDG, AIRCR.SYSRESETREQ, NRST): flag is the RCC_CSR flag it
@@ -367,9 +379,13 @@ class Mcu:
             if self.sleeping:
                 if not self._pending():
                     nxt = self.next_event_cycle()
-                    self.cycles = end_cycles if nxt is None or nxt > end_cycles else nxt
+                    to = end_cycles if nxt is None or nxt > end_cycles else nxt
+                    if self.busy_waiting:
+                        self.executed_cycles += to - self.cycles
+                    self.cycles = to
                     continue
                 self.sleeping = False
+                self.busy_waiting = False
                 if self.uc.reg_read(A.UC_ARM_REG_PRIMASK) & 1:
                     # woken with interrupts masked (the board's sleep): run to the next
                     # block boundary, past its CPSIE, so the interrupt is taken there
@@ -405,6 +421,10 @@ class Mcu:
             raise err
         if self._reset_request:
             self._do_reset()
+            return
+        if self._spinning:
+            self._spinning = False
+            self.sleeping = self.busy_waiting = True
             return
         if self._stopped:
             return
