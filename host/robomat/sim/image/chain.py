@@ -286,7 +286,6 @@ class ImageChain(Chain):
         # static bound is 1 KiB of 4 KiB free): the thread continues there, handlers run.
         spin = mcu.stack_bottom
         mcu.uc.mem_write(spin, b"\xfe\xe7")
-        mcu.spin_addresses.add(spin)
         if mcu.active:  # in a handler: the thread resumes at the spin on return
             sp = mcu.uc.reg_read(A.UC_ARM_REG_SP)
             # the thread's frame is the outermost one; with nesting it sits above others

@@ -26,7 +26,6 @@ from collections.abc import Callable
 from unicorn import (
     UC_ARCH_ARM,
     UC_ERR_EXCEPTION,
-    UC_HOOK_BLOCK,
     UC_HOOK_MEM_WRITE,
     UC_MODE_MCLASS,
     UC_MODE_THUMB,
@@ -37,6 +36,7 @@ from unicorn import arm_const as A
 
 from . import peripherals as per
 from . import svd
+from .clock import Clock
 from .elf import Image
 
 __all__ = ["Mcu", "STACK_PAINT"]
@@ -61,7 +61,6 @@ class Mcu:
     def __init__(self, image: Image, name: str = "mcu") -> None:
         self.image = image
         self.name = name
-        self.cycles = 0
         self._events: list[tuple[int, int, Callable[[], None]]] = []
         self._seq = 0
         self.halted = False          # powered off (Chain.stop) or locked up
@@ -71,13 +70,12 @@ class Mcu:
         self.resets = 0
         self.watchdog_resets = 0
         self.exceptions_taken = 0
-        self.executed_cycles = 0     # cycles spent executing (the clock minus sleep)
         self.runs = 0
         self._error: BaseException | None = None
         self._reset_request: str | None = None
-        self._stopped = False
-        self.stop_cycles = 0
         self.uc = uc = Uc(UC_ARCH_ARM, UC_MODE_THUMB | UC_MODE_MCLASS)
+        self.clock = Clock(uc)
+        self._clk = self.clock.state
         uc.mem_map(self.FLASH_BASE, self.FLASH_BYTES)
         uc.mem_write(self.FLASH_BASE, image.flash_bytes(self.FLASH_BASE, self.FLASH_BYTES))
         uc.mem_map(self.SRAM_BASE, self.SRAM_BYTES)
@@ -103,15 +101,11 @@ class Mcu:
         for base, size in _MMIO_WINDOWS:
             uc.mmio_map(base, size, self._mmio_read, base, self._mmio_write, base)
         uc.mmio_map(self.scs.base, 0x1000, self._scs_read, None, self._scs_write, None)
-        uc.hook_add(UC_HOOK_BLOCK, self._block)
         uc.hook_add(UC_HOOK_MEM_WRITE, self._flash_store, begin=self.FLASH_BASE,
                     end=self.FLASH_BASE + self.FLASH_BYTES - 1)
         self._vectors = image.flash_bytes(self.FLASH_BASE, 0xC0)
-        flash = image.flash_bytes(self.FLASH_BASE, self.FLASH_BYTES)
-        self.spin_addresses = {self.FLASH_BASE + k for k in range(0, len(flash) - 1, 2)
-                               if flash[k] == 0xFE and flash[k + 1] == 0xE7}
-        self._spinning = False
         self.busy_waiting = False
+        self._idle = False           # asleep, nothing pending, until the next event
         self.stack_bottom = image.symbol("_ebss")
         self.stack_top = image.symbol("_estack")
         # power-on: SRAM is painted below the initial stack, so the high-water mark is the
@@ -122,6 +116,24 @@ class Mcu:
         self._core_reset()
 
     # ------------------------------------------------------------------ time & events
+    @property
+    def cycles(self) -> int:
+        """The chip's clock [cycles at 48 MHz]."""
+        return self._clk.cycles
+
+    @cycles.setter
+    def cycles(self, value: int) -> None:
+        self._clk.cycles = value
+
+    @property
+    def executed_cycles(self) -> int:
+        """Cycles spent executing since power-on (the clock minus sleep)."""
+        return self._clk.executed
+
+    @executed_cycles.setter
+    def executed_cycles(self, value: int) -> None:
+        self._clk.executed = value
+
     def at(self, cycle: int, callback: Callable[[], None]) -> None:
         """Run ``callback`` when the chip's clock reaches ``cycle``."""
         self._seq += 1
@@ -135,6 +147,7 @@ class Mcu:
         return self.cycles * 1_000_000 // self.CLOCK_HZ
 
     def _run_events(self) -> None:
+        self._idle = False
         ev = self._events
         while ev and ev[0][0] <= self.cycles:
             _, _, cb = heapq.heappop(ev)
@@ -204,21 +217,6 @@ class Mcu:
 
     def read_u32(self, address: int) -> int:
         return int.from_bytes(self.uc.mem_read(address, 4), "little")
-
-    def _block(self, uc: Uc, address: int, size: int, _: object) -> None:
-        if self.cycles >= self.stop_cycles:
-            self._stopped = True
-            uc.emu_stop()
-            return
-        if size == 2 and address in self.spin_addresses:
-            # `b .`: nothing changes until an interrupt, so the chip is treated as asleep
-            # but busy (its cycles count as executed); 48 M hook calls a second saved
-            self._spinning = True
-            self._stopped = True
-            uc.emu_stop()
-            return
-        self.cycles += size >> 1
-        self.executed_cycles += size >> 1
 
     # ------------------------------------------------------------------ exceptions
     def irq_lines(self) -> int:
@@ -341,7 +339,7 @@ class Mcu:
         uc.reg_write(A.UC_ARM_REG_XPSR, 0x01000000)
         uc.reg_write(A.UC_ARM_REG_PC, pc & ~1)
         self.active = []
-        self.sleeping = self.busy_waiting = False
+        self.sleeping = self.busy_waiting = self._idle = False
 
     def chip_reset(self, flag: str) -> None:
         """A system reset (IWDG, AIRCR.SYSRESETREQ, NRST): flag is the RCC_CSR flag it
@@ -371,6 +369,14 @@ class Mcu:
     # ------------------------------------------------------------------ running
     def run_until(self, end_cycles: int) -> None:
         """Execute (or sleep) until the chip's clock reaches ``end_cycles``."""
+        if self._idle and not self.halted:
+            # asleep with nothing pending: only an event can change that
+            nxt = self.next_event_cycle()
+            if nxt is None or nxt > end_cycles:
+                if self.busy_waiting:
+                    self.executed_cycles += max(0, end_cycles - self.cycles)
+                self.cycles = max(self.cycles, end_cycles)
+                return
         while not self.halted:
             if self._events and self._events[0][0] <= self.cycles:
                 self._run_events()
@@ -378,6 +384,7 @@ class Mcu:
                 return
             if self.sleeping:
                 if not self._pending():
+                    self._idle = True
                     nxt = self.next_event_cycle()
                     to = end_cycles if nxt is None or nxt > end_cycles else nxt
                     if self.busy_waiting:
@@ -400,8 +407,10 @@ class Mcu:
 
     def _execute(self, stop_cycles: int) -> None:
         uc = self.uc
-        self.stop_cycles = stop_cycles
-        self._stopped = False
+        clk = self._clk
+        clk.stop_cycles = stop_cycles
+        clk.stopped = clk.spin = 0
+        self._idle = False
         pc = uc.reg_read(A.UC_ARM_REG_PC)
         self.runs += 1
         try:
@@ -422,11 +431,12 @@ class Mcu:
         if self._reset_request:
             self._do_reset()
             return
-        if self._spinning:
-            self._spinning = False
+        if clk.spin:
+            # `b .`: nothing changes until an interrupt, so the chip sleeps through it,
+            # busy (its cycles count as executed): a hung loop or Default_Handler
             self.sleeping = self.busy_waiting = True
             return
-        if self._stopped:
+        if clk.stopped:
             return
         pc = uc.reg_read(A.UC_ARM_REG_PC)
         if int.from_bytes(uc.mem_read(pc - 2, 2), "little") == _WFI:

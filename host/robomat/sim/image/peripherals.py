@@ -43,6 +43,7 @@ class Peripheral:
 
     def __init__(self, mcu: Mcu, svd_name: str | None = None) -> None:
         self.mcu = mcu
+        self._fields: dict[tuple[str, str], svd.Field] = {}
         self.svd = svd.load()[svd_name or self.SVD_NAME]
         self.name = self.svd.name
         self.base = self.svd.base
@@ -60,6 +61,13 @@ class Peripheral:
             self.regs.setdefault(self.by_offset[reg.offset], reg.reset_value)
 
     def field(self, reg: str, name: str) -> svd.Field:
+        key = (reg, name)
+        f = self._fields.get(key)
+        if f is None:
+            f = self._fields[key] = self._find_field(reg, name)
+        return f
+
+    def _find_field(self, reg: str, name: str) -> svd.Field:
         for r in self.svd.registers.values():
             if r.name.startswith(reg) and name in r.fields:
                 return r.fields[name]
@@ -466,6 +474,7 @@ class Timer(Peripheral):
     def __init__(self, mcu: Mcu, svd_name: str, width_bits: int) -> None:
         self.width_mask = (1 << width_bits) - 1
         super().__init__(mcu, svd_name)
+        self._cc1if = self.bit("SR", "CC1IF")
 
     def reset(self) -> None:
         super().reset()
@@ -549,7 +558,7 @@ class Timer(Peripheral):
         self._schedule()
 
     def irq_line(self) -> bool:
-        return bool(self.regs["DIER"] & self.regs["SR"] & self.bit("SR", "CC1IF"))
+        return bool(self.regs["DIER"] & self.regs["SR"] & self._cc1if)
 
     def pwm_duty(self) -> float:
         """Fraction of the period CH1 is high (PWM mode 1, CC1E set, counter running)."""

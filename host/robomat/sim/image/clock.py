@@ -1,0 +1,95 @@
+"""The chip's cycle clock: ``uc_clock.c`` as a native block hook, or the same in Python.
+
+The native hook is compiled once per source version with the host C compiler (``cc``,
+which the project needs anyway for its cffi library) into ``build/image/``; without a
+compiler the Python hook runs the same rules, several times slower.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import hashlib
+import os
+import shutil
+import subprocess
+from pathlib import Path
+
+from unicorn import UC_HOOK_BLOCK, Uc
+from unicorn.unicorn_py3 import unicorn as _ucmod
+
+from ...paths import build_dir
+
+__all__ = ["Clock"]
+
+_SRC = Path(__file__).with_name("uc_clock.c")
+_E7FE = 0xE7FE
+
+
+class _State(ctypes.Structure):
+    _fields_ = [("cycles", ctypes.c_uint64), ("executed", ctypes.c_uint64),
+                ("stop_cycles", ctypes.c_uint64), ("stopped", ctypes.c_uint32),
+                ("spin", ctypes.c_uint32), ("emu_stop", ctypes.c_void_p),
+                ("mem_read", ctypes.c_void_p)]
+
+
+_lib: ctypes.CDLL | None | bool = None
+
+
+def _native() -> ctypes.CDLL | None:
+    global _lib
+    if _lib is None:
+        _lib = False
+        if os.environ.get("ROBOMAT_IMAGE_PY_CLOCK") != "1":
+            src = _SRC.read_bytes()
+            out = build_dir() / "image" / f"uc_clock-{hashlib.sha256(src).hexdigest()[:12]}.so"
+            cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+            try:
+                if not out.exists() and cc:
+                    out.parent.mkdir(parents=True, exist_ok=True)
+                    tmp = out.with_suffix(f".{os.getpid()}.tmp")
+                    subprocess.run([cc, "-O2", "-shared", "-fPIC", "-o", str(tmp), str(_SRC)],
+                                   check=True, capture_output=True)
+                    tmp.replace(out)  # atomic: parallel test workers may race here
+                if out.exists():
+                    _lib = ctypes.CDLL(str(out))
+            except (OSError, subprocess.CalledProcessError):
+                _lib = False
+    return _lib or None
+
+
+class Clock:
+    """Installs the block hook on ``uc``; ``cycles``, ``executed``, ``stop_cycles`` and the
+    ``stopped`` / ``spin`` flags of the last run live in one C struct either way."""
+
+    def __init__(self, uc: Uc) -> None:
+        self.state = _State()
+        self.uc = uc
+        lib = _native()
+        self.native = lib is not None
+        if lib is not None:
+            uclib = _ucmod.uclib
+            self.state.emu_stop = ctypes.cast(uclib.uc_emu_stop, ctypes.c_void_p).value
+            self.state.mem_read = ctypes.cast(uclib.uc_mem_read, ctypes.c_void_p).value
+            self._fn = ctypes.cast(lib.rm_uc_clock_block, ctypes.c_void_p)
+            self._handle = ctypes.c_size_t()
+            status = uclib.uc_hook_add(uc._uch, ctypes.byref(self._handle), UC_HOOK_BLOCK,
+                                       self._fn, ctypes.cast(ctypes.pointer(self.state),
+                                                             ctypes.c_void_p), 1, 0)
+            if status != 0:
+                raise RuntimeError(f"uc_hook_add failed: {status}")
+        else:
+            uc.hook_add(UC_HOOK_BLOCK, self._block)
+
+    def _block(self, uc: Uc, address: int, size: int, _: object) -> None:
+        s = self.state
+        if s.cycles >= s.stop_cycles:
+            s.stopped = 1
+            uc.emu_stop()
+            return
+        if size == 2 and int.from_bytes(uc.mem_read(address, 2), "little") == _E7FE:
+            s.spin = 1
+            s.stopped = 1
+            uc.emu_stop()
+            return
+        s.cycles += size >> 1
+        s.executed += size >> 1
