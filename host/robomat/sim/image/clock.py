@@ -12,14 +12,16 @@ import hashlib
 import os
 import shutil
 import subprocess
+from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 from unicorn import UC_HOOK_BLOCK, Uc
 from unicorn.unicorn_py3 import unicorn as _ucmod
 
 from ...paths import build_dir
 
-__all__ = ["Clock"]
+__all__ = ["Clock", "Registers"]
 
 _SRC = Path(__file__).with_name("uc_clock.c")
 _E7FE = 0xE7FE
@@ -93,3 +95,45 @@ class Clock:
             return
         s.cycles += size >> 1
         s.executed += size >> 1
+
+
+class Registers:
+    """Register access straight through libunicorn with preallocated buffers: the
+    binding's ``reg_read`` / ``reg_write`` pick a ctypes class per call, which made the
+    exception entry and return (a dozen registers each) the harness's largest cost."""
+
+    def __init__(self, uc: Uc) -> None:
+        self._h = uc._uch
+        self._lib = _ucmod.uclib
+        self._one = ctypes.c_uint32()
+        self._one_ref = ctypes.byref(self._one)
+        self._batches: dict[tuple[int, ...], tuple[Any, Any, Any, Any]] = {}
+
+    def read(self, reg: int) -> int:
+        self._lib.uc_reg_read(self._h, reg, self._one_ref)
+        return self._one.value
+
+    def write(self, reg: int, value: int) -> None:
+        self._one.value = value & 0xFFFFFFFF
+        self._lib.uc_reg_write(self._h, reg, self._one_ref)
+
+    def _batch(self, regs: tuple[int, ...]) -> tuple[Any, Any, Any, Any]:
+        b = self._batches.get(regs)
+        if b is None:
+            n = len(regs)
+            ids = (ctypes.c_int * n)(*regs)
+            vals = (ctypes.c_uint32 * n)()
+            ptrs = (ctypes.c_void_p * n)(*(ctypes.addressof(vals) + 4 * k for k in range(n)))
+            b = self._batches[regs] = (ids, vals, ptrs, ctypes.c_int(n))
+        return b
+
+    def read_many(self, regs: tuple[int, ...]) -> list[int]:
+        ids, vals, ptrs, n = self._batch(regs)
+        self._lib.uc_reg_read_batch(self._h, ids, ptrs, n)
+        return list(vals)
+
+    def write_many(self, regs: tuple[int, ...], values: Sequence[int]) -> None:
+        ids, vals, ptrs, n = self._batch(regs)
+        for k, v in enumerate(values):
+            vals[k] = v & 0xFFFFFFFF
+        self._lib.uc_reg_write_batch(self._h, ids, ptrs, n)

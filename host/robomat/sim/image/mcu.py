@@ -36,7 +36,7 @@ from unicorn import arm_const as A
 
 from . import peripherals as per
 from . import svd
-from .clock import Clock
+from .clock import Clock, Registers
 from .elf import Image
 
 __all__ = ["Mcu", "STACK_PAINT"]
@@ -44,6 +44,8 @@ __all__ = ["Mcu", "STACK_PAINT"]
 STACK_PAINT = 0xA5A5A5A5
 _FRAME_REGS = (A.UC_ARM_REG_R0, A.UC_ARM_REG_R1, A.UC_ARM_REG_R2, A.UC_ARM_REG_R3,
                A.UC_ARM_REG_R12, A.UC_ARM_REG_LR, A.UC_ARM_REG_PC, A.UC_ARM_REG_XPSR)
+_FRAME_REGS_SP = _FRAME_REGS + (A.UC_ARM_REG_SP,)
+_ENTRY_REGS = (A.UC_ARM_REG_SP, A.UC_ARM_REG_LR, A.UC_ARM_REG_XPSR, A.UC_ARM_REG_PC)
 _MMIO_WINDOWS = ((0x40000000, 0x8000), (0x40010000, 0x4000), (0x40020000, 0x4000),
                  (0x48000000, 0x1800))
 _WFI = 0xBF30
@@ -75,6 +77,7 @@ class Mcu:
         self._reset_request: str | None = None
         self.uc = uc = Uc(UC_ARCH_ARM, UC_MODE_THUMB | UC_MODE_MCLASS)
         self.clock = Clock(uc)
+        self.reg = Registers(uc)
         self._clk = self.clock.state
         uc.mem_map(self.FLASH_BASE, self.FLASH_BYTES)
         uc.mem_write(self.FLASH_BASE, image.flash_bytes(self.FLASH_BASE, self.FLASH_BYTES))
@@ -259,7 +262,7 @@ class Mcu:
         if not pend:
             return False
         current = min((self._priority(e) for e in self.active), default=4)
-        if self.uc.reg_read(A.UC_ARM_REG_PRIMASK) & 1:
+        if self.reg.read(A.UC_ARM_REG_PRIMASK) & 1:
             current = min(current, 0)
         best = min(pend, key=lambda e: (self._priority(e), e))
         if self._priority(best) >= current:
@@ -273,8 +276,8 @@ class Mcu:
             self.scs.systick_pending = False
         elif exc >= 16:
             self.scs.pending &= ~(1 << (exc - 16))
-        values = [uc.reg_read(r) for r in _FRAME_REGS]
-        sp = uc.reg_read(A.UC_ARM_REG_SP)
+        values = self.reg.read_many(_FRAME_REGS_SP)
+        sp = values.pop()
         xpsr = values[7] | 0x01000000
         if sp & 4:  # the frame is 8-byte aligned; bit 9 of the stacked xPSR says so
             sp -= 4
@@ -285,12 +288,10 @@ class Mcu:
             return
         values[7] = xpsr
         uc.mem_write(sp, struct.pack("<8I", *values))
-        uc.reg_write(A.UC_ARM_REG_SP, sp)
         ipsr = values[7] & 0x1FF
-        uc.reg_write(A.UC_ARM_REG_LR, 0xFFFFFFF9 if ipsr == 0 else 0xFFFFFFF1)
-        uc.reg_write(A.UC_ARM_REG_XPSR, 0x01000000 | exc)
         vector = struct.unpack_from("<I", self._vectors, 4 * exc)[0]
-        uc.reg_write(A.UC_ARM_REG_PC, vector & ~1)
+        self.reg.write_many(_ENTRY_REGS, (sp, 0xFFFFFFF9 if ipsr == 0 else 0xFFFFFFF1,
+                                          0x01000000 | exc, vector & ~1))
         self.active.append(exc)
         self.sleeping = self.busy_waiting = False
         self.exceptions_taken += 1
@@ -304,14 +305,13 @@ class Mcu:
         if pc & 0xF not in (0x8, 0x0):
             raise per.ImageError(f"{self.name}: EXC_RETURN {pc | 1:#x} (process stack) is "
                                  f"not used by this firmware")
-        sp = uc.reg_read(A.UC_ARM_REG_SP)
-        values = struct.unpack("<8I", uc.mem_read(sp, 32))
-        for reg, v in zip(_FRAME_REGS[:7], values[:7], strict=True):
-            uc.reg_write(reg, v)
+        sp = self.reg.read(A.UC_ARM_REG_SP)
+        values = list(struct.unpack("<8I", uc.mem_read(sp, 32)))
         sp += 32 + (4 if values[7] & (1 << 9) else 0)
-        uc.reg_write(A.UC_ARM_REG_SP, sp)
-        uc.reg_write(A.UC_ARM_REG_XPSR, values[7] & ~(1 << 9))
-        uc.reg_write(A.UC_ARM_REG_PC, values[6] & ~1)
+        values[6] &= ~1
+        values[7] &= ~(1 << 9)
+        values.append(sp)
+        self.reg.write_many(_FRAME_REGS_SP, values)
         self.active.pop()
         self.cycles += 16
         self.executed_cycles += 16
@@ -393,7 +393,7 @@ class Mcu:
                     continue
                 self.sleeping = False
                 self.busy_waiting = False
-                if self.uc.reg_read(A.UC_ARM_REG_PRIMASK) & 1:
+                if self.reg.read(A.UC_ARM_REG_PRIMASK) & 1:
                     # woken with interrupts masked (the board's sleep): run to the next
                     # block boundary, past its CPSIE, so the interrupt is taken there
                     self._execute(self.cycles + 1)
@@ -411,7 +411,7 @@ class Mcu:
         clk.stop_cycles = stop_cycles
         clk.stopped = clk.spin = 0
         self._idle = False
-        pc = uc.reg_read(A.UC_ARM_REG_PC)
+        pc = self.reg.read(A.UC_ARM_REG_PC)
         self.runs += 1
         try:
             uc.emu_start(pc | 1, 0)
