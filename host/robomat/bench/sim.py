@@ -7,6 +7,10 @@
   the UART chain and over the CAN bus: sweeps, simulated and wall-clock time, messages and
   bytes per node per sweep (constant in n), and the wall time per simulated second, which
   says where a transport stops being practical.
+* **image engine** (issue 11): the real M0 image on emulated chips
+  (``robomat.sim.image.bench``): boot time to the first frame, configurations a-j and a
+  3-D goal at n = 10 bit for bit against the host engine, cycles per IK sweep per node,
+  real-time factors; with ``--image-shape N`` also a whole shape change on both engines.
 """
 
 from __future__ import annotations
@@ -35,6 +39,11 @@ def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shape-nodes", type=int, default=None,
                         help="beam size of the whole shape change (default 100; quick: 8)")
     parser.add_argument("--config", default="g", help="planar configuration (default g)")
+    parser.add_argument("--image-shape", type=int, default=0, metavar="N",
+                        help="also a whole shape change of N elements on the image engine "
+                             "(slow: about 1x real time at N = 5 on this machine)")
+    parser.add_argument("--no-image", action="store_true",
+                        help="skip the image engine's figures")
 
 
 def _ik_trial(n: int, bus: str, config: str, seed: int) -> dict[str, Any]:
@@ -116,8 +125,51 @@ def run(args: argparse.Namespace) -> int:
     common.write_json(args.out / "sim.json", {"ik": ik_rows, "shape_change": shape,
                                               "environment": common.environment()})
     _plot(args.out / "sim.png", ik_rows, shape)
+    if not getattr(args, "no_image", False):
+        image = _image(args)
+        common.write_json(args.out / "sim_image.json",
+                          {**image, "environment": common.environment()})
+        print(f"image engine results in {args.out}/sim_image.json")
     print(f"results in {args.out}/sim.json and sim.png")
     return 0
+
+
+def _image(args: argparse.Namespace) -> dict[str, Any]:
+    """The image engine's figures (robomat.sim.image.bench), printed as tables."""
+    from ..sim.image import bench as image_bench
+    from ..sim.image import ensure_firmware
+
+    ensure_firmware()
+    boot = image_bench.boot()
+    n = 3 if args.quick else 10
+    names = "c" if args.quick else "abcdefghij"
+    rows = image_bench.ik_equivalence(n, names, three_d=not args.quick)
+    print()
+    print(f"image engine (build {boot['build_id']}): first frame {boot['first_frame_us']} us "
+          f"after power-on ({boot['executed_cycles']} cycles executed)")
+    print(common.format_table(
+        ["goal", "n", "status", "sweeps", "= host", "cycles/sweep/node", "max node",
+         "IK sim [s]", "host sim [s]", "wall [s]", "x real time"],
+        [[r["goal"], r["n"], r["status"], r["sweeps"], "yes" if r["equal"] else "NO",
+          f"{r['cycles_per_sweep_per_node']:.0f}", f"{r['cycles_per_sweep_max_node']:.0f}",
+          f"{r['image_sim_time_s']:.3f}", f"{r['host_sim_time_s']:.3f}",
+          f"{r['wall_time_s']:.2f}", f"{r['real_time_factor']:.2f}"] for r in rows]))
+    out: dict[str, Any] = {"boot": boot, "ik": rows,
+                           "ik_all_equal": all(r["equal"] for r in rows)}
+    if args.image_shape:
+        shape = image_bench.shape_change(args.image_shape, args.config, args.seed)
+        out["shape_change"] = shape
+        for engine in ("host", "image"):
+            r = shape.get(engine, {})
+            if "error" in r or not r:
+                print(f"shape change n = {args.image_shape} on the {engine} engine: "
+                      f"{r.get('error', 'not run')}")
+                continue
+            print(f"shape change n = {args.image_shape} on the {engine} engine: "
+                  f"{r['sim_time_s']:.0f} s simulated in {r['wall_time_s']:.0f} s wall = "
+                  f"{r['real_time_factor']:.2f}x real time, physical tip error "
+                  f"{r['position_error_m'] * 1e3:.2f} mm, heaters off: {r['heaters_off']}")
+    return out
 
 
 def _plot(path: Any, rows: list[dict[str, Any]], shape: dict[str, Any]) -> None:
