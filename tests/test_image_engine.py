@@ -184,3 +184,15 @@ def test_flash_page_erase_and_half_word_programming(firmware):
     assert mcu.flash_read(page, 2) == b"\xef\xbe"
     fl.program(page, 2, 0x1111)  # not erased: PGERR, the half-word keeps its value
     assert fl.regs["SR"] & fl.bit("SR", "PGERR")
+
+
+def test_the_same_arguments_repeat_the_run_byte_for_byte(firmware):
+    """Time comes from executed code only: two runs agree in every byte and cycle."""
+    runs = []
+    for _ in range(2):
+        chain = ImageChain(2, seed=5, length_m=LENGTH, firmware=firmware)
+        chain.enumerate()
+        chain.ping(1)
+        runs.append((chain.digest(), chain.now_us, chain.executed_cycles().tolist()))
+    assert runs[0] == runs[1]
+    assert runs[0][2][0] > 0
