@@ -118,7 +118,7 @@ def test_a_hung_main_loop_loses_its_heater_then_the_watchdog_resets_it(firmware)
     assert mcu.rcc.regs["CSR"] & mcu.rcc.bit("CSR", "IWDGRSTF") == 0  # the board cleared it
     board = chain.image.layout("rm_board_t")[("reset_by_watchdog",)]
     assert mcu.uc.mem_read(chain.image.symbol("board_state") + board.offset, 1)[0] == 1
-    assert chain.node_value(1, "index") == 0xFFFF  # it forgot everything
+    assert chain.nodes[1].index == 0xFFFF  # it forgot everything (read from its SRAM)
     resets = {(m["node"], m["code"], m["value"]) for m in chain.faults()}
     assert (0, NEIGHBOUR_RESET, 1) in resets or (2, NEIGHBOUR_RESET, 1) in resets
     assert chain.duties()[1] == 0.0

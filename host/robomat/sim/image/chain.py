@@ -86,6 +86,44 @@ class _Framer:
             self.emit(data, self.start_cycle)
 
 
+class _StructView:
+    """``chain.nodes[i].phase``, ``.link[0].stats.tx_frames``: a node's rm_node_t in its
+    chip's SRAM, read (and written) field by field through the image's DWARF layout, so
+    code written against the host engine's cffi structs reads the image's the same way."""
+
+    def __init__(self, chain: ImageChain, i: int, path: tuple[Any, ...] = ()) -> None:
+        object.__setattr__(self, "_c", (chain, i, path))
+
+    def _sub(self, key: Any) -> Any:
+        chain, i, path = self._c
+        full = path + (key,)
+        m = chain._node_layout.get(full)
+        if m is not None:
+            if m.count > 1:
+                raw = bytes(chain.mcus[i].uc.mem_read(chain._node_addr + m.offset,
+                                                      m.size * m.count))
+                return [int.from_bytes(raw[k * m.size:(k + 1) * m.size], "little",
+                                       signed=m.signed) for k in range(m.count)]
+            return chain._read(i, m)
+        if any(k[:len(full)] == full for k in chain._node_layout):
+            return _StructView(chain, i, full)
+        raise AttributeError(f"rm_node_t has no field {'.'.join(map(str, full))}")
+
+    def __getattr__(self, name: str) -> Any:
+        return self._sub(name)
+
+    def __getitem__(self, k: int) -> Any:
+        return self._sub(k)
+
+    def __setattr__(self, name: str, value: int) -> None:
+        chain, i, path = self._c
+        m = chain._node_layout.get(path + (name,))
+        if m is None or m.count > 1:
+            raise AttributeError(f"cannot write rm_node_t field {name}")
+        chain.mcus[i].uc.mem_write(chain._node_addr + m.offset,
+                                   int(value).to_bytes(m.size, "little", signed=m.signed))
+
+
 class ImageChain(Chain):
     """See the module docstring; the constructor takes Chain's arguments and ``firmware``
     (an ELF path, default ``build/fw/robomat.elf``)."""
@@ -308,6 +346,11 @@ class ImageChain(Chain):
         addr = (self._node_addr if base is None else base) + m.offset
         raw = bytes(self.mcus[i].uc.mem_read(addr, m.size))
         return int.from_bytes(raw, "little", signed=m.signed)
+
+    @property
+    def nodes(self) -> list[_StructView]:
+        """Every node's rm_node_t as it is in its chip's SRAM (see _StructView)."""
+        return [_StructView(self, i) for i in range(self.n)]
 
     def node_value(self, i: int, *path: Any) -> int:
         """One scalar field of node i's rm_node_t, read from its SRAM."""

@@ -26,9 +26,6 @@ def validate(args: argparse.Namespace) -> None:
     engine = getattr(args, "engine", "host")
     if engine == "host" and getattr(args, "firmware", None) is not None:
         raise InputError("--firmware needs --engine image")
-    if engine == "image" and getattr(args, "pty", False):
-        raise InputError("--pty runs the host engine only (the image engine's chain has the "
-                         "raw host stream, robomat.sim.serve does not use it yet)")
     if engine == "image" and getattr(args, "bus", "uart") != "uart":
         raise InputError("--engine image: the STM32F042 board has no CAN driver; use "
                          "--bus uart")
@@ -53,3 +50,14 @@ def json_fields(sim: Any) -> dict[str, Any]:
         return {"engine": "host"}
     return {"engine": "image", "build_id": f"{chain.build_id:08x}",
             "firmware": str(chain.image.path)}
+
+
+def pty_server(args: argparse.Namespace, host_server: Callable[..., int]) -> Callable[..., int]:
+    """serve_pty for ``--engine host``; the image engine's twin for ``image``."""
+    validate(args)
+    if getattr(args, "engine", "host") == "host":
+        return host_server
+    from . import ensure_firmware
+    from .beam import serve_image_pty
+
+    return functools.partial(serve_image_pty, firmware=ensure_firmware(args.firmware))
