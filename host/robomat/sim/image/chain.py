@@ -335,6 +335,18 @@ class ImageChain(Chain):
             mcu.uc.reg_write(A.UC_ARM_REG_PRIMASK, 0)
         mcu.sleeping = False
 
+    def solve(self, goal: Any, length: float | None = None, window: int = 3,
+              planar: bool = False, position_only: bool = False,
+              timeout_s: float | None = None, **options: Any) -> Any:
+        """Chain.solve with a longer default limit (5 s + 3 s per node): here the nodes
+        compute at 48 MHz, about 500,000 cycles (10 ms) per node and sweep at n = 10, one
+        node after the other, so configuration e's 40 sweeps take about 11 s of simulated
+        time instead of the host engine's 3.6 s."""
+        if timeout_s is None:
+            timeout_s = 5.0 + 3.0 * self.n
+        return super().solve(goal, length, window, planar, position_only, timeout_s,
+                             **options)
+
     # ------------------------------------------------------------------ node state in SRAM
     def _member(self, *path: Any) -> Member:
         m = self._node_layout.get(tuple(path))
