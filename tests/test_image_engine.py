@@ -56,32 +56,38 @@ def test_three_node_ik_equals_the_host_engine_bit_for_bit(firmware):
 
 
 def test_a_corrupted_window_solve_changes_the_answer_or_faults(firmware, tmp_path):
-    """Four instructions in the middle of solve_window become NOPs: the image is what runs."""
-    data = bytearray(firmware.read_bytes())
+    """Four instructions of solve_window become NOPs: the image is what runs. (The middle of
+    the function first; should a future build put harmless code there, two more places.)"""
+    data = firmware.read_bytes()
     with firmware.open("rb") as fh:
         elf = ELFFile(fh)
         sym = elf.get_section_by_name(".symtab").get_symbol_by_name("solve_window")[0]
-        addr = sym["st_value"] & ~1
+        addr, size = sym["st_value"] & ~1, sym["st_size"]
         text = elf.get_section_by_name(".text")
-        off = text["sh_offset"] + (addr + sym["st_size"] // 2 - text["sh_addr"]) & ~1
-    data[off:off + 8] = struct.pack("<4H", *([0xBF00] * 4))
-    bad = tmp_path / "corrupt.elf"
-    bad.write_bytes(bytes(data))
+        offsets = [text["sh_offset"] + (addr + size * k // 8 - text["sh_addr"]) & ~1
+                   for k in (4, 3, 5)]
     goal = goal_of([3.0, -2.0, 4.0], [0.0] * 3)
     good = ImageChain(3, length_m=LENGTH, firmware=firmware)
     good.enumerate()
     ref = good.solve(goal, planar=True)
-    chain = ImageChain(3, length_m=LENGTH, firmware=bad)
-    chain.enumerate()
-    try:
-        res = chain.solve(goal, planar=True, timeout_s=3.0)
-    except Exception as exc:  # noqa: BLE001 - a hang or a fault is an accepted outcome
-        outcome = f"no answer: {exc}"
-    else:
-        outcome = "same" if (np.array_equal(res.kappa, ref.kappa)
-                             and res.sweeps == ref.sweeps) else "different"
-    faults = [f for m in chain.mcus for f in m.faults]
-    assert outcome != "same" or faults, outcome
+    outcomes = []
+    for k, off in enumerate(offsets):
+        bad = bytearray(data)
+        bad[off:off + 8] = struct.pack("<4H", *([0xBF00] * 4))
+        path = tmp_path / f"corrupt{k}.elf"
+        path.write_bytes(bytes(bad))
+        chain = ImageChain(3, length_m=LENGTH, firmware=path)
+        chain.enumerate()
+        try:
+            res = chain.solve(goal, planar=True, timeout_s=3.0)
+        except Exception as exc:  # noqa: BLE001 - a hang or a fault is an accepted outcome
+            outcomes.append(f"no answer: {exc}")
+        else:
+            same = np.array_equal(res.kappa, ref.kappa) and res.sweeps == ref.sweeps
+            outcomes.append("same" if same else "different")
+        if outcomes[-1] != "same" or any(m.faults for m in chain.mcus):
+            return
+    pytest.fail(f"three corrupted window solves gave the right answer: {outcomes}")
 
 
 def heating_chain(n: int, firmware) -> ImageChain:
