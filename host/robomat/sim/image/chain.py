@@ -313,7 +313,9 @@ class ImageChain(Chain):
     # ------------------------------------------------------------------ image-only faults
     def hang(self, i: int, at_s: float | None = None) -> None:
         """Node i's main loop hangs (a branch to itself; interrupts still run): its SysTick
-        deadline must cut the heater, then its IWDG must reset the chip."""
+        deadline must cut the heater, then its IWDG must reset the chip. The branch is
+        written over the far end of the painted stack area, so that chip's stack
+        high-water mark means nothing afterwards."""
         self._schedule("hang", i, at_s)
 
     def _hang(self, i: int) -> None:
