@@ -85,6 +85,13 @@ class _Framer:
             data, self.buf = bytes(self.buf), bytearray()
             self.emit(data, self.start_cycle)
 
+    def flush(self) -> None:
+        """The chip reset mid-frame: what left the pin is on the wire, cut short (the
+        receiver's link drops it and resyncs), and the next byte starts a new frame."""
+        if self.buf:
+            data, self.buf = bytes(self.buf), bytearray()
+            self.emit(data, self.start_cycle)
+
 
 class _StructView:
     """``chain.nodes[i].phase``, ``.link[0].stats.tx_frames``: a node's rm_node_t in its
@@ -185,6 +192,7 @@ class ImageChain(Chain):
             for port, usart in ((0, mcu.usart1), (1, mcu.usart2)):
                 framer = _Framer(functools.partial(self._emit, i, port))
                 usart.on_tx_byte = framer.byte
+                mcu.reset_listeners.append(framer.flush)
             self.mcus.append(mcu)
         self.running = np.ones(self.n, dtype=np.uint8)
         self.host_stream = _HostStream(self)

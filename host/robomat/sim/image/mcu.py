@@ -75,6 +75,7 @@ class Mcu:
         self.runs = 0
         self._error: BaseException | None = None
         self._reset_request: str | None = None
+        self.reset_listeners: list[Callable[[], None]] = []  # run after every system reset
         self.uc = uc = Uc(UC_ARCH_ARM, UC_MODE_THUMB | UC_MODE_MCLASS)
         self.clock = Clock(uc)
         self.reg = Registers(uc)
@@ -360,6 +361,8 @@ class Mcu:
         self.resets += 1
         self.halted = False
         self._core_reset()
+        for listener in self.reset_listeners:
+            listener()
 
     def pin_reset(self) -> None:
         """NRST pulled low and released."""
