@@ -22,6 +22,7 @@ from .. import configurations
 from .. import kinematics as kin
 from ..errors import InputError, RobomatError
 from ..plotting import pyplot
+from ..sim.image import cli as image_cli
 
 DEFAULT_LENGTH_M = 0.05
 
@@ -63,6 +64,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--speed", type=float, default=1.0,
                    help="with --pty: simulated seconds per wall second (default 1)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    image_cli.add_arguments(p)
     p.add_argument("--plot", type=Path,
                    help="write start, goal and final shapes and the temperatures here")
     p.set_defaults(func=run)
@@ -153,12 +155,14 @@ def _faults(text: str) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    image_cli.validate(args)
     goal, what, goal_kappa = _goal(args)
     faults = _faults(args.link_faults)
     stop = _node_at(args.stop_node, "--stop-node", args.nodes)
     reset = _node_at(args.reset_node, "--reset-node", args.nodes)
     if args.pty:
         from ..sim.serve import serve_pty
+        serve_pty = image_cli.pty_server(args, serve_pty)
 
         return serve_pty(args.nodes, seed=args.seed, bus=args.bus, speed=args.speed,
                          calibration=args.calibration,
@@ -167,6 +171,7 @@ def run(args: argparse.Namespace) -> int:
 
     options = ShapeOptions() if args.hold_s is None else ShapeOptions(hold_s=args.hold_s)
     wall0 = time.perf_counter()
+    BeamSim = image_cli.beam_sim_factory(args, BeamSim)  # noqa: N806 - the engine's BeamSim
     sim = BeamSim(args.nodes, seed=args.seed, bus=args.bus, options=options,
                   progress=stderr_progress,
                   chain_kwargs={"link_faults": faults} if faults else None)
@@ -176,7 +181,7 @@ def run(args: argparse.Namespace) -> int:
         sim.chain.reset(reset[0], at_s=reset[1])
     start_kappa = sim.plant.kappa_per_m.copy()
     out: dict[str, Any] = {"nodes": args.nodes, "bus": args.bus, "seed": args.seed,
-                           "goal": what}
+                           "goal": what, **image_cli.json_fields(sim)}
     try:
         sim.enumerate()
         if not args.ik_only:
