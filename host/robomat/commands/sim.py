@@ -23,6 +23,7 @@ from .. import kinematics as kin
 from .. import validate as v
 from ..errors import InputError, RobomatError
 from ..plotting import pyplot
+from ..sim.image import cli as image_cli
 
 DEFAULT_LENGTH_M = 0.05
 
@@ -90,6 +91,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help=f"with --pty: simulated seconds per wall second, {MIN_SPEED:g}.."
                         f"{MAX_SPEED:g} (default 1)")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object")
+    image_cli.add_arguments(p)
     p.add_argument("--plot", type=v.image_file(),
                    help="write start, goal and final shapes and the temperatures here")
     p.set_defaults(func=run)
@@ -189,10 +191,12 @@ def check_args(args: argparse.Namespace) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    image_cli.validate(args)
     loaded = check_args(args)
     faults, stop, reset = args.link_faults, args.stop_node, args.reset_node
     if args.pty:
         from ..sim.serve import serve_pty
+        serve_pty = image_cli.pty_server(args, serve_pty)
 
         return serve_pty(args.nodes, seed=args.seed, bus=args.bus,
                          speed=1.0 if args.speed is None else args.speed,
@@ -203,6 +207,7 @@ def run(args: argparse.Namespace) -> int:
 
     options = ShapeOptions() if args.hold_s is None else ShapeOptions(hold_s=args.hold_s)
     wall0 = time.perf_counter()
+    BeamSim = image_cli.beam_sim_factory(args, BeamSim)  # noqa: N806 - the engine's BeamSim
     sim = BeamSim(args.nodes, seed=args.seed, bus=args.bus, options=options,
                   progress=stderr_progress,
                   chain_kwargs={"link_faults": faults} if faults else None)
@@ -212,7 +217,7 @@ def run(args: argparse.Namespace) -> int:
         sim.chain.reset(reset[0], at_s=reset[1])
     start_kappa = sim.plant.kappa_per_m.copy()
     out: dict[str, Any] = {"nodes": args.nodes, "bus": args.bus, "seed": args.seed,
-                           "goal": what}
+                           "goal": what, **image_cli.json_fields(sim)}
     try:
         sim.enumerate()
         if not args.ik_only:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import signal
 import sys
 import threading
+from collections.abc import Callable
 from typing import Any
 
 from ..plant import weight_tension_n
@@ -57,17 +58,21 @@ def serve_pty(n: int, seed: int = 0, bus: str = "uart", speed: float = 1.0,
               ready: threading.Event | None = None, stop: threading.Event | None = None,
               sensor_fault: tuple[int, float, float] | None = None,
               link_faults: Any = None, stop_node: tuple[int, float] | None = None,
-              reset_node: tuple[int, float] | None = None) -> int:
+              reset_node: tuple[int, float] | None = None,
+              make_sim: Callable[..., RigSim] | None = None) -> int:
     """Serve until Ctrl-C (or ``stop`` is set); prints the pty path on stdout first.
 
     ``link_faults`` (a :class:`robomat.sim.links.LinkFaults`) applies to every link;
-    ``stop_node`` / ``reset_node`` = (node, simulated seconds) schedule those drills."""
+    ``stop_node`` / ``reset_node`` = (node, simulated seconds) schedule those drills.
+    ``make_sim`` builds the served beam (default :class:`RigSim` on the host engine; the
+    image engine passes its own, robomat.sim.image.beam.serve_image_pty)."""
     if not 0 < speed < float("inf"):
         raise ValueError(f"--speed must be > 0 and finite, got {speed}")
     chain_kwargs: dict[str, Any] = {"host": "raw"}
     if link_faults is not None:
         chain_kwargs["link_faults"] = link_faults
-    sim = RigSim(n, seed=seed, bus=bus, options=ShapeOptions(), chain_kwargs=chain_kwargs)
+    sim = (make_sim or RigSim)(n, seed=seed, bus=bus, options=ShapeOptions(),
+                               chain_kwargs=chain_kwargs)
     sim.sensor_fault = sensor_fault
     if stop_node is not None:
         sim.chain.stop(stop_node[0], at_s=stop_node[1])
@@ -77,8 +82,11 @@ def serve_pty(n: int, seed: int = 0, bus: str = "uart", speed: float = 1.0,
     bridge = PtyBridge(endpoint, speed=speed)
     path = bridge.start()
     print(path, flush=True)
-    print(f"robomat sim: {n} simulated nodes ({bus}) on {path} at {speed:g}x real time; "
-          f"Ctrl-C stops", file=sys.stderr, flush=True)
+    build_id = getattr(sim.chain, "build_id", None)  # the image engine's chain has one
+    what = (f"{n} emulated STM32F042s (image build {build_id:08x})" if build_id is not None
+            else f"{n} simulated nodes ({bus})")
+    print(f"robomat sim: {what} on {path} at {speed:g}x real time; Ctrl-C stops",
+          file=sys.stderr, flush=True)
     done = stop or threading.Event()
     if stop is None:
         signal.signal(signal.SIGTERM, lambda *_: done.set())
