@@ -570,19 +570,19 @@ def test_window_full_and_timeout_backoff() -> None:
     assert link.send(b"", 0) == -1 and link.send(bytes(60), 0) == -1  # RM_ERR_INVAL
     assert _frames_of(link.take_output()) == [P.Frame(P.DATA, i, bytes([i])) for i in range(4)]
     t, rtos = 0, []
-    for _ in range(8):  # no answer: RTO doubles from 100 ms up to the 5 s ceiling
+    for _ in range(8):  # no answer: RTO doubles from 100 ms up to the 1 s ceiling
         t += link.rto_us
         link.poll(t - 1)
         assert link.take_output() == b""
         link.poll(t)
         assert len(_frames_of(link.take_output())) == 4
         rtos.append(link.rto_us)
-    assert rtos == [200_000, 400_000, 800_000, 1_600_000, 3_200_000, 5_000_000, 5_000_000,
-                    5_000_000]
+    assert rtos == [200_000, 400_000, 800_000, 1_000_000, 1_000_000, 1_000_000, 1_000_000,
+                    1_000_000]
     assert link.stats["timeouts"] == 8 and link.stats["retransmits"] == 32
 
 
-@pytest.mark.parametrize("delay_us", [10_000, 300_000, 7_000_000])
+@pytest.mark.parametrize("delay_us", [10_000, 300_000, 2_000_000])
 def test_rtt_estimate_follows_rfc6298(delay_us: int) -> None:
     link = _synced(C.CLink())
     t = 0
@@ -591,9 +591,9 @@ def test_rtt_estimate_follows_rfc6298(delay_us: int) -> None:
         t = (t + delay_us) & 0xFFFFFFFF
         link.feed(_ack((i + 1) % 16), t)
         t += 10
-    expected = min(max(min(delay_us, 5_000_000) + 1000, 25_000), 5_000_000)
+    expected = min(max(min(delay_us, 1_000_000) + 1000, 25_000), 1_000_000)
     assert abs(link.rto_us - expected) <= expected // 50
-    assert link.stats["timeouts"] == 0 or delay_us > 5_000_000
+    assert link.stats["timeouts"] == 0 or delay_us > 1_000_000
 
 
 def test_receiver_acks_duplicates_and_naks_a_gap_once() -> None:

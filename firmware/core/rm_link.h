@@ -73,14 +73,15 @@
  */
 #define RM_LINK_TX_BYTES 128u
 
+/* cffi:begin */
+/* The retransmission timer (RFC 6298; robomat.firmware.timing derives the host's waits
+ * from these). First RTO before any sample: a 64-byte frame takes 5.6 ms at 115200 baud;
+ * 100 ms covers a busy neighbour without waiting the RFC's 1 s on a short local link. The
+ * RTO doubles on every expiry, up to the maximum. */
 #define RM_LINK_RTO_MIN_US 25000u
-#define RM_LINK_RTO_MAX_US 5000000u
-/* First RTO before any sample: a 64-byte frame takes 5.6 ms at 115200 baud; 100 ms
- * covers a busy neighbour without waiting the RFC's 1 s on a short local link. */
+#define RM_LINK_RTO_MAX_US 1000000u
 #define RM_LINK_RTO_INIT_US 100000u
 #define RM_LINK_RTO_GRANULARITY_US 1000u
-
-/* cffi:begin */
 #define RM_LINK_KIND_DATA 16
 #define RM_LINK_KIND_ACK 32
 #define RM_LINK_KIND_NAK 48
