@@ -9,6 +9,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from robomat import _native
+from robomat.firmware import timing
 from robomat.sim import Chain
 
 DUTY_MAX = 13653 / 32768  # RM_PID_DUTY_MAX_1W_Q15: the 1 W cap
@@ -29,8 +30,11 @@ def test_enumeration_gives_every_node_its_index_and_n(n):
     assert chain.enumerate() == n
     assert [chain.nodes[i].index for i in range(n)] == list(range(n))
     assert [chain.nodes[i].n for i in range(n)] == [n] * n
-    # the tip waits RM_NODE_TIP_TIMEOUT_US for an answer that never comes
-    assert 0.3 <= chain.now_s < 0.5
+    # the tip knows it is the tip once its handshake timed out RM_NODE_TIP_TRIES times
+    # (0.1 + 0.2 + 0.4 + 0.8 s after boot), and not a tick before
+    down_s = timing.tip_down_us() / 1e6
+    assert down_s == 1.5
+    assert down_s <= chain.now_s < down_s + 0.05
 
 
 def test_reenumeration_after_a_reset_restores_the_chain():

@@ -74,11 +74,7 @@ RM_NODE_CHECK(summary, RM_MSG_STATUS_SUMMARY_SIZE == 15 && RM_MSG_STATUS_SUMMARY
  * frames of the functions it inlines into their caller's) and keeps one copy of code used
  * twice. */
 
-#define SEQ_MASK 0x0Fu
 #define IK_SWEEP 0xFFu /* ik_pending: node 0 starts its next forward pass */
-#define ENUM_NONE 0u
-#define ENUM_SENT 1u  /* ENUM_ASSIGN went out directly: enum_seq is its number */
-#define ENUM_ACKED 2u /* ...and the next node acked it: wait for ENUM_COUNT */
 
 static rm_ik_node_t *ik_of(rm_node_t *node)
 {
@@ -801,22 +797,31 @@ static RM_NOINLINE void send_summary(rm_node_t *node, const uint8_t *in, uint16_
     send_raw(node, RM_PORT_BASE, buf, sizeof(buf));
 }
 
-/* ENUM_ASSIGN from the base side: take index `index`, pass index + 1 on. */
-static void on_assign(rm_node_t *node, uint16_t index, uint32_t now_us)
+/* ENUM_ASSIGN from the base side: take index `index`, pass index + 1 on. Whether this
+ * node is the tip is decided in rm_node_tick (tip_port_down), never by a late answer. */
+static void on_assign(rm_node_t *node, uint16_t index)
 {
-    rm_link_t *tip = &node->link[RM_PORT_TIP];
     ik_abort(node); /* re-enumeration ends a solve in progress */
     node->index = index;
     node->n = 0;
     node->state = RM_NODE_ASSIGNING;
-    node->assign_us = now_us;
     node->node_faults = 0;
-    node->enum_state = ENUM_NONE; /* ik_ready: ik_abort cleared it */
-    if (!queued_for(node, RM_PORT_TIP) && rm_link_in_flight(tip) < RM_LINK_WINDOW) {
-        node->enum_seq = tip->tx_next;
-        node->enum_state = ENUM_SENT;
-    }
     send_small(node, RM_PORT_TIP, RM_MSG_ENUM_ASSIGN, (uint16_t)(index + 1u));
+}
+
+/*
+ * The tip port is known down: nothing valid ever arrived on it and the link's handshake
+ * went unanswered RM_NODE_TIP_TRIES times (docs/node.md derives the time), or the
+ * neighbour that was there is lost (liveness). A late or lost ENUM_ASSIGN alone never
+ * makes a tip: the link retransmits it until it is acked or the neighbour is lost. (The
+ * u16 timeout counter wraps after 65536 expiries, 91 h at the 5 s RTO cap; an assignment
+ * in the 20 s after a wrap waits for the count to pass RM_NODE_TIP_TRIES again.)
+ */
+static int tip_port_down(const rm_node_t *node)
+{
+    const rm_link_t *tip = &node->link[RM_PORT_TIP];
+    return node->lost[RM_PORT_TIP]
+           || (tip->stats.rx_frames == 0u && tip->stats.timeouts >= RM_NODE_TIP_TRIES);
 }
 
 /* Neighbour messages by the way they travel (bit = message id): base -> tip ones arrive
@@ -856,7 +861,7 @@ static RM_NOINLINE void on_payload(rm_node_t *node, uint8_t port,
         if (was_seen) neighbour_event(node, port, RM_NODE_FAULT_NEIGHBOUR_RESET);
         break;
     case RM_MSG_ENUM_ASSIGN:
-        on_assign(node, rm_get_le16(&p[RM_MSG_ENUM_ASSIGN_INDEX_AT]), now_us);
+        on_assign(node, rm_get_le16(&p[RM_MSG_ENUM_ASSIGN_INDEX_AT]));
         break;
     case RM_MSG_ENUM_COUNT:
         node->n = rm_get_le16(&p[RM_MSG_ENUM_COUNT_COUNT_AT]);
@@ -965,8 +970,9 @@ void rm_node_rx(rm_node_t *node, uint8_t port, const uint8_t *data, uint16_t len
         }
     }
     if (link->stats.rx_frames != node->rx_frames_mark[port]) {
+        /* any valid frame, an ACK included, shows the neighbour alive (liveness) */
         node->rx_frames_mark[port] = link->stats.rx_frames;
-        node->timeouts_mark[port] = link->stats.timeouts;
+        node->last_rx_us[port] = now_us;
     }
     flush_queue(node);
 }
@@ -1020,22 +1026,22 @@ static void control(rm_node_t *node, uint32_t now_us)
     }
 }
 
-/* Lost neighbours: timeouts in a row on a port that had one, or a silent base port. */
+/*
+ * Lost neighbours: a port that had a neighbour and heard no valid frame (DATA, ACK, NAK,
+ * SYN) for RM_NODE_SILENCE_US. Both neighbours send a HEARTBEAT every RM_NODE_HEARTBEAT_US
+ * of idle transmit, so a live one is heard from about ten times per silence (once per
+ * heartbeat, plus the ACKs of ours): a lossy link has to lose all of them in a row, while
+ * a late answer or a few lost frames never count (docs/node.md gives the odds). The base
+ * port of an unnumbered node or of node 0 may be the host, which sends no heartbeats.
+ */
 static void liveness(rm_node_t *node, uint32_t now_us)
 {
     for (uint8_t port = 0; port < RM_PORT_COUNT; port++) {
-            const rm_link_t *link = &node->link[port];
-        int lost;
-        if (!node->seen[port] || node->lost[port] || (port == RM_PORT_BASE && node->index == 0u)) {
+        if (!node->seen[port] || node->lost[port]) continue;
+        if (port == RM_PORT_BASE && (node->index == 0u || node->index == RM_NODE_INDEX_NONE)) {
             continue;
         }
-        lost = (uint16_t)(link->stats.timeouts - node->timeouts_mark[port])
-               >= RM_NODE_LOST_TIMEOUTS;
-        if (port == RM_PORT_BASE && node->index != RM_NODE_INDEX_NONE
-            && (int32_t)(now_us - node->last_rx_us[port]) >= (int32_t)RM_NODE_SILENCE_US) {
-            lost = 1;
-        }
-        if (lost) {
+        if ((int32_t)(now_us - node->last_rx_us[port]) >= (int32_t)RM_NODE_SILENCE_US) {
             node->lost[port] = 1;
             neighbour_event(node, port, RM_NODE_FAULT_NEIGHBOUR_LOST);
         }
@@ -1054,33 +1060,30 @@ void rm_node_tick(rm_node_t *node)
         send_small(node, RM_PORT_TIP, RM_MSG_BOOT, RM_PROTOCOL_VERSION);
     }
     for (uint8_t port = 0; port < RM_PORT_COUNT; port++) rm_link_poll(&node->link[port], now_us);
-    if (node->state == RM_NODE_ASSIGNING && node->enum_state != ENUM_ACKED
-        && (int32_t)(now_us - node->assign_us) >= (int32_t)RM_NODE_TIP_TIMEOUT_US) {
-        const rm_link_t *tip = &node->link[RM_PORT_TIP];
-        /* still inside [tx_una, tx_next): unacked (16 numbers: wrong only if more than 12
-         * frames followed it to the tip within the timeout) */
-        uint8_t pending = (uint8_t)((node->enum_seq - tip->tx_una) & SEQ_MASK);
-        if (node->enum_state != ENUM_SENT || pending < rm_link_in_flight(tip)) {
-            /* nobody acked ENUM_ASSIGN: this node is the tip */
-            node->n = (uint16_t)(node->index + 1u);
-            node->state = RM_NODE_READY;
-            send_small(node, RM_PORT_BASE, RM_MSG_ENUM_COUNT, node->n);
-        } else {
-            node->enum_state = ENUM_ACKED;
+    liveness(node, now_us); /* first: a tip neighbour lost now ends enumeration here */
+    if (node->state == RM_NODE_ASSIGNING && tip_port_down(node)) {
+        node->n = (uint16_t)(node->index + 1u);
+        node->state = RM_NODE_READY;
+        send_small(node, RM_PORT_BASE, RM_MSG_ENUM_COUNT, node->n);
+    }
+    for (uint8_t port = 0; port < RM_PORT_COUNT; port++) {
+        if (node->seen[port] && !node->lost[port] && rm_link_in_flight(&node->link[port]) == 0u
+            && (int32_t)(now_us - node->last_tx_us[port]) >= (int32_t)RM_NODE_HEARTBEAT_US) {
+            send_small(node, port, RM_MSG_HEARTBEAT, node->index);
         }
     }
-    if (node->seen[RM_PORT_TIP] && !is_tip(node) && !node->lost[RM_PORT_TIP]
-        && rm_link_in_flight(&node->link[RM_PORT_TIP]) == 0u
-        && (int32_t)(now_us - node->last_tx_us[RM_PORT_TIP])
-               >= (int32_t)RM_NODE_HEARTBEAT_US) {
-        send_small(node, RM_PORT_TIP, RM_MSG_HEARTBEAT, node->index);
-    }
-    liveness(node, now_us);
     if (node->state == RM_NODE_IK) {
-        /* a pass pair that never comes back (a frame lost beyond recovery): give up */
-        /* unsigned: the limit (at most 2e6 + 65535 * 5e4 us) fits 32 bits, and the start
-         * is never in the future */
-        uint32_t limit = RM_NODE_IK_PASS_US + (uint32_t)node->n * RM_NODE_IK_HOP_US;
+        /* A pass pair that never comes back: the link retransmits every frame until it
+         * is acked, so only a dead or restarted node keeps it away, and liveness reports
+         * that within RM_NODE_SILENCE_US (which aborts the solve at once). This backstop
+         * waits that long on top of the pass's own time and of RM_NODE_IK_HOP_RTOS
+         * longest retransmission timeouts per node, so a slow lossy link is never the
+         * reason to give up. Unsigned: the start is never in the future; the hop count
+         * saturates at RM_NODE_IK_HOPS_MAX so the limit fits 32 bits
+         * (1e7 + 2e6 + 1000 * 4 * 1e6 us < 2^32). */
+        uint32_t hops = node->n < RM_NODE_IK_HOPS_MAX ? node->n : RM_NODE_IK_HOPS_MAX;
+        uint32_t limit = RM_NODE_SILENCE_US + RM_NODE_IK_PASS_US
+                         + hops * (RM_NODE_IK_HOP_RTOS * RM_LINK_RTO_MAX_US);
         if (now_us - node->ik_started_us >= limit) {
             ik_finish(node, RM_IK_STATUS_ABORTED);
         }

@@ -7,9 +7,10 @@
  * one process. The state machine and the message flow are in docs/node.md; in short:
  *
  *   enumeration  ENUM_ASSIGN(i) arrives on the base port: take index i, send
- *                ENUM_ASSIGN(i + 1) on the tip port. If that frame is still unacked
- *                RM_NODE_TIP_TIMEOUT_US later, nobody is there: this node is the tip and
- *                sends ENUM_COUNT(i + 1) toward the base; every node learns n from it.
+ *                ENUM_ASSIGN(i + 1) on the tip port. Once the tip port is known down
+ *                (nothing ever came back on it and its handshake timed out
+ *                RM_NODE_TIP_TRIES times, or its neighbour is lost), this node is the tip
+ *                and sends ENUM_COUNT(i + 1) toward the base; every node learns n from it.
  *   routing      routed messages (dst u16 after the id) are handled when dst is this
  *                node or broadcast (a broadcast is also forwarded), else forwarded toward
  *                dst; replies go to RM_DST_HOST, out of node 0's base port.
@@ -42,13 +43,13 @@
 /* cffi:begin */
 #define RM_NODE_TICK_US 10000
 #define RM_NODE_CONTROL_TICKS 50         /* PID period: 50 ticks = RM_PID_DEFAULT_PERIOD_US */
-#define RM_NODE_TIP_TIMEOUT_US 300000    /* ENUM_ASSIGN unacked this long: no neighbour */
-#define RM_NODE_HEARTBEAT_US 1000000     /* tip port idle this long: send HEARTBEAT */
-#define RM_NODE_LOST_TIMEOUTS 4          /* link timeouts in a row without a frame back */
-#define RM_NODE_SILENCE_US 3500000       /* base port (index > 0) silent this long: lost */
+#define RM_NODE_TIP_TRIES 4              /* tip-port handshake timeouts: nobody is there */
+#define RM_NODE_HEARTBEAT_US 500000      /* a port's transmit idle this long: HEARTBEAT */
+#define RM_NODE_SILENCE_US 10000000      /* no valid frame on a port this long: lost */
 #define RM_NODE_REACHED_C_Q8 128         /* "reached its target": within 0.5 C below it */
-#define RM_NODE_IK_PASS_US 2000000       /* node 0 waits this plus */
-#define RM_NODE_IK_HOP_US 50000          /* this per node for a sweep before it aborts */
+#define RM_NODE_IK_PASS_US 2000000       /* node 0 waits this, the silence and */
+#define RM_NODE_IK_HOP_RTOS 4            /* this many longest RTOs per node, */
+#define RM_NODE_IK_HOPS_MAX 1000         /* for at most this many nodes, for a pass pair */
 #define RM_NODE_INDEX_NONE 65535
 #define RM_NODE_QUEUE 2                  /* payloads held while a link window is full */
 #define RM_NODE_IK_WORDS 53              /* uint64 words reserved for the rm_ik_node_t */
@@ -110,8 +111,6 @@ typedef struct rm_node {
     uint8_t ik_flags;       /* RM_IK_FLAG_* of the running goal */
     uint8_t ik_window;      /* IK_CONFIG window */
     uint8_t ik_ready;       /* rm_ik_node_init done for this goal */
-    uint8_t enum_state;     /* ENUM_ASSIGN on the tip port: 0 not sent, 1 sent, 2 acked */
-    uint8_t enum_seq;       /* its link sequence number */
     uint8_t booted;         /* BOOT went out (first tick) */
     uint8_t ik_pending;     /* IK step left for after the payload's handler (rm_node.c) */
     uint8_t seen[2];        /* per port: a payload arrived since init: there is a neighbour */
@@ -123,7 +122,6 @@ typedef struct rm_node {
     uint16_t ik_max_sweeps;
     uint16_t ik_stall_sweeps;
     uint16_t ik_best_at;    /* node 0: sweep of the best error */
-    uint16_t timeouts_mark[2]; /* per port: link timeouts at the last frame received */
     int16_t temp_target_c_q8;  /* temperature target handed to the heater (0 = off) */
     q1_15_t duty_q15;       /* duty given to pwm_set at the last tick */
     const rm_hal_t *hal;
@@ -136,12 +134,11 @@ typedef struct rm_node {
     uint32_t ik_error_q24;  /* node 0: error after the last sweep */
     uint32_t ik_started_us; /* node 0: when the current pass pair started (watchdog) */
     q2_30_t length_m_q30;   /* element length */
-    uint32_t assign_us;     /* when ENUM_ASSIGN went on (tip timeout) */
     /* Per-port liveness bookkeeping (RM_PORT_COUNT each; arrays, not a struct per port: a
      * shift indexes them, a struct of 12 B takes a multiply): */
-    uint32_t last_rx_us[2];     /* last payload from this port */
+    uint32_t last_rx_us[2];     /* last valid frame (any kind) from this port */
     uint32_t last_tx_us[2];     /* last payload to this port */
-    uint32_t rx_frames_mark[2]; /* link rx_frames when timeouts_mark was taken */
+    uint32_t rx_frames_mark[2]; /* link rx_frames when last_rx_us was taken */
     rm_node_stats_t stats;
     rm_node_upload_t upload; /* here, within 255 B of the node pointer: one add reaches it */
     rm_ik_options_t ik_opts;
