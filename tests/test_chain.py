@@ -11,7 +11,7 @@ import pytest
 from robomat import configurations
 from robomat import kinematics as kin
 from robomat import protocol as P
-from robomat.firmware import solve_distributed
+from robomat.firmware import solve_distributed, timing
 from robomat.sim import Chain, LinkFaults, SimTimeout
 
 LENGTH = 0.05
@@ -167,9 +167,13 @@ def heating_chain(n: int) -> Chain:
 def test_a_node_that_stops_is_reported_and_every_heater_ends_off():
     chain = heating_chain(10)
     chain.stop(5)
-    chain.run(6.0)  # heartbeat 1 s + 4 timeouts; the tip side waits 3.5 s of silence
+    silence_s = timing.lost_after_us() / 1e6
+    chain.run(silence_s - 0.1)
+    assert chain.faults() == []  # not a moment before the silence is up
+    chain.run(0.2)
     lost = {(m["node"], m["code"], m["value"]) for m in chain.faults()}
     assert (4, NEIGHBOUR_LOST, 5) in lost  # the base side names the dead node
+    chain.run(1.0)  # the next control step (0.5 s) of every node that heard the hold
     assert np.all(chain.duties() == 0.0)
     assert all(chain.nodes[i].phase == 0 for i in range(10) if i != 5)
 
@@ -179,10 +183,13 @@ def test_a_node_that_stops_mid_sweep_aborts_the_solve_in_bounded_time():
     goal = configurations.get("c").goal(n, LENGTH)
     chain = solved_chain(n)
     chain.stop(6, at_s=chain.now_s + 0.2)
-    res = chain.solve(goal, LENGTH, timeout_s=10.0)
+    res = chain.solve(goal, LENGTH)
     assert res.status == "aborted"
+    assert res.reason == ("node 6 stopped answering (noticed by node 5, waiting for "
+                          "IK_STATUS at the host)")
     assert [(m["node"], m["code"], m["value"]) for m in res.faults] == [(5, NEIGHBOUR_LOST, 6)]
-    assert res.sim_time_s < 3.0
+    # liveness, not the pass watchdog (22 s here), ends it
+    assert res.sim_time_s < timing.lost_after_us() / 1e6 + 1.0
 
 
 def test_a_node_reset_while_heating_is_reported_and_every_heater_ends_off():
@@ -210,9 +217,10 @@ def test_reset_during_ik_aborts():
 def test_waiting_for_a_missing_answer_raises_in_simulated_time():
     chain = solved_chain(3)
     chain.stop(2)
+    t0_s = chain.now_s
     with pytest.raises(SimTimeout, match="PONG"):
         chain._request("PING", "PONG", 2, timeout_s=0.5, token=1)
-    assert chain.now_s < 1.5
+    assert 0.5 <= chain.now_s - t0_s < 0.6
 
 
 # ------------------------------------------------------------------ determinism
@@ -278,7 +286,7 @@ def test_raw_host_mode_hands_the_byte_stream_out():
     host = P.Link(chain.host_stream, clock_us=lambda: chain.now_us)
     host.send_message("ENUM_ASSIGN", index=0)
     got = []
-    for _ in range(100):
+    for _ in range(200):  # 2 s: the tip knows it is the tip 1.5 s after boot
         chain.run(0.01)
         host.poll(chain.now_us)
         while (m := host.recv_message()) is not None:

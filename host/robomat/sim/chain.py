@@ -68,10 +68,11 @@ import numpy as np
 from .. import ik
 from .. import protocol as P
 from .._native import load
-from ..errors import InputError, LinkError
+from ..errors import InputError, LinkError, NodeFault
+from ..firmware import timing
 from .links import LinkFaults, Wire, split_frames
 
-__all__ = ["Chain", "SolveResult", "SimTimeout", "PHASES", "STATUS_NAMES"]
+__all__ = ["Chain", "ChainFault", "SolveResult", "SimTimeout", "PHASES", "STATUS_NAMES"]
 
 Q16 = float(1 << 16)
 Q24 = float(1 << 24)
@@ -89,6 +90,31 @@ LINK_STAT_FIELDS = ("tx_frames", "rx_frames", "retransmits", "timeouts", "crc_er
                     "tx_short")
 _TX_MAX = 512
 _IK_IDS = frozenset(P.layout(name).id for name in ("IK_GOAL", "IK_PREFIX", "IK_SUFFIX"))
+
+
+NODE_FAULTS = frozenset(P.ENUMS["node_fault"].values())
+NEIGHBOUR_LOST = P.ENUMS["node_fault"]["NEIGHBOUR_LOST"]
+NEIGHBOUR_RESET = P.ENUMS["node_fault"]["NEIGHBOUR_RESET"]
+HOST = -1  # "noticed by" of what the host itself noticed about node 0
+
+
+def _is_node_fault(m: P.Message) -> bool:
+    """A FAULT_REPORT of a lost or restarted neighbour: the chain is broken there."""
+    return m.name == "FAULT_REPORT" and m["code"] in NODE_FAULTS
+
+
+class ChainFault(NodeFault):
+    """A node stopped answering or restarted while the host waited: ``who`` is that node,
+    ``noticed_by`` the neighbour that reported it (:data:`HOST` for node 0, which the host
+    watches itself), ``code`` NEIGHBOUR_LOST or NEIGHBOUR_RESET."""
+
+    def __init__(self, who: int, noticed_by: int, code: int, waiting_for: str,
+                 report_index: int | None = None) -> None:
+        self.who, self.noticed_by, self.code, self.waiting_for = who, noticed_by, code, waiting_for
+        self.report_index = report_index  # the FAULT_REPORT's place in the inbox, if any
+        what = "reset" if code == NEIGHBOUR_RESET else "stopped answering"
+        by = "the host" if noticed_by == HOST else f"node {noticed_by}"
+        super().__init__(f"node {who} {what} (noticed by {by}, waiting for {waiting_for})")
 
 
 class SimTimeout(LinkError):
@@ -111,6 +137,8 @@ class SolveResult:
     wire_bytes_per_node: np.ndarray  # every byte each node put on its wires meanwhile
     payload_messages_per_node: np.ndarray  # IK payloads each node's links accepted
     faults: list[P.Message] = field(default_factory=list)
+    reason: str = ""   # why, when status is "aborted" (never empty then)
+    fault: ChainFault | None = None  # the lost or restarted node that aborted it, if one did
 
     @property
     def converged(self) -> bool:
@@ -206,6 +234,12 @@ class Chain:
         self.host_stream = _HostStream(self)
         self.link = P.Link(self.host_stream, clock_us=lambda: self.now_us)
         self.inbox: list[P.Message] = []
+        # The host's own liveness of node 0 (as the nodes keep of each other): the last
+        # valid frame from it, and whether it had been numbered when a BOOT came (reset).
+        self.host_last_rx_us = 0
+        self._host_rx_frames = 0
+        self._host_first_tx_us: int | None = None  # the host spoke first: silence since
+        self._enumerated = False
         self._host_out: deque[bytes] = deque()
         self._digest = hashlib.sha256()
 
@@ -311,14 +345,19 @@ class Chain:
             return  # an outside program owns the byte stream (robomat sim --pty)
         link = self.link
         link.poll(self.now_us)
+        if link.stats["rx_frames"] != self._host_rx_frames:
+            self._host_rx_frames = link.stats["rx_frames"]
+            self.host_last_rx_us = self.now_us
         while True:
             payload = link.recv()
             if payload is None:
                 break
             try:
-                self.inbox.append(P.decode_message(payload))
+                msg = P.decode_message(payload)
             except InputError:
-                self.inbox.append(P.Message("UNDECODABLE", {"payload": payload}))
+                msg = P.Message("UNDECODABLE", {"payload": payload})
+            if msg.name != "HEARTBEAT":  # its arrival (above) is all it carries
+                self.inbox.append(msg)
         while self._host_out and link.can_send():
             link.send(self._host_out.popleft(), self.now_us)
 
@@ -405,17 +444,29 @@ class Chain:
     def send(self, name: str, **fields: Any) -> None:
         """Send one message from the host (queued while the link window is full)."""
         payload = P.encode_message(name, fields)
+        if self._host_first_tx_us is None:
+            self._host_first_tx_us = self.now_us
         if not self._host_out and self.link.can_send():
             self.link.send(payload, self.now_us)
         else:
             self._host_out.append(payload)
 
     def wait_for(self, name: str, pred: Callable[[P.Message], bool] | None = None,
-                 timeout_s: float = 10.0, start: int | None = None) -> P.Message:
+                 timeout_s: float | None = None, start: int | None = None) -> P.Message:
         """The first message ``name`` (matching ``pred``) in the inbox from index ``start``
-        on (default: messages that arrive from now), running the chain until it comes."""
+        on (default: messages that arrive from now), running the chain until it comes.
+
+        :class:`ChainFault` as soon as a node is reported lost or restarted (or node 0
+        falls silent or boots again, which the host sees itself): the awaited message
+        may then never come. :class:`SimTimeout` after ``timeout_s`` simulated seconds
+        (default: :meth:`request_limit_s`, a backstop the firmware's own watchdogs beat).
+        """
+        if timeout_s is None:
+            timeout_s = self.request_limit_s()
         pos = len(self.inbox) if start is None else start
         found: list[P.Message] = []
+        what = f"{name} at the host"
+        silence_us = timing.lost_after_us()
 
         def seen() -> bool:
             nonlocal pos
@@ -425,12 +476,35 @@ class Chain:
                 if m.name == name and (pred is None or pred(m)):
                     found.append(m)
                     return True
+                self._raise_if_broken(m, what, pos - 1)
+            self.check_host_liveness(what, silence_us)
             return False
 
-        self.run_until(seen, timeout_s, f"{name} at the host")
+        self.run_until(seen, timeout_s, what)
         return found[0]
 
-    def _request(self, name: str, reply: str, node: int, timeout_s: float = 10.0,
+    def check_host_liveness(self, what: str, silence_us: int | None = None) -> None:
+        """:class:`ChainFault` if node 0 has been silent for the nodes' own silence
+        (it sends a HEARTBEAT every half second): the host watches node 0 as node 1
+        does, since node 1's report of it could not get past node 0."""
+        quiet_since = self.host_last_rx_us if self._host_rx_frames else self._host_first_tx_us
+        limit = timing.lost_after_us() if silence_us is None else silence_us
+        if quiet_since is not None and self.now_us - quiet_since >= limit:
+            raise ChainFault(0, HOST, NEIGHBOUR_LOST, what)
+
+    def request_limit_s(self) -> float:
+        """Backstop of a request's round trip: a lost node is reported within the
+        silence, and a request crosses at most as many hops as a pass pair."""
+        return (timing.lost_after_us() + timing.ik_watchdog_us(self.n)) / 1e6
+
+    def _raise_if_broken(self, m: P.Message, what: str, index: int) -> None:
+        """A wait cannot end well once a node is lost or restarted: say which, now."""
+        if _is_node_fault(m):
+            raise ChainFault(int(m["value"]), int(m["node"]), int(m["code"]), what, index)
+        if m.name == "BOOT" and self._enumerated:
+            raise ChainFault(0, HOST, NEIGHBOUR_RESET, what)
+
+    def _request(self, name: str, reply: str, node: int, timeout_s: float | None = None,
                  **fields: Any) -> P.Message:
         start = len(self.inbox)
         self.send(name, dst=node, **fields)
@@ -447,8 +521,11 @@ class Chain:
         """ENUM_ASSIGN(0) into node 0; returns n from the ENUM_COUNT that comes back."""
         start = len(self.inbox)
         self.send("ENUM_ASSIGN", index=0)
-        limit = timeout_s if timeout_s is not None else 2.0 + 0.02 * self.n
-        return int(self.wait_for("ENUM_COUNT", None, limit, start)["count"])
+        limit = (timeout_s if timeout_s is not None
+                 else timing.enumeration_limit_us(self.n) / 1e6)
+        count = int(self.wait_for("ENUM_COUNT", None, limit, start)["count"])
+        self._enumerated = True
+        return count
 
     def ping(self, i: int, token: int = 0x1234) -> P.Message:
         return self._request("PING", "PONG", i, token=token)
@@ -511,8 +588,7 @@ class Chain:
         the temperature range), aggregated node by node on its way to the host."""
         start = len(self.inbox)
         self.send("STATUS_REQUEST", token=token)
-        limit = timeout_s if timeout_s is not None else 2.0 + 0.02 * self.n
-        m = self.wait_for("STATUS_SUMMARY", lambda x: x["token"] == token, limit, start)
+        m = self.wait_for("STATUS_SUMMARY", lambda x: x["token"] == token, timeout_s, start)
         out = dict(m.fields)
         out["temp_min"] /= 256.0
         out["temp_max"] /= 256.0
@@ -542,6 +618,9 @@ class Chain:
         g = np.asarray(goal, dtype=float)
         if g.shape != (4, 4) or not np.all(np.isfinite(g)):
             raise InputError("goal must be a finite 4x4 pose")
+        from ..beamlink import ik_config_fields
+
+        max_sweeps = ik_config_fields(length, min(window, self.n), **options)["max_sweeps"]
         self.configure_ik(length, min(window, self.n), **options)
         quat, pos = ik.pose_to_wire(g)
         if np.max(np.abs(pos)) >= 32767.0:
@@ -555,19 +634,45 @@ class Chain:
                                    for q in quat],
                   pos=[int(round(p * Q16)) for p in pos],
                   flags=(1 if planar else 0) | (2 if position_only else 0))
-        limit = timeout_s if timeout_s is not None else 2.0 + 1.0 * self.n
-        m = self.wait_for("IK_STATUS", None, limit, start)
+        # A backstop only: node 0 ends every pass pair within its watchdog (status
+        # aborted), and a lost or restarted node is reported sooner still (below).
+        limit = (timeout_s if timeout_s is not None
+                 else (max_sweeps + 1) * timing.ik_watchdog_us(self.n) / 1e6)
+        reason = ""
+        fault: ChainFault | None = None
+        try:
+            m = self.wait_for("IK_STATUS", None, limit, start)
+            status = STATUS_NAMES.get(m["status"], "?")
+            sweeps = int(m["sweeps"])
+            error = m["error"] / Q24 if m["error"] != 0xFFFFFFFF else math.inf
+            if status == "aborted":
+                # Node 0 aborts as it relays a neighbour's FAULT_REPORT, which then
+                # follows IK_STATUS on the same link: give it a moment to arrive.
+                self.run(0.1)
+                lost = [(k, x) for k, x in enumerate(self.inbox) if k >= start
+                        and _is_node_fault(x)]
+                if lost:
+                    k, x = lost[0]
+                    fault = ChainFault(int(x["value"]), int(x["node"]), int(x["code"]),
+                                       "IK_STATUS at the host", k)
+                    reason = str(fault)
+                else:
+                    reason = (f"node 0 gave the solve up after sweep {sweeps}: no pass pair "
+                              f"came back within its watchdog "
+                              f"({timing.ik_watchdog_us(self.n) / 1e6:g} s) and no node "
+                              f"reported a fault")
+        except ChainFault as exc:  # a node died or restarted: the solve cannot finish
+            status, sweeps, error, reason, fault = "aborted", 0, math.inf, str(exc), exc
         faults = [x for x in self.inbox[start:] if x.name == "FAULT_REPORT"]
         return SolveResult(
-            kappa=self.kappa(), tau=self.tau(), status=STATUS_NAMES.get(m["status"], "?"),
-            sweeps=int(m["sweeps"]), error=m["error"] / Q24 if m["error"] != 0xFFFFFFFF
-            else math.inf, sim_time_s=(self.now_us - t0) / 1e6,
+            kappa=self.kappa(), tau=self.tau(), status=status,
+            sweeps=sweeps, error=error, sim_time_s=(self.now_us - t0) / 1e6,
             wall_time_s=time.perf_counter() - wall,
             messages_per_node=self.wire_ik_frames - before[0],
             bytes_per_node=self.wire_ik_bytes - before[1],
             wire_bytes_per_node=self.wire_tx_bytes - before[2],
             payload_messages_per_node=self._node_field("ik_messages") - before[3],
-            faults=faults)
+            faults=faults, reason=reason, fault=fault)
 
     # ------------------------------------------------------------------ hardware & state
     def _node_field(self, name: str) -> np.ndarray:

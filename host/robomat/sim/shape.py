@@ -27,7 +27,8 @@ from __future__ import annotations
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,10 +36,10 @@ import numpy as np
 
 from .. import calibration as calib
 from .. import kinematics as kin
-from ..errors import InputError, LinkError, NodeFault
+from ..errors import InputError, LinkError, NodeFault, RobomatError
 from ..plant import BeamPlant, weight_tension_n
 from ..tendon import TendonPair
-from .chain import Chain, SolveResult
+from .chain import HOST, NEIGHBOUR_RESET, NODE_FAULTS, Chain, ChainFault, SolveResult
 
 DIRECTIONS = (("positive", 1, 0), ("negative", -1, 1))   # (phase, sign, table index)
 #: FAULT_REPORT codes: the heater's (rm_heater.h) and the node's (shared/protocol.json).
@@ -48,15 +49,50 @@ FAULT_NAMES = {1: "over-temperature (MAXTEMP)", 2: "thermistor open", 3: "thermi
                8: "neighbour stopped answering", 9: "neighbour reset"}
 
 
-def describe_fault(fields: dict[str, Any]) -> str:
-    """One line for a FAULT_REPORT: which node, what, and for link faults which neighbour."""
+def describe_fault(fields: dict[str, Any], during: str = "") -> str:
+    """One line for a FAULT_REPORT: which node, what, who noticed and when (``during``)."""
     code = int(fields.get("code", 0))
     what = FAULT_NAMES.get(code, f"fault code {code}")
     node = fields.get("node")
+    when = f" during {during}" if during else ""
     if code in (8, 9):
-        return f"node {fields.get('value')}: {what.replace('neighbour ', '')} " \
-               f"(reported by node {node})"
-    return f"node {node}: {what} (value {fields.get('value')})"
+        return (f"{node_name(int(fields.get('value', 0)))} {what.replace('neighbour ', '')} "
+                f"(noticed by {node_name(int(node or 0))}{when})")
+    return f"node {node}: {what} (value {fields.get('value')}){when}"
+
+
+def node_name(index: int) -> str:
+    return "a node not yet numbered" if index == 0xFFFF else f"node {index}"
+
+
+def link_loss(totals: dict[str, int]) -> float:
+    """The fraction of frames the receivers measured as corrupt (drops they cannot see)."""
+    bad = (totals.get("crc_errors", 0) + totals.get("length_errors", 0)
+           + totals.get("sync_errors", 0) + totals.get("header_errors", 0))
+    return bad / max(1, bad + totals.get("rx_frames", 0))
+
+
+#: Measured corruption above which a lost neighbour may be the links' doing, not the
+#: node's: at 5 % a 10-node run still converges every time (bench sim's loss sweep).
+LOSSY_LINKS = 0.05
+
+
+def describe_links(totals: dict[str, int], injected: dict[str, int]) -> str:
+    """The links' measured loss and retransmission counters, for a run that failed."""
+    bad = (totals.get("crc_errors", 0) + totals.get("length_errors", 0)
+           + totals.get("sync_errors", 0) + totals.get("header_errors", 0))
+    good = totals.get("rx_frames", 0)
+    loss = link_loss(totals)
+    inj = ", ".join(f"{k} {v}" for k, v in injected.items() if v)
+    return (f"links: {good} frames received, {bad} corrupt ({loss:.1%}), "
+            f"{totals.get('retransmits', 0)} retransmitted, {totals.get('timeouts', 0)} "
+            f"timeouts, {totals.get('naks_sent', 0)} NAKs"
+            + (f"; injected: {inj}" if inj else ""))
+
+
+class RunFailure(NodeFault):
+    """A step of the run failed; the message already names the node, who noticed, and
+    the step (or, where no node was at fault, what was awaited and the links' counters)."""
 
 
 @dataclass(frozen=True)
@@ -102,7 +138,8 @@ class BeamSim:
     def __init__(self, n: int, seed: int = 0, bus: str = "uart", length_m: float = 0.05,
                  options: ShapeOptions | None = None,
                  progress: Callable[[str], None] | None = None,
-                 chain_kwargs: dict[str, Any] | None = None) -> None:
+                 chain_kwargs: dict[str, Any] | None = None,
+                 on_step: Callable[[str], None] | None = None) -> None:
         if bus not in ("uart", "can"):
             raise InputError(f"bus must be 'uart' or 'can', got {bus!r}")
         self.n = n
@@ -136,6 +173,90 @@ class BeamSim:
         self.chain.on_tick = self._on_tick
         self._tensions = (0.0, 0.0)
         self.chain.set_adc_all(self.plant.adc_counts())
+        # (inbox length when it began, step name): which step a fault report arrived in
+        self._steps: list[tuple[int, str]] = [(0, "start-up")]
+        self.on_step = on_step  # called as each step begins (fault drills hook in here)
+
+    # ------------------------------------------------------------------ naming failures
+    @contextmanager
+    def during(self, step: str) -> Iterator[None]:
+        """Run one step of the run; any failure in it becomes a :class:`NodeFault` whose
+        one line names the node and who noticed it, from the reports the host received,
+        or else what was awaited and the links' counters."""
+        self._steps.append((len(self.chain.inbox), step))
+        try:
+            if self.on_step is not None:
+                self.on_step(step)
+            yield
+        except RunFailure:
+            raise
+        except ChainFault as exc:
+            self._hold()
+            by = "the host" if exc.noticed_by == HOST else node_name(exc.noticed_by)
+            what = "reset" if exc.code == NEIGHBOUR_RESET else "stopped answering"
+            at = step if exc.report_index is None else self._step_at(exc.report_index)
+            raise RunFailure(self._with_links(
+                f"{node_name(exc.who)} {what} (noticed by {by} during {at})")) from exc
+        except RobomatError as exc:
+            self._hold()
+            raise RunFailure(self.failure_line(f"{exc} during {step}")) from exc
+
+    def _hold(self) -> None:
+        """Ask every node still reachable to stop heating (a failed run ends cold)."""
+        try:
+            self.chain.set_phase("hold")
+        except RobomatError:
+            pass  # the host link itself is gone: the nodes' own liveness turns them off
+
+    def failure_line(self, otherwise: str) -> str:
+        """The nodes the reports name, or else ``otherwise`` and the links' counters."""
+        named = self.named_faults()
+        if named:
+            return self._with_links("; ".join(named))
+        return f"{otherwise}; " + describe_links(self.chain.link_totals(),
+                                                 self.chain.injected_totals())
+
+    def _with_links(self, line: str) -> str:
+        """A lost node over links that lose many frames may be the links' doing: then
+        the line says so and gives their counters."""
+        totals = self.chain.link_totals()
+        if link_loss(totals) < LOSSY_LINKS:
+            return line
+        return (f"{line}; but the links corrupted {link_loss(totals):.0%} of the frames "
+                f"they carried, which may be the cause: "
+                + describe_links(totals, self.chain.injected_totals()))
+
+    def _step_at(self, inbox_index: int) -> str:
+        step = self._steps[0][1]
+        for start, name in self._steps:
+            if start <= inbox_index:
+                step = name
+        return step
+
+    def named_faults(self) -> list[str]:
+        """One phrase per fault so far, with the step it was noticed in; a node that both
+        its neighbours report is named once, with both of them."""
+        groups: dict[tuple[Any, ...], list[int]] = {}
+        for k, m in enumerate(self.chain.inbox):
+            if m.name != "FAULT_REPORT":
+                continue
+            f = dict(m.fields)
+            step = self._step_at(k)
+            if int(f["code"]) in NODE_FAULTS:
+                groups.setdefault((int(f["value"]), int(f["code"]), step), []).append(
+                    int(f["node"]))
+            else:
+                groups.setdefault((describe_fault(f, step),), [])
+        out = []
+        for key, reporters in groups.items():
+            if len(key) == 1:
+                out.append(key[0])
+                continue
+            who, code, step = key
+            what = "reset" if code == NEIGHBOUR_RESET else "stopped answering"
+            by = " and ".join(node_name(r) for r in dict.fromkeys(reporters))
+            out.append(f"{node_name(who)} {what} (noticed by {by} during {step})")
+        return out
 
     # ------------------------------------------------------------------ coupling
     def _say(self, text: str) -> None:
@@ -170,11 +291,18 @@ class BeamSim:
 
     # ------------------------------------------------------------------ steps
     def enumerate(self) -> int:
-        count = self.chain.enumerate()
-        if count != self.n:
-            raise NodeFault(f"enumeration found {count} nodes, expected {self.n}")
-        self._say(f"enumerated {count} nodes")
-        return count
+        """Number the chain and confirm the count with a second pass: each pass counts
+        to the first node whose tip port is known down, so two passes that agree (and
+        agree with the beam) are a count no late frame made up."""
+        with self.during("enumeration"):
+            first = self.chain.enumerate()
+            second = self.chain.enumerate()
+            if first != second or second != self.n:
+                raise RunFailure(self.failure_line(
+                    f"enumeration counted {first} then {second} nodes, expected {self.n}: "
+                    f"the count is not confirmed"))
+        self._say(f"enumerated {second} nodes (confirmed by a second pass)")
+        return second
 
     def calibrate(self) -> calib.Calibration:
         """Calibrate a twin of the plant (same seed: the same build), as done in the lab
@@ -187,22 +315,27 @@ class BeamSim:
         if cal.n != self.n:
             raise InputError(f"calibration has {cal.n} elements, the beam has {self.n}")
         accepted = rejected = 0
-        for i in range(self.n):
-            for direction, _, table_index in DIRECTIONS:
-                code = self.chain.upload_calibration(i, table_index, cal.table(i, direction))
-                if code == 0:
-                    accepted += 1
-                else:
-                    rejected += 1
+        with self.during("the calibration upload"):
+            for i in range(self.n):
+                for direction, _, table_index in DIRECTIONS:
+                    code = self.chain.upload_calibration(i, table_index,
+                                                         cal.table(i, direction))
+                    if code == 0:
+                        accepted += 1
+                    else:
+                        rejected += 1
         self._say(f"uploaded calibration tables: {accepted} accepted, {rejected} rejected")
         return {"nodes": self.n, "accepted": accepted, "rejected": rejected}
 
     def solve(self, goal: np.ndarray, planar: bool = True, **options: Any) -> SolveResult:
         """IK on the MCUs; planar (the tabletop beam) unless asked otherwise."""
         self._say("goal sent; solving the IK on the simulated MCUs")
-        result = self.chain.solve(goal, self.length_m, planar=planar, **options)
-        if result.status == "aborted":
-            self.check_faults("solving the IK")
+        with self.during("the IK"):
+            result = self.chain.solve(goal, self.length_m, planar=planar, **options)
+            if result.fault is not None:
+                raise result.fault
+            if result.status == "aborted":
+                raise RunFailure(self.failure_line(f"IK aborted: {result.reason}"))
         self._say(f"IK {result.status} after {result.sweeps} sweeps "
                   f"({result.sim_time_s:.2f} s sim, {result.wall_time_s:.2f} s wall)")
         return result
@@ -211,11 +344,12 @@ class BeamSim:
         return self.chain.status_summary()
 
     def check_faults(self, what: str) -> None:
-        """Raise NodeFault naming every node a FAULT_REPORT has named so far."""
-        faults = self.fault_list()
-        if faults:
-            self.chain.set_phase("hold")
-            raise NodeFault(f"while {what}: " + "; ".join(describe_fault(f) for f in faults))
+        """Raise NodeFault naming every node a FAULT_REPORT has named so far, or node 0
+        if the host has not heard from it for the nodes' silence."""
+        self.chain.check_host_liveness(what)
+        if self.chain.faults():
+            self._hold()
+            raise RunFailure("; ".join(self.named_faults()))
 
     def _wait_phase(self, predicate: Callable[[dict[str, Any]], bool], timeout_s: float,
                     what: str) -> bool:
@@ -251,21 +385,26 @@ class BeamSim:
             phases.append(report)
             self._say(f"{phase} phase: {report.elements} elements; pulling the "
                       f"{phase} tendon to {load_n:.2f} N")
-            state = self.tendons.pull(sign, load_n, timeout_s=30.0)
-            report.tension_n = state.tension_n
-            self.chain.set_phase(phase)
-            # "heating" counts nodes with a temperature target, "reached" those of them at
-            # it: a target below room temperature heats nothing and counts in neither.
-            heated = self._wait_phase(lambda s: s["reached"] == s["heating"],
-                                      opts.phase_timeout_s, f"heating ({phase})")
+            with self.during(f"heating ({phase})"):
+                state = self.tendons.pull(sign, load_n, timeout_s=30.0)
+                report.tension_n = state.tension_n
+                self.chain.set_phase(phase)
+                # "heating" counts nodes with a temperature target, "reached" those of
+                # them at it: a target below room temperature heats nothing and counts in
+                # neither.
+                heated = self._wait_phase(lambda s: s["reached"] == s["heating"],
+                                          opts.phase_timeout_s, f"heating ({phase})")
             if heated:
                 report.heated_s = self.chain.now_s
                 self._say(f"{phase}: all {report.elements} at their setpoints; holding "
                           f"{opts.hold_s:.0f} s")
-                self.advance(opts.hold_s)
-            self.chain.set_phase("hold")
-            locked = self._wait_phase(lambda s: s["temp_max"] < opts.lock_c,
-                                      opts.phase_timeout_s, f"cooling ({phase})")
+                with self.during(f"the hold ({phase})"):
+                    self.advance(opts.hold_s)
+                    self.check_faults(f"the hold ({phase})")
+            with self.during(f"cooling ({phase})"):
+                self.chain.set_phase("hold")
+                locked = self._wait_phase(lambda s: s["temp_max"] < opts.lock_c,
+                                          opts.phase_timeout_s, f"cooling ({phase})")
             if locked:
                 report.locked_s = self.chain.now_s
             self.tendons.release_all()
