@@ -147,15 +147,15 @@ def test_calibrate_cli_saves_plots_and_uploads(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(("drill", "expected"), [
-    ("--stop-node", "node 3: stopped answering (reported by node 2)"),
-    ("--reset-node", "node 3: reset"),
+    ("--stop-node", "node 3 stopped answering (noticed by node 2 during heating (positive))"),
+    ("--reset-node", "node 3 reset (noticed by node 2 and node 4 during heating (positive))"),
 ])
 def test_a_node_that_stops_or_resets_is_named_and_heaters_end_off(drill: str,
                                                                   expected: str) -> None:
     # At 5 s simulated the IK is done and the first tendon phase is heating.
     out = run_cli("sim", "--nodes", "6", "--config", "a", drill, "3@5", "--json")
     assert out.returncode == 2
-    assert expected in out.stderr
+    assert out.stderr.splitlines()[-1] == f"robomat sim: error: {expected}"
     data = json.loads(out.stdout)
     assert data["heaters_off"] is True
     assert data["faults"]
