@@ -427,8 +427,10 @@ static void constrained_step(const rm_fastik_problem_t *p, const work_t *w, int 
     const double limit = p->theta_max_rad;
     double biggest = 0.0;
     int pass, i;
+    /* The firmware's rule (one wire LSB of slack), as the reference: a relative 1e-12 test
+     * moved bends the C nodes freeze. */
     for (i = 0; i < n; i++) {
-        w->at_limit[i] = fabs(theta[i]) >= limit * (1.0 - 1e-12);
+        w->at_limit[i] = fabs(theta[i]) >= limit - p->limit_slack_rad;
     }
     memset(w->active, 1, (size_t)ncols);
     for (pass = 0; pass < n + 1; pass++) {

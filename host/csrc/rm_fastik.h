@@ -2,7 +2,7 @@
  *
  * A step-for-step C mirror of robomat.ik._solve_centralized (Levenberg-Marquardt on the
  * 2n bend angles and twists in the 6x6 damped-least-squares form, step clamping, the
- * bend-limit active set) and of the kinematics it uses (robomat.kinematics: element
+ * bend-limit active set with the firmware's one-LSB at-limit slack) and of the kinematics it uses (robomat.kinematics: element
  * transforms, frames, the analytic Jacobian, rotation log, pose errors). The numpy code is
  * the reference; tests/test_fastik.py holds the two together to 1e-12.
  *
@@ -41,6 +41,8 @@ typedef struct {
     double damping_min;          /* lambda never falls below this */
     double damping_max;          /* lambda above this: stalled */
     double progress_relative;    /* relative cost decrease that counts as progress */
+    double limit_slack_rad;      /* |theta| >= theta_max - this is at the limit
+                                    (_Problem.limit_slack) */
     int planar;                  /* 1: twists fixed at 0, rows x, z, rot y only */
     int position_only;           /* 1: position rows only */
     int max_iterations;          /* >= 0 */

@@ -200,6 +200,7 @@ def _kernel(prob: Any, kappa: FloatArray, tau: FloatArray, length: float,
     p.damping_min = ik.DAMPING_MIN
     p.damping_max = ik.DAMPING_MAX
     p.progress_relative = ik.PROGRESS_RELATIVE
+    p.limit_slack_rad = float(prob.limit_slack)  # the reference's value, not a C copy of it
     p.planar = 1 if prob.planar else 0
     p.position_only = 1 if prob.position_only else 0
     p.max_iterations = int(max_iterations)
