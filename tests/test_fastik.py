@@ -109,17 +109,17 @@ def _assert_same(goal: np.ndarray, n: int, length: float, opts: ik.IKOptions,
     nudged = goal.copy()
     nudged[:3, 3] *= 1.0 + 2.0 ** -52
     ulp = _run(nudged, n, length, opts, k0, t0, "numpy")
-    k_ref, t_ref, conv_ref, stall_ref, it_ref, hist_ref = ref
-    k_fast, t_fast, conv_fast, stall_fast, it_fast, hist_fast = fast
-    assert (it_fast, conv_fast, stall_fast) == (it_ref, conv_ref, stall_ref)
+    k_ref, t_ref, conv_ref, stall_ref, it_ref, esc_ref, hist_ref = ref
+    k_fast, t_fast, conv_fast, stall_fast, it_fast, esc_fast, hist_fast = fast
+    assert (it_fast, conv_fast, stall_fast, esc_fast) == (it_ref, conv_ref, stall_ref, esc_ref)
 
     def circle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.angle(np.exp(1j * (a - b)))  # twists are wrapped to [-pi, pi)
 
     spreads = (float(np.max(np.abs(ulp[0] - k_ref))) * length,
                float(np.max(np.abs(circle(ulp[1], t_ref)))),
-               float(np.max(np.abs(np.subtract(ulp[5][:len(hist_ref)],
-                                               hist_ref[:len(ulp[5])])))))
+               float(np.max(np.abs(np.subtract(ulp[6][:len(hist_ref)],
+                                               hist_ref[:len(ulp[6])])))))
     tol = [max(TOL, 10.0 * s) for s in spreads]
     np.testing.assert_allclose(k_fast * length, k_ref * length, rtol=0, atol=tol[0])
     np.testing.assert_allclose(circle(t_fast, t_ref), 0.0, rtol=0, atol=tol[1])

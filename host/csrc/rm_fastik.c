@@ -389,6 +389,7 @@ static void dls_step(const double *js, int nrows, int ncols, const unsigned char
 typedef struct {
     double *frames_cur, *frames_new;   /* 12 (n + 1) each */
     double *theta_new, *tau_new;       /* n each */
+    double *theta_kept, *tau_kept;     /* n each: the best pose over all escapes */
     double *jac;                       /* 6 x 2n row-major */
     double *js;                        /* scaled, selected: column-major nrows x ncols */
     double *dq;                        /* 2n */
@@ -399,8 +400,9 @@ typedef struct {
 size_t rm_fastik_work_doubles(int n)
 {
     size_t m = n > 0 ? (size_t)n : 0;
-    /* frames 2 x 12 (n + 1), theta/tau new 2n, jac 12n, js 12n, dq 2n, flags 3n bytes. */
-    return 24 * (m + 1) + 2 * m + 12 * m + 12 * m + 2 * m + (3 * m + sizeof(double) - 1)
+    /* frames 2 x 12 (n + 1), theta/tau new and kept 4n, jac 12n, js 12n, dq 2n, flags 3n
+     * bytes. */
+    return 24 * (m + 1) + 4 * m + 12 * m + 12 * m + 2 * m + (3 * m + sizeof(double) - 1)
            / sizeof(double);
 }
 
@@ -410,7 +412,9 @@ static void carve(double *work, size_t n, work_t *w)
     w->frames_new = w->frames_cur + 12 * (n + 1);
     w->theta_new = w->frames_new + 12 * (n + 1);
     w->tau_new = w->theta_new + n;
-    w->jac = w->tau_new + n;
+    w->theta_kept = w->tau_new + n;
+    w->tau_kept = w->theta_kept + n;
+    w->jac = w->tau_kept + n;
     w->js = w->jac + 12 * n;
     w->dq = w->js + 12 * n;
     w->active = (unsigned char *)(w->dq + 2 * n);
@@ -492,12 +496,13 @@ int rm_fastik_solve(const rm_fastik_problem_t *p, const double *kappa_per_m,
                     size_t work_doubles, rm_fastik_result_t *result)
 {
     work_t w;
-    int rows[6], nrows, ncols, n, it, best_at, converged, stalled, i;
-    double damping, cost, best_cost, e[6];
+    int rows[6], nrows, ncols, n, it, best_at, converged, stalled, escapes, i;
+    double damping, cost, best_cost, kept_cost, e[6];
     double *theta = theta_out, *tau = tau_rad;
     if (p == NULL || kappa_per_m == NULL || tau_rad == NULL || theta_out == NULL
         || history == NULL || work == NULL || result == NULL || p->n < 1
-        || !(p->length_m > 0.0) || p->max_iterations < 0 || p->stall_iterations < 1) {
+        || !(p->length_m > 0.0) || p->max_iterations < 0 || p->stall_iterations < 1
+        || p->max_escapes < 0) {
         return RM_FASTIK_EBADARG;
     }
     n = p->n;
@@ -516,9 +521,14 @@ int rm_fastik_solve(const rm_fastik_problem_t *p, const double *kappa_per_m,
     history[0] = sqrt(cost);
     best_cost = cost;
     best_at = 0;
+    /* The kept pose is a copy: theta and tau change in place, the reference rebinds. */
+    kept_cost = cost;
+    memcpy(w.theta_kept, theta, sizeof(double) * (size_t)n);
+    memcpy(w.tau_kept, tau, sizeof(double) * (size_t)n);
     converged = done(p, w.frames_cur + 12 * n);
     stalled = 0;
     it = 0;
+    escapes = 0;
     while (!converged && it < p->max_iterations) {
         double new_cost, *swap;
         it++;
@@ -545,14 +555,43 @@ int rm_fastik_solve(const rm_fastik_problem_t *p, const double *kappa_per_m,
             best_cost = cost;
             best_at = it;
         }
-        if (damping > p->damping_max || it - best_at >= p->stall_iterations) {
+        if (cost < kept_cost) {
+            kept_cost = cost;
+            memcpy(w.theta_kept, theta, sizeof(double) * (size_t)n);
+            memcpy(w.tau_kept, tau, sizeof(double) * (size_t)n);
+        }
+        if (!converged && (damping > p->damping_max || it - best_at >= p->stall_iterations)) {
+            if (escapes < p->max_escapes && p->within_reach) {
+                /* The stall escape: every bend mirrored (the beam turned by pi about the
+                 * base axis) and the damping and progress bookkeeping restarted. */
+                escapes++;
+                for (i = 0; i < n; i++) {
+                    theta[i] = -theta[i];
+                }
+                frames_theta(n, theta, tau, p->length_m, w.frames_cur);
+                cost = scaled_error(p, rows, nrows, w.frames_cur + 12 * n, e);
+                damping = p->damping;
+                best_cost = cost;
+                best_at = it;
+                converged = done(p, w.frames_cur + 12 * n);
+                continue;
+            }
             stalled = 1;
             break;
         }
     }
+    if (!converged && kept_cost < cost) {
+        /* An escape led somewhere worse than a pose before it: return the better one, with
+         * its frames for the errors below. */
+        memcpy(theta, w.theta_kept, sizeof(double) * (size_t)n);
+        memcpy(tau, w.tau_kept, sizeof(double) * (size_t)n);
+        frames_theta(n, theta, tau, p->length_m, w.frames_cur);
+        cost = kept_cost;
+    }
     result->converged = converged;
     result->stalled = stalled;
     result->iterations = it;
+    result->escapes = escapes;
     result->cost = cost;
     pose_error(w.frames_cur + 12 * n, p->goal, &result->position_error_m,
                &result->orientation_error_rad);

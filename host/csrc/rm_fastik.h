@@ -2,9 +2,11 @@
  *
  * A step-for-step C mirror of robomat.ik._solve_centralized (Levenberg-Marquardt on the
  * 2n bend angles and twists in the 6x6 damped-least-squares form, step clamping, the
- * bend-limit active set with the firmware's one-LSB at-limit slack) and of the kinematics it uses (robomat.kinematics: element
- * transforms, frames, the analytic Jacobian, rotation log, pose errors). The numpy code is
- * the reference; tests/test_fastik.py holds the two together to 1e-12.
+ * bend-limit active set with the firmware's one-LSB at-limit slack, the stall escape that
+ * mirrors every bend, the best pose kept over all escapes) and of the kinematics it uses
+ * (robomat.kinematics: element transforms, frames, the analytic Jacobian, rotation log,
+ * pose errors). The numpy code is the reference; tests/test_fastik.py holds the two
+ * together to 1e-12.
  *
  * This is not firmware: it uses double and libm and lives apart from firmware/core/
  * (fixed point, no float). No allocation: the caller passes a workspace of
@@ -39,21 +41,26 @@ typedef struct {
     double max_step_rad;         /* largest change of one angle in one step */
     double damping;              /* initial LM damping lambda */
     double damping_min;          /* lambda never falls below this */
-    double damping_max;          /* lambda above this: stalled */
+    double damping_max;          /* lambda above this: a stall */
     double progress_relative;    /* relative cost decrease that counts as progress */
     double limit_slack_rad;      /* |theta| >= theta_max - this is at the limit
                                     (_Problem.limit_slack) */
     int planar;                  /* 1: twists fixed at 0, rows x, z, rot y only */
     int position_only;           /* 1: position rows only */
     int max_iterations;          /* >= 0 */
-    int stall_iterations;        /* iterations without progress -> stalled, >= 1 */
+    int stall_iterations;        /* iterations without progress -> a stall, >= 1 */
+    int max_escapes;             /* stalls escaped by mirroring the bends (ik.MAX_ESCAPES),
+                                    >= 0 */
+    int within_reach;            /* 1: |p_goal| <= n l, so escapes are tried */
     double goal[16];             /* row-major 4x4 goal pose */
 } rm_fastik_problem_t;
 
 typedef struct {
     int converged;               /* the last accepted pose meets the tolerances */
-    int stalled;                 /* stopped for lack of progress or damping overflow */
-    int iterations;              /* LM iterations run */
+    int stalled;                 /* a stall with no escape left (lack of progress or damping
+                                    overflow) */
+    int iterations;              /* LM iterations run, over all escapes */
+    int escapes;                 /* stall escapes taken (mirrors of the bends) */
     double cost;                 /* scaled cost of the returned configuration */
     double position_error_m;     /* |p - p_goal| of the returned configuration */
     double orientation_error_rad; /* rotation angle of R_goal^T R (kinematics.pose_error) */
@@ -72,7 +79,9 @@ void rm_fastik_jacobian(int n, const double *kappa_per_m, const double *tau_rad,
                         double length_m, const double *frames, double *jac_out);
 
 /* Solve from the start (kappa_per_m, tau_rad), which are replaced by the result as bend
- * angles theta = kappa * l [rad] (theta_out) and raw twists (tau_rad; not wrapped).
+ * angles theta = kappa * l [rad] (theta_out) and raw twists (tau_rad; not wrapped). A solve
+ * that does not converge returns the lowest-cost pose met over all its escapes (the
+ * result's errors and cost are that pose's).
  * history receives sqrt(cost) before the first and after every iteration
  * (max_iterations + 1 doubles). Returns RM_FASTIK_OK or a negative error code. */
 int rm_fastik_solve(const rm_fastik_problem_t *prob, const double *kappa_per_m,

@@ -4,8 +4,9 @@
 "c"``); ``backend="numpy"`` runs the numpy reference ``robomat.ik._solve_centralized``
 instead, which stays as it is and checks this one: tests/test_fastik.py holds them together
 to 1e-12 on drawn beams and goals (tip pose, Jacobian, solved curvatures, iterations,
-status). The C is a step-for-step mirror of the reference (same damping schedule, step
-clamping, bend-limit active set and termination), so it takes the same iterations; what it
+status, escapes). The C is a step-for-step mirror of the reference (same damping schedule,
+step clamping, bend-limit active set with its one-LSB at-limit slack, stall escapes and the
+best pose kept over them, termination), so it takes the same iterations; what it
 removes is numpy's per-call overhead on small arrays (about 1.6 ms per iteration at
 n = 100 in ``chain_prefix``, ``jacobian_from_frames``, ``cross`` and ``moveaxis``).
 
@@ -205,6 +206,9 @@ def _kernel(prob: Any, kappa: FloatArray, tau: FloatArray, length: float,
     p.position_only = 1 if prob.position_only else 0
     p.max_iterations = int(max_iterations)
     p.stall_iterations = int(stall)
+    # Read at every call, like the reference does: tests switch escapes off by patching it.
+    p.max_escapes = int(ik.MAX_ESCAPES)
+    p.within_reach = 1 if prob.within_reach else 0
     goal = np.ascontiguousarray(prob.goal, dtype=float).reshape(16)
     ffi.memmove(p.goal, ffi.from_buffer("double[]", goal), 16 * 8)
     k_in = np.ascontiguousarray(kappa, dtype=float)
@@ -225,17 +229,17 @@ def _kernel(prob: Any, kappa: FloatArray, tau: FloatArray, length: float,
 
 def solve_centralized(prob: Any, kappa: FloatArray, tau: FloatArray, length: float,
                       max_iterations: int, stall: int, generic: bool = False,
-                      ) -> tuple[FloatArray, FloatArray, bool, bool, int, list[float]]:
+                      ) -> tuple[FloatArray, FloatArray, bool, bool, int, int, list[float]]:
     """The C twin of ``robomat.ik._solve_centralized`` (same arguments and return value:
-    kappa [1/m], wrapped tau [rad], converged, stalled, iterations, history of the scaled
-    error norm). ``prob`` is an ``ik._Problem``."""
+    kappa [1/m], wrapped tau [rad], converged, stalled, iterations, escapes, history of the
+    scaled error norm). ``prob`` is an ``ik._Problem``."""
     from . import ik
 
     if generic:
         raise ValueError("the generic method has no compiled path")
     theta, tau_raw, history, res = _kernel(prob, kappa, tau, length, max_iterations, stall)
     return (theta / length, ik.wrap_angle(tau_raw), bool(res.converged), bool(res.stalled),
-            int(res.iterations), history.tolist())
+            int(res.iterations), int(res.escapes), history.tolist())
 
 
 def solve(goal: Any, n: int, length: float, window: int, kappa0: Any, tau0: Any,
@@ -244,8 +248,9 @@ def solve(goal: Any, n: int, length: float, window: int, kappa0: Any, tau0: Any,
     """``robomat.ik.solve(method="centralized")`` on the kernel, or None when the options
     pick the numpy reference (``backend="numpy"``, or ``"auto"`` where the kernel does not
     build). Same arguments, validation and errors as ik.solve, and the same IKResult
-    (``backend="c"``); its pose errors come from the kernel's last frames, which agree with
-    the reference's recomputed tip to rounding. Options are merged with
+    (``backend="c"``); its pose errors come from the kernel's frames of the returned pose
+    (the best over all escapes when not converged), which agree with the reference's
+    recomputed tip to rounding. Options are merged with
     ``dataclasses.replace`` instead of ik's ``asdict`` (a deep copy, 15 us a call)."""
     from . import ik
 
@@ -279,4 +284,4 @@ def solve(goal: Any, n: int, length: float, window: int, kappa0: Any, tau0: Any,
                        position_error_m=float(res.position_error_m),
                        orientation_error_rad=float(res.orientation_error_rad),
                        elapsed_s=elapsed, method="centralized", nodes=n, length_m=length,
-                       history=history.tolist(), backend="c")
+                       history=history.tolist(), escapes=int(res.escapes), backend="c")
