@@ -154,6 +154,108 @@ def test_bend_limit_configurations_take_the_same_path(config: str) -> None:
         assert max(spreads) <= TOL
 
 
+def test_the_stall_escape_takes_the_same_path() -> None:
+    """d at n = 10 from the straight start: stalls at the wrong-side bend limit, one mirror
+    of the bends, converged after 84 iterations in both; without escapes (ik.MAX_ESCAPES
+    patched to 0, which the kernel reads at every call) both stop at the same local
+    minimum."""
+    from robomat import configurations
+
+    n, length = 10, 0.05
+    goal = configurations.get("d").goal(n, length)
+    opts = ik.IKOptions()
+    _assert_same(goal, n, length, opts, np.zeros(n), np.zeros(n))
+    fast = _run(goal, n, length, opts, np.zeros(n), np.zeros(n), "c")
+    assert (fast[2], fast[3], fast[4], fast[5]) == (True, False, 84, 1)
+    escapes = ik.MAX_ESCAPES
+    try:
+        ik.MAX_ESCAPES = 0
+        _assert_same(goal, n, length, opts, np.zeros(n), np.zeros(n))
+        stuck = _run(goal, n, length, opts, np.zeros(n), np.zeros(n), "c")
+    finally:
+        ik.MAX_ESCAPES = escapes
+    assert (stuck[2], stuck[3], stuck[4], stuck[5]) == (False, True, 78, 0)
+
+
+def test_spent_escapes_return_the_best_pose_of_all() -> None:
+    """A goal within reach that needs pi of bending (2.5 rad possible): both escapes are
+    spent, then a local minimum, and the returned pose is the lowest-cost one of the whole
+    run, with the result's errors computed on it. The iteration count is not
+    compared: the last stall is a damping overflow after the last ulp-sized improvement on
+    a plateau, and the reference itself ends at 122 instead of 125 iterations when the goal
+    moves by one ulp."""
+    n, length = 5, 0.05
+    goal = kin.pose([0.05, 0.0, 0.15])
+    goal[:3, :3] = [[-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, -1.0]]
+    fast = ik.solve(goal, n, length, method="centralized")
+    ref = ik.solve(goal, n, length, method="centralized", backend="numpy")
+    assert fast.backend == "c"
+    assert (fast.status, fast.escapes) == (ref.status, ref.escapes) == ("local_minimum", 2)
+    prob = ik._problem(goal, n, length, ik.IKOptions())
+    tip = kin.tip_pose(fast.kappa, fast.tau, length)
+    assert math.sqrt(prob.cost(tip)) == pytest.approx(min(fast.history), rel=1e-12)
+    dp, dw = kin.pose_error(tip, goal)
+    assert fast.position_error_m == pytest.approx(dp, abs=TOL)
+    assert fast.orientation_error_rad == pytest.approx(dw, abs=TOL)
+    # Both land on the same best pose, to the plateau's spread.
+    np.testing.assert_allclose(fast.kappa * length, ref.kappa * length, rtol=0, atol=1e-8)
+    assert fast.position_error_m == pytest.approx(ref.position_error_m, abs=1e-9)
+
+
+def test_out_of_iterations_after_an_escape_returns_the_pose_before_it() -> None:
+    """A goal (within reach, not reachable in 400 iterations) where the escape near
+    iteration 290 leads to a worse pose than the one it left: both return that earlier,
+    better pose (the kernel restores it from its kept copy), the same to 1e-12."""
+    n, length = 5, 0.05
+    goal = kin.pose([-0.0124, -0.1631, -0.017], [0.0978, -1.3914, 1.6317])
+    opts = ik.IKOptions(max_iterations=400)
+    start = (np.zeros(n), np.zeros(n))
+    spreads = _assert_same(goal, n, length, opts, *start)
+    assert max(spreads) <= TOL
+    fast = _run(goal, n, length, opts, *start, "c")
+    assert (fast[2], fast[3], fast[4], fast[5]) == (False, False, 400, 1)
+    best, last = min(fast[6]), fast[6][-1]
+    assert best < 0.5 * last  # the run ended far above its best: the kept pose is used
+    prob = ik._problem(goal, n, length, opts)
+    tip = kin.tip_pose(fast[0], fast[1], length)
+    assert math.sqrt(prob.cost(tip)) == pytest.approx(best, rel=1e-12)
+    res = ik.solve(goal, n, length, method="centralized", max_iterations=400)
+    dp, dw = kin.pose_error(tip, goal)
+    assert (res.backend, res.status, res.escapes) == ("c", "max_iterations", 1)
+    assert res.position_error_m == pytest.approx(dp, abs=TOL)
+    assert res.orientation_error_rad == pytest.approx(dw, abs=TOL)
+
+
+def test_goal_beyond_reach_takes_no_escape_in_the_kernel() -> None:
+    goal = kin.pose([0.2, 0.1, 0.6])  # beyond the 0.5 m beam
+    fast = ik.solve(goal, 10, 0.05, method="centralized")
+    assert (fast.backend, fast.status, fast.escapes) == ("c", "unreachable", 0)
+
+
+def test_a_bend_within_the_slack_of_the_limit_is_frozen() -> None:
+    """The at-limit rule is the firmware's one-LSB slack (_Problem.limit_slack, about
+    3.9e-7 rad at l = 5 cm), not 1e-12 relative: a bend half a slack inside the limit whose
+    step pushes outward is frozen (it would have been moved onto the limit before), while
+    one as far inside on the other side is free to move back in."""
+    n, length = 4, 0.05
+    opts = ik.IKOptions(planar=True, max_iterations=1)
+    limit = opts.theta_max
+    slack = ik._problem(np.eye(4), n, length, opts).limit_slack
+    assert slack / 2 > 1e-12 * limit
+    theta0 = np.array([limit - slack / 2, limit - slack / 2, 0.0, 0.0])
+    goal = kin.tip_pose(np.full(n, limit) / length, np.zeros(n), length)
+    prob = ik._problem(goal, n, length, opts)
+    ref = ik._solve_centralized(prob, theta0 / length, np.zeros(n), length, 1, 30, False)
+    fast = fastik.solve_centralized(prob, theta0 / length, np.zeros(n), length, 1, 30)
+    for out in (ref, fast):
+        moved = out[0] * length - theta0
+        assert out[4] == 1 and out[6][1] < out[6][0]  # the step was taken
+        assert abs(moved[1]) < 1e-15  # frozen
+        assert moved[0] < -0.05 and abs(moved[2]) > 0.1  # free
+    np.testing.assert_allclose(fast[0] * length, ref[0] * length, rtol=0, atol=TOL)
+    np.testing.assert_allclose(fast[6], ref[6], rtol=0, atol=TOL)
+
+
 def test_kernel_rejects_bad_arguments_and_a_short_workspace() -> None:
     mod = fastik.load()
     ffi, lib = mod.ffi, mod.lib
@@ -179,6 +281,10 @@ def test_kernel_rejects_bad_arguments_and_a_short_workspace() -> None:
     assert call(need) == lib.RM_FASTIK_EBADARG
     p.length_m, p.n = 0.05, 0
     assert call(need) == lib.RM_FASTIK_EBADARG
+    p.n, p.max_escapes = 3, -1
+    assert call(need) == lib.RM_FASTIK_EBADARG
+    p.max_escapes = 0
+    assert call(need) == lib.RM_FASTIK_OK
 
 
 def test_unknown_backend_is_named() -> None:
