@@ -6,9 +6,12 @@ instead, which stays as it is and checks this one: tests/test_fastik.py holds th
 to 1e-12 on drawn beams and goals (tip pose, Jacobian, solved curvatures, iterations,
 status, escapes). The C is a step-for-step mirror of the reference (same damping schedule,
 step clamping, bend-limit active set with its one-LSB at-limit slack, stall escapes and the
-best pose kept over them, termination), so it takes the same iterations; what it
-removes is numpy's per-call overhead on small arrays (about 1.6 ms per iteration at
-n = 100 in ``chain_prefix``, ``jacobian_from_frames``, ``cross`` and ``moveaxis``).
+best pose kept over them, termination), so it takes the same iterations wherever the
+reference repeats itself (on a plateau an ulp-sized improvement can decide when the damping
+overflows, and there the reference run on the goal moved by one ulp stops elsewhere too,
+e.g. 122 instead of 125 iterations: tests/test_fastik.py); what it removes is numpy's
+per-call overhead on small arrays (about 1.6 ms per iteration at n = 100 in
+``chain_prefix``, ``jacobian_from_frames``, ``cross`` and ``moveaxis``).
 
 The kernel is host-only: it is not part of ``firmware/core/`` (fixed point, no float) and
 is built as its own small cffi module, the way :mod:`robomat._native` builds the firmware
