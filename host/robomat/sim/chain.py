@@ -231,6 +231,10 @@ class Chain:
         self._adc_view = self._view(self.boards, "rm_host_board_t", np.uint16, "adc_counts")
         self._pwm_view = self._view(self.boards, "rm_host_board_t", np.int16, "pwm_duty_q15")
         self._temp_view = self._view(self.nodes, "rm_node_t", np.int16, "heater", "temp_c_q8")
+        self._init_host()
+
+    def _init_host(self) -> None:
+        """The host's end of the base UART (every engine's chain has the same one)."""
         self.host_stream = _HostStream(self)
         self.link = P.Link(self.host_stream, clock_us=lambda: self.now_us)
         self.inbox: list[P.Message] = []

@@ -27,9 +27,7 @@ as a debugger would over SWD; ``set_state`` writes it there.
 from __future__ import annotations
 
 import functools
-import hashlib
 import heapq
-from collections import deque
 from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
@@ -37,11 +35,10 @@ from typing import Any
 import numpy as np
 
 from ... import ik
-from ... import protocol as P
 from ...errors import InputError
 from ...paths import build_dir
 from ...thermistor import load as load_thermistor
-from ..chain import LINK_STAT_FIELDS, Chain, _HostStream
+from ..chain import LINK_STAT_FIELDS, Chain
 from ..links import LinkFaults, Wire, byte_time_us
 from .elf import Image, Member, load_image
 from .mcu import Mcu
@@ -195,11 +192,7 @@ class ImageChain(Chain):
                 mcu.reset_listeners.append(framer.flush)
             self.mcus.append(mcu)
         self.running = np.ones(self.n, dtype=np.uint8)
-        self.host_stream = _HostStream(self)
-        self.link = P.Link(self.host_stream, clock_us=lambda: self.now_us)
-        self.inbox: list[P.Message] = []
-        self._host_out: deque[bytes] = deque()
-        self._digest = hashlib.sha256()
+        self._init_host()
         if boot:
             # every chip through its startup and first tick: bytes sent to a USART that is
             # not enabled yet would be lost (the link would recover, later)
