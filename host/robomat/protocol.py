@@ -529,6 +529,12 @@ class FrameParser:
         self._buf = bytearray()
         self._hunting = False
         self.stats: dict[str, int] = dict.fromkeys(PARSER_COUNTERS, 0)
+        #: bytes that were neither part of a valid frame nor idle fill (line noise)
+        self.noise_bytes = 0
+        #: bytes examined, re-scans included: at most 64 per input byte by construction
+        #: (a failed frame's bytes are re-scanned once), so a flood of garbage costs time
+        #: linear in its length (tests/test_protocol.py holds it there)
+        self.scanned_bytes = 0
 
     def feed(self, data: bytes | bytearray | Iterable[int]) -> list[bytes]:
         """Raw frames (len byte .. sync byte) completed by ``data``, in order."""
@@ -536,46 +542,61 @@ class FrameParser:
 
     def events(self, data: bytes | bytearray | Iterable[int]) -> Iterator[tuple[str, bytes]]:
         """``("frame", raw)`` and ``(counter name, failed bytes)`` in stream order."""
-        pending = bytearray(data)
-        i = 0
+        # Segments still to scan, the next one last: a failed frame's bytes after its first
+        # 0x7E go on top (at most 63 of them), so nothing behind them is ever copied.
+        todo: list[tuple[bytes, int]] = [(bytes(data), 0)]
         buf = self._buf
-        while i < len(pending):
-            b = pending[i]
-            i += 1
-            if self._hunting:
-                if b == SYNC:
+        while todo:
+            seg, i = todo.pop()
+            end = len(seg)
+            while i < end:
+                if self._hunting:
+                    k = seg.find(SYNC, i)
+                    skipped = (end if k < 0 else k + 1) - i
+                    self.scanned_bytes += skipped
+                    self.noise_bytes += skipped - (0 if k < 0 else 1)
+                    if k < 0:
+                        i = end
+                        break
+                    i = k + 1
                     self._hunting = False
-                continue
-            if not buf:
-                if b == SYNC:
                     continue
-                if not FRAME_MIN <= b <= FRAME_MAX:
-                    err, failed = "length_errors", bytes((b,))
+                b = seg[i]
+                i += 1
+                self.scanned_bytes += 1
+                if not buf:
+                    if b == SYNC:
+                        continue
+                    if not FRAME_MIN <= b <= FRAME_MAX:
+                        err, failed = "length_errors", bytes((b,))
+                    else:
+                        buf.append(b)
+                        continue
                 else:
                     buf.append(b)
-                    continue
-            else:
-                buf.append(b)
-                if len(buf) < buf[0]:
-                    continue
-                failed = bytes(buf)
-                buf.clear()
-                if b != SYNC:
-                    err = "sync_errors"
-                elif crc16(failed[:-3]) != int.from_bytes(failed[-3:-1], "big"):
-                    err = "crc_errors"
+                    if len(buf) < buf[0]:
+                        continue
+                    failed = bytes(buf)
+                    buf.clear()
+                    if b != SYNC:
+                        err = "sync_errors"
+                    elif crc16(failed[:-3]) != int.from_bytes(failed[-3:-1], "big"):
+                        err = "crc_errors"
+                    else:
+                        self.stats["frames"] += 1
+                        yield "frame", failed
+                        continue
+                self.stats[err] += 1
+                yield err, failed
+                k = failed.find(SYNC, 1)
+                if k < 0:
+                    self.noise_bytes += len(failed)
+                    self._hunting = True
                 else:
-                    self.stats["frames"] += 1
-                    yield "frame", failed
-                    continue
-            self.stats[err] += 1
-            yield err, failed
-            k = failed.find(SYNC, 1)
-            if k < 0:
-                self._hunting = True
-            else:
-                pending = bytearray(failed[k + 1:]) + pending[i:]
-                i = 0
+                    self.noise_bytes += k + 1
+                    todo.append((seg, i))
+                    todo.append((failed[k + 1:], 0))
+                    break
 
 
 # --------------------------------------------------------------------------- reliable link
@@ -584,6 +605,12 @@ RTO_MIN_US: int = SPEC["frame"]["rto_us"]["min"]
 RTO_MAX_US: int = SPEC["frame"]["rto_us"]["max"]
 RTO_INIT_US: int = SPEC["frame"]["rto_us"]["initial"]
 RTO_GRANULARITY_US: int = SPEC["frame"]["rto_us"]["granularity"]  # RFC 6298's G
+
+#: A poll that finds more than this waiting (1.4 s of a 115200-baud line: far more than
+#: arrives between two polls of a host that keeps up) keeps only the newest RX_BACKLOG_KEEP
+#: bytes, so a flood costs the reader one read, not seconds of parsing behind it.
+RX_BACKLOG_MAX = 16384
+RX_BACKLOG_KEEP = 1024
 
 LINK_COUNTERS = ("tx_frames", "rx_frames", "retransmits", "timeouts", "crc_errors",
                  "length_errors", "sync_errors", "header_errors", "duplicates", "out_of_order",
@@ -613,6 +640,7 @@ class Link:
         self.clock_us = clock_us or (lambda: time.monotonic_ns() // 1000)
         self.parser = FrameParser()
         self.stats: dict[str, int] = dict.fromkeys(LINK_COUNTERS, 0)
+        self.rx_dropped_bytes = 0  # flood backlog skipped unread (RX_BACKLOG_MAX)
         self._tx: dict[int, tuple[bytes, int, bool]] = {}  # seq -> (payload, sent_us, retx)
         self.tx_una = 0           # oldest unacked seq
         self.tx_next = 0          # next seq to send
@@ -807,6 +835,12 @@ class Link:
             data = self.stream.read(4096)
         else:
             data = self.stream.read(waiting) if waiting else b""
+        if len(data) > RX_BACKLOG_MAX:
+            # More than the line carries between two polls: a flood, or a reader that fell
+            # behind. Keep the newest bytes (resynchronise on them); the frames in the
+            # dropped part were never acked, so their senders send them again.
+            self.rx_dropped_bytes += len(data) - RX_BACKLOG_KEEP
+            data = data[-RX_BACKLOG_KEEP:]
         if data:
             self.feed(data, now)
         if not self.synced and not self.syn_sent:
