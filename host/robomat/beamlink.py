@@ -243,7 +243,9 @@ class _Port:
         except (serial.SerialException, OSError, ValueError) as exc:
             raise self._fail("reading", exc) from None
         if n and getattr(self.port, "timeout", None) == 0:
-            return 4096  # a non-blocking read takes all there is (socket:// reports just 1)
+            # a non-blocking read takes all there is (socket:// reports just 1): the link
+            # sees a flood's whole backlog and can skip it (protocol.RX_BACKLOG_MAX)
+            return max(n, 4096)
         return n
 
     def read(self, size: int = 1) -> bytes:
@@ -393,6 +395,15 @@ class Beam:
                                 f"({self._line_report()})")
             self.poll()
             time.sleep(0.0005)
+
+    def line_stats(self) -> dict[str, int]:
+        """What the line delivered besides good frames: noise bytes the parser skipped,
+        flood backlog dropped unread, corrupt frames, replies that did not decode."""
+        st = self.link.stats
+        return {"noise_bytes": self.link.parser.noise_bytes,
+                "flood_bytes_dropped": self.link.rx_dropped_bytes,
+                "corrupt_frames": st["crc_errors"] + st["length_errors"] + st["sync_errors"],
+                "garbled_replies": self.garbled, "frames": st["rx_frames"]}
 
     def _line_report(self) -> str:
         """What the line delivered, and the likeliest cause, for a timeout message."""

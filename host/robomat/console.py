@@ -231,8 +231,15 @@ class Console:
                     f"! node {row['node']}: firmware {row.get('firmware')} (protocol "
                     f"{row.get('protocol')}) is older than the host's {expected} (protocol "
                     f"{proto.VERSION}); reflash it (make flash-beam)", _BOLD, _YELLOW))
+        line = self.beam.line_stats()
+        if line["noise_bytes"] or line["flood_bytes_dropped"] or line["corrupt_frames"]:
+            lines.append(f"line: {line['noise_bytes']:,} bytes of noise skipped, "
+                         f"{line['flood_bytes_dropped']:,} dropped unread in floods, "
+                         f"{line['corrupt_frames']:,} corrupt frames, "
+                         f"{line['garbled_replies']:,} garbled replies "
+                         f"({line['frames']:,} good frames)")
         r.data = {"nodes": rows, "count": len(rows), "host_firmware": expected,
-                  "host_protocol": proto.VERSION}
+                  "host_protocol": proto.VERSION, "line": line}
         r.text = "\n".join(lines)
 
     def cmd_summary(self, args: Sequence[str], r: Result) -> None:

@@ -11,6 +11,11 @@ is an example):
     bytes the host sent (the node's base-port UART receive line); called as they arrive.
 ``read_available() -> bytes``
     every byte the node has transmitted since the last call (may be empty); must not block.
+``write_room() -> int`` (optional)
+    how many bytes the node's receive line takes now (a UART adapter's transmit FIFO less
+    what is still being shifted out). The bridge reads no more than that from the host, so
+    a host that writes faster than the line rate is held back by the pty as by a real
+    serial port, instead of queueing seconds of bytes ahead of its next request.
 ``advance(dt_s: float) -> None`` (optional)
     move the simulated time forward by ``dt_s`` seconds. The bridge calls it every tick
     with the real time elapsed since the previous call times ``speed``, so the simulation
@@ -44,6 +49,7 @@ from .errors import InputError
 
 BACKLOG_MAX = 1 << 16
 DEFAULT_TICK_S = 0.001
+READ_MAX = 4096  # bytes taken from the host per read
 
 
 class Endpoint(Protocol):
@@ -66,6 +72,10 @@ class StreamEndpoint:
 
     def write(self, data: bytes) -> None:
         self.stream.write(data)
+
+    def write_room(self) -> int:
+        room = getattr(self.stream, "write_room", None)
+        return READ_MAX if room is None else int(room)
 
     def read_available(self) -> bytes:
         waiting = int(self.stream.in_waiting)
@@ -96,6 +106,7 @@ class _Bridge:
         self.sim_time_s = 0.0
         self.thread_error: BaseException | None = None
         self._advance = getattr(endpoint, "advance", None)
+        self._room = getattr(endpoint, "write_room", None)
         self._pending = bytearray()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -110,7 +121,7 @@ class _Bridge:
     def _readable(self, timeout_s: float) -> bool:
         raise NotImplementedError
 
-    def _recv(self) -> bytes:
+    def _recv(self, max_bytes: int = READ_MAX) -> bytes:
         raise NotImplementedError
 
     def _send(self, data: bytes) -> int:
@@ -173,8 +184,12 @@ class _Bridge:
     def _pump(self) -> None:
         last = self.clock()
         while not self._stop.is_set():
-            if self._readable(self.tick_s):
-                data = self._recv()
+            with self.lock:
+                room = READ_MAX if self._room is None else min(READ_MAX, self._room())
+            if room <= 0:
+                time.sleep(self.tick_s)  # the line is full: the host's bytes wait in the pty
+            elif self._readable(self.tick_s):
+                data = self._recv(room)
                 if data:
                     self.bytes_in += len(data)
                     with self.lock:
@@ -228,9 +243,9 @@ class PtyBridge(_Bridge):
         ready, _, _ = select.select([self._master], [], [], timeout_s)
         return bool(ready)
 
-    def _recv(self) -> bytes:
+    def _recv(self, max_bytes: int = READ_MAX) -> bytes:
         try:
-            return os.read(self._master, 4096)
+            return os.read(self._master, max_bytes)
         except (BlockingIOError, InterruptedError):
             return b""
         except OSError:  # EIO: no slave open (we hold one, so only while closing)
@@ -296,11 +311,11 @@ class TcpBridge(_Bridge):
             return False
         return bool(ready)
 
-    def _recv(self) -> bytes:
+    def _recv(self, max_bytes: int = READ_MAX) -> bytes:
         if self._client is None:
             return b""
         try:
-            data = self._client.recv(4096)
+            data = self._client.recv(max_bytes)
         except (BlockingIOError, InterruptedError):
             return b""
         except OSError:

@@ -89,6 +89,9 @@ LINK_STAT_FIELDS = ("tx_frames", "rx_frames", "retransmits", "timeouts", "crc_er
                     "out_of_order", "naks_sent", "naks_received", "resyncs", "acks_ignored",
                     "tx_short")
 _TX_MAX = 512
+#: The transmit FIFO of the host's USB-UART adapter (an FT232R's is 256 bytes): what the
+#: host can have queued toward node 0 beyond the line rate (robomat sim --pty).
+HOST_TX_FIFO_BYTES = 256
 _IK_IDS = frozenset(P.layout(name).id for name in ("IK_GOAL", "IK_PREFIX", "IK_SUFFIX"))
 
 
@@ -156,6 +159,15 @@ class _HostStream:
     def write(self, data: bytes) -> int:
         self._chain._wire_send(self._chain._host_wire, bytes(data))
         return len(data)
+
+    @property
+    def write_room(self) -> int:
+        """Bytes the line to node 0 takes now: a USB-UART adapter's transmit FIFO
+        (HOST_TX_FIFO_BYTES) less what it is still shifting out at the baud rate."""
+        chain = self._chain
+        wire = chain._wires[chain._host_wire]
+        queued = max(0.0, wire.free_at - chain.now_us) / wire.byte_us
+        return max(0, HOST_TX_FIFO_BYTES - int(queued + 0.999))
 
     def read(self, size: int = 1) -> bytes:
         out = bytes(self._rx[:size])
