@@ -45,6 +45,8 @@ def register(parser: argparse.ArgumentParser) -> None:
                              "(slow: about 1x real time at N = 5 on this machine)")
     parser.add_argument("--no-image", action="store_true",
                         help="skip the image engine's figures")
+    parser.add_argument("--no-loss", action="store_true",
+                        help="skip the loss sweep (the whole run over lossy links)")
 
 
 def _ik_trial(n: int, bus: str, config: str, seed: int) -> dict[str, Any]:
@@ -126,6 +128,12 @@ def run(args: argparse.Namespace) -> int:
     common.write_json(args.out / "sim.json", {"ik": ik_rows, "shape_change": shape,
                                               "environment": common.environment()})
     _plot(args.out / "sim.png", ik_rows, shape)
+    if not getattr(args, "no_loss", False):
+        loss = _loss_sweep(args)
+        common.write_json(args.out / "sim_loss.json",
+                          {**loss, "environment": common.environment()})
+        _plot_loss(args.out / "sim_loss.png", loss)
+        print(f"loss sweep results in {args.out}/sim_loss.json and sim_loss.png")
     if not getattr(args, "no_image", False):
         image = _image(args)
         common.write_json(args.out / "sim_image.json",
@@ -133,6 +141,74 @@ def run(args: argparse.Namespace) -> int:
         print(f"image engine results in {args.out}/sim_image.json")
     print(f"results in {args.out}/sim.json and sim.png")
     return 0
+
+
+LOSS_RATES = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3)
+LOSS_SEEDS = 5
+LOSS_NODES = 10
+
+
+def _loss_sweep(args: argparse.Namespace) -> dict[str, Any]:
+    """The whole run (enumeration, upload, IK) at corrupt = drop = p on every link, over
+    seeds: success rate (the clean run's curvatures bit for bit), sweeps, simulated time
+    (robomat.bench.link_loss; issue 10)."""
+    from . import link_loss
+
+    rates = (0.0, 0.1) if args.quick else LOSS_RATES
+    seeds = range(2 if args.quick else LOSS_SEEDS)
+    plan = [("uart", p) for p in rates] + [("can", p) for p in rates if p in (0.1, 0.2)]
+    cal = link_loss.calibration_for(LOSS_NODES)
+    clean = link_loss.lossy_run(LOSS_NODES, 0.0, 0, cal, config="c")["kappa"]
+    progress = common.Progress(len(plan) * len(seeds), "bench sim: loss sweep")
+    rows = []
+    for bus, p in plan:
+        trials = []
+        for seed in seeds:
+            trials.append(link_loss.lossy_run(LOSS_NODES, p, seed, cal, bus=bus, config="c"))
+            progress.step(f"{bus}, p = {p:g}, seed {seed}")
+        good = [t for t in trials if t["status"] == "converged" and t["kappa"] == clean]
+        rows.append({"bus": bus, "p": p, "trials": len(trials), "converged": len(good),
+                     "success_rate": len(good) / len(trials),
+                     "sweeps_median": float(np.median([t["sweeps"] for t in good]))
+                     if good else math.nan,
+                     "sim_time_s_median": float(np.median([t["sim_time_s"] for t in trials])),
+                     "wall_time_s_median": float(np.median([t["wall_time_s"] for t in trials])),
+                     "failures": [t["error"] for t in trials if t not in good]})
+    print()
+    print(f"loss sweep: {LOSS_NODES} nodes, configuration c, enumeration + calibration upload "
+          f"+ IK, corrupt = drop = p on every link, {len(seeds)} seeds each")
+    print(common.format_table(
+        ["bus", "p", "converged (= clean, bit for bit)", "sweeps", "sim [s]", "wall [s]",
+         "first failure"],
+        [[r["bus"], f"{r['p']:g}", f"{r['converged']}/{r['trials']}",
+          f"{r['sweeps_median']:.0f}" if r["converged"] else "-",
+          f"{r['sim_time_s_median']:.1f}", f"{r['wall_time_s_median']:.2f}",
+          (r["failures"][0][:70] + "...") if r["failures"] else ""] for r in rows]))
+    return {"nodes": LOSS_NODES, "config": "c", "clean_kappa": clean, "rows": rows}
+
+
+def _plot_loss(path: Any, loss: dict[str, Any]) -> None:
+    plt = common.pyplot()
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    for bus, marker in (("uart", "o"), ("can", "s")):
+        sel = [r for r in loss["rows"] if r["bus"] == bus]
+        if not sel:
+            continue
+        ps = [r["p"] for r in sel]
+        a.plot(ps, [100 * r["success_rate"] for r in sel], marker + "-", label=bus)
+        b.semilogy(ps, [r["sim_time_s_median"] for r in sel], marker + "-", label=bus)
+    a.set_xlabel("corrupt = drop rate p on every link")
+    a.set_ylabel("runs converged to the clean curvatures [%]")
+    a.set_ylim(-5, 105)
+    a.set_title(f"{loss['nodes']} nodes: enumeration, upload, IK", fontsize=10)
+    a.legend(fontsize=8)
+    b.set_xlabel("corrupt = drop rate p on every link")
+    b.set_ylabel("simulated time of the run [s] (median)")
+    b.set_title("retransmissions stretch the run", fontsize=10)
+    b.legend(fontsize=8)
+    fig.tight_layout()
+    savefig(fig, path, dpi=100)
+    plt.close(fig)
 
 
 def _image(args: argparse.Namespace) -> dict[str, Any]:
