@@ -303,7 +303,10 @@ def step_bound(beam: Beam, case: WindowCase, opts: ik.IKOptions) -> StepBound:
     # 1.4e-9 relative, 2.4e-9; an entry of L L^T sums r products, so the backward error is
     # 2 r 2.4e-9 of the normalised A, 2 r 4.8e-9 max|A| (< 3 r 2^-29 max|A|); y moves by
     # A^-1 dA y. J^T y rounds each of r products in Q28.
-    d_a = 3.0 * rows * 2.0**-29 * float(np.max(np.abs(a)))
+    # A itself is formed in Q32 (rm_ik.c a_entry_q32: J J^T rounded from Q56), half an LSB
+    # an entry, W^2 2^-33 in the float's scale: with a small lambda and an error that J
+    # cannot reduce (more rows than columns), y is large and this is not negligible.
+    d_a = 3.0 * rows * 2.0**-29 * float(np.max(np.abs(a))) + W * W * 2.0**-33
     d_solve = float(np.max(np.abs(jt_ainv).sum(axis=1))) * d_a * float(np.sum(np.abs(y)))
     d_solve += rows * q28
     d_dq = d_inputs + d_solve
