@@ -368,3 +368,202 @@ def _window_cost(prob: ik._Problem, prefix: np.ndarray, suffix: np.ndarray,
     for tr in local:
         f = f @ tr
     return prob.cost(f @ suffix)
+
+
+def clear_of_thresholds(bound: StepBound) -> bool:
+    """Whether the float's own decisions sit more than the C's error away from every
+    threshold (accept or reject the step, freeze an element at the limit or not, done or
+    not): there both take the same branch and the bound applies; elsewhere they may take
+    different branches and the bound says nothing."""
+    rel_cost = 4.0 * bound.arithmetic_rad + 1e-9
+    # (a float step of exactly zero, every bend frozen at the limit and the twists without
+    # a gradient, leaves nothing to decide: the C's step is then within B of zero)
+    return ((bound.decided_by > rel_cost or bound.float_step == 0.0)
+            and bound.frozen_margin > 2.0 * bound.arithmetic_rad
+            and bound.limit_margin > 2.0**-26
+            and bound.done_margin > 1e-4)
+
+
+# The wire's resolution on a pose a node sends after its arithmetic (docs/fixed_point.md,
+# "The messages"): per rotation entry the quaternion's four roundings (two products an
+# entry) and the decode's and the element's arithmetic; per position coordinate half a
+# Q16.16 LSB, the decoded rotation's error on the lever and the element's arithmetic.
+def wire_rotation_bound() -> float:
+    return 8 * 2.0**-31 + EPS_ENTRY + 2e-8
+
+
+def wire_position_bound(lever: float, length: float) -> float:
+    return 2.0**-17 + EPS_ENTRY * lever + 3e-8 * length + 1e-9
+
+
+def pose_distance(got: np.ndarray, want: np.ndarray) -> tuple[float, float]:
+    """(largest rotation entry difference, largest position coordinate difference)."""
+    return (float(np.max(np.abs(got[:3, :3] - want[:3, :3]))),
+            float(np.max(np.abs(got[:3, 3] - want[:3, 3]))))
+
+
+# ------------------------------------------------------------- one sweep, teacher-forced
+
+
+@dataclass
+class SweepWindow:
+    """Node s's forward step in the chain's sweep: the inputs it had at that moment (its
+    own value and the values ahead from the suffix message it last received, the values
+    and the prefix pose of the message from s - 1, as the C decodes them), what it did."""
+
+    case: WindowCase
+    solved: bool               # s <= n - m: a window solve; else it commits a handed value
+    outcome: WindowOutcome     # the chain's node s (values, the message on or the tip error)
+    tip_error_q24: int | None  # at the tip: the Q8.24 error it reports
+    tip_done: bool | None
+
+
+@dataclass
+class SuffixHop:
+    """Node j's backward message to j - 1: the state it was made from and the message."""
+
+    j: int
+    own_q16: tuple[int, int]
+    received: tuple[list[int], list[int], list[tuple[int, int]]] | None  # from j + 1
+    quat_q30: list[int]
+    position_q16: list[int]
+    ahead_q16: list[tuple[int, int]]
+    error_q24: int
+    done: int
+    sweep: int
+
+
+@dataclass
+class SweepTrace:
+    windows: list[SweepWindow]
+    suffixes: list[SuffixHop]    # the first (distributing) backward pass, then the sweep's
+    sent_error_q24: int          # what the sweep's backward pass relayed
+    sent_done: int
+
+
+IDENTITY_WIRE = ([1 << 30, 0, 0, 0], [0, 0, 0])
+
+
+def c_sweep(beam: Beam, opts: ik.IKOptions, sweeps: int = 1) -> SweepTrace:
+    """The chain of n rm_ik nodes run for ``sweeps`` sweeps from the beam's values, as
+    rm_ik_chain_solve runs it (the goal, a backward pass that only distributes suffixes,
+    then forward and backward passes), every message recorded: each node's state at the
+    moment it steps is what the float reference is re-synchronised to."""
+    from robomat.firmware import kinematics as fk
+
+    mod = lib()
+    ffi, c = mod.ffi, mod.lib
+    n, m = beam.n, beam.window
+    size = c.rm_ik_node_size()
+    buf = ffi.new("uint8_t[]", size * n)
+    nodes = ffi.cast("rm_ik_node_t *", buf)
+    copts = fk._options(opts, ffi, c)
+    pair = ffi.new("rm_ik_pair_t *")
+    goal = ffi.new("rm_ik_goal_msg_t *")
+    gq, gp = wire(beam.goal)
+    goal.quat_q30[0:4] = gq
+    goal.position_q16[0:3] = gp
+    goal.flags = goal_flags(beam)
+    for i in range(n):
+        pair.kappa_q16, pair.tau_q16 = beam.kappa_q16[i], beam.tau_q16[i]
+        node = c.rm_ik_node_at(nodes, i)
+        assert c.rm_ik_node_init(node, i, n, m, beam.length_q30, pair[0], copts) == 0
+        assert c.rm_ik_set_goal(node, goal) == 0
+
+    def value(i: int) -> tuple[int, int]:
+        v = c.rm_ik_node_value(c.rm_ik_node_at(nodes, i))
+        return int(v.kappa_q16), int(v.tau_q16)
+
+    received: list[tuple[list[int], list[int], list[tuple[int, int]]] | None] = [None] * n
+    hops: list[SuffixHop] = []
+    smsg = ffi.new("rm_ik_suffix_msg_t *")
+
+    def backward(error_q24: int, done: int, sweep: int) -> None:
+        for j in range(n - 1, 0, -1):
+            c.rm_ik_make_suffix(c.rm_ik_node_at(nodes, j), error_q24, done, sweep, smsg)
+            q = [int(smsg.quat_q30[i]) for i in range(4)]
+            p = [int(smsg.position_q16[i]) for i in range(3)]
+            ahead = [(int(smsg.ahead[i].kappa_q16), int(smsg.ahead[i].tau_q16))
+                     for i in range(smsg.ahead_count)]
+            hops.append(SuffixHop(j, value(j), received[j], q, p, ahead, int(smsg.error_q24),
+                                  int(smsg.done), int(smsg.sweep)))
+            assert c.rm_ik_on_suffix(c.rm_ik_node_at(nodes, j - 1), smsg) == 0
+            received[j - 1] = (q, p, ahead)
+
+    backward(c.RM_IK_ERROR_UNMEASURED, 0, 0)
+    windows: list[SweepWindow] = []
+    err = ffi.new("uint32_t *")
+    done_p = ffi.new("uint8_t *")
+    msgs = [ffi.new("rm_ik_prefix_msg_t *"), ffi.new("rm_ik_prefix_msg_t *")]
+    tip_error = tip_done = 0
+    for sweep in range(1, sweeps + 1):
+        msg_in = ffi.NULL
+        prefix_q, prefix_p = IDENTITY_WIRE
+        handed: list[tuple[int, int]] = []
+        for i in range(n):
+            sq, sp, ahead = received[i] or (*IDENTITY_WIRE, [])
+            values = [value(i)] + list(ahead)
+            values[: len(handed)] = handed
+            case = WindowCase(i, m, list(prefix_q), list(prefix_p), list(sq), list(sp),
+                              values)
+            out = msgs[i % 2]
+            if msg_in != ffi.NULL:
+                msg_in.sweep = sweep
+            rc = c.rm_ik_on_prefix(c.rm_ik_node_at(nodes, i), msg_in, out, err, done_p)
+            assert rc in (0, 1), rc
+            kq, tq = value(i)
+            vals = [(kq / Q16, tq / Q16)]
+            if rc == 0:
+                tip_error, tip_done = int(err[0]), int(done_p[0])
+                outcome = WindowOutcome(vals, None, None, tip_error / Q24)
+                windows.append(SweepWindow(case, i + m <= n, outcome, tip_error,
+                                           bool(tip_done)))
+                break
+            prefix_q = [int(out.quat_q30[k]) for k in range(4)]
+            prefix_p = [int(out.position_q16[k]) for k in range(3)]
+            handed = [(int(out.window[k].kappa_q16), int(out.window[k].tau_q16))
+                      for k in range(out.window_count)]
+            vals += [(a / Q16, b / Q16) for a, b in handed]
+            outcome = WindowOutcome(vals, [v / Q30 for v in prefix_q],
+                                    [v / Q16 for v in prefix_p], None)
+            windows.append(SweepWindow(case, i + m <= n, outcome, None, None))
+            msg_in = out
+        backward(tip_error, tip_done, sweep)
+    return SweepTrace(windows, hops, tip_error, tip_done)
+
+
+def float_suffix(beam: Beam, hop: SuffixHop, opts: ik.IKOptions) -> ik.SuffixMsg:
+    """The float node j's backward message from the C node's state (its value, the
+    message it received as decoded)."""
+    gq, gp = wire(beam.goal)
+    prob = float_problem(beam, gq, gp, opts)
+    kq, tq = hop.own_q16
+    node = ik.Node(hop.j, beam.n, beam.window, prob, kq / Q16, tq / Q16, opts)
+    if hop.received is not None:
+        q, p, ahead = hop.received
+        node.on_suffix(ik.SuffixMsg(np.array(q) / Q30, np.array(p) / Q16,
+                                    [(a / Q16, b / Q16) for a, b in ahead], math.inf,
+                                    False, 0))
+    return node.make_suffix(0.0, False, 0)
+
+
+def tip_error_bound(beam: Beam, opts: ik.IKOptions, error: float) -> float:
+    """How far the tip's reported error (Q8.24) may be from the float error of the same
+    tip (the decoded prefix, the committed value): the C's error e per component as in
+    step_bound, with the lever of one element, over the r rows, the Q8.24 rounding and
+    the square root's few 1e-10 relative (rm_ik.c error_q24)."""
+    gq, gp = wire(beam.goal)
+    prob = float_problem(beam, gq, gp, opts)
+    length = beam.length
+    dp = EPS_ROT * length + 2 * 1.8e-8 * length + 2.0**-32
+    eps_e = W * dp / prob.beam_length + EPS_ROT + W * 2.0**-28
+    return math.sqrt(len(prob.rows)) * eps_e + 2.0**-24 + 1e-9 * error
+
+
+def float_tip_error(beam: Beam, case: WindowCase, value: tuple[float, float],
+                    opts: ik.IKOptions) -> float:
+    gq, gp = wire(beam.goal)
+    prob = float_problem(beam, gq, gp, opts)
+    prefix = unwire(case.prefix_q, case.prefix_p) if case.s else np.eye(4)
+    return math.sqrt(prob.cost(prefix @ kin.element_transform(value[0], value[1],
+                                                              beam.length)))

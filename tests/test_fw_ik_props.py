@@ -85,15 +85,8 @@ def _window_setup(beam: P.Beam, damping: float
     opts = beam.options(local_iterations=1, damping=damping)
     bound = P.step_bound(beam, case, opts)
     # Where the float's own decisions sit within the C's error of a threshold, the two may
-    # take different branches (accept or reject the step, freeze an element at the limit
-    # or not, done or not): the bound covers the arithmetic, not a different branch.
-    rel_cost = 4.0 * bound.arithmetic_rad + 1e-9
-    # (a float step of exactly zero, every bend frozen at the limit and the twists without
-    # a gradient, leaves nothing to decide: the C's step is then within B of zero)
-    assume(bound.decided_by > rel_cost or bound.float_step == 0.0)
-    assume(bound.frozen_margin > 2.0 * bound.arithmetic_rad)
-    assume(bound.limit_margin > 2.0**-26)
-    assume(bound.done_margin > 1e-4)
+    # take different branches: the bound covers the arithmetic, not a different branch.
+    assume(P.clear_of_thresholds(bound))
     return case, opts, bound
 
 
@@ -294,6 +287,103 @@ def test_sweep_never_raises_the_error_beyond_the_bound_where_the_float_sweep_low
     after = math.sqrt(prob.cost(kin.tip_pose(got.kappa, got.tau, beam.length)))
     assert after <= start + sweep_bound(beam, prob), (after, start, after_float)
     assert np.all(np.abs(got.kappa) * beam.length <= THETA_MAX + beam.length * 2.0**-16)
+
+
+def _check_teacher_forced_sweep(beam: P.Beam, opts: ik.IKOptions, sweeps: int = 1
+                                 ) -> tuple[int, int]:
+    """The C chain's sweep(s), every node's step compared with the float node's from the
+    state the C node had at that moment (docs/fixed_point.md, "A sweep's values, window
+    by window"): each window update within the window bound B of the float update from
+    the same inputs, a node past the last window committing its handed value exactly,
+    every message (forward and backward) within the wire's resolution of the float node's
+    from the same state, the tip's error within its arithmetic of the float error of the
+    same tip. Returns (windows compared with B, window solves)."""
+    trace = P.c_sweep(beam, opts, sweeps)
+    assert len(trace.windows) == beam.n * sweeps
+    compared = solves = 0
+    for w in trace.windows:
+        case = w.case
+        if not w.solved:
+            assert w.outcome.values[0] == (case.values_q16[0][0] / P.Q16,
+                                           case.values_q16[0][1] / P.Q16)
+        else:
+            solves += 1
+            # the inputs recorded are the whole state the step depends on: a fresh node
+            # given them alone does exactly what the chain's node did
+            assert P.c_window(beam, case, opts) == w.outcome
+            bound = P.step_bound(beam, case, opts)
+            if P.clear_of_thresholds(bound):
+                compared += 1
+                f = P.float_window(beam, case, opts)
+                assert len(f.values) == len(w.outcome.values)
+                for (kc, tc), (kf, tf) in zip(w.outcome.values, f.values, strict=True):
+                    assert abs(kc - kf) * beam.length <= bound.theta_rad, \
+                        (case.s, kc, kf, bound)
+                    assert abs(_wrapped(tc - tf)) <= bound.tau_rad, (case.s, tc, tf, bound)
+        for kc, tc in w.outcome.values:
+            assert abs(kc) * beam.length <= THETA_MAX + beam.length * 2.0**-16 or \
+                not w.solved
+            assert -math.pi <= tc < math.pi
+        prefix = P.unwire(case.prefix_q, case.prefix_p) if case.s else np.eye(4)
+        kq, tq = w.outcome.values[0]
+        tip = prefix @ kin.element_transform(kq, tq, beam.length)
+        if w.outcome.prefix_q is None:  # the tip: its error, measured from the same tip
+            assert case.s == beam.n - 1 and w.tip_error_q24 is not None
+            err = P.float_tip_error(beam, case, (kq, tq), opts)
+            assert abs(w.tip_error_q24 / P.Q24 - err) <= P.tip_error_bound(beam, opts, err)
+            continue
+        got = ik.pose_from_wire(np.array(w.outcome.prefix_q), np.array(w.outcome.prefix_p))
+        rot, pos = P.pose_distance(got, tip)
+        assert rot <= P.wire_rotation_bound(), (case.s, rot)
+        assert pos <= P.wire_position_bound(float(np.linalg.norm(prefix[:3, 3])),
+                                            beam.length), (case.s, pos)
+    assert len(trace.suffixes) == (beam.n - 1) * (sweeps + 1)
+    for hop in trace.suffixes:
+        want = P.float_suffix(beam, hop, opts)
+        assert hop.ahead_q16 == [(round(k * P.Q16), round(t * P.Q16)) for k, t in want.ahead]
+        got = P.unwire(hop.quat_q30, hop.position_q16)
+        ref = ik.pose_from_wire(want.quat, want.position)
+        rot, pos = P.pose_distance(got, ref)
+        assert rot <= P.wire_rotation_bound(), (hop.j, rot)
+        assert pos <= P.wire_position_bound(float(np.linalg.norm(ref[:3, 3])), beam.length), \
+            (hop.j, pos)
+    last = trace.suffixes[-(beam.n - 1):]
+    assert all((h.error_q24, h.done, h.sweep) == (trace.sent_error_q24, trace.sent_done,
+                                                   sweeps) for h in last)
+    return compared, solves
+
+
+#: Found by this property (hypothesis's long profile): a straight 52-element planar,
+#: position-only beam of 5 mm elements, window 1, damping 0.0125. Node 50's window has
+#: two rows and one column, an error J cannot reduce, so y = A^-1 e is large (~200) and
+#: the Q32 rounding of A's entries moved the C's step by 7e-6 rad; the window bound did
+#: not count that rounding (now ikprops.step_bound does: W^2 2^-33 an entry).
+TIP_WINDOW_LARGE_Y = P.Beam(
+    52, 5368709, [0] * 52, [0] * 52,
+    np.array([[0.99373705, 0.0, 0.11174384, -0.00724309], [0.0, 1.0, 0.0, 0.0],
+              [-0.11174384, 0.0, 0.99373705, 0.25942508], [0.0, 0.0, 0.0, 1.0]]),
+    True, True, 1, 0)
+
+
+@settings(max_examples=examples(40))
+@given(beam=beams(), damping=DAMPINGS, sweeps=st.integers(1, 2))
+@example(beam=TIP_WINDOW_LARGE_Y, damping=0.0125, sweeps=1)
+@example(beam=AT_LIMIT_SLACK, damping=0.05, sweeps=1)
+@example(beam=_configured(10, 0.0, 0.0, "d", 0), damping=0.05, sweeps=2)
+@example(beam=_configured(12, 0.3, math.pi - 1e-5, "c", 0), damping=0.05, sweeps=1)
+def test_sweep_every_window_is_within_the_window_bound_of_the_float_step_from_its_state(
+        beam: P.Beam, damping: float, sweeps: int) -> None:
+    """One whole sweep of the C chain (one LM step per window; a second sweep from where
+    the first left the chain), the float reference re-synchronised to the C's state at
+    every window: each window update is within the window bound of the float update from
+    the same inputs (where the float's decisions are clear of their thresholds), and every
+    decoded pass message within the format's resolution of the float node's from the
+    same state."""
+    beam.window = min(beam.window, beam.n)
+    opts = beam.options(local_iterations=1, damping=damping)
+    compared, solves = _check_teacher_forced_sweep(beam, opts, sweeps)
+    assert solves == (beam.n - beam.window + 1) * sweeps
+    assume(compared > 0)
 
 
 # --------------------------------------------------------- saturation, not wrapping
