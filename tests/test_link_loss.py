@@ -28,12 +28,16 @@ def clean_kappa(cal) -> list[float]:
 @pytest.mark.parametrize("bus", ["uart", "can"])
 def test_ten_percent_loss_on_every_link_gives_the_clean_curvatures_bit_for_bit(
         cal, clean_kappa, bus: str) -> None:
-    for seed in SEEDS:
-        run = lossy_run(N, 0.1, seed, cal, bus=bus)
+    runs = [lossy_run(N, 0.1, seed, cal, bus=bus) for seed in SEEDS]
+    for seed, run in zip(SEEDS, runs, strict=True):
         assert run["error"] == "" and run["status"] == "converged", (seed, run["error"])
         assert run["kappa"] == clean_kappa, seed
         assert run["injected"]["corrupt"] > 0 and run["injected"]["drop"] > 0
         assert run["link"]["retransmits"] > 0
+        # a payload a full send queue dropped is made good by sending the table again
+        assert run["upload_retries"] >= (run["dropped"] > 0)
+    if bus == "uart":  # seed 1 drops two payloads at node 0: the retry path really runs
+        assert runs[1]["dropped"] == 2 and runs[1]["upload_retries"] >= 1
 
 
 def test_twenty_percent_loss_converges_on_at_least_four_of_five_seeds(cal, clean_kappa):

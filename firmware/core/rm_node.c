@@ -1018,8 +1018,8 @@ static void control(rm_node_t *node, uint32_t now_us)
 /*
  * Lost neighbours: a port that had a neighbour and heard no valid frame (DATA, ACK, NAK,
  * SYN) for RM_NODE_SILENCE_US. Both neighbours send a HEARTBEAT every RM_NODE_HEARTBEAT_US
- * of idle transmit, so a live one is heard from about ten times per silence (once per
- * heartbeat, plus the ACKs of ours): a lossy link has to lose all of them in a row, while
+ * of idle transmit, so a live one is heard from about twenty times per silence (its
+ * heartbeats, plus the ACKs of ours): a lossy link has to lose all of them in a row, while
  * a late answer or a few lost frames never count (docs/node.md gives the odds). The base
  * port of an unnumbered node or of node 0 may be the host, which sends no heartbeats.
  */

@@ -44,7 +44,7 @@
 #define RM_NODE_TICK_US 10000
 #define RM_NODE_CONTROL_TICKS 50         /* PID period: 50 ticks = RM_PID_DEFAULT_PERIOD_US */
 #define RM_NODE_TIP_TRIES 4              /* tip-port handshake timeouts: nobody is there */
-#define RM_NODE_HEARTBEAT_US 500000      /* a port's transmit idle this long: HEARTBEAT */
+#define RM_NODE_HEARTBEAT_US 1000000     /* a port's transmit idle this long: HEARTBEAT */
 #define RM_NODE_SILENCE_US 10000000      /* no valid frame on a port this long: lost */
 #define RM_NODE_REACHED_C_Q8 128         /* "reached its target": within 0.5 C below it */
 #define RM_NODE_IK_PASS_US 2000000       /* node 0 waits this, the silence and */

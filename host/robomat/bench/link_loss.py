@@ -49,5 +49,7 @@ def lossy_run(n: int, p: float, seed: int, cal: calib.Calibration, bus: str = "u
     except RobomatError as exc:
         out.update(status="failed", sweeps=0, kappa=None, error=str(exc))
     out.update(sim_time_s=sim.chain.now_s, wall_time_s=time.perf_counter() - wall0,
-               link=sim.chain.link_totals(), injected=sim.chain.injected_totals())
+               link=sim.chain.link_totals(), injected=sim.chain.injected_totals(),
+               upload_retries=getattr(sim, "upload_retries", 0),
+               dropped=int(sum(s["dropped"] for s in sim.chain.node_stats())))
     return out

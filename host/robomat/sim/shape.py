@@ -36,10 +36,19 @@ import numpy as np
 
 from .. import calibration as calib
 from .. import kinematics as kin
+from ..beamlink import ERROR_NAMES
 from ..errors import InputError, LinkError, NodeFault, RobomatError
 from ..plant import BeamPlant, weight_tension_n
 from ..tendon import TendonPair
-from .chain import HOST, NEIGHBOUR_RESET, NODE_FAULTS, Chain, ChainFault, SolveResult
+from .chain import (
+    HOST,
+    NEIGHBOUR_RESET,
+    NODE_FAULTS,
+    Chain,
+    ChainFault,
+    SimTimeout,
+    SolveResult,
+)
 
 DIRECTIONS = (("positive", 1, 0), ("negative", -1, 1))   # (phase, sign, table index)
 #: FAULT_REPORT codes: the heater's (rm_heater.h) and the node's (shared/protocol.json).
@@ -90,6 +99,12 @@ def describe_links(totals: dict[str, int], injected: dict[str, int]) -> str:
             f"{totals.get('retransmits', 0)} retransmitted, {totals.get('timeouts', 0)} "
             f"timeouts, {totals.get('naks_sent', 0)} NAKs"
             + (f"; injected: {inj}" if inj else ""))
+
+
+#: Attempts at one calibration table (see BeamSim._upload_table).
+UPLOAD_TRIES = 3
+#: The node's answer to an incomplete upload (read from rm_err.h, not typed again).
+RM_ERR_INVAL = next(code for code, name in ERROR_NAMES.items() if name == "RM_ERR_INVAL")
 
 
 class RunFailure(NodeFault):
@@ -317,17 +332,34 @@ class BeamSim:
         if cal.n != self.n:
             raise InputError(f"calibration has {cal.n} elements, the beam has {self.n}")
         accepted = rejected = 0
+        self.upload_retries = 0
         with self.during("the calibration upload"):
             for i in range(self.n):
                 for direction, _, table_index in DIRECTIONS:
-                    code = self.chain.upload_calibration(i, table_index,
-                                                         cal.table(i, direction))
-                    if code == 0:
+                    if self._upload_table(i, table_index, cal.table(i, direction)) == 0:
                         accepted += 1
                     else:
                         rejected += 1
         self._say(f"uploaded calibration tables: {accepted} accepted, {rejected} rejected")
         return {"nodes": self.n, "accepted": accepted, "rejected": rejected}
+
+    def _upload_table(self, i: int, table_index: int, points: Any) -> int:
+        """One table, end to end: a node whose send queue is full drops a payload it cannot
+        forward (counted in its stats), so an upload whose COMMIT never answers, or answers
+        'incomplete', is sent again whole (CALIB_BEGIN starts it afresh) up to
+        UPLOAD_TRIES times. A lost node ends the wait at once (ChainFault) instead."""
+        for attempt in range(UPLOAD_TRIES):
+            try:
+                code = self.chain.upload_calibration(i, table_index, points)
+            except SimTimeout:
+                if attempt == UPLOAD_TRIES - 1:
+                    raise
+                self.upload_retries += 1
+                continue
+            if code != RM_ERR_INVAL or attempt == UPLOAD_TRIES - 1:
+                return code
+            self.upload_retries += 1
+        return RM_ERR_INVAL  # not reached: the last attempt returns or raises
 
     def solve(self, goal: np.ndarray, planar: bool = True, **options: Any) -> SolveResult:
         """IK on the MCUs; planar (the tabletop beam) unless asked otherwise."""
