@@ -420,13 +420,15 @@ def main(argv: list[str] | None = None) -> int:
         if len(data) > FLASH_BYTES:
             parser.error(f"--flash-in {args.flash_in}: {len(data)} B > {FLASH_BYTES} B")
         rom.flash[:len(data)] = data
+    # The handler goes in before the path is printed: a caller that has read the path may
+    # terminate us at once, and the flash content must still be written on the way out.
+    done = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: done.set())
     bridge = PtyBridge(_ResetAfterGo(rom, log=not args.quiet))
     path = bridge.start()
     print(path, flush=True)
     print(f"stm32 rom: STM32F042 bootloader (id 0x{args.chip_id:03x}) on {path}; Ctrl-C stops",
           file=sys.stderr, flush=True)
-    done = threading.Event()
-    signal.signal(signal.SIGTERM, lambda *_: done.set())
     try:
         while not done.wait(0.2) and bridge.running:
             pass
