@@ -21,6 +21,7 @@ import os
 import re
 import subprocess
 import sys
+from collections.abc import Callable
 from functools import cache
 from pathlib import Path
 from types import ModuleType
@@ -111,13 +112,22 @@ def load() -> ModuleType:
     tag = _tag(sources + headers, flags)
     variant = "asan" if sanitizing() else "plain"
     name = f"_robomat_fw_{variant}_{tag}"
+    return build_and_import(name, lambda out: _compile(name, out, sources, headers, gen,
+                                                       flags))
+
+
+def build_and_import(name: str, compile_into: Callable[[Path], None]) -> ModuleType:
+    """Import the cffi module ``name`` from build/host/<name>/, compiling it there first
+    (``compile_into(out)``) if no library is there yet. The name carries a digest of the
+    sources and flags, so a changed source is a new name; the lock keeps parallel test
+    workers from compiling the same module at once."""
     out = build_dir() / "host" / name
     out.mkdir(parents=True, exist_ok=True)
     with open(out / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         built = sorted(out.glob(f"{name}*.so"))
         if not built:
-            _compile(name, out, sources, headers, gen, flags)
+            compile_into(out)
             built = sorted(out.glob(f"{name}*.so"))
         if not built:
             raise BuildError(f"cffi produced no library in {out}")

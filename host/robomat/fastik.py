@@ -22,8 +22,6 @@ change. It allocates nothing: every call passes a numpy workspace.
 
 from __future__ import annotations
 
-import fcntl
-import importlib.util
 import time
 import warnings
 from dataclasses import replace
@@ -34,10 +32,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._native import BASE_CFLAGS, SANITIZE_FLAGS, _cdef, _tag, sanitizing
+from ._native import BASE_CFLAGS, SANITIZE_FLAGS, _cdef, _tag, build_and_import, sanitizing
 from .errors import BuildError
 from .kinematics import FloatArray
-from .paths import ROOT, build_dir
+from .paths import ROOT
 
 #: The host-only C of this module (never compiled into the M0 image).
 CSRC = ROOT / "host" / "csrc"
@@ -60,21 +58,7 @@ def load() -> ModuleType:
     flags = BASE_CFLAGS + (SANITIZE_FLAGS if sanitizing() else [])
     tag = _tag(sources + headers, flags)
     name = f"_robomat_fastik_{'asan' if sanitizing() else 'plain'}_{tag}"
-    out = build_dir() / "host" / name
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / ".lock", "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        built = sorted(out.glob(f"{name}*.so"))
-        if not built:
-            _compile(name, out, sources, headers, flags)
-            built = sorted(out.glob(f"{name}*.so"))
-        if not built:
-            raise BuildError(f"cffi produced no library in {out}")
-    spec = importlib.util.spec_from_file_location(name, built[0])
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return build_and_import(name, lambda out: _compile(name, out, sources, headers, flags))
 
 
 def _compile(name: str, out: Any, sources: list[Any], headers: list[Any],

@@ -216,23 +216,7 @@ class Chain:
         self._actions: list[tuple[int, int, str, int]] = []
         self._next_tick = 0
         self.on_tick: Callable[[Chain], None] | None = None
-        # wires: id -> Wire; endpoints: id -> (node index or -1 for the host, port)
-        self._wires: list[Wire] = []
-        self._dest: list[tuple[int, int]] = []
-        self._out: dict[tuple[int, int], int] = {}   # (node, port) -> wire id
-        faults = link_faults
-
-        def make(name: str, dest: tuple[int, int]) -> int:
-            f = faults.get(name) if isinstance(faults, dict) else faults
-            self._wires.append(Wire(name, baud, latency_us, self.seed, f))
-            self._dest.append(dest)
-            return len(self._wires) - 1
-
-        self._host_wire = make("host>0", (0, 0))
-        self._out[(0, 0)] = make("0>host", (-1, 0))
-        for i in range(self.n - 1):
-            self._out[(i, 1)] = make(f"{i}>{i + 1}", (i + 1, 0))
-            self._out[(i + 1, 0)] = make(f"{i + 1}>{i}", (i, 1))
+        self._make_wires(baud, latency_us, link_faults)
         self.unconnected_bytes = 0
         # what each node put on its wires, counted from the frames themselves
         self._counts = [[0, 0, 0, 0] for _ in range(self.n)]
@@ -244,6 +228,27 @@ class Chain:
         self._pwm_view = self._view(self.boards, "rm_host_board_t", np.int16, "pwm_duty_q15")
         self._temp_view = self._view(self.nodes, "rm_node_t", np.int16, "heater", "temp_c_q8")
         self._init_host()
+
+    def _make_wires(self, baud: int, latency_us: int,
+                    link_faults: LinkFaults | dict[str, LinkFaults] | None) -> None:
+        """The UART chain's wires, each direction its own (every engine wires the same):
+        ``_wires`` by id, ``_dest`` id -> (node index or -1 for the host, port), ``_out``
+        (node, port) -> id of the wire it transmits on, ``_host_wire`` the host's."""
+        self._wires: list[Wire] = []
+        self._dest: list[tuple[int, int]] = []
+        self._out: dict[tuple[int, int], int] = {}
+
+        def make(name: str, dest: tuple[int, int]) -> int:
+            f = link_faults.get(name) if isinstance(link_faults, dict) else link_faults
+            self._wires.append(Wire(name, baud, latency_us, self.seed, f))
+            self._dest.append(dest)
+            return len(self._wires) - 1
+
+        self._host_wire = make("host>0", (0, 0))
+        self._out[(0, 0)] = make("0>host", (-1, 0))
+        for i in range(self.n - 1):
+            self._out[(i, 1)] = make(f"{i}>{i + 1}", (i + 1, 0))
+            self._out[(i + 1, 0)] = make(f"{i + 1}>{i}", (i, 1))
 
     def _init_host(self) -> None:
         """The host's end of the base UART (every engine's chain has the same one)."""

@@ -39,7 +39,7 @@ from ...errors import InputError
 from ...paths import build_dir
 from ...thermistor import load as load_thermistor
 from ..chain import LINK_STAT_FIELDS, Chain
-from ..links import LinkFaults, Wire, byte_time_us
+from ..links import LinkFaults, byte_time_us
 from .elf import Image, Member, load_image
 from .mcu import Mcu
 
@@ -159,23 +159,9 @@ class ImageChain(Chain):
         self._actions: list[tuple[int, int, str, int]] = []
         self._next_tick = 0
         self.on_tick: Callable[[Chain], None] | None = None
-        self._wires: list[Wire] = []
-        self._dest: list[tuple[int, int]] = []
-        self._out: dict[tuple[int, int], int] = {}
         self._quantum_us = max(1, int(latency_us))
         self._byte_us = byte_time_us(baud)
-
-        def make(name: str, dest: tuple[int, int]) -> int:
-            f = link_faults.get(name) if isinstance(link_faults, dict) else link_faults
-            self._wires.append(Wire(name, baud, latency_us, self.seed, f))
-            self._dest.append(dest)
-            return len(self._wires) - 1
-
-        self._host_wire = make("host>0", (0, 0))
-        self._out[(0, 0)] = make("0>host", (-1, 0))
-        for i in range(self.n - 1):
-            self._out[(i, 1)] = make(f"{i}>{i + 1}", (i + 1, 0))
-            self._out[(i + 1, 0)] = make(f"{i + 1}>{i}", (i, 1))
+        self._make_wires(baud, latency_us, link_faults)
         self.unconnected_bytes = 0
         self._counts = [[0, 0, 0, 0] for _ in range(self.n)]
         self._node_addr = self.image.symbol("node.0")
