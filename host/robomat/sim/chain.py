@@ -355,8 +355,12 @@ class Chain:
             self.host_stream._rx += data
             self._pump_host()
             return
-        if not self.running[node]:
-            return
+        if self.running[node]:
+            self._node_receive(node, port, data, now)
+
+    def _node_receive(self, node: int, port: int, data: bytes, now: int) -> None:
+        """Bytes arriving at a node's UART (the image engine's chain hands them to the
+        emulated USART instead)."""
         self.lib.rm_host_board_set_now(self.boards + node, now & 0xFFFFFFFF)
         self.lib.rm_node_rx(self.nodes + node, port, data, len(data))
         self._drain(node)

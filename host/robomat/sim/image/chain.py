@@ -199,18 +199,7 @@ class ImageChain(Chain):
             self._seq += 1
             heapq.heappush(self._arrivals, (max(t, self.now_us), self._seq, wid))
 
-    def _deliver(self, wid: int, now: int) -> None:
-        data = self._wires[wid].take(now)
-        if not data:
-            return
-        self._digest.update(f"{now}:{wid}:".encode() + data)
-        node, port = self._dest[wid]
-        if node < 0:
-            self.host_stream._rx += data
-            self._pump_host()
-            return
-        if not self.running[node]:
-            return
+    def _node_receive(self, node: int, port: int, data: bytes, now: int) -> None:
         mcu = self.mcus[node]
         (mcu.usart1 if port == 0 else mcu.usart2).receive(data, now * 48)
 
