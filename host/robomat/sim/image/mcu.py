@@ -26,6 +26,7 @@ from collections.abc import Callable
 from unicorn import (
     UC_ARCH_ARM,
     UC_ERR_EXCEPTION,
+    UC_HOOK_INTR,
     UC_HOOK_MEM_WRITE,
     UC_MODE_MCLASS,
     UC_MODE_THUMB,
@@ -49,6 +50,7 @@ _ENTRY_REGS = (A.UC_ARM_REG_SP, A.UC_ARM_REG_LR, A.UC_ARM_REG_XPSR, A.UC_ARM_REG
 _MMIO_WINDOWS = ((0x40000000, 0x8000), (0x40010000, 0x4000), (0x40020000, 0x4000),
                  (0x48000000, 0x1800))
 _WFI = 0xBF30
+_CPSIE_I = b"\x62\xb6"
 _HARDFAULT = 3
 _SYSTICK = 15
 
@@ -108,6 +110,11 @@ class Mcu:
         uc.hook_add(UC_HOOK_MEM_WRITE, self._flash_store, begin=self.FLASH_BASE,
                     end=self.FLASH_BASE + self.FLASH_BYTES - 1)
         self._vectors = image.flash_bytes(self.FLASH_BASE, 0xC0)
+        # the exception return is taken inside the run (see _intr), other CPU exceptions
+        # end it as Unicorn does without the hook
+        uc.hook_add(UC_HOOK_INTR, self._intr)
+        self._intr_other: int | None = None
+        self._run_limit = 0
         self.busy_waiting = False
         self._idle = False           # asleep, nothing pending, until the next event
         self.stack_bottom = image.symbol("_ebss")
@@ -317,6 +324,35 @@ class Mcu:
         self.cycles += 16
         self.executed_cycles += 16
 
+    def _intr(self, uc: Uc, intno: int, _: object) -> None:
+        """A CPU exception inside a run. EXC_RETURN (EXCP_EXCEPTION_EXIT, 8): the frame is
+        popped here and the run goes on at the restored PC exactly when the harness would
+        have started the next run there at once: no error or reset request, nothing
+        pending, and the run's bound lowered to the chip's next event (the block hook then
+        ends the run before the next block if an event is already due). Anything else ends
+        the run as Unicorn's UC_ERR_EXCEPTION would (same pc), handled in _execute."""
+        clk = self._clk
+        if intno != 8:
+            self._intr_other = intno
+            clk.stopped = 1
+            uc.emu_stop()
+            return
+        try:
+            self._return(uc.reg_read(A.UC_ARM_REG_PC))
+        except BaseException as exc:  # noqa: BLE001 - re-raised after emu_start returns
+            clk.stopped = 1
+            self._fail(exc)
+            return
+        if self._error is not None or self._reset_request or self.halted or self._pending():
+            clk.stopped = 1
+            uc.emu_stop()
+            return
+        ev = self._events
+        if ev and ev[0][0] < self._run_limit:
+            clk.stop_cycles = ev[0][0]
+        else:
+            clk.stop_cycles = self._run_limit
+
     def _lockup(self, why: str) -> None:
         self.faults.append(why)
         self.halted = True
@@ -399,7 +435,8 @@ class Mcu:
                 if self.reg.read(A.UC_ARM_REG_PRIMASK) & 1:
                     # woken with interrupts masked (the board's sleep): run to the next
                     # block boundary, past its CPSIE, so the interrupt is taken there
-                    self._execute(self.cycles + 1)
+                    if not self._cpsie():
+                        self._execute(self.cycles + 1)
                     continue
             self._take_exception()
             if self.halted:
@@ -408,17 +445,38 @@ class Mcu:
             self._execute(end_cycles if nxt is None or nxt > end_cycles else nxt)
         self.cycles = max(self.cycles, end_cycles)
 
+    def _cpsie(self) -> bool:
+        """``_execute(cycles + 1)`` when the instruction at PC is ``cpsie i`` (the board's
+        sleep wakes there), without starting Unicorn: QEMU ends a translation block after
+        CPSIE, so that run is one 2-byte block, charged one cycle, and stops at PC + 2 with
+        PRIMASK clear. Anything else (a flash store pending, another instruction): False."""
+        pc = self.reg.read(A.UC_ARM_REG_PC)
+        if not self.FLASH_BASE <= pc < self.FLASH_BASE + self.FLASH_BYTES - 2 or \
+                self.uc.mem_read(pc, 2) != _CPSIE_I:
+            return False
+        clk = self._clk
+        self._idle = False
+        self.reg.write(A.UC_ARM_REG_PRIMASK, 0)
+        self.reg.write(A.UC_ARM_REG_PC, pc + 2)
+        clk.cycles += 1
+        clk.executed += 1
+        return True
+
     def _execute(self, stop_cycles: int) -> None:
         uc = self.uc
         clk = self._clk
-        clk.stop_cycles = stop_cycles
+        clk.stop_cycles = self._run_limit = stop_cycles
         clk.stopped = clk.spin = 0
         self._idle = False
         pc = self.reg.read(A.UC_ARM_REG_PC)
         self.runs += 1
         try:
             uc.emu_start(pc | 1, 0)
+            if self._intr_other is not None and self._error is None:
+                self._intr_other = None
+                raise UcError(UC_ERR_EXCEPTION)
         except UcError as exc:
+            self._intr_other = None
             pc = uc.reg_read(A.UC_ARM_REG_PC)
             if self._error is not None:
                 pass
