@@ -107,11 +107,19 @@ class Registers:
         self._lib = _ucmod.uclib
         self._one = ctypes.c_uint32()
         self._one_ref = ctypes.byref(self._one)
+        self._half_buf = (ctypes.c_char * 2)()
+        self._half = ctypes.c_uint16.from_buffer(self._half_buf)
         self._batches: dict[tuple[int, ...], tuple[Any, Any, Any, Any]] = {}
 
     def read(self, reg: int) -> int:
         self._lib.uc_reg_read(self._h, reg, self._one_ref)
         return self._one.value
+
+    def mem_u16(self, address: int) -> int:
+        """The half-word at ``address`` (0 where nothing is mapped)."""
+        self._half.value = 0
+        self._lib.uc_mem_read(self._h, address, self._half_buf, 2)
+        return self._half.value
 
     def write(self, reg: int, value: int) -> None:
         self._one.value = value & 0xFFFFFFFF

@@ -50,7 +50,7 @@ _ENTRY_REGS = (A.UC_ARM_REG_SP, A.UC_ARM_REG_LR, A.UC_ARM_REG_XPSR, A.UC_ARM_REG
 _MMIO_WINDOWS = ((0x40000000, 0x8000), (0x40010000, 0x4000), (0x40020000, 0x4000),
                  (0x48000000, 0x1800))
 _WFI = 0xBF30
-_CPSIE_I = b"\x62\xb6"
+_CPSIE_I = 0xB662
 _HARDFAULT = 3
 _SYSTICK = 15
 
@@ -100,6 +100,7 @@ class Mcu:
         dev = svd.load()
         self._irq_of = [(m, dev.interrupt(m.name)) for m in
                         (self.usart1, self.usart2, self.tim2, self.tim3)]
+        self._irq_fns = [(m.irq_line, 1 << irq) for m, irq in self._irq_of]
         self._blocks: dict[int, per.Peripheral] = {}
         for m in self.models:
             for off in range(0, m.SIZE, 0x400):
@@ -232,10 +233,23 @@ class Mcu:
     # ------------------------------------------------------------------ exceptions
     def irq_lines(self) -> int:
         lines = 0
-        for m, irq in self._irq_of:
-            if m.irq_line():
-                lines |= 1 << irq
+        for line, bit in self._irq_fns:
+            if line():
+                lines |= bit
         return lines
+
+    def _any_pending(self) -> bool:
+        """``bool(self._pending())``, without building the list."""
+        scs = self.scs
+        if scs.systick_pending:
+            return True
+        enabled = scs.enabled
+        if scs.pending & enabled:
+            return True
+        for line, bit in self._irq_fns:
+            if enabled & bit and line():
+                return True
+        return False
 
     def _priority(self, exc: int) -> int:
         if exc == 2:
@@ -266,6 +280,8 @@ class Mcu:
             (1 << 26) if self.scs.systick_pending else 0)
 
     def _take_exception(self) -> bool:
+        if not self._any_pending():
+            return False
         pend = self._pending()
         if not pend:
             return False
@@ -338,12 +354,13 @@ class Mcu:
             uc.emu_stop()
             return
         try:
-            self._return(uc.reg_read(A.UC_ARM_REG_PC))
+            self._return(self.reg.read(A.UC_ARM_REG_PC))
         except BaseException as exc:  # noqa: BLE001 - re-raised after emu_start returns
             clk.stopped = 1
             self._fail(exc)
             return
-        if self._error is not None or self._reset_request or self.halted or self._pending():
+        if self._error is not None or self._reset_request or self.halted or \
+                self._any_pending():
             clk.stopped = 1
             uc.emu_stop()
             return
@@ -422,7 +439,7 @@ class Mcu:
             if self.cycles >= end_cycles:
                 return
             if self.sleeping:
-                if not self._pending():
+                if not self._any_pending():
                     self._idle = True
                     nxt = self.next_event_cycle()
                     to = end_cycles if nxt is None or nxt > end_cycles else nxt
@@ -452,7 +469,7 @@ class Mcu:
         PRIMASK clear. Anything else (a flash store pending, another instruction): False."""
         pc = self.reg.read(A.UC_ARM_REG_PC)
         if not self.FLASH_BASE <= pc < self.FLASH_BASE + self.FLASH_BYTES - 2 or \
-                self.uc.mem_read(pc, 2) != _CPSIE_I:
+                self.reg.mem_u16(pc) != _CPSIE_I:
             return False
         clk = self._clk
         self._idle = False
@@ -477,7 +494,7 @@ class Mcu:
                 raise UcError(UC_ERR_EXCEPTION)
         except UcError as exc:
             self._intr_other = None
-            pc = uc.reg_read(A.UC_ARM_REG_PC)
+            pc = self.reg.read(A.UC_ARM_REG_PC)
             if self._error is not None:
                 pass
             elif exc.errno == UC_ERR_EXCEPTION and pc >= 0xFFFFFFF0:
@@ -499,8 +516,8 @@ class Mcu:
             return
         if clk.stopped:
             return
-        pc = uc.reg_read(A.UC_ARM_REG_PC)
-        if int.from_bytes(uc.mem_read(pc - 2, 2), "little") == _WFI:
+        pc = self.reg.read(A.UC_ARM_REG_PC)
+        if self.reg.mem_u16(pc - 2) == _WFI:
             self.sleeping = True
             return
         raise per.ImageError(f"{self.name}: emulation stopped at {pc:#010x} for no reason")

@@ -44,6 +44,9 @@ class Peripheral:
     def __init__(self, mcu: Mcu, svd_name: str | None = None) -> None:
         self.mcu = mcu
         self._fields: dict[tuple[str, str], svd.Field] = {}
+        # word offset -> (register, read_/write_ method or None), filled on first access
+        self._rd: dict[int, tuple[str, Callable[[], int] | None]] = {}
+        self._wr: dict[int, tuple[str, Callable[[int], None] | None]] = {}
         self.svd = svd.load()[svd_name or self.SVD_NAME]
         self.name = self.svd.name
         self.base = self.svd.base
@@ -86,19 +89,27 @@ class Peripheral:
         return name
 
     def read(self, offset: int, size: int) -> int:
-        name = self._reg(offset, False)
-        fn = getattr(self, "read_" + name, None)
+        d = self._rd.get(offset & ~3)
+        if d is None:
+            name = self._reg(offset, False)
+            d = self._rd[offset & ~3] = (name, getattr(self, "read_" + name, None))
+        name, fn = d
         value = fn() if fn is not None else self.regs[name]
+        if size == 4 and not offset & 3:
+            return value & 0xFFFFFFFF
         shift = 8 * (offset & 3)
         return (value >> shift) & ((1 << (8 * size)) - 1)
 
     def write(self, offset: int, size: int, value: int) -> None:
-        name = self._reg(offset, True)
+        d = self._wr.get(offset & ~3)
+        if d is None:
+            name = self._reg(offset, True)
+            d = self._wr[offset & ~3] = (name, getattr(self, "write_" + name, None))
+        name, fn = d
         if size < 4:  # a narrow store replaces its bytes of the register
             shift = 8 * (offset & 3)
             mask = ((1 << (8 * size)) - 1) << shift
             value = (self.regs[name] & ~mask) | ((value << shift) & mask)
-        fn = getattr(self, "write_" + name, None)
         if fn is not None:
             fn(value & 0xFFFFFFFF)
         else:
