@@ -5,8 +5,10 @@ the flash interface's PG), 6 KiB SRAM at 0x20000000, the peripherals through ``m
 (a read hook on plain memory cannot change what the CPU reads). Unicorn has no NVIC, so
 this class is it: between runs it takes the highest-priority pending, enabled exception
 (PRIMASK and the active exception's priority permitting), pushes the 8-word frame, sets
-IPSR and LR = EXC_RETURN and jumps to the vector; a branch to EXC_RETURN stops Unicorn
-with UC_ERR_EXCEPTION at pc 0xfffffff8 / 0xfffffff0, where the frame is popped here.
+IPSR and LR = EXC_RETURN and jumps to the vector; a branch to EXC_RETURN raises QEMU's
+exception exit (UC_HOOK_INTR 8) at pc 0xfffffff8 / 0xfffffff0, where ``_intr`` pops the
+frame and the run goes on when nothing else needs the harness (without the hook Unicorn
+would stop with UC_ERR_EXCEPTION there).
 
 Cycle model (deterministic, from executed instructions only): one cycle per 16-bit
 half-word of code executed (a 16-bit instruction 1, BL 2), charged when a translation
