@@ -11,12 +11,13 @@ import ctypes
 import hashlib
 import os
 import shutil
+import struct
 import subprocess
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from unicorn import UC_HOOK_BLOCK, Uc
+from unicorn import UC_HOOK_BLOCK, Uc, UcError
 from unicorn.unicorn_py3 import unicorn as _ucmod
 
 from ...paths import build_dir
@@ -107,6 +108,7 @@ class Registers:
         self._lib = _ucmod.uclib
         self._one = ctypes.c_uint32()
         self._one_ref = ctypes.byref(self._one)
+        self._frame = (ctypes.c_char * 32)()
         self._half_buf = (ctypes.c_char * 2)()
         self._half = ctypes.c_uint16.from_buffer(self._half_buf)
         self._batches: dict[tuple[int, ...], tuple[Any, Any, Any, Any]] = {}
@@ -120,6 +122,20 @@ class Registers:
         self._half.value = 0
         self._lib.uc_mem_read(self._h, address, self._half_buf, 2)
         return self._half.value
+
+    def read_frame(self, address: int) -> tuple[int, ...]:
+        """Eight words at ``address`` (an exception frame)."""
+        status = self._lib.uc_mem_read(self._h, address, self._frame, 32)
+        if status:
+            raise UcError(status)
+        return struct.unpack("<8I", self._frame)
+
+    def write_frame(self, address: int, values: Sequence[int]) -> None:
+        """Eight words to ``address`` (an exception frame)."""
+        struct.pack_into("<8I", self._frame, 0, *values)
+        status = self._lib.uc_mem_write(self._h, address, self._frame, 32)
+        if status:
+            raise UcError(status)
 
     def write(self, reg: int, value: int) -> None:
         self._one.value = value & 0xFFFFFFFF

@@ -297,7 +297,6 @@ class Mcu:
         return True
 
     def _enter(self, exc: int) -> None:
-        uc = self.uc
         if exc == _SYSTICK:
             self.scs.systick_pending = False
         elif exc >= 16:
@@ -313,7 +312,7 @@ class Mcu:
             self._lockup(f"stack overflow into {sp:#010x} on exception {exc} entry")
             return
         values[7] = xpsr
-        uc.mem_write(sp, struct.pack("<8I", *values))
+        self.reg.write_frame(sp, values)
         ipsr = values[7] & 0x1FF
         vector = struct.unpack_from("<I", self._vectors, 4 * exc)[0]
         self.reg.write_many(_ENTRY_REGS, (sp, 0xFFFFFFF9 if ipsr == 0 else 0xFFFFFFF1,
@@ -325,14 +324,13 @@ class Mcu:
         self.executed_cycles += 16
 
     def _return(self, pc: int) -> None:
-        uc = self.uc
         if not self.active:
             raise per.ImageError(f"{self.name}: exception return to {pc:#x} in thread mode")
         if pc & 0xF not in (0x8, 0x0):
             raise per.ImageError(f"{self.name}: EXC_RETURN {pc | 1:#x} (process stack) is "
                                  f"not used by this firmware")
         sp = self.reg.read(A.UC_ARM_REG_SP)
-        values = list(struct.unpack("<8I", uc.mem_read(sp, 32)))
+        values = list(self.reg.read_frame(sp))
         sp += 32 + (4 if values[7] & (1 << 9) else 0)
         values[6] &= ~1
         values[7] &= ~(1 << 9)

@@ -486,6 +486,7 @@ class Timer(Peripheral):
         self.width_mask = (1 << width_bits) - 1
         super().__init__(mcu, svd_name)
         self._cc1if = self.bit("SR", "CC1IF")
+        self._cc1ie = self.bit("DIER", "CC1IE")
 
     def reset(self) -> None:
         super().reset()
@@ -494,6 +495,8 @@ class Timer(Peripheral):
         self.psc = 0             # the prescaler in effect
         self.running = False
         self.gen = getattr(self, "gen", 0) + 1
+        self._sched_at: int | None = None  # the compare-1 event on the queue, if current
+        self._sched_gen = -1
 
     def _cnt(self) -> int:
         if not self.running:
@@ -543,13 +546,16 @@ class Timer(Peripheral):
         self._schedule()
 
     def _schedule(self) -> None:
-        """The next compare-1 match as an event (only needed when it interrupts)."""
-        self.gen += 1
-        if not self.running or not self.regs["DIER"] & self.bit("DIER", "CC1IE"):
+        """The next compare-1 match as an event (only needed when it interrupts). When the
+        match already on the queue (its generation still current) is at the same cycle, it
+        stands: the board's sleep writes the same CCR1 every time round its loop."""
+        if not self.running or not self.regs["DIER"] & self._cc1ie:
+            self.gen += 1
             return
         arr = self.regs["ARR"] & self.width_mask
         target = self.regs["CCR1"]
         if target > arr:
+            self.gen += 1
             return
         now = self._cnt()
         ticks = (target - now) % (arr + 1)
@@ -559,13 +565,18 @@ class Timer(Peripheral):
         # cycle at which CNT becomes `target`: the counter advanced at origin + k * (psc+1)
         elapsed = (self.mcu.cycles - self.origin) // tick_cycles
         at = self.origin + (elapsed + ticks) * tick_cycles
-        gen = self.gen
+        if at == self._sched_at and self._sched_gen == self.gen:
+            return
+        self.gen += 1
+        gen = self._sched_gen = self.gen
+        self._sched_at = at
         self.mcu.at(at, lambda: self._match(gen))
 
     def _match(self, gen: int) -> None:
         if gen != self.gen:
             return
-        self.regs["SR"] |= self.bit("SR", "CC1IF")
+        self._sched_at = None
+        self.regs["SR"] |= self._cc1if
         self._schedule()
 
     def irq_line(self) -> bool:
