@@ -5,8 +5,10 @@ the flash interface's PG), 6 KiB SRAM at 0x20000000, the peripherals through ``m
 (a read hook on plain memory cannot change what the CPU reads). Unicorn has no NVIC, so
 this class is it: between runs it takes the highest-priority pending, enabled exception
 (PRIMASK and the active exception's priority permitting), pushes the 8-word frame, sets
-IPSR and LR = EXC_RETURN and jumps to the vector; a branch to EXC_RETURN stops Unicorn
-with UC_ERR_EXCEPTION at pc 0xfffffff8 / 0xfffffff0, where the frame is popped here.
+IPSR and LR = EXC_RETURN and jumps to the vector; a branch to EXC_RETURN raises QEMU's
+exception exit (UC_HOOK_INTR 8) at pc 0xfffffff8 / 0xfffffff0, where ``_intr`` pops the
+frame and the run goes on when nothing else needs the harness (without the hook Unicorn
+would stop with UC_ERR_EXCEPTION there).
 
 Cycle model (deterministic, from executed instructions only): one cycle per 16-bit
 half-word of code executed (a 16-bit instruction 1, BL 2), charged when a translation
@@ -26,6 +28,7 @@ from collections.abc import Callable
 from unicorn import (
     UC_ARCH_ARM,
     UC_ERR_EXCEPTION,
+    UC_HOOK_INTR,
     UC_HOOK_MEM_WRITE,
     UC_MODE_MCLASS,
     UC_MODE_THUMB,
@@ -49,6 +52,7 @@ _ENTRY_REGS = (A.UC_ARM_REG_SP, A.UC_ARM_REG_LR, A.UC_ARM_REG_XPSR, A.UC_ARM_REG
 _MMIO_WINDOWS = ((0x40000000, 0x8000), (0x40010000, 0x4000), (0x40020000, 0x4000),
                  (0x48000000, 0x1800))
 _WFI = 0xBF30
+_CPSIE_I = 0xB662
 _HARDFAULT = 3
 _SYSTICK = 15
 
@@ -98,6 +102,7 @@ class Mcu:
         dev = svd.load()
         self._irq_of = [(m, dev.interrupt(m.name)) for m in
                         (self.usart1, self.usart2, self.tim2, self.tim3)]
+        self._irq_fns = [(m.irq_line, 1 << irq) for m, irq in self._irq_of]
         self._blocks: dict[int, per.Peripheral] = {}
         for m in self.models:
             for off in range(0, m.SIZE, 0x400):
@@ -108,6 +113,11 @@ class Mcu:
         uc.hook_add(UC_HOOK_MEM_WRITE, self._flash_store, begin=self.FLASH_BASE,
                     end=self.FLASH_BASE + self.FLASH_BYTES - 1)
         self._vectors = image.flash_bytes(self.FLASH_BASE, 0xC0)
+        # the exception return is taken inside the run (see _intr), other CPU exceptions
+        # end it as Unicorn does without the hook
+        uc.hook_add(UC_HOOK_INTR, self._intr)
+        self._intr_other: int | None = None
+        self._run_limit = 0
         self.busy_waiting = False
         self._idle = False           # asleep, nothing pending, until the next event
         self.stack_bottom = image.symbol("_ebss")
@@ -225,10 +235,23 @@ class Mcu:
     # ------------------------------------------------------------------ exceptions
     def irq_lines(self) -> int:
         lines = 0
-        for m, irq in self._irq_of:
-            if m.irq_line():
-                lines |= 1 << irq
+        for line, bit in self._irq_fns:
+            if line():
+                lines |= bit
         return lines
+
+    def _any_pending(self) -> bool:
+        """``bool(self._pending())``, without building the list."""
+        scs = self.scs
+        if scs.systick_pending:
+            return True
+        enabled = scs.enabled
+        if scs.pending & enabled:
+            return True
+        for line, bit in self._irq_fns:
+            if enabled & bit and line():
+                return True
+        return False
 
     def _priority(self, exc: int) -> int:
         if exc == 2:
@@ -259,6 +282,8 @@ class Mcu:
             (1 << 26) if self.scs.systick_pending else 0)
 
     def _take_exception(self) -> bool:
+        if not self._any_pending():
+            return False
         pend = self._pending()
         if not pend:
             return False
@@ -272,7 +297,6 @@ class Mcu:
         return True
 
     def _enter(self, exc: int) -> None:
-        uc = self.uc
         if exc == _SYSTICK:
             self.scs.systick_pending = False
         elif exc >= 16:
@@ -288,7 +312,7 @@ class Mcu:
             self._lockup(f"stack overflow into {sp:#010x} on exception {exc} entry")
             return
         values[7] = xpsr
-        uc.mem_write(sp, struct.pack("<8I", *values))
+        self.reg.write_frame(sp, values)
         ipsr = values[7] & 0x1FF
         vector = struct.unpack_from("<I", self._vectors, 4 * exc)[0]
         self.reg.write_many(_ENTRY_REGS, (sp, 0xFFFFFFF9 if ipsr == 0 else 0xFFFFFFF1,
@@ -300,14 +324,13 @@ class Mcu:
         self.executed_cycles += 16
 
     def _return(self, pc: int) -> None:
-        uc = self.uc
         if not self.active:
             raise per.ImageError(f"{self.name}: exception return to {pc:#x} in thread mode")
         if pc & 0xF not in (0x8, 0x0):
             raise per.ImageError(f"{self.name}: EXC_RETURN {pc | 1:#x} (process stack) is "
                                  f"not used by this firmware")
         sp = self.reg.read(A.UC_ARM_REG_SP)
-        values = list(struct.unpack("<8I", uc.mem_read(sp, 32)))
+        values = list(self.reg.read_frame(sp))
         sp += 32 + (4 if values[7] & (1 << 9) else 0)
         values[6] &= ~1
         values[7] &= ~(1 << 9)
@@ -316,6 +339,36 @@ class Mcu:
         self.active.pop()
         self.cycles += 16
         self.executed_cycles += 16
+
+    def _intr(self, uc: Uc, intno: int, _: object) -> None:
+        """A CPU exception inside a run. EXC_RETURN (EXCP_EXCEPTION_EXIT, 8): the frame is
+        popped here and the run goes on at the restored PC exactly when the harness would
+        have started the next run there at once: no error or reset request, nothing
+        pending, and the run's bound lowered to the chip's next event (the block hook then
+        ends the run before the next block if an event is already due). Anything else ends
+        the run as Unicorn's UC_ERR_EXCEPTION would (same pc), handled in _execute."""
+        clk = self._clk
+        if intno != 8:
+            self._intr_other = intno
+            clk.stopped = 1
+            uc.emu_stop()
+            return
+        try:
+            self._return(self.reg.read(A.UC_ARM_REG_PC))
+        except BaseException as exc:  # noqa: BLE001 - re-raised after emu_start returns
+            clk.stopped = 1
+            self._fail(exc)
+            return
+        if self._error is not None or self._reset_request or self.halted or \
+                self._any_pending():
+            clk.stopped = 1
+            uc.emu_stop()
+            return
+        ev = self._events
+        if ev and ev[0][0] < self._run_limit:
+            clk.stop_cycles = ev[0][0]
+        else:
+            clk.stop_cycles = self._run_limit
 
     def _lockup(self, why: str) -> None:
         self.faults.append(why)
@@ -386,7 +439,7 @@ class Mcu:
             if self.cycles >= end_cycles:
                 return
             if self.sleeping:
-                if not self._pending():
+                if not self._any_pending():
                     self._idle = True
                     nxt = self.next_event_cycle()
                     to = end_cycles if nxt is None or nxt > end_cycles else nxt
@@ -399,7 +452,8 @@ class Mcu:
                 if self.reg.read(A.UC_ARM_REG_PRIMASK) & 1:
                     # woken with interrupts masked (the board's sleep): run to the next
                     # block boundary, past its CPSIE, so the interrupt is taken there
-                    self._execute(self.cycles + 1)
+                    if not self._cpsie():
+                        self._execute(self.cycles + 1)
                     continue
             self._take_exception()
             if self.halted:
@@ -408,18 +462,39 @@ class Mcu:
             self._execute(end_cycles if nxt is None or nxt > end_cycles else nxt)
         self.cycles = max(self.cycles, end_cycles)
 
+    def _cpsie(self) -> bool:
+        """``_execute(cycles + 1)`` when the instruction at PC is ``cpsie i`` (the board's
+        sleep wakes there), without starting Unicorn: QEMU ends a translation block after
+        CPSIE, so that run is one 2-byte block, charged one cycle, and stops at PC + 2 with
+        PRIMASK clear. Anything else (a flash store pending, another instruction): False."""
+        pc = self.reg.read(A.UC_ARM_REG_PC)
+        if not self.FLASH_BASE <= pc < self.FLASH_BASE + self.FLASH_BYTES - 2 or \
+                self.reg.mem_u16(pc) != _CPSIE_I:
+            return False
+        clk = self._clk
+        self._idle = False
+        self.reg.write(A.UC_ARM_REG_PRIMASK, 0)
+        self.reg.write(A.UC_ARM_REG_PC, pc + 2)
+        clk.cycles += 1
+        clk.executed += 1
+        return True
+
     def _execute(self, stop_cycles: int) -> None:
         uc = self.uc
         clk = self._clk
-        clk.stop_cycles = stop_cycles
+        clk.stop_cycles = self._run_limit = stop_cycles
         clk.stopped = clk.spin = 0
         self._idle = False
         pc = self.reg.read(A.UC_ARM_REG_PC)
         self.runs += 1
         try:
             uc.emu_start(pc | 1, 0)
+            if self._intr_other is not None and self._error is None:
+                self._intr_other = None
+                raise UcError(UC_ERR_EXCEPTION)
         except UcError as exc:
-            pc = uc.reg_read(A.UC_ARM_REG_PC)
+            self._intr_other = None
+            pc = self.reg.read(A.UC_ARM_REG_PC)
             if self._error is not None:
                 pass
             elif exc.errno == UC_ERR_EXCEPTION and pc >= 0xFFFFFFF0:
@@ -441,8 +516,8 @@ class Mcu:
             return
         if clk.stopped:
             return
-        pc = uc.reg_read(A.UC_ARM_REG_PC)
-        if int.from_bytes(uc.mem_read(pc - 2, 2), "little") == _WFI:
+        pc = self.reg.read(A.UC_ARM_REG_PC)
+        if self.reg.mem_u16(pc - 2) == _WFI:
             self.sleeping = True
             return
         raise per.ImageError(f"{self.name}: emulation stopped at {pc:#010x} for no reason")

@@ -44,6 +44,9 @@ class Peripheral:
     def __init__(self, mcu: Mcu, svd_name: str | None = None) -> None:
         self.mcu = mcu
         self._fields: dict[tuple[str, str], svd.Field] = {}
+        # word offset -> (register, read_/write_ method or None), filled on first access
+        self._rd: dict[int, tuple[str, Callable[[], int] | None]] = {}
+        self._wr: dict[int, tuple[str, Callable[[int], None] | None]] = {}
         self.svd = svd.load()[svd_name or self.SVD_NAME]
         self.name = self.svd.name
         self.base = self.svd.base
@@ -86,19 +89,27 @@ class Peripheral:
         return name
 
     def read(self, offset: int, size: int) -> int:
-        name = self._reg(offset, False)
-        fn = getattr(self, "read_" + name, None)
+        d = self._rd.get(offset & ~3)
+        if d is None:
+            name = self._reg(offset, False)
+            d = self._rd[offset & ~3] = (name, getattr(self, "read_" + name, None))
+        name, fn = d
         value = fn() if fn is not None else self.regs[name]
+        if size == 4 and not offset & 3:
+            return value & 0xFFFFFFFF
         shift = 8 * (offset & 3)
         return (value >> shift) & ((1 << (8 * size)) - 1)
 
     def write(self, offset: int, size: int, value: int) -> None:
-        name = self._reg(offset, True)
+        d = self._wr.get(offset & ~3)
+        if d is None:
+            name = self._reg(offset, True)
+            d = self._wr[offset & ~3] = (name, getattr(self, "write_" + name, None))
+        name, fn = d
         if size < 4:  # a narrow store replaces its bytes of the register
             shift = 8 * (offset & 3)
             mask = ((1 << (8 * size)) - 1) << shift
             value = (self.regs[name] & ~mask) | ((value << shift) & mask)
-        fn = getattr(self, "write_" + name, None)
         if fn is not None:
             fn(value & 0xFFFFFFFF)
         else:
@@ -475,6 +486,7 @@ class Timer(Peripheral):
         self.width_mask = (1 << width_bits) - 1
         super().__init__(mcu, svd_name)
         self._cc1if = self.bit("SR", "CC1IF")
+        self._cc1ie = self.bit("DIER", "CC1IE")
 
     def reset(self) -> None:
         super().reset()
@@ -483,6 +495,8 @@ class Timer(Peripheral):
         self.psc = 0             # the prescaler in effect
         self.running = False
         self.gen = getattr(self, "gen", 0) + 1
+        self._sched_at: int | None = None  # the compare-1 event on the queue, if current
+        self._sched_gen = -1
 
     def _cnt(self) -> int:
         if not self.running:
@@ -532,13 +546,16 @@ class Timer(Peripheral):
         self._schedule()
 
     def _schedule(self) -> None:
-        """The next compare-1 match as an event (only needed when it interrupts)."""
-        self.gen += 1
-        if not self.running or not self.regs["DIER"] & self.bit("DIER", "CC1IE"):
+        """The next compare-1 match as an event (only needed when it interrupts). When the
+        match already on the queue (its generation still current) is at the same cycle, it
+        stands: the board's sleep writes the same CCR1 every time round its loop."""
+        if not self.running or not self.regs["DIER"] & self._cc1ie:
+            self.gen += 1
             return
         arr = self.regs["ARR"] & self.width_mask
         target = self.regs["CCR1"]
         if target > arr:
+            self.gen += 1
             return
         now = self._cnt()
         ticks = (target - now) % (arr + 1)
@@ -548,13 +565,18 @@ class Timer(Peripheral):
         # cycle at which CNT becomes `target`: the counter advanced at origin + k * (psc+1)
         elapsed = (self.mcu.cycles - self.origin) // tick_cycles
         at = self.origin + (elapsed + ticks) * tick_cycles
-        gen = self.gen
+        if at == self._sched_at and self._sched_gen == self.gen:
+            return
+        self.gen += 1
+        gen = self._sched_gen = self.gen
+        self._sched_at = at
         self.mcu.at(at, lambda: self._match(gen))
 
     def _match(self, gen: int) -> None:
         if gen != self.gen:
             return
-        self.regs["SR"] |= self.bit("SR", "CC1IF")
+        self._sched_at = None
+        self.regs["SR"] |= self._cc1if
         self._schedule()
 
     def irq_line(self) -> bool:
