@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -123,6 +124,21 @@ class WindowOutcome:
     tip_error: float | None             # at the tip: the scaled error norm it reports
 
 
+def suffix_msg(ffi: Any, case: WindowCase) -> Any:
+    """The IK_SUFFIX a window's node receives in ``case``: the suffix pose on the wire and
+    the values of the window's other nodes (error left for the caller)."""
+    smsg = ffi.new("rm_ik_suffix_msg_t *")
+    for i in range(4):
+        smsg.quat_q30[i] = case.suffix_q[i]
+    for i in range(3):
+        smsg.position_q16[i] = case.suffix_p[i]
+    ahead = case.values_q16[1:]
+    smsg.ahead_count = len(ahead)
+    for i, (kq, tq) in enumerate(ahead):
+        smsg.ahead[i].kappa_q16, smsg.ahead[i].tau_q16 = kq, tq
+    return smsg
+
+
 def c_window(beam: Beam, case: WindowCase, opts: ik.IKOptions) -> WindowOutcome:
     """rm_ik's node s: init, the goal, the suffix message from s + 1, the prefix message
     from s - 1 (none at the base), one forward step."""
@@ -144,15 +160,7 @@ def c_window(beam: Beam, case: WindowCase, opts: ik.IKOptions) -> WindowOutcome:
         goal.position_q16[i] = gp[i]
     goal.flags = goal_flags(beam)
     assert c.rm_ik_set_goal(node, goal) == 0
-    smsg = ffi.new("rm_ik_suffix_msg_t *")
-    for i in range(4):
-        smsg.quat_q30[i] = case.suffix_q[i]
-    for i in range(3):
-        smsg.position_q16[i] = case.suffix_p[i]
-    ahead = case.values_q16[1:]
-    smsg.ahead_count = len(ahead)
-    for i, (kq, tq) in enumerate(ahead):
-        smsg.ahead[i].kappa_q16, smsg.ahead[i].tau_q16 = kq, tq
+    smsg = suffix_msg(ffi, case)
     smsg.error_q24 = c.RM_IK_ERROR_UNMEASURED
     assert c.rm_ik_on_suffix(node, smsg) == 0
     out = ffi.new("rm_ik_prefix_msg_t *")

@@ -214,19 +214,10 @@ def test_suffix_message_decodes_to_the_float_nodes_suffix(beam: P.Beam) -> None:
     buf = ffi.new("uint8_t[]", c.rm_ik_node_size() * 2)
     nodes = ffi.cast("rm_ik_node_t *", buf)
     pair = ffi.new("rm_ik_pair_t *")
-    smsg = ffi.new("rm_ik_suffix_msg_t *")
     case = P.window_case(beam, j)
     pair.kappa_q16, pair.tau_q16 = case.values_q16[0]
     assert c.rm_ik_node_init(nodes, j, n, m, beam.length_q30, pair[0], ffi.NULL) == 0
-    for i in range(4):
-        smsg.quat_q30[i] = case.suffix_q[i]
-    for i in range(3):
-        smsg.position_q16[i] = case.suffix_p[i]
-    ahead = case.values_q16[1:]
-    smsg.ahead_count = len(ahead)
-    for i, (kq, tq) in enumerate(ahead):
-        smsg.ahead[i].kappa_q16, smsg.ahead[i].tau_q16 = kq, tq
-    assert c.rm_ik_on_suffix(nodes, smsg) == 0
+    assert c.rm_ik_on_suffix(nodes, P.suffix_msg(ffi, case)) == 0
     out = ffi.new("rm_ik_suffix_msg_t *")
     c.rm_ik_make_suffix(nodes, 1234, 1, 7, out)
     node, _ = P.float_node(beam, case, beam.options())
