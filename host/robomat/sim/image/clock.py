@@ -1,8 +1,10 @@
-"""The chip's cycle clock: ``uc_clock.c`` as a native block hook, or the same in Python.
+"""The chip's cycle clock and, natively, its whole wake (``uc_clock.c``), or the clock in Python.
 
-The native hook is compiled once per source version with the host C compiler (``cc``,
-which the project needs anyway for its cffi library) into ``build/image/``; without a
-compiler the Python hook runs the same rules, several times slower.
+The native code is compiled once per source version with the host C compiler (``cc``,
+which the project needs anyway for its cffi library) into ``build/image/``. With it,
+:class:`NativeChip` holds the run loop, the NVIC, SysTick, TIM2/TIM3, IWDG and the event
+queue in one C struct (``mcu.py`` calls into it); without a compiler :class:`Clock` is the
+block hook in Python and ``mcu.py`` runs the same rules in Python, many times slower.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import os
 import shutil
 import struct
 import subprocess
+import weakref
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -22,18 +25,52 @@ from unicorn.unicorn_py3 import unicorn as _ucmod
 
 from ...paths import build_dir
 
-__all__ = ["Clock", "Registers"]
+__all__ = ["Clock", "NativeChip", "Registers", "native_available"]
 
 _SRC = Path(__file__).with_name("uc_clock.c")
 _E7FE = 0xE7FE
 
 
-class _State(ctypes.Structure):
+class _Chip(ctypes.Structure):
+    """The prefix of uc_clock.c's rm_chip_t that Python reads and writes (same order)."""
+
     _fields_ = [("cycles", ctypes.c_uint64), ("executed", ctypes.c_uint64),
                 ("stop_cycles", ctypes.c_uint64), ("stopped", ctypes.c_uint32),
                 ("spin", ctypes.c_uint32), ("emu_stop", ctypes.c_void_p),
-                ("mem_read", ctypes.c_void_p)]
+                ("mem_read", ctypes.c_void_p), ("run_limit", ctypes.c_uint64),
+                ("exceptions_taken", ctypes.c_uint64), ("runs", ctypes.c_uint64),
+                ("py_seq", ctypes.c_uint64), ("seq", ctypes.c_uint64),
+                ("sleeping", ctypes.c_uint32), ("busy_waiting", ctypes.c_uint32),
+                ("idle", ctypes.c_uint32), ("halted", ctypes.c_uint32),
+                ("reset_request", ctypes.c_uint32), ("error", ctypes.c_uint32),
+                ("py_lines", ctypes.c_uint32), ("nactive", ctypes.c_uint32),
+                ("active", ctypes.c_uint32 * 16), ("info", ctypes.c_uint32 * 4),
+                ("vector_base", ctypes.c_uint32), ("nev", ctypes.c_uint32)]
 
+
+class _Cfg(ctypes.Structure):
+    """uc_clock.c's rm_chip_cfg_t."""
+
+    _fields_ = [("uc", ctypes.c_void_p), ("emu_start", ctypes.c_void_p),
+                ("emu_stop", ctypes.c_void_p), ("mem_read", ctypes.c_void_p),
+                ("mem_write", ctypes.c_void_p), ("reg_read", ctypes.c_void_p),
+                ("reg_write", ctypes.c_void_p), ("hook_add", ctypes.c_void_p),
+                ("mmio_map", ctypes.c_void_p), ("regid", ctypes.c_int * 10),
+                ("err_exception", ctypes.c_int), ("hook_intr", ctypes.c_int),
+                ("hook_block", ctypes.c_int), ("irq", ctypes.c_uint32 * 2),
+                ("tim_index", (ctypes.c_int8 * 256) * 2),
+                ("tim_reset", (ctypes.c_uint32 * 16) * 2),
+                ("tim_width", ctypes.c_uint32 * 2), ("tim_cen", ctypes.c_uint32),
+                ("tim_ug", ctypes.c_uint32), ("tim_cc1ie", ctypes.c_uint32),
+                ("tim_cc1if", ctypes.c_uint32), ("iwdg_index", ctypes.c_int8 * 256),
+                ("iwdg_reset", ctypes.c_uint32 * 5), ("apb_base", ctypes.c_uint32),
+                ("iwdg_base", ctypes.c_uint32), ("scs_base", ctypes.c_uint32)]
+
+
+# uc_clock.c's register orders (T_*, W_*)
+TIMER_REGS = ("CR1", "CR2", "SMCR", "DIER", "SR", "EGR", "CCMR1", "CCMR2", "CCER", "CNT",
+              "PSC", "ARR", "CCR1", "CCR2", "CCR3", "CCR4")
+IWDG_REGS = ("KR", "PR", "RLR", "SR", "WINR")
 
 _lib: ctypes.CDLL | None | bool = None
 
@@ -50,38 +87,118 @@ def _native() -> ctypes.CDLL | None:
                 if not out.exists() and cc:
                     out.parent.mkdir(parents=True, exist_ok=True)
                     tmp = out.with_suffix(f".{os.getpid()}.tmp")
-                    subprocess.run([cc, "-O2", "-shared", "-fPIC", "-o", str(tmp), str(_SRC)],
-                                   check=True, capture_output=True)
+                    subprocess.run([cc, "-O2", "-std=c99", "-shared", "-fPIC", "-o",
+                                    str(tmp), str(_SRC)], check=True, capture_output=True)
                     tmp.replace(out)  # atomic: parallel test workers may race here
                 if out.exists():
-                    _lib = ctypes.CDLL(str(out))
+                    lib = ctypes.CDLL(str(out))
+                    lib.rm_run_until.argtypes = [ctypes.c_void_p, ctypes.c_uint64]
+                    lib.rm_run_until.restype = ctypes.c_int
+                    lib.rm_push.argtypes = [ctypes.c_void_p, ctypes.c_uint64, ctypes.c_uint32,
+                                            ctypes.c_uint32]
+                    lib.rm_push.restype = ctypes.c_uint64
+                    lib.rm_next_event.argtypes = [ctypes.c_void_p]
+                    lib.rm_next_event.restype = ctypes.c_uint64
+                    lib.rm_enter.argtypes = [ctypes.c_void_p, ctypes.c_uint32]
+                    lib.rm_icsr.argtypes = [ctypes.c_void_p]
+                    lib.rm_icsr.restype = ctypes.c_uint32
+                    lib.rm_tim_get.argtypes = [ctypes.c_void_p, ctypes.c_int, ctypes.c_int]
+                    lib.rm_tim_get.restype = ctypes.c_uint32
+                    lib.rm_iwdg_get.argtypes = [ctypes.c_void_p, ctypes.c_int]
+                    lib.rm_iwdg_get.restype = ctypes.c_uint32
+                    lib.rm_advance.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_int,
+                                               ctypes.c_int, ctypes.c_uint64,
+                                               ctypes.POINTER(ctypes.c_int)]
+                    lib.rm_advance.restype = ctypes.c_int
+                    lib.rm_earliest_awake.argtypes = [ctypes.c_void_p, ctypes.c_void_p,
+                                                      ctypes.c_int, ctypes.c_uint64]
+                    lib.rm_earliest_awake.restype = ctypes.c_uint64
+                    for fn in (lib.rm_chip_reset, lib.rm_core_reset):
+                        fn.argtypes = [ctypes.c_void_p]
+                        fn.restype = None
+                    lib.rm_chip_free.argtypes = [ctypes.c_char_p]
+                    lib.rm_chip_free.restype = None
+                    if lib.rm_chip_size() >= ctypes.sizeof(_Chip) and \
+                            lib.rm_chip_cfg_size() == ctypes.sizeof(_Cfg):
+                        _lib = lib
             except (OSError, subprocess.CalledProcessError):
                 _lib = False
     return _lib or None
 
 
+def native_available() -> bool:
+    """Whether the native wake (uc_clock.c) is compiled and loaded."""
+    return _native() is not None
+
+
+def native_lib() -> ctypes.CDLL:
+    lib = _native()
+    if lib is None:
+        raise RuntimeError("the native image engine is not available")
+    return lib
+
+
+class NativeChip:
+    """One chip's rm_chip_t: ``state`` is its Python-visible prefix (:class:`_Chip`), ``ref``
+    the pointer the C functions take. ``tables`` gives the SVD's register layout of the
+    native models: {"TIM2": (index by word offset, reset values, width mask), "TIM3": ...,
+    "IWDG": (index, reset values)}, the timers' CEN/UG/CC1IE/CC1IF masks, IRQ numbers,
+    and the base addresses."""
+
+    native = True
+
+    def __init__(self, uc: Uc, regids: Sequence[int], tables: dict[str, Any]) -> None:
+        lib = native_lib()
+        self.lib = lib
+        self._buf = ctypes.create_string_buffer(lib.rm_chip_size())
+        self.state = _Chip.from_buffer(self._buf)
+        self.ref = ctypes.addressof(self._buf)
+        uclib = _ucmod.uclib
+        cfg = _Cfg()
+        cfg.uc = uc._uch.value if hasattr(uc._uch, "value") else uc._uch
+        for name in ("emu_start", "emu_stop", "mem_read", "mem_write", "reg_read",
+                     "reg_write", "hook_add", "mmio_map"):
+            setattr(cfg, name, ctypes.cast(getattr(uclib, "uc_" + name), ctypes.c_void_p).value)
+        for k, r in enumerate(regids):
+            cfg.regid[k] = r
+        from unicorn import UC_ERR_EXCEPTION, UC_HOOK_INTR
+        cfg.err_exception = UC_ERR_EXCEPTION
+        cfg.hook_intr = UC_HOOK_INTR
+        cfg.hook_block = UC_HOOK_BLOCK
+        for k, name in enumerate(("TIM2", "TIM3")):
+            index, reset, width = tables[name]
+            for off in range(256):
+                cfg.tim_index[k][off] = index.get(off, -1)
+            for r, v in enumerate(reset):
+                cfg.tim_reset[k][r] = v
+            cfg.tim_width[k] = width
+            cfg.irq[k] = tables["irq"][name]
+        cfg.tim_cen, cfg.tim_ug, cfg.tim_cc1ie, cfg.tim_cc1if = tables["timer_masks"]
+        index, reset = tables["IWDG"]
+        for off in range(256):
+            cfg.iwdg_index[off] = index.get(off, -1)
+        for r, v in enumerate(reset):
+            cfg.iwdg_reset[r] = v
+        cfg.apb_base, cfg.iwdg_base, cfg.scs_base = tables["bases"]
+        status = lib.rm_chip_init(ctypes.c_void_p(self.ref), ctypes.byref(cfg))
+        # the queue is malloc'ed by the C side: freed with the chip (after Unicorn's handle
+        # is closed no hook can touch it any more)
+        self._finalizer = weakref.finalize(self, lib.rm_chip_free, self._buf)
+        if status != 0:
+            raise UcError(status)
+
+
 class Clock:
-    """Installs the block hook on ``uc``; ``cycles``, ``executed``, ``stop_cycles`` and the
-    ``stopped`` / ``spin`` flags of the last run live in one C struct either way."""
+    """The Python wake's block hook on ``uc`` (uc_clock.c's rm_uc_clock_block in Python):
+    ``cycles``, ``executed``, ``stop_cycles`` and the ``stopped`` / ``spin`` flags of the
+    last run, with the chip's other flags, live in one :class:`_Chip` struct as in C."""
+
+    native = False
 
     def __init__(self, uc: Uc) -> None:
-        self.state = _State()
+        self.state = _Chip()
         self.uc = uc
-        lib = _native()
-        self.native = lib is not None
-        if lib is not None:
-            uclib = _ucmod.uclib
-            self.state.emu_stop = ctypes.cast(uclib.uc_emu_stop, ctypes.c_void_p).value
-            self.state.mem_read = ctypes.cast(uclib.uc_mem_read, ctypes.c_void_p).value
-            self._fn = ctypes.cast(lib.rm_uc_clock_block, ctypes.c_void_p)
-            self._handle = ctypes.c_size_t()
-            status = uclib.uc_hook_add(uc._uch, ctypes.byref(self._handle), UC_HOOK_BLOCK,
-                                       self._fn, ctypes.cast(ctypes.pointer(self.state),
-                                                             ctypes.c_void_p), 1, 0)
-            if status != 0:
-                raise RuntimeError(f"uc_hook_add failed: {status}")
-        else:
-            uc.hook_add(UC_HOOK_BLOCK, self._block)
+        uc.hook_add(UC_HOOK_BLOCK, self._block)
 
     def _block(self, uc: Uc, address: int, size: int, _: object) -> None:
         s = self.state

@@ -37,9 +37,10 @@ from unicorn import (
 )
 from unicorn import arm_const as A
 
+from . import clock as clk_mod
 from . import peripherals as per
 from . import svd
-from .clock import Clock, Registers
+from .clock import Clock, NativeChip, Registers
 from .elf import Image
 
 __all__ = ["Mcu", "STACK_PAINT"]
@@ -51,6 +52,20 @@ _FRAME_REGS_SP = _FRAME_REGS + (A.UC_ARM_REG_SP,)
 _ENTRY_REGS = (A.UC_ARM_REG_SP, A.UC_ARM_REG_LR, A.UC_ARM_REG_XPSR, A.UC_ARM_REG_PC)
 _MMIO_WINDOWS = ((0x40000000, 0x8000), (0x40010000, 0x4000), (0x40020000, 0x4000),
                  (0x48000000, 0x1800))
+# with the native wake TIM2 and TIM3 (0x40000000, 2 KiB), IWDG (0x40003000) and the SCS are
+# uc_clock.c's; the rest of the APB stays with the Python models
+_NATIVE_WINDOWS = ((0x40000800, 0x2800), (0x40003400, 0x4C00), (0x40010000, 0x4000),
+                   (0x40020000, 0x4000), (0x48000000, 0x1800))
+_TIMERS_BASE, _IWDG_BASE = 0x40000000, 0x40003000
+_REGIDS = (A.UC_ARM_REG_R0, A.UC_ARM_REG_R1, A.UC_ARM_REG_R2, A.UC_ARM_REG_R3,
+           A.UC_ARM_REG_R12, A.UC_ARM_REG_LR, A.UC_ARM_REG_PC, A.UC_ARM_REG_XPSR,
+           A.UC_ARM_REG_SP, A.UC_ARM_REG_PRIMASK)
+# uc_clock.c's RUN_* results, ERR_* kinds and RESET_* requests
+_RUN_PY_EVENT, _RUN_RESET, _RUN_ERROR, _RUN_HARDFAULT, _RUN_LOCKUP = 1, 2, 3, 4, 5
+_ERR_PYTHON, _ERR_UNIMPLEMENTED, _ERR_RETURN_THREAD, _ERR_RETURN_PSP, _ERR_FRAME = 1, 2, 3, 4, 5
+_RESET_FLAGS = {1: "IWDGRSTF", 2: "SFTRSTF", 3: "PINRSTF"}
+_RESET_CODES = {v: k for k, v in _RESET_FLAGS.items()}
+_NO_EVENT = (1 << 64) - 1
 _WFI = 0xBF30
 _CPSIE_I = 0xB662
 _HARDFAULT = 3
@@ -67,23 +82,18 @@ class Mcu:
     def __init__(self, image: Image, name: str = "mcu") -> None:
         self.image = image
         self.name = name
-        self._events: list[tuple[int, int, Callable[[], None]]] = []
+        self._events: list[tuple[int, int, Callable[[], None]]] = []  # the Python queue
+        self._py_events: dict[int, Callable[[], None]] = {}  # native queue: seq -> callback
         self._seq = 0
-        self.halted = False          # powered off (Chain.stop) or locked up
-        self.sleeping = False
-        self.active: list[int] = []  # exception numbers, innermost last
+        self._active: list[int] = []  # Python wake: exception numbers, innermost last
         self.faults: list[str] = []  # HardFaults taken, with their cause
         self.resets = 0
         self.watchdog_resets = 0
-        self.exceptions_taken = 0
-        self.runs = 0
         self._error: BaseException | None = None
-        self._reset_request: str | None = None
         self.reset_listeners: list[Callable[[], None]] = []  # run after every system reset
         self.uc = uc = Uc(UC_ARCH_ARM, UC_MODE_THUMB | UC_MODE_MCLASS)
-        self.clock = Clock(uc)
+        self.native = clk_mod.native_available()
         self.reg = Registers(uc)
-        self._clk = self.clock.state
         uc.mem_map(self.FLASH_BASE, self.FLASH_BYTES)
         uc.mem_write(self.FLASH_BASE, image.flash_bytes(self.FLASH_BASE, self.FLASH_BYTES))
         uc.mem_map(self.SRAM_BASE, self.SRAM_BYTES)
@@ -102,24 +112,38 @@ class Mcu:
         dev = svd.load()
         self._irq_of = [(m, dev.interrupt(m.name)) for m in
                         (self.usart1, self.usart2, self.tim2, self.tim3)]
-        self._irq_fns = [(m.irq_line, 1 << irq) for m, irq in self._irq_of]
         self._blocks: dict[int, per.Peripheral] = {}
         for m in self.models:
             for off in range(0, m.SIZE, 0x400):
                 self._blocks[m.base + off] = m
-        for base, size in _MMIO_WINDOWS:
+        if self.native:
+            # the wake in C (uc_clock.c): NVIC, SysTick, TIM2/TIM3, IWDG, the run loop and
+            # the event queue; the Python models only tell it their interrupt lines
+            self._irq_fns = [(m.irq_line, 1 << irq) for m, irq in self._irq_of[:2]]
+            self.clock: Clock | NativeChip = NativeChip(uc, _REGIDS, self._native_tables(dev))
+            self._lib = self.clock.lib
+            self._ref = self.clock.ref
+            self.tim2 = _NativeTimer(self, self.tim2, 0)  # type: ignore[assignment]
+            self.tim3 = _NativeTimer(self, self.tim3, 1)  # type: ignore[assignment]
+            self.iwdg = _NativeIwdg(self, self.iwdg)  # type: ignore[assignment]
+            windows = _NATIVE_WINDOWS
+        else:
+            self._irq_fns = [(m.irq_line, 1 << irq) for m, irq in self._irq_of]
+            self.clock = Clock(uc)
+            windows = _MMIO_WINDOWS
+            uc.mmio_map(self.scs.base, 0x1000, self._scs_read, None, self._scs_write, None)
+        self._st = self.clock.state
+        self._clk = self._st
+        for base, size in windows:
             uc.mmio_map(base, size, self._mmio_read, base, self._mmio_write, base)
-        uc.mmio_map(self.scs.base, 0x1000, self._scs_read, None, self._scs_write, None)
         uc.hook_add(UC_HOOK_MEM_WRITE, self._flash_store, begin=self.FLASH_BASE,
                     end=self.FLASH_BASE + self.FLASH_BYTES - 1)
-        self._vectors = image.flash_bytes(self.FLASH_BASE, 0xC0)
-        # the exception return is taken inside the run (see _intr), other CPU exceptions
-        # end it as Unicorn does without the hook
-        uc.hook_add(UC_HOOK_INTR, self._intr)
+        if not self.native:
+            # the exception return is taken inside the run (see _intr), other CPU
+            # exceptions end it as Unicorn does without the hook
+            uc.hook_add(UC_HOOK_INTR, self._intr)
         self._intr_other: int | None = None
         self._run_limit = 0
-        self.busy_waiting = False
-        self._idle = False           # asleep, nothing pending, until the next event
         self.stack_bottom = image.symbol("_ebss")
         self.stack_top = image.symbol("_estack")
         # power-on: SRAM is painted below the initial stack, so the high-water mark is the
@@ -128,6 +152,99 @@ class Mcu:
         uc.mem_write(self.stack_bottom, paint)
         self.rcc.set_reset_flag("PORRSTF")
         self._core_reset()
+
+    # ------------------------------------------------------------------ state (in the C struct)
+    @property
+    def sleeping(self) -> bool:
+        return bool(self._st.sleeping)
+
+    @sleeping.setter
+    def sleeping(self, value: bool) -> None:
+        self._st.sleeping = bool(value)
+
+    @property
+    def busy_waiting(self) -> bool:
+        return bool(self._st.busy_waiting)
+
+    @busy_waiting.setter
+    def busy_waiting(self, value: bool) -> None:
+        self._st.busy_waiting = bool(value)
+
+    @property
+    def halted(self) -> bool:
+        """Powered off (Chain.stop) or locked up."""
+        return bool(self._st.halted)
+
+    @halted.setter
+    def halted(self, value: bool) -> None:
+        self._st.halted = bool(value)
+
+    @property
+    def _idle(self) -> bool:
+        """Asleep with nothing pending, until the next event."""
+        return bool(self._st.idle)
+
+    @_idle.setter
+    def _idle(self, value: bool) -> None:
+        self._st.idle = bool(value)
+
+    @property
+    def _reset_request(self) -> str | None:
+        return _RESET_FLAGS.get(self._st.reset_request)
+
+    @_reset_request.setter
+    def _reset_request(self, flag: str | None) -> None:
+        self._st.reset_request = _RESET_CODES.get(flag, 3) if flag else 0
+
+    @property
+    def exceptions_taken(self) -> int:
+        return self._st.exceptions_taken
+
+    @property
+    def runs(self) -> int:
+        """Unicorn runs (emu_start calls) since power-on."""
+        return self._st.runs
+
+    @property
+    def active(self) -> list[int]:
+        """Exception numbers being handled, innermost last."""
+        if self.native:
+            return list(self._st.active[:self._st.nactive])
+        return self._active
+
+    def _native_tables(self, dev: svd.Device) -> dict[str, object]:
+        """The SVD's layout of the registers uc_clock.c models, in its orders."""
+        tables: dict[str, object] = {}
+        for name in ("TIM2", "TIM3"):
+            m = self.by_name[name]
+            assert isinstance(m, per.Timer)
+            order = {r: k for k, r in enumerate(clk_mod.TIMER_REGS)}
+            index = {off // 4: order[r] for off, r in m.by_offset.items()
+                     if r in m.IMPLEMENTED}
+            reset = [m.svd_reset(r) for r in clk_mod.TIMER_REGS]
+            tables[name] = (index, reset, m.width_mask)
+        w = self.by_name["IWDG"]
+        order = {r: k for k, r in enumerate(clk_mod.IWDG_REGS)}
+        tables["IWDG"] = ({off // 4: order[r] for off, r in w.by_offset.items()
+                           if r in w.IMPLEMENTED}, [w.svd_reset(r) for r in clk_mod.IWDG_REGS])
+        t2 = self.by_name["TIM2"]
+        tables["timer_masks"] = (t2.bit("CR1", "CEN"), t2.bit("EGR", "UG"),
+                                 t2.bit("DIER", "CC1IE"), t2.bit("SR", "CC1IF"))
+        tables["irq"] = {"TIM2": dev.interrupt("TIM2"), "TIM3": dev.interrupt("TIM3")}
+        tables["bases"] = (self.by_name["TIM2"].base, self.by_name["IWDG"].base, self.scs.base)
+        assert self.by_name["TIM3"].base == _TIMERS_BASE + 0x400
+        assert (self.by_name["TIM2"].base, self.by_name["IWDG"].base) == (_TIMERS_BASE,
+                                                                          _IWDG_BASE)
+        return tables
+
+    def _sync_lines(self) -> None:
+        """The Python models' interrupt lines into the C struct (after anything that may
+        change them: an access, an event, a reset)."""
+        lines = 0
+        for line, bit in self._irq_fns:
+            if line():
+                lines |= bit
+        self._st.py_lines = lines
 
     # ------------------------------------------------------------------ time & events
     @property
@@ -150,10 +267,16 @@ class Mcu:
 
     def at(self, cycle: int, callback: Callable[[], None]) -> None:
         """Run ``callback`` when the chip's clock reaches ``cycle``."""
+        if self.native:
+            self._py_events[self._lib.rm_push(self._ref, cycle, 0, 0)] = callback
+            return
         self._seq += 1
         heapq.heappush(self._events, (cycle, self._seq, callback))
 
     def next_event_cycle(self) -> int | None:
+        if self.native:
+            c = self._lib.rm_next_event(self._ref)
+            return None if c == _NO_EVENT else c
         return self._events[0][0] if self._events else None
 
     @property
@@ -171,8 +294,10 @@ class Mcu:
 
     # ------------------------------------------------------------------ memory hooks
     def _fail(self, exc: BaseException) -> None:
-        if self._error is None:
+        if self._error is None and not self._st.error:
             self._error = exc
+            self._st.error = 1
+            self._st.info[0] = _ERR_PYTHON
         self.uc.emu_stop()
 
     def _model(self, address: int) -> per.Peripheral:
@@ -190,10 +315,13 @@ class Mcu:
         address = base + offset
         try:
             m = self._model(address)
-            return m.read(address - m.base, size)
+            value = m.read(address - m.base, size)
         except BaseException as exc:  # noqa: BLE001 - re-raised after emu_start returns
             self._fail(exc)
             return 0
+        if self.native:
+            self._sync_lines()
+        return value
 
     def _mmio_write(self, uc: Uc, offset: int, size: int, value: int, base: int) -> None:
         address = base + offset
@@ -202,6 +330,9 @@ class Mcu:
             m.write(address - m.base, size, value)
         except BaseException as exc:  # noqa: BLE001
             self._fail(exc)
+            return
+        if self.native:
+            self._sync_lines()
 
     def _scs_read(self, uc: Uc, offset: int, size: int, _: object) -> int:
         try:
@@ -234,6 +365,13 @@ class Mcu:
 
     # ------------------------------------------------------------------ exceptions
     def irq_lines(self) -> int:
+        if self.native:
+            lines = self._st.py_lines
+            for k, (_, irq) in enumerate(self._irq_of[2:]):
+                t = self._lib.rm_tim_get
+                if t(self._ref, k, 3) & t(self._ref, k, 4) & self.tim2.model._cc1if:
+                    lines |= 1 << irq
+            return lines
         lines = 0
         for line, bit in self._irq_fns:
             if line():
@@ -276,6 +414,8 @@ class Mcu:
         return out
 
     def icsr(self) -> int:
+        if self.native:
+            return self._lib.rm_icsr(self._ref)
         active = self.active[-1] if self.active else 0
         pend = self._pending()
         return active | ((min(pend) if pend else 0) << 12) | (
@@ -297,6 +437,10 @@ class Mcu:
         return True
 
     def _enter(self, exc: int) -> None:
+        if self.native:
+            if self._lib.rm_enter(self._ref, exc) == _RUN_LOCKUP:
+                self._lockup_native()
+            return
         if exc == _SYSTICK:
             self.scs.systick_pending = False
         elif exc >= 16:
@@ -314,12 +458,12 @@ class Mcu:
         values[7] = xpsr
         self.reg.write_frame(sp, values)
         ipsr = values[7] & 0x1FF
-        vector = struct.unpack_from("<I", self._vectors, 4 * exc)[0]
+        vector = self.read_u32(self._st.vector_base + 4 * exc)
         self.reg.write_many(_ENTRY_REGS, (sp, 0xFFFFFFF9 if ipsr == 0 else 0xFFFFFFF1,
                                           0x01000000 | exc, vector & ~1))
-        self.active.append(exc)
+        self._active.append(exc)
         self.sleeping = self.busy_waiting = False
-        self.exceptions_taken += 1
+        self._st.exceptions_taken += 1
         self.cycles += 16
         self.executed_cycles += 16
 
@@ -336,7 +480,7 @@ class Mcu:
         values[7] &= ~(1 << 9)
         values.append(sp)
         self.reg.write_many(_FRAME_REGS_SP, values)
-        self.active.pop()
+        self._active.pop()
         self.cycles += 16
         self.executed_cycles += 16
 
@@ -374,6 +518,10 @@ class Mcu:
         self.faults.append(why)
         self.halted = True
 
+    def _lockup_native(self) -> None:
+        info = self._st.info
+        self._lockup(f"stack overflow into {info[1]:#010x} on exception {info[0]} entry")
+
     def _hardfault(self, why: str) -> None:
         if _HARDFAULT in self.active or 2 in self.active:
             self._lockup(f"lockup: {why} inside the HardFault handler")
@@ -384,7 +532,9 @@ class Mcu:
     # ------------------------------------------------------------------ reset
     def _core_reset(self) -> None:
         uc = self.uc
-        sp, pc = struct.unpack_from("<II", self._vectors, 0)
+        # the boot pins select main flash: the vectors are read from it
+        self._st.vector_base = self.FLASH_BASE
+        sp, pc = self.read_u32(self.FLASH_BASE), self.read_u32(self.FLASH_BASE + 4)
         for r in range(A.UC_ARM_REG_R0, A.UC_ARM_REG_R12 + 1):
             uc.reg_write(r, 0)
         uc.reg_write(A.UC_ARM_REG_SP, sp)
@@ -392,7 +542,9 @@ class Mcu:
         uc.reg_write(A.UC_ARM_REG_PRIMASK, 0)
         uc.reg_write(A.UC_ARM_REG_XPSR, 0x01000000)
         uc.reg_write(A.UC_ARM_REG_PC, pc & ~1)
-        self.active = []
+        self._active = []
+        if self.native:
+            self._lib.rm_core_reset(self._ref)
         self.sleeping = self.busy_waiting = self._idle = False
 
     def chip_reset(self, flag: str) -> None:
@@ -405,6 +557,9 @@ class Mcu:
         flag = self._reset_request or "PINRSTF"
         self._reset_request = None
         self._events = []
+        if self.native:
+            self._py_events.clear()
+            self._lib.rm_chip_reset(self._ref)
         for m in self.models:
             m.reset()
         self.scs.reset()
@@ -416,6 +571,8 @@ class Mcu:
         self._core_reset()
         for listener in self.reset_listeners:
             listener()
+        if self.native:
+            self._sync_lines()
 
     def pin_reset(self) -> None:
         """NRST pulled low and released."""
@@ -425,6 +582,11 @@ class Mcu:
     # ------------------------------------------------------------------ running
     def run_until(self, end_cycles: int) -> None:
         """Execute (or sleep) until the chip's clock reaches ``end_cycles``."""
+        if self.native:
+            code = self._lib.rm_run_until(self._ref, end_cycles)
+            while code and self._after_native(code):
+                code = self._lib.rm_run_until(self._ref, end_cycles)
+            return
         if self._idle and not self.halted:
             # asleep with nothing pending: only an event can change that
             nxt = self.next_event_cycle()
@@ -462,6 +624,62 @@ class Mcu:
             self._execute(end_cycles if nxt is None or nxt > end_cycles else nxt)
         self.cycles = max(self.cycles, end_cycles)
 
+    def _after_native(self, code: int) -> bool:
+        """What the C run loop hands back (uc_clock.c's RUN_*); True: run on."""
+        st = self._st
+        if code == _RUN_PY_EVENT:
+            self._py_events.pop(st.py_seq)()
+            if st.reset_request:
+                self._do_reset()
+            self._sync_lines()
+            if st.error:
+                raise self._native_error()
+            return True
+        if code == _RUN_RESET:
+            self._do_reset()
+            return True
+        if code == _RUN_ERROR:
+            raise self._native_error()
+        if code == _RUN_HARDFAULT:
+            self._hardfault(f"{UcError(st.info[0])} at pc {st.info[1]:#010x}")
+            return True
+        if code == _RUN_LOCKUP:
+            self._lockup_native()
+            return False
+        raise per.ImageError(f"{self.name}: emulation stopped at {st.info[1]:#010x} for no "
+                             f"reason")
+
+    def _native_error(self) -> BaseException:
+        """The error the C side stopped on, as the Python models would have raised it."""
+        st = self._st
+        kind, a, b, c = st.info
+        st.error = 0
+        st.info[0] = 0
+        if self._error is not None or kind == _ERR_PYTHON:
+            err, self._error = self._error, None
+            return err or per.ImageError(f"{self.name}: an error without its exception")
+        if kind == _ERR_UNIMPLEMENTED:
+            model = (self.tim2.model, self.tim3.model, self.iwdg.model, self.scs)[a & 0xFF]
+            try:
+                if isinstance(model, per.Scs):
+                    if a & 0x100:
+                        model.write(b, c, 0)
+                    else:
+                        model.read(b, c)
+                else:
+                    model._reg(b, bool(a & 0x100))
+            except per.ImageError as exc:
+                return exc
+            return per.UnimplementedRegister(f"{model.name}+{b:#x}: not implemented")
+        if kind == _ERR_RETURN_THREAD:
+            return per.ImageError(f"{self.name}: exception return to {a:#x} in thread mode")
+        if kind == _ERR_RETURN_PSP:
+            return per.ImageError(f"{self.name}: EXC_RETURN {a | 1:#x} (process stack) is "
+                                  f"not used by this firmware")
+        if kind == _ERR_FRAME:
+            return per.ImageError(f"{self.name}: exception frame at {a:#010x} unreadable")
+        return per.ImageError(f"{self.name}: the event queue overflowed")
+
     def _cpsie(self) -> bool:
         """``_execute(cycles + 1)`` when the instruction at PC is ``cpsie i`` (the board's
         sleep wakes there), without starting Unicorn: QEMU ends a translation block after
@@ -486,7 +704,7 @@ class Mcu:
         clk.stopped = clk.spin = 0
         self._idle = False
         pc = self.reg.read(A.UC_ARM_REG_PC)
-        self.runs += 1
+        self._st.runs += 1
         try:
             uc.emu_start(pc | 1, 0)
             if self._intr_other is not None and self._error is None:
@@ -543,3 +761,41 @@ class Mcu:
             if w != STACK_PAINT:
                 return self.stack_top - (self.stack_bottom + 4 * k)
         return 0
+
+
+class _NativeTimer:
+    """TIM2 / TIM3 when uc_clock.c models them: the Python model's SVD layout, the state
+    read from C (what heater_duty and a debugger need)."""
+
+    def __init__(self, mcu: Mcu, model: per.Timer, k: int) -> None:
+        self.mcu, self.model, self.k = mcu, model, k
+        self.name, self.base, self.width_mask = model.name, model.base, model.width_mask
+        self.bit = model.bit
+
+    @property
+    def regs(self) -> dict[str, int]:
+        get = self.mcu._lib.rm_tim_get
+        return {r: get(self.mcu._ref, self.k, i) for i, r in enumerate(clk_mod.TIMER_REGS)}
+
+    @property
+    def running(self) -> bool:
+        return bool(self.mcu._lib.rm_tim_get(self.mcu._ref, self.k, len(clk_mod.TIMER_REGS)))
+
+    def pwm_duty(self) -> float:
+        return per.Timer.pwm_duty(self)  # type: ignore[arg-type]
+
+
+class _NativeIwdg:
+    """The IWDG when uc_clock.c models it."""
+
+    def __init__(self, mcu: Mcu, model: per.Iwdg) -> None:
+        self.mcu, self.model = mcu, model
+        self.name, self.base = model.name, model.base
+
+    @property
+    def refreshes(self) -> int:
+        return self.mcu._lib.rm_iwdg_get(self.mcu._ref, 0)
+
+    @property
+    def started(self) -> bool:
+        return bool(self.mcu._lib.rm_iwdg_get(self.mcu._ref, 1))

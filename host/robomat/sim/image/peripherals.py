@@ -63,6 +63,13 @@ class Peripheral:
         for reg in self.svd.registers.values():
             self.regs.setdefault(self.by_offset[reg.offset], reg.reset_value)
 
+    def svd_reset(self, name: str) -> int:
+        """The SVD's reset value of register ``name`` (0 if the SVD has none)."""
+        for reg in self.svd.registers.values():
+            if self.by_offset[reg.offset] == name:
+                return reg.reset_value
+        return 0
+
     def field(self, reg: str, name: str) -> svd.Field:
         key = (reg, name)
         f = self._fields.get(key)
