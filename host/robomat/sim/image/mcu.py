@@ -63,6 +63,11 @@ _REGIDS = (A.UC_ARM_REG_R0, A.UC_ARM_REG_R1, A.UC_ARM_REG_R2, A.UC_ARM_REG_R3,
 # uc_clock.c's RUN_* results, ERR_* kinds and RESET_* requests
 _RUN_PY_EVENT, _RUN_RESET, _RUN_ERROR, _RUN_HARDFAULT, _RUN_LOCKUP = 1, 2, 3, 4, 5
 _ERR_PYTHON, _ERR_UNIMPLEMENTED, _ERR_RETURN_THREAD, _ERR_RETURN_PSP, _ERR_FRAME = 1, 2, 3, 4, 5
+_ERR_VECTOR = 7
+# SYSCFG CFGR1 MEM_MODE -> what 0x00000000 aliases (RM0091 9.1.1); 01 is the system memory
+# (ST's ROM bootloader), which is not modelled
+_SYSTEM_MEMORY = 0x1FFFC400
+_ALIAS_BYTES = 0x8000
 _RESET_FLAGS = {1: "IWDGRSTF", 2: "SFTRSTF", 3: "PINRSTF"}
 _RESET_CODES = {v: k for k, v in _RESET_FLAGS.items()}
 _NO_EVENT = (1 << 64) - 1
@@ -105,6 +110,7 @@ class Mcu:
         self.usart1: per.Usart = self.by_name["USART1"]  # type: ignore[assignment]
         self.usart2: per.Usart = self.by_name["USART2"]  # type: ignore[assignment]
         self.adc: per.Adc = self.by_name["ADC"]  # type: ignore[assignment]
+        self.syscfg: per.Syscfg = self.by_name["SYSCFG"]  # type: ignore[assignment]
         self.tim2: per.Timer = self.by_name["TIM2"]  # type: ignore[assignment]
         self.tim3: per.Timer = self.by_name["TIM3"]  # type: ignore[assignment]
         self.iwdg: per.Iwdg = self.by_name["IWDG"]  # type: ignore[assignment]
@@ -136,6 +142,9 @@ class Mcu:
         self._clk = self._st
         for base, size in windows:
             uc.mmio_map(base, size, self._mmio_read, base, self._mmio_write, base)
+        # the boot alias: data accesses by the image (the core's vector fetches are the
+        # harness's, through _st.vector_base)
+        uc.mmio_map(0, _ALIAS_BYTES, self._alias_read, None, self._alias_write, None)
         uc.hook_add(UC_HOOK_MEM_WRITE, self._flash_store, begin=self.FLASH_BASE,
                     end=self.FLASH_BASE + self.FLASH_BYTES - 1)
         if not self.native:
@@ -354,6 +363,53 @@ class Mcu:
         except BaseException as exc:  # noqa: BLE001
             self._fail(exc)
 
+    # ------------------------------------------------------------------ the boot alias
+    def remap(self, mem_mode: int) -> None:
+        """SYSCFG CFGR1 MEM_MODE was written: 0x00000000 now aliases main flash (00, 10),
+        system memory (01) or SRAM (11); the next exception takes its vector there."""
+        self._st.vector_base = (self.FLASH_BASE, _SYSTEM_MEMORY, self.FLASH_BASE,
+                                self.SRAM_BASE)[mem_mode & 3]
+
+    def _alias_target(self, offset: int, size: int) -> int:
+        base = self._st.vector_base
+        if base == _SYSTEM_MEMORY:
+            raise per.ImageError(
+                f"{self.name}: access to {offset:#010x} while SYSCFG_CFGR1.MEM_MODE = 01 "
+                f"aliases the system memory (ST's ROM bootloader), which is not modelled")
+        limit = self.SRAM_BYTES if base == self.SRAM_BASE else self.FLASH_BYTES
+        if offset + size > limit:
+            raise per.ImageError(f"{self.name}: access to {offset:#010x} beyond the "
+                                 f"{'SRAM' if base == self.SRAM_BASE else 'flash'} aliased "
+                                 f"at 0x00000000 (a bus fault on the chip)")
+        return base + offset
+
+    def _alias_read(self, uc: Uc, offset: int, size: int, _: object) -> int:
+        try:
+            address = self._alias_target(offset, size)
+            return int.from_bytes(self.uc.mem_read(address, size), "little")
+        except BaseException as exc:  # noqa: BLE001 - re-raised after emu_start returns
+            self._fail(exc)
+            return 0
+
+    def _alias_write(self, uc: Uc, offset: int, size: int, value: int, _: object) -> None:
+        try:
+            address = self._alias_target(offset, size)
+            if address < self.SRAM_BASE:
+                raise per.ImageError(f"{self.name}: store to {offset:#010x}, main flash "
+                                     f"through its alias (not modelled: program it at "
+                                     f"{address:#010x} with FLASH_CR.PG)")
+            self.uc.mem_write(address, (value & ((1 << (8 * size)) - 1)).to_bytes(size,
+                                                                                 "little"))
+        except BaseException as exc:  # noqa: BLE001
+            self._fail(exc)
+
+    def _vector_error(self, exc: int, address: int) -> per.ImageError:
+        where = ("in system memory (SYSCFG_CFGR1.MEM_MODE = 01 aliases ST's ROM bootloader "
+                 "at 0x00000000), which is not modelled" if address >= _SYSTEM_MEMORY and
+                 address < self.SRAM_BASE else "not readable")
+        return per.ImageError(f"{self.name}: exception {exc}: its vector at {address:#010x} "
+                              f"is {where}")
+
     def flash_read(self, address: int, size: int) -> bytes:
         return bytes(self.uc.mem_read(address, size))
 
@@ -438,8 +494,11 @@ class Mcu:
 
     def _enter(self, exc: int) -> None:
         if self.native:
-            if self._lib.rm_enter(self._ref, exc) == _RUN_LOCKUP:
+            code = self._lib.rm_enter(self._ref, exc)
+            if code == _RUN_LOCKUP:
                 self._lockup_native()
+            elif code == _RUN_ERROR:
+                raise self._native_error()
             return
         if exc == _SYSTICK:
             self.scs.systick_pending = False
@@ -458,7 +517,10 @@ class Mcu:
         values[7] = xpsr
         self.reg.write_frame(sp, values)
         ipsr = values[7] & 0x1FF
-        vector = self.read_u32(self._st.vector_base + 4 * exc)
+        try:
+            vector = self.read_u32(self._st.vector_base + 4 * exc)
+        except UcError:
+            raise self._vector_error(exc, self._st.vector_base + 4 * exc) from None
         self.reg.write_many(_ENTRY_REGS, (sp, 0xFFFFFFF9 if ipsr == 0 else 0xFFFFFFF1,
                                           0x01000000 | exc, vector & ~1))
         self._active.append(exc)
@@ -676,6 +738,8 @@ class Mcu:
         if kind == _ERR_RETURN_PSP:
             return per.ImageError(f"{self.name}: EXC_RETURN {a | 1:#x} (process stack) is "
                                   f"not used by this firmware")
+        if kind == _ERR_VECTOR:
+            return self._vector_error(a, b)
         if kind == _ERR_FRAME:
             return per.ImageError(f"{self.name}: exception frame at {a:#010x} unreadable")
         return per.ImageError(f"{self.name}: the event queue overflowed")

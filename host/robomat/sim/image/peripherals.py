@@ -238,8 +238,22 @@ class FlashInterface(Peripheral):
 
 
 class Syscfg(Peripheral):
+    """CFGR1 as stored; its MEM_MODE selects what the block at 0x00000000 aliases (RM0091
+    9.1.1): main flash (00, 10), system memory (01: not modelled, an access through it is an
+    error naming it) or SRAM (11). The Cortex-M0 has no VTOR: an application behind a
+    bootloader copies its vectors to SRAM and sets 11, and the core then takes its
+    exception vectors through the alias. Takes effect at once (the chip's ``remap``)."""
+
     SVD_NAME = "SYSCFG"
     IMPLEMENTED = frozenset({"CFGR1"})
+
+    def write_CFGR1(self, value: int) -> None:
+        self.regs["CFGR1"] = value
+        self.mcu.remap(self.mem_mode())
+
+    def mem_mode(self) -> int:
+        f = self.field("CFGR1", "MEM_MODE")
+        return (self.regs["CFGR1"] & f.mask) >> f.bit_offset
 
 
 class Gpio(Peripheral):

@@ -70,7 +70,7 @@ enum { EV_PY, EV_TICK, EV_TIM2, EV_TIM3, EV_IWDG };
 enum { RUN_DONE, RUN_PY_EVENT, RUN_RESET, RUN_ERROR, RUN_HARDFAULT, RUN_LOCKUP, RUN_NOREASON };
 /* error kinds (info[0] with RUN_ERROR) */
 enum { ERR_PYTHON = 1, ERR_UNIMPLEMENTED, ERR_RETURN_THREAD, ERR_RETURN_PSP, ERR_FRAME,
-       ERR_QUEUE };
+       ERR_QUEUE, ERR_VECTOR };
 /* reset requests: the RCC_CSR flag, numbered for mcu.py */
 enum { RESET_NONE, RESET_IWDG, RESET_SOFT, RESET_PIN };
 /* register ids (Unicorn's numbers come from Python): frame order, then SP and PRIMASK */
@@ -418,7 +418,8 @@ uint32_t rm_icsr(const rm_chip_t *c)
     return active | (lowest << 12) | (c->systick_pending ? 1u << 26 : 0);
 }
 
-/* 0, or RUN_LOCKUP (stack overflow: info = exc, sp) */
+/* 0, RUN_LOCKUP (stack overflow: info = exc, sp) or RUN_ERROR (the vector table is not
+ * readable where SYSCFG's MEM_MODE puts address 0: info = ERR_VECTOR, exc, address) */
 int rm_enter(rm_chip_t *c, uint32_t exc)
 {
     uint32_t v[8], sp, xpsr, ipsr, vector = 0;
@@ -440,7 +441,15 @@ int rm_enter(rm_chip_t *c, uint32_t exc)
     v[R_XPSR] = xpsr;
     c->mem_write(c->uc, sp, v, 32);
     ipsr = xpsr & 0x1FF;
-    c->clk.mem_read(c->uc, c->vector_base + 4 * exc, &vector, 4);
+    /* the vector through the block at 0x00000000 (SYSCFG CFGR1 MEM_MODE: main flash or
+     * SRAM), as the core fetches it; mcu.py keeps vector_base */
+    if (c->clk.mem_read(c->uc, c->vector_base + 4 * exc, &vector, 4) != 0) {
+        c->error = 1;
+        c->info[0] = ERR_VECTOR;
+        c->info[1] = exc;
+        c->info[2] = c->vector_base + 4 * exc;
+        return RUN_ERROR;
+    }
     set_reg(c, R_SP, sp);
     set_reg(c, R_LR, ipsr == 0 ? 0xFFFFFFF9u : 0xFFFFFFF1u);
     set_reg(c, R_XPSR, 0x01000000u | exc);
