@@ -26,6 +26,7 @@ as a debugger would over SWD; ``set_state`` writes it there.
 
 from __future__ import annotations
 
+import ctypes
 import functools
 import heapq
 from collections.abc import Callable, Iterable
@@ -42,6 +43,8 @@ from ..chain import LINK_STAT_FIELDS, Chain
 from ..links import LinkFaults, byte_time_us
 from .elf import Image, Member, load_image
 from .mcu import Mcu
+
+_NO_EVENT = (1 << 64) - 1
 
 __all__ = ["ImageChain", "default_firmware", "cached_image"]
 
@@ -204,8 +207,32 @@ class ImageChain(Chain):
         (mcu.usart1 if port == 0 else mcu.usart2).receive(data, now * 48)
 
     # ------------------------------------------------------------------ the scheduler
+    def _native_chips(self) -> tuple[Any, Any] | None:
+        """The chips' C structs and the running flags for uc_clock.c's lock step (None on
+        the Python wake)."""
+        cache = getattr(self, "_native_cache", None)
+        if cache is None or cache[0] is not self.running:
+            if not self.mcus[0].native:
+                return None
+            chips = (ctypes.c_void_p * self.n)(*(m._ref for m in self.mcus))
+            cache = self._native_cache = (self.running, chips, self.running.ctypes.data,
+                                          self.mcus[0]._lib, ctypes.c_int())
+        return cache
+
     def _advance(self, t_us: int) -> None:
         end = t_us * (Mcu.CLOCK_HZ // 1_000_000)
+        native = self._native_chips()
+        if native is not None:
+            # every chip's run in one C call; back here only for what needs Python (a
+            # USART byte's event, a reset, an error), then on from that chip
+            _, chips, running, lib, code = native
+            i = 0
+            while True:
+                i = lib.rm_advance(chips, running, self.n, i, end, ctypes.byref(code))
+                if i < 0:
+                    return
+                if not self.mcus[i]._after_native(code.value):
+                    i += 1
         for i, mcu in enumerate(self.mcus):
             if self.running[i]:
                 mcu.run_until(end)
@@ -213,6 +240,11 @@ class ImageChain(Chain):
                 mcu.cycles = max(mcu.cycles, end)
 
     def _earliest_awake_us(self) -> int | None:
+        native = self._native_chips()
+        if native is not None:
+            _, chips, running, lib, _ = native
+            t = lib.rm_earliest_awake(chips, running, self.n, self.now_us)
+            return None if t == _NO_EVENT else t
         best: int | None = None
         for i, mcu in enumerate(self.mcus):
             if not self.running[i] or mcu.halted:
