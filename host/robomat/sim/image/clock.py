@@ -64,7 +64,8 @@ class _Cfg(ctypes.Structure):
                 ("tim_ug", ctypes.c_uint32), ("tim_cc1ie", ctypes.c_uint32),
                 ("tim_cc1if", ctypes.c_uint32), ("iwdg_index", ctypes.c_int8 * 256),
                 ("iwdg_reset", ctypes.c_uint32 * 5), ("apb_base", ctypes.c_uint32),
-                ("iwdg_base", ctypes.c_uint32), ("scs_base", ctypes.c_uint32)]
+                ("iwdg_base", ctypes.c_uint32), ("scs_base", ctypes.c_uint32),
+                ("flash_host", ctypes.c_void_p), ("sram_host", ctypes.c_void_p)]
 
 
 # uc_clock.c's register orders (T_*, W_*)
@@ -180,6 +181,7 @@ class NativeChip:
         for r, v in enumerate(reset):
             cfg.iwdg_reset[r] = v
         cfg.apb_base, cfg.iwdg_base, cfg.scs_base = tables["bases"]
+        cfg.flash_host, cfg.sram_host = tables["host_memory"]
         status = lib.rm_chip_init(ctypes.c_void_p(self.ref), ctypes.byref(cfg))
         # the queue is malloc'ed by the C side: freed with the chip (after Unicorn's handle
         # is closed no hook can touch it any more)

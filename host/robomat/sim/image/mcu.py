@@ -21,6 +21,7 @@ and its clock jumps to the next event, which is why the firmware's main loop sle
 
 from __future__ import annotations
 
+import ctypes
 import heapq
 import struct
 from collections.abc import Callable
@@ -32,6 +33,7 @@ from unicorn import (
     UC_HOOK_MEM_WRITE,
     UC_MODE_MCLASS,
     UC_MODE_THUMB,
+    UC_PROT_ALL,
     Uc,
     UcError,
 )
@@ -99,9 +101,14 @@ class Mcu:
         self.uc = uc = Uc(UC_ARCH_ARM, UC_MODE_THUMB | UC_MODE_MCLASS)
         self.native = clk_mod.native_available()
         self.reg = Registers(uc)
-        uc.mem_map(self.FLASH_BASE, self.FLASH_BYTES)
+        # flash and SRAM in host buffers the native block hook reads code from
+        self._flash_mem = ctypes.create_string_buffer(self.FLASH_BYTES)
+        self._sram_mem = ctypes.create_string_buffer(self.SRAM_BYTES)
+        uc.mem_map_ptr(self.FLASH_BASE, self.FLASH_BYTES, UC_PROT_ALL,
+                       ctypes.addressof(self._flash_mem))
         uc.mem_write(self.FLASH_BASE, image.flash_bytes(self.FLASH_BASE, self.FLASH_BYTES))
-        uc.mem_map(self.SRAM_BASE, self.SRAM_BYTES)
+        uc.mem_map_ptr(self.SRAM_BASE, self.SRAM_BYTES, UC_PROT_ALL,
+                       ctypes.addressof(self._sram_mem))
         self.models = per.MODELS(self)
         self.by_name = {m.name: m for m in self.models}
         self.rcc: per.Rcc = self.by_name["RCC"]  # type: ignore[assignment]
@@ -240,6 +247,8 @@ class Mcu:
         tables["timer_masks"] = (t2.bit("CR1", "CEN"), t2.bit("EGR", "UG"),
                                  t2.bit("DIER", "CC1IE"), t2.bit("SR", "CC1IF"))
         tables["irq"] = {"TIM2": dev.interrupt("TIM2"), "TIM3": dev.interrupt("TIM3")}
+        tables["host_memory"] = (ctypes.addressof(self._flash_mem),
+                                 ctypes.addressof(self._sram_mem))
         tables["bases"] = (self.by_name["TIM2"].base, self.by_name["IWDG"].base, self.scs.base)
         assert self.by_name["TIM3"].base == _TIMERS_BASE + 0x400
         assert (self.by_name["TIM2"].base, self.by_name["IWDG"].base) == (_TIMERS_BASE,

@@ -87,6 +87,7 @@ enum { P_TIM2, P_TIM3, P_IWDG, P_SCS };
 #define SRAM_BASE 0x20000000u
 #define FLASH_BASE 0x08000000u
 #define FLASH_BYTES 0x8000u
+#define SRAM_BYTES 0x1800u
 #define CLOCK_HZ 48000000u
 #define NONE UINT64_MAX
 
@@ -138,9 +139,43 @@ typedef struct rm_chip {
      * so it grows: about 100 entries per simulated second while the board sleeps */
     rm_event_t *queue;
     uint32_t cap;
+    /* flash and SRAM as mapped (uc_mem_map_ptr): the block hook reads code from here, not
+     * through uc_mem_read's lookup of the mapping (a tenth of the run time) */
+    const uint8_t *flash_host, *sram_host;
 } rm_chip_t;
 
 uint32_t rm_chip_size(void) { return (uint32_t)sizeof(rm_chip_t); }
+
+/* rm_uc_clock_block with the half-word read from the host's copy of flash or SRAM */
+static void chip_block(void *uc, uint64_t address, uint32_t size, void *user)
+{
+    rm_chip_t *c = user;
+    uint16_t hw = 0;
+
+    if (c->clk.cycles >= c->clk.stop_cycles) {
+        c->clk.stopped = 1;
+        c->clk.emu_stop(uc);
+        return;
+    }
+    if (size == 2) {
+        if (address >= FLASH_BASE && address < FLASH_BASE + FLASH_BYTES - 1)
+            hw = (uint16_t)(c->flash_host[address - FLASH_BASE]
+                            | c->flash_host[address - FLASH_BASE + 1] << 8);
+        else if (address >= SRAM_BASE && address < SRAM_BASE + SRAM_BYTES - 1)
+            hw = (uint16_t)(c->sram_host[address - SRAM_BASE]
+                            | c->sram_host[address - SRAM_BASE + 1] << 8);
+        else if (c->clk.mem_read(uc, address, &hw, 2) != 0)
+            hw = 0;
+        if (hw == 0xE7FEu) {
+            c->clk.spin = 1;
+            c->clk.stopped = 1;
+            c->clk.emu_stop(uc);
+            return;
+        }
+    }
+    c->clk.cycles += size >> 1;
+    c->clk.executed += size >> 1;
+}
 
 /* ---- the event queue: a binary heap on (cycle, seq), as Python's heapq */
 static int ev_less(const rm_event_t *a, const rm_event_t *b)
@@ -714,6 +749,7 @@ typedef struct {
     int8_t iwdg_index[256];
     uint32_t iwdg_reset[W_COUNT];
     uint32_t apb_base, iwdg_base, scs_base;
+    const uint8_t *flash_host, *sram_host;
 } rm_chip_cfg_t;
 
 uint32_t rm_chip_cfg_size(void) { return (uint32_t)sizeof(rm_chip_cfg_t); }
@@ -742,6 +778,8 @@ int rm_chip_init(rm_chip_t *c, const rm_chip_cfg_t *cfg)
     c->err_exception = cfg->err_exception;
     c->intr_other = -1;
     c->vector_base = FLASH_BASE;
+    c->flash_host = cfg->flash_host;
+    c->sram_host = cfg->sram_host;
     for (k = 0; k < 2; k++) {
         rm_timer_t *t = &c->tim[k];
         memcpy(t->index, cfg->tim_index[k], sizeof t->index);
@@ -766,7 +804,7 @@ int rm_chip_init(rm_chip_t *c, const rm_chip_cfg_t *cfg)
                                                 (void *)scs_read, c, (void *)scs_write, c);
     if (status) return status;
     status = ((rm_uc_hook_add_fn)cfg->hook_add)(c->uc, &hh, cfg->hook_block,
-                                                (void *)rm_uc_clock_block, &c->clk, 1, 0);
+                                                (void *)chip_block, c, 1, 0);
     if (status) return status;
     return ((rm_uc_hook_add_fn)cfg->hook_add)(c->uc, &hh, cfg->hook_intr, (void *)intr_hook,
                                               c, 1, 0);
