@@ -11,17 +11,11 @@ from __future__ import annotations
 import pytest
 
 from robomat.sim.image import ImageChain, clock, ensure_firmware
-
-TABLE_POS = [(25.0, 0.5), (40.0, 5.0), (55.0, 12.0)]
+from robomat.sim.image.bench import start_heating
 
 
 def scenario(firmware) -> list:
-    chain = ImageChain(3, length_m=0.05, firmware=firmware)
-    assert chain.enumerate() == 3
-    for i in range(3):
-        assert chain.upload_calibration(i, 0, TABLE_POS) == 0
-    chain.set_setpoint(0xFFFF, "kappa", 5.0)
-    chain.set_phase("positive")
+    chain = start_heating(ImageChain(3, length_m=0.05, firmware=firmware), settle_s=0.0)
     out = []
     for step in ("heat", "hang"):
         if step == "hang":

@@ -6,8 +6,11 @@
   twists must be equal bit for bit; cycles executed per sweep per node (one cycle per
   executed half-word: for the M0's 16-bit code that is its instruction count, BL counts
   twice); simulated and wall time, real-time factor;
+* heating (the shape change's steady state): n nodes heating towards their setpoint, the
+  best of a few slices in CPU time (this machine is shared: wall time says little), with
+  the exceptions and Unicorn runs per chip and simulated second;
 * shape change (optional, slow): a whole ``robomat sim`` run on the image engine, its real
-  -time factor and its physical result against the host engine's.
+  -time factor (wall and CPU time) and its physical result against the host engine's.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ from ..chain import Chain
 from .chain import ImageChain
 
 LENGTH_M = 0.05
+TABLE_POS = [(25.0, 0.5), (40.0, 5.0), (55.0, 12.0)]  # a calibration table: C -> 1/m
 GOAL_3D_KAPPA_TAU = ([3.0, -2.0, 4.0, 1.0, -3.0, 2.0, 0.5, -1.0, 2.5, 1.5],
                      [0.2, -0.3, 0.1, 0.0, 0.25, -0.1, 0.3, -0.2, 0.1, 0.0])
 
@@ -38,6 +42,47 @@ def boot() -> dict[str, Any]:
     mcu = chain.mcus[0]
     return {"first_frame_us": chain.first_frame_us[0], "executed_cycles": mcu.executed_cycles,
             "build_id": f"{chain.build_id:08x}", "native_clock": mcu.clock.native}
+
+
+def start_heating(chain: ImageChain, settle_s: float = 0.6) -> ImageChain:
+    """Every node of ``chain`` heating towards kappa = 5 1/m (one table each), run until
+    their heaters are on: the steady state a shape change spends most of its time in."""
+    beam = getattr(chain, "beam", None)
+    if beam is not None and hasattr(beam, "calib_upload"):  # the host client's requests
+        beam.enumerate()
+        for i in range(chain.n):
+            beam.calib_upload(i, "positive", TABLE_POS)
+        beam.set_setpoint(0xFFFF, "kappa", 5.0)
+        beam.shape_phase("positive")
+    else:
+        chain.enumerate()
+        for i in range(chain.n):
+            chain.upload_calibration(i, 0, TABLE_POS)
+        chain.set_setpoint(0xFFFF, "kappa", 5.0)
+        chain.set_phase("positive")
+    chain.run(settle_s)
+    return chain
+
+
+def heating(n: int = 10, slice_s: float = 3.0, slices: int = 4) -> dict[str, Any]:
+    """n heating nodes: the best of ``slices`` runs of ``slice_s`` simulated in CPU time."""
+    chain = start_heating(ImageChain(n, length_m=LENGTH_M))
+    t0, e0 = chain.now_s, [m.exceptions_taken for m in chain.mcus]
+    r0 = [m.runs for m in chain.mcus]
+    cpu = []
+    for _ in range(slices):
+        c = time.process_time()
+        chain.run(slice_s)
+        cpu.append(time.process_time() - c)
+    sim_s = chain.now_s - t0
+    return {"n": n, "slice_s": slice_s, "cpu_s": cpu, "best_cpu_s": min(cpu),
+            "real_time_factor_cpu": slice_s / min(cpu),
+            "exceptions_per_chip_s": float(np.mean(
+                [m.exceptions_taken - e for m, e in zip(chain.mcus, e0, strict=True)])) / sim_s,
+            "runs_per_chip_s": float(np.mean(
+                [m.runs - r for m, r in zip(chain.mcus, r0, strict=True)])) / sim_s,
+            "heating": bool(np.all(chain.duties() > 0)),
+            "native": chain.mcus[0].native}
 
 
 def ik_goals(n: int, names: str = "abcdefghij",
@@ -90,6 +135,7 @@ def shape_change(n: int, config: str = "g", seed: int = 0,
     out: dict[str, Any] = {"n": n, "config": config}
     for engine in engines:
         wall0 = time.perf_counter()
+        cpu0 = time.process_time()
         sim = image_beam_sim(n, seed=seed) if engine == "image" else BeamSim(n, seed=seed)
         try:
             sim.enumerate()
@@ -101,9 +147,11 @@ def shape_change(n: int, config: str = "g", seed: int = 0,
             out[engine] = {"error": str(exc), "heaters_off": sim.heaters_off()}
             continue
         wall = time.perf_counter() - wall0
+        cpu = time.process_time() - cpu0
         out[engine] = {
             "sim_time_s": sim.chain.now_s, "wall_time_s": wall,
-            "real_time_factor": sim.chain.now_s / wall,
+            "real_time_factor": sim.chain.now_s / wall, "cpu_time_s": cpu,
+            "real_time_factor_cpu": sim.chain.now_s / cpu,
             "position_error_m": report.position_error_m,
             "orientation_error_rad": report.orientation_error_rad,
             "kappa_physical": report.kappa_physical.tolist(),
