@@ -231,7 +231,12 @@ def _image(args: argparse.Namespace) -> dict[str, Any]:
           f"{r['cycles_per_sweep_per_node']:.0f}", f"{r['cycles_per_sweep_max_node']:.0f}",
           f"{r['image_sim_time_s']:.3f}", f"{r['host_sim_time_s']:.3f}",
           f"{r['wall_time_s']:.2f}", f"{r['real_time_factor']:.2f}"] for r in rows]))
-    out: dict[str, Any] = {"boot": boot, "ik": rows,
+    heat = image_bench.heating(3 if args.quick else 10, slices=2 if args.quick else 4)
+    print(f"{heat['n']} heating nodes: {heat['real_time_factor_cpu']:.1f}x real time in CPU "
+          f"time (best of {len(heat['cpu_s'])} {heat['slice_s']:.0f} s slices), "
+          f"{heat['exceptions_per_chip_s']:.0f} exceptions and {heat['runs_per_chip_s']:.0f} "
+          f"emulator runs per chip and second, native wake: {heat['native']}")
+    out: dict[str, Any] = {"boot": boot, "ik": rows, "heating": heat,
                            "ik_all_equal": all(r["equal"] for r in rows)}
     if args.image_shape:
         shape = image_bench.shape_change(args.image_shape, args.config, args.seed)
@@ -244,7 +249,8 @@ def _image(args: argparse.Namespace) -> dict[str, Any]:
                 continue
             print(f"shape change n = {args.image_shape} on the {engine} engine: "
                   f"{r['sim_time_s']:.0f} s simulated in {r['wall_time_s']:.0f} s wall = "
-                  f"{r['real_time_factor']:.2f}x real time, physical tip error "
+                  f"{r['real_time_factor']:.2f}x real time ({r['cpu_time_s']:.0f} s CPU = "
+                  f"{r['real_time_factor_cpu']:.2f}x), physical tip error "
                   f"{r['position_error_m'] * 1e3:.2f} mm, heaters off: {r['heaters_off']}")
     return out
 
