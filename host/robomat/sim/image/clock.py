@@ -191,7 +191,7 @@ class NativeChip:
 
 
 class Clock:
-    """The Python wake's block hook on ``uc`` (uc_clock.c's rm_uc_clock_block in Python):
+    """The Python wake's block hook on ``uc`` (uc_clock.c's chip_block in Python):
     ``cycles``, ``executed``, ``stop_cycles`` and the ``stopped`` / ``spin`` flags of the
     last run, with the chip's other flags, live in one :class:`_Chip` struct as in C."""
 

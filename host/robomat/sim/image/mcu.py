@@ -3,8 +3,10 @@
 Memory: 32 KiB flash at 0x08000000 (from the ELF's PT_LOAD segments; stores only through
 the flash interface's PG), 6 KiB SRAM at 0x20000000, the peripherals through ``mmio_map``
 (a read hook on plain memory cannot change what the CPU reads). Unicorn has no NVIC, so
-this class is it: between runs it takes the highest-priority pending, enabled exception
-(PRIMASK and the active exception's priority permitting), pushes the 8-word frame, sets
+this class is it (in C, ``uc_clock.c``, when a compiler is found; these Python methods
+are the same rules and the fallback): between runs it takes the highest-priority
+pending, enabled exception (PRIMASK and the active exception's priority permitting),
+pushes the 8-word frame, sets
 IPSR and LR = EXC_RETURN and jumps to the vector; a branch to EXC_RETURN raises QEMU's
 exception exit (UC_HOOK_INTR 8) at pc 0xfffffff8 / 0xfffffff0, where ``_intr`` pops the
 frame and the run goes on when nothing else needs the harness (without the hook Unicorn
@@ -432,9 +434,9 @@ class Mcu:
     def irq_lines(self) -> int:
         if self.native:
             lines = self._st.py_lines
-            for k, (_, irq) in enumerate(self._irq_of[2:]):
-                t = self._lib.rm_tim_get
-                if t(self._ref, k, 3) & t(self._ref, k, 4) & self.tim2.model._cc1if:
+            for (_, irq), tim in zip(self._irq_of[2:], (self.tim2, self.tim3), strict=True):
+                regs = tim.regs
+                if regs["DIER"] & regs["SR"] & tim.model._cc1if:
                     lines |= 1 << irq
             return lines
         lines = 0

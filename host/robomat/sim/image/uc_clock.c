@@ -34,7 +34,7 @@ typedef int (*rm_uc_hook_add_fn)(void *uc, uint64_t *hh, int type, void *callbac
 typedef int (*rm_uc_mmio_map_fn)(void *uc, uint64_t address, uint64_t size, void *read_cb,
                                  void *read_ud, void *write_cb, void *write_ud);
 
-/* ------------------------------------------------------------------ the block hook alone */
+/* ------------------------------------------------------------------ the clock */
 typedef struct rm_uc_clock {
     uint64_t cycles;        /* the chip's clock */
     uint64_t executed;      /* cycles spent executing (not asleep) */
@@ -44,26 +44,6 @@ typedef struct rm_uc_clock {
     rm_uc_stop_fn emu_stop; /* uc_emu_stop */
     rm_uc_read_fn mem_read; /* uc_mem_read */
 } rm_uc_clock_t;
-
-void rm_uc_clock_block(void *uc, uint64_t address, uint32_t size, void *user)
-{
-    rm_uc_clock_t *c = user;
-    uint16_t hw = 0;
-
-    if (c->cycles >= c->stop_cycles) {
-        c->stopped = 1;
-        c->emu_stop(uc);
-        return;
-    }
-    if (size == 2 && c->mem_read(uc, address, &hw, 2) == 0 && hw == 0xE7FEu) {
-        c->spin = 1;
-        c->stopped = 1;
-        c->emu_stop(uc);
-        return;
-    }
-    c->cycles += size >> 1;
-    c->executed += size >> 1;
-}
 
 /* ------------------------------------------------------------------ the native wake */
 enum { EV_PY, EV_TICK, EV_TIM2, EV_TIM3, EV_IWDG };
@@ -146,7 +126,8 @@ typedef struct rm_chip {
 
 uint32_t rm_chip_size(void) { return (uint32_t)sizeof(rm_chip_t); }
 
-/* rm_uc_clock_block with the half-word read from the host's copy of flash or SRAM */
+/* the block hook: the cycle charge, the run's end, `b .` (see the top of the file); the
+ * half-word of a 2-byte block is read from the host's copy of flash or SRAM */
 static void chip_block(void *uc, uint64_t address, uint32_t size, void *user)
 {
     rm_chip_t *c = user;
