@@ -19,14 +19,15 @@ was awaited from which node; a port that disappears is a ``LinkError`` too (neve
 
 from __future__ import annotations
 
+import math
 import re
 import socket
 import threading
 import time
 from collections import deque
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import asdict, dataclass
-from typing import Any
+from dataclasses import asdict, dataclass, field
+from typing import Any, Protocol
 
 import serial
 
@@ -44,6 +45,12 @@ SETPOINT_KINDS = {v: k.lower() for k, v in proto.ENUMS["setpoint_kind"].items()}
 CALIB_DIRECTIONS = {"positive": proto.ENUMS["calib_dir"]["POSITIVE"],
                     "negative": proto.ENUMS["calib_dir"]["NEGATIVE"]}
 CALIB_CHUNK = proto.LAYOUTS["CALIB_POINTS"].items.max  # type: ignore[union-attr]
+SHAPE_PHASES = {k.lower(): v for k, v in proto.ENUMS["shape_phase"].items()}
+NODE_FAULTS = frozenset(proto.ENUMS["node_fault"].values())
+NEIGHBOUR_LOST = proto.ENUMS["node_fault"]["NEIGHBOUR_LOST"]
+NEIGHBOUR_RESET = proto.ENUMS["node_fault"]["NEIGHBOUR_RESET"]
+HOST = -1  # "noticed by" of what the host itself noticed about node 0
+ABORT_GRACE_S = 0.1  # node 0 relays the FAULT_REPORT that aborted a solve just after IK_STATUS
 
 
 def _error_names() -> dict[int, str]:
@@ -72,6 +79,59 @@ def host_firmware_version() -> tuple[int, int, int]:
     return major, minor, patch
 
 
+# --------------------------------------------------------------------------- time
+
+
+class Clock(Protocol):
+    """The client's time: the wall clock for a real beam, the simulated time of a
+    :class:`robomat.sim.chain.Chain` (whose ``sleep`` runs the simulation), so that every
+    timeout of a simulated run is simulated time and the run is the same for a seed."""
+
+    def now_us(self) -> int: ...
+    def sleep(self, dt_s: float) -> None: ...
+
+
+class WallClock:
+    def now_us(self) -> int:
+        return time.monotonic_ns() // 1000
+
+    def sleep(self, dt_s: float) -> None:
+        time.sleep(dt_s)
+
+
+WALL_CLOCK = WallClock()
+
+
+def _silence_us() -> int:
+    """How long node 0 may stay quiet before the host calls it lost: the nodes' own silence
+    (a live node sends a HEARTBEAT every half second, to the host too)."""
+    from .firmware import timing
+
+    return timing.lost_after_us()
+
+
+class ChainFault(NodeFault):
+    """A node stopped answering or restarted while the host waited: ``who`` is that node,
+    ``noticed_by`` the neighbour that reported it (:data:`HOST` for node 0, which the host
+    watches itself), ``code`` NEIGHBOUR_LOST or NEIGHBOUR_RESET."""
+
+    def __init__(self, who: int, noticed_by: int, code: int, waiting_for: str,
+                 report_index: int | None = None) -> None:
+        self.who, self.noticed_by, self.code, self.waiting_for = who, noticed_by, code, waiting_for
+        self.report_index = report_index  # the FAULT_REPORT's place in the journal, if kept
+        what = "reset" if code == NEIGHBOUR_RESET else "stopped answering"
+        by = "the host" if noticed_by == HOST else f"node {noticed_by}"
+        super().__init__(f"node {who} {what} (noticed by {by}, waiting for {waiting_for})")
+
+
+class NodeRefused(NodeFault):
+    """A node answered a request with a non-zero ERROR: ``code`` is its RM_ERR_* value."""
+
+    def __init__(self, node: int, request: str, code: int) -> None:
+        self.node, self.request, self.code = node, request, code
+        super().__init__(f"node {node} refused {request}: {error_name(code)} ({code})")
+
+
 # --------------------------------------------------------------------------- results
 
 
@@ -92,6 +152,11 @@ class NodeVersion:
         """True if this node's firmware (or the protocol it speaks) predates the host's."""
         return (self.major, self.minor, self.patch) < version or self.protocol < protocol
 
+    @classmethod
+    def from_message(cls, msg: proto.Message) -> NodeVersion:
+        f = msg.fields
+        return cls(f["node"], f["major"], f["minor"], f["patch"], f["build_id"], f["protocol"])
+
     def to_dict(self) -> dict[str, Any]:
         return {**asdict(self), "version": self.version, "build_id": f"{self.build_id:08x}"}
 
@@ -109,7 +174,7 @@ class Telemetry:
     kappa_target: float
     faults: int
     state: int
-    received_s: float  # time.monotonic() on arrival
+    received_s: float  # the client's clock on arrival [s]
 
     @classmethod
     def from_message(cls, msg: proto.Message, now_s: float) -> Telemetry:
@@ -131,9 +196,11 @@ class Telemetry:
 @dataclass(frozen=True)
 class IkStatus:
     node: int
-    status: str      # converged, max_iterations, local_minimum, unreachable, running
+    status: str      # converged, max_iterations, local_minimum, unreachable, running, aborted
     sweeps: int
-    error: float     # scaled tip error norm
+    error: float     # scaled tip error norm (inf when node 0 had none to report)
+    reason: str = ""  # why, when status is "aborted" (never empty then)
+    fault: ChainFault | None = field(default=None, compare=False)  # who broke the solve
 
     @property
     def converged(self) -> bool:
@@ -146,11 +213,16 @@ class IkStatus:
     @classmethod
     def from_message(cls, msg: proto.Message) -> IkStatus:
         f = msg.fields
+        error = math.inf if f["error"] == 0xFFFFFFFF else proto.from_fixed(f["error"], "q8_24")
         return cls(f["node"], IK_STATUS_NAMES.get(f["status"], f"status {f['status']}"),
-                   f["sweeps"], proto.from_fixed(f["error"], "q8_24"))
+                   f["sweeps"], error)
 
     def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
+        out: dict[str, Any] = {"node": self.node, "status": self.status,
+                               "sweeps": self.sweeps, "error": self.error}
+        if self.reason:
+            out["reason"] = self.reason
+        return out
 
 
 @dataclass(frozen=True)
@@ -287,14 +359,23 @@ class Beam:
     """Host-side client of a beam on one port.
 
     ``port`` is a URL/path (opened with :func:`open_port`) or an already open pyserial-like
-    object (``read``, ``write``, optionally ``in_waiting``). ``timeout_s`` is the default
-    for every wait. Node indices are 0 (base) .. count-1; most calls need :meth:`enumerate`
-    first only to know the count (the nodes index themselves on ENUM_ASSIGN).
+    object (``read``, ``write``, optionally ``in_waiting``): a simulated chain's
+    ``host_stream`` too. ``timeout_s`` is the default for every wait, in the time of
+    ``clock`` (the wall clock, or a simulation's). With ``journal`` every decoded message
+    but HEARTBEAT is also kept, in order, in :attr:`journal`. Node indices are 0 (base) ..
+    count-1; most calls need :meth:`enumerate` first only to know the count (the nodes
+    index themselves on ENUM_ASSIGN).
+
+    The client watches the chain as the nodes watch each other: a FAULT_REPORT of a lost
+    or restarted node, a BOOT from node 0 after enumeration, or node 0 silent for the
+    nodes' own silence ends any wait with a :class:`ChainFault`, since the awaited reply
+    may then never come.
     """
 
     def __init__(self, port: str | Any, *, baudrate: int = DEFAULT_BAUD,
                  timeout_s: float = DEFAULT_TIMEOUT_S, dtr: bool | None = None,
-                 rts: bool | None = None) -> None:
+                 rts: bool | None = None, clock: Clock = WALL_CLOCK,
+                 journal: bool = False) -> None:
         if isinstance(port, str):
             self.url = port
             raw = open_port(port, baudrate, dtr=dtr, rts=rts)
@@ -304,17 +385,26 @@ class Beam:
         if not timeout_s > 0:
             raise InputError(f"timeout {timeout_s} s must be > 0")
         self.timeout_s = timeout_s
+        self.clock = clock
         self._port = _Port(raw, str(self.url))
-        self.link = proto.Link(self._port)
+        self.link = proto.Link(self._port, clock_us=clock.now_us)
         self.lock = threading.RLock()
         self.count: int | None = None
         self.inbox: deque[proto.Message] = deque(maxlen=INBOX_MAX)
+        self.journal: list[proto.Message] | None = [] if journal else None
         self.telemetry_cache: dict[int, Telemetry] = {}
         self.fault_reports: deque[FaultReport] = deque(maxlen=256)  # the latest ones
         self.fault_total = 0  # FAULT_REPORTs received in all
         self.listeners: list[Callable[[proto.Message], None]] = []
         self.garbled = 0  # payloads that did not decode
         self._token = 0x5EED
+        self.silence_us = _silence_us()
+        self._rx_seq = 0          # messages dispatched so far
+        self._mark = 0            # _rx_seq when the latest send began
+        self._breaks: deque[tuple[int, ChainFault]] = deque(maxlen=64)  # (seq, fault)
+        self.last_rx_us: int | None = None  # the latest valid frame from node 0
+        self._rx_frames = 0
+        self._first_tx_us: int | None = None  # the host spoke first: silence since
 
     # -- lifecycle
     def close(self) -> None:
@@ -327,38 +417,74 @@ class Beam:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
+    def now_s(self) -> float:
+        return self.clock.now_us() / 1e6
+
     # -- transport
     def poll(self) -> None:
         """Read and dispatch whatever arrived (and retransmit on timeout). LinkError if the
         port is gone."""
         with self.lock:
             self.link.poll()
-            now = time.monotonic()
+            now_us = self.clock.now_us()
+            if self.link.stats["rx_frames"] != self._rx_frames:
+                self._rx_frames = self.link.stats["rx_frames"]
+                self.last_rx_us = now_us
             while (payload := self.link.recv()) is not None:
                 try:
                     msg = proto.decode_message(payload)
                 except InputError:
                     self.garbled += 1
                     continue
-                self._dispatch(msg, now)
+                self._dispatch(msg, now_us / 1e6)
 
     def _dispatch(self, msg: proto.Message, now: float) -> None:
+        self._rx_seq += 1
+        if msg.name == "HEARTBEAT":
+            return  # its arrival (the frame counter in poll) is all it carries
+        if self.journal is not None:
+            self.journal.append(msg)
         if msg.name == "TELEMETRY":
             tel = Telemetry.from_message(msg, now)
             self.telemetry_cache[tel.node] = tel
         elif msg.name == "FAULT_REPORT":
             self.fault_reports.append(FaultReport(msg["node"], msg["code"], msg["value"], now))
             self.fault_total += 1
+            if msg["code"] in NODE_FAULTS:
+                index = None if self.journal is None else len(self.journal) - 1
+                self._breaks.append((self._rx_seq, ChainFault(
+                    int(msg["value"]), int(msg["node"]), int(msg["code"]), "?", index)))
+        elif msg.name == "BOOT" and self.count is not None:
+            self._breaks.append((self._rx_seq, ChainFault(0, HOST, NEIGHBOUR_RESET, "?")))
         for listener in list(self.listeners):
             listener(msg)
         if msg.name != "TELEMETRY":  # the cache holds those; the inbox holds replies
             self.inbox.append(msg)
 
+    def check_liveness(self, what: str) -> None:
+        """:class:`ChainFault` if a node was reported lost or restarted since the latest
+        send, or node 0 has been silent for the nodes' own silence (node 1's report of
+        node 0 could not get past node 0, so the host watches node 0 itself)."""
+        for seq, fault in self._breaks:
+            if seq > self._mark:
+                raise ChainFault(fault.who, fault.noticed_by, fault.code, what,
+                                 fault.report_index)
+        self.check_silence(what)
+
+    def check_silence(self, what: str) -> None:
+        """:class:`ChainFault` if node 0 has been silent for the nodes' own silence."""
+        quiet_since = self.last_rx_us if self.last_rx_us is not None else self._first_tx_us
+        if quiet_since is not None and self.clock.now_us() - quiet_since >= self.silence_us:
+            raise ChainFault(0, HOST, NEIGHBOUR_LOST, what)
+
     def send(self, name: str, timeout_s: float | None = None, **fields: Any) -> None:
         """Send one message, waiting for room in the link window first."""
         payload = proto.encode_message(name, fields)
         limit = self.timeout_s if timeout_s is None else timeout_s
-        end = time.monotonic() + limit
+        end_us = self.clock.now_us() + round(limit * 1e6)
+        self._mark = self._rx_seq
+        if self._first_tx_us is None:
+            self._first_tx_us = self.clock.now_us()
         while True:
             with self.lock:
                 if self.link.can_send():
@@ -366,11 +492,11 @@ class Beam:
                     self.link.poll()
                     return
             self.poll()
-            if time.monotonic() > end:
+            if self.clock.now_us() > end_us:
                 raise LinkError(f"could not send {name} to {_describe(fields.get('dst', 0))}: "
                                 f"{proto.WINDOW} frames unacknowledged for {limit:g} s "
                                 f"on {self.url} (is the beam powered and connected?)")
-            time.sleep(0.001)
+            self.clock.sleep(0.001)
 
     def _take(self, match: Callable[[proto.Message], bool]) -> proto.Message | None:
         with self.lock:
@@ -380,21 +506,29 @@ class Beam:
                     return msg
         return None
 
+    def _drop(self, match: Callable[[proto.Message], bool]) -> None:
+        """Forget unclaimed replies ``match`` accepts (stale answers of an earlier request)."""
+        with self.lock:
+            for m in [m for m in self.inbox if match(m)]:
+                self.inbox.remove(m)
+
     def wait_for(self, match: Callable[[proto.Message], bool], what: str,
                  timeout_s: float | None = None) -> proto.Message:
         """The first inbox message ``match`` accepts (removed from the inbox); LinkError
-        ``timeout waiting for <what>`` otherwise."""
+        ``timeout waiting for <what>`` otherwise, :class:`ChainFault` as soon as the chain
+        breaks (see the class docstring)."""
         limit = self.timeout_s if timeout_s is None else timeout_s
-        end = time.monotonic() + limit
+        end_us = self.clock.now_us() + round(limit * 1e6)
         while True:
             msg = self._take(match)
             if msg is not None:
                 return msg
-            if time.monotonic() > end:
+            self.check_liveness(what)
+            if self.clock.now_us() > end_us:
                 raise LinkError(f"timeout after {limit:g} s waiting for {what} on {self.url} "
                                 f"({self._line_report()})")
             self.poll()
-            time.sleep(0.0005)
+            self.clock.sleep(0.0005)
 
     def line_stats(self) -> dict[str, int]:
         """What the line delivered besides good frames: noise bytes the parser skipped,
@@ -436,8 +570,7 @@ class Beam:
         msg = self.wait_for(match, f"the answer to {request} from node {node}", timeout_s)
         if msg["code"] != 0:
             req = proto.BY_ID[msg["request"]].name if msg["request"] in proto.BY_ID else "?"
-            raise NodeFault(f"node {node} refused {req}: {error_name(msg['code'])} "
-                            f"({msg['code']})")
+            raise NodeRefused(node, req, int(msg["code"]))
 
     def _check_node(self, node: int) -> None:
         limit = self.count if self.count is not None else 0xFFFE
@@ -447,9 +580,7 @@ class Beam:
     # -- requests
     def enumerate(self, timeout_s: float | None = None) -> int:
         """Number the nodes (ENUM_ASSIGN 0 to the base) and return the count (ENUM_COUNT)."""
-        with self.lock:
-            for m in [m for m in self.inbox if m.name == "ENUM_COUNT"]:
-                self.inbox.remove(m)  # a stale count from an earlier enumeration
+        self._drop(lambda m: m.name == "ENUM_COUNT")  # a count from an earlier enumeration
         self.send("ENUM_ASSIGN", index=0)
         msg = self.wait_for(lambda m: m.name == "ENUM_COUNT", "ENUM_COUNT from the tip node",
                             timeout_s)
@@ -465,16 +596,28 @@ class Beam:
         """Why the port is gone (None while it works)."""
         return self._port.lost
 
-    def ping(self, node: int = 0, timeout_s: float | None = None) -> float:
-        """Round-trip time [s] of a PING to ``node``."""
-        self._check_node(node)
+    def _next_token(self) -> int:
         self._token = (self._token * 1103515245 + 12345) & 0xFFFFFFFF
-        token = self._token
-        start = time.monotonic()
+        return self._token
+
+    def ping(self, node: int = 0, timeout_s: float | None = None,
+             token: int | None = None) -> float:
+        """Round-trip time [s] of a PING to ``node`` (the PONG must echo ``token``)."""
+        self._check_node(node)
+        token = self._next_token() if token is None else token
+        start_us = self.clock.now_us()
         self.send("PING", dst=node, token=token)
         self.wait_for(lambda m: m.name == "PONG" and m["node"] == node and m["token"] == token,
                       f"PONG from node {node}", timeout_s)
-        return time.monotonic() - start
+        return (self.clock.now_us() - start_us) / 1e6
+
+    def version(self, node: int, timeout_s: float | None = None) -> NodeVersion:
+        """VERSION_REPORT of one node."""
+        self._check_node(node)
+        self.send("VERSION_REQUEST", dst=node)
+        return NodeVersion.from_message(self.wait_for(
+            lambda m: m.name == "VERSION_REPORT" and m["node"] == node,
+            f"VERSION_REPORT from node {node}", timeout_s))
 
     def versions(self, timeout_s: float | None = None) -> dict[int, NodeVersion]:
         """VERSION_REPORT of every node, by index (broadcast VERSION_REQUEST)."""
@@ -482,9 +625,9 @@ class Beam:
         self.send("VERSION_REQUEST", dst=proto.BROADCAST)
         out: dict[int, NodeVersion] = {}
         limit = self.timeout_s if timeout_s is None else timeout_s
-        end = time.monotonic() + limit
+        end_us = self.clock.now_us() + round(limit * 1e6)
         while len(out) < count:
-            left = max(0.0, end - time.monotonic())
+            left = max(0.0, (end_us - self.clock.now_us()) / 1e6)
             missing = sorted(set(range(count)) - set(out))
             try:
                 msg = self.wait_for(lambda m: m.name == "VERSION_REPORT",
@@ -492,23 +635,19 @@ class Beam:
             except LinkError:
                 raise LinkError(f"timeout after {limit:g} s waiting for VERSION_REPORT from "
                                 f"node(s) {missing} of {count} on {self.url}") from None
-            f = msg.fields
-            out[f["node"]] = NodeVersion(f["node"], f["major"], f["minor"], f["patch"],
-                                         f["build_id"], f["protocol"])
+            out[msg["node"]] = NodeVersion.from_message(msg)
         return dict(sorted(out.items()))
 
     def telemetry(self, nodes: Sequence[int] | None = None,
                   timeout_s: float | None = None) -> dict[int, Telemetry]:
         """Fresh TELEMETRY of ``nodes`` (default every node): received after this call
-        started. Sends TELEMETRY_REQUEST when the protocol has it; otherwise waits for the
-        nodes' periodic reports."""
+        started (one TELEMETRY_REQUEST, to the node or to every node)."""
         wanted = list(range(self.node_count())) if nodes is None else list(nodes)
         for node in wanted:
             self._check_node(node)
-        start = time.monotonic()
-        if "TELEMETRY_REQUEST" in proto.LAYOUTS:
-            self.send("TELEMETRY_REQUEST", dst=proto.BROADCAST if nodes is None
-                      else (wanted[0] if len(wanted) == 1 else proto.BROADCAST))
+        start = self.now_s()
+        self.send("TELEMETRY_REQUEST", dst=wanted[0] if nodes is not None and len(wanted) == 1
+                  else proto.BROADCAST)
         limit = self.timeout_s if timeout_s is None else timeout_s
         end = start + limit
         while True:
@@ -519,19 +658,17 @@ class Beam:
                          and t.received_s >= start}
             if len(fresh) == len(wanted):
                 return fresh
-            if time.monotonic() > end:
-                missing = sorted(set(wanted) - set(fresh))
+            missing = sorted(set(wanted) - set(fresh))
+            self.check_liveness(f"TELEMETRY from node(s) {missing}")
+            if self.now_s() > end:
                 raise LinkError(f"timeout after {limit:g} s waiting for TELEMETRY from "
                                 f"node(s) {missing} on {self.url}")
-            time.sleep(0.001)
+            self.clock.sleep(0.001)
 
     def status_summary(self, timeout_s: float | None = None) -> dict[str, Any]:
         """One STATUS_SUMMARY of the whole chain (nodes, heating, reached, faulted, temp_min
         and temp_max in C): constant traffic whatever the length of the beam."""
-        if "STATUS_REQUEST" not in proto.LAYOUTS:
-            raise InputError(f"protocol version {proto.VERSION} has no STATUS_REQUEST")
-        self._token = (self._token * 1103515245 + 12345) & 0xFFFFFFFF
-        token = self._token & 0xFFFF
+        token = self._next_token() & 0xFFFF
         self.send("STATUS_REQUEST", token=token)
         msg = self.wait_for(lambda m: m.name == "STATUS_SUMMARY" and m["token"] == token,
                             "STATUS_SUMMARY from the chain", timeout_s)
@@ -541,13 +678,16 @@ class Beam:
         out["temp_max"] = proto.from_fixed(out["temp_max"], "q8_8")
         return out
 
-    def request_telemetry(self, node: int = proto.BROADCAST) -> bool:
+    def request_telemetry(self, node: int = proto.BROADCAST) -> None:
         """Ask for TELEMETRY without waiting (the replies land in :attr:`telemetry_cache`
-        and reach the listeners); False if the protocol has no TELEMETRY_REQUEST."""
-        if "TELEMETRY_REQUEST" not in proto.LAYOUTS:
-            return False
+        and reach the listeners)."""
         self.send("TELEMETRY_REQUEST", dst=node)
-        return True
+
+    def configure_ik(self, length_m: float, window: int = 3, **ik_options: Any) -> None:
+        """Broadcast IK_CONFIG: element length [m], window (at most the node count) and
+        :class:`robomat.ik.IKOptions` fields; the nodes send no reply."""
+        self.send("IK_CONFIG", dst=proto.BROADCAST,
+                  **ik_config_fields(length_m, min(window, self.node_count()), **ik_options))
 
     def goal(self, quat: Sequence[float], position: Sequence[float], *, planar: bool = False,
              position_only: bool = False, timeout_s: float = 30.0,
@@ -555,44 +695,64 @@ class Beam:
              length_m: float | None = None, window: int = 3, **ik_options: Any) -> IkStatus:
         """Send IK_GOAL to the base and wait for the final IK_STATUS (RUNNING ones go to
         ``progress``). ``timeout_s`` bounds the wait between two IK_STATUS messages.
-        With ``length_m`` (and the protocol has IK_CONFIG), IK_CONFIG with that element
-        length, ``window`` and ``ik_options`` (IKOptions fields) is broadcast first."""
+        With ``length_m``, IK_CONFIG with that element length, ``window`` and
+        ``ik_options`` (IKOptions fields) is broadcast first.
+
+        A solve a node broke (lost or restarted, or node 0 gave it up after its watchdog)
+        returns status "aborted" with the reason and the :class:`ChainFault`, if one.
+        """
         if len(quat) != 4 or len(position) != 3:
             raise InputError(f"goal needs a quaternion of 4 and a position of 3 values, got "
                              f"{len(quat)} and {len(position)}")
-        with self.lock:
-            for m in [m for m in self.inbox if m.name == "IK_STATUS"]:
-                self.inbox.remove(m)
-        if length_m is not None and "IK_CONFIG" in proto.LAYOUTS:
-            count = self.node_count()
-            self.send("IK_CONFIG", dst=proto.BROADCAST,
-                      **ik_config_fields(length_m, min(window, count), **ik_options))
+        self._drop(lambda m: m.name == "IK_STATUS")
+        if length_m is not None:
+            self.configure_ik(length_m, window, **ik_options)
         self.send("IK_GOAL", quat=[_sat32(proto.to_fixed(float(v), "q2_30")) for v in quat],
                   pos=[_sat32(proto.to_fixed(float(v), "q16_16")) for v in position],
                   flags=int(planar) | int(position_only) << 1)
-        while True:
-            msg = self.wait_for(lambda m: m.name == "IK_STATUS", "IK_STATUS from the base node",
-                                timeout_s)
-            status = IkStatus.from_message(msg)
-            if not status.running:
-                return status
-            if progress is not None:
-                progress(status)
+        mark = self._mark
+        try:
+            while True:
+                msg = self.wait_for(lambda m: m.name == "IK_STATUS",
+                                    "IK_STATUS from the base node", timeout_s)
+                status = IkStatus.from_message(msg)
+                if not status.running:
+                    break
+                if progress is not None:
+                    progress(status)
+        except ChainFault as exc:  # a node died or restarted: the solve cannot finish
+            return IkStatus(0, "aborted", 0, math.inf, str(exc), exc)
+        if status.status != "aborted":
+            return status
+        # Node 0 aborts as it relays a neighbour's FAULT_REPORT, which then follows
+        # IK_STATUS on the same link: give it a moment to arrive.
+        end_us = self.clock.now_us() + round(ABORT_GRACE_S * 1e6)
+        while self.clock.now_us() < end_us:
+            self.poll()
+            self.clock.sleep(0.001)
+        fault = next((f for seq, f in self._breaks if seq > mark), None)
+        if fault is not None:
+            fault = ChainFault(fault.who, fault.noticed_by, fault.code, "IK_STATUS at the host",
+                               fault.report_index)
+            reason = str(fault)
+        else:
+            reason = (f"node 0 gave the solve up after sweep {status.sweeps}: no pass pair "
+                      "came back within its watchdog and no node reported a fault")
+        return IkStatus(status.node, "aborted", status.sweeps, status.error, reason, fault)
 
     def shape_phase(self, phase: str) -> None:
         """SHAPE_PHASE to every node (which elements heat: hold, positive, negative, direct);
         the nodes send no reply."""
-        phases = {k.lower(): v for k, v in proto.ENUMS.get("shape_phase", {}).items()}
-        if not phases:
-            raise InputError(f"protocol version {proto.VERSION} has no SHAPE_PHASE message")
-        if phase.lower() not in phases:
-            raise InputError(f"shape phase {phase!r} must be one of {sorted(phases)}")
-        self.send("SHAPE_PHASE", dst=proto.BROADCAST, phase=phases[phase.lower()])
+        if phase.lower() not in SHAPE_PHASES:
+            raise InputError(f"shape phase {phase!r} must be one of {sorted(SHAPE_PHASES)}")
+        self.send("SHAPE_PHASE", dst=proto.BROADCAST, phase=SHAPE_PHASES[phase.lower()])
 
     def set_setpoint(self, node: int, kind: str, value: float = 0.0,
                      timeout_s: float | None = None) -> None:
-        """SETPOINT of ``node``: ``kind`` kappa [1/m], temp [C] or off; NodeFault if refused."""
-        self._check_node(node)
+        """SETPOINT of ``node``: ``kind`` kappa [1/m], temp [C] or off; NodeFault if refused.
+        To every node with ``node`` = BROADCAST (then no node answers)."""
+        if node != proto.BROADCAST:
+            self._check_node(node)
         kinds = {k.lower(): v for k, v in proto.ENUMS["setpoint_kind"].items()}
         aliases = {"temperature": "temp", "curvature": "kappa"}
         key = aliases.get(kind.lower(), kind.lower())
@@ -602,7 +762,8 @@ class Beam:
         if not -0x80000000 <= raw <= 0x7FFFFFFF:
             raise InputError(f"setpoint {value} outside the q16.16 range -32768..32767")
         self.send("SETPOINT", dst=node, kind=kinds[key], value=raw)
-        self._expect_ok(node, "SETPOINT", timeout_s)
+        if node != proto.BROADCAST:
+            self._expect_ok(node, "SETPOINT", timeout_s)
 
     def set_kappa(self, node: int, kappa_per_m: float) -> None:
         self.set_setpoint(node, "kappa", kappa_per_m)
@@ -628,9 +789,7 @@ class Beam:
         d = CALIB_DIRECTIONS[direction]
         wire = [{"temp_c": proto.to_fixed(t, "q8_8"), "kappa": proto.to_fixed(k, "q16_16")}
                 for t, k in points]
-        with self.lock:
-            for m in [m for m in self.inbox if m.name == "ERROR" and m["node"] == node]:
-                self.inbox.remove(m)
+        self._drop(lambda m: m.name == "ERROR" and m["node"] == node)
         self.send("CALIB_BEGIN", dst=node, direction=d, points=len(wire))
         for start in range(0, len(wire), CALIB_CHUNK):
             self.send("CALIB_POINTS", dst=node, direction=d, start=start,
@@ -665,6 +824,10 @@ class Beam:
 
 __all__ = [
     "Beam",
+    "ChainFault",
+    "Clock",
+    "NodeRefused",
+    "WallClock",
     "FaultReport",
     "IkStatus",
     "NodeVersion",

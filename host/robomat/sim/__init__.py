@@ -3,8 +3,7 @@
 See :mod:`robomat.sim.chain` for the harness API and :mod:`robomat.sim.links` for the wire
 model and fault injection."""
 
-from .chain import PHASES, STATUS_NAMES, Chain, SimTimeout, SolveResult
+from .chain import Chain, SimTimeout, SolveResult, solve
 from .links import LinkFaults, Wire
 
-__all__ = ["Chain", "SolveResult", "SimTimeout", "LinkFaults", "Wire", "PHASES",
-           "STATUS_NAMES"]
+__all__ = ["Chain", "SolveResult", "SimTimeout", "LinkFaults", "Wire", "solve"]

@@ -17,7 +17,7 @@ Time and the scheduler
 
 API (the lead's plant / shape-change code builds on this)
     ``Chain(n, seed=0, baud=115200, latency_us=50, tick_us=10_000, link_faults=None,
-    temp_c=22.0, host="link", length_m=None)``; ``temp_c`` sets every ADC to that
+    temp_c=22.0, host="beam", length_m=None)``; ``temp_c`` sets every ADC to that
     temperature at start (ADC 0 would read as a shorted sensor); ``link_faults`` is a
     :class:`LinkFaults` for every wire or a dict {wire name: LinkFaults}; wire names are
     ``"host>0"``, ``"0>host"``, ``"i>i+1"``, ``"i+1>i"``.
@@ -26,21 +26,14 @@ API (the lead's plant / shape-change code builds on this)
     ``now_s``; ``on_tick``: a callable(chain) run after every node tick (couple a plant
     here: read ``duties()``, write ``set_adc_all(counts)``).
 
-    host side: ``send(name, **fields)`` (queued behind the link window), ``inbox`` (every
-    decoded message the host received, in order), ``wait_for(name, pred, timeout_s)``,
-    ``link`` (the host's :class:`robomat.protocol.Link`). With ``host="raw"`` the chain
-    runs no host link: ``host_stream.write(bytes)`` puts bytes on the wire to node 0 at
-    ``now_us`` and ``host_stream.read(n)`` / ``in_waiting`` return what node 0 sent, so a
-    pty bridge (``robomat sim --pty``) can carry them to a real host program; the bridge
-    paces ``run(dt_s)`` against the wall clock.
-
-    commands: ``enumerate() -> n``, ``configure_ik(length, window, **IKOptions fields)``,
-    ``solve(goal, length=None, window=3, planar, position_only, **options) ->
-    SolveResult`` (length defaults to ``length_m``; the nodes start from their committed
-    values; status "aborted" when a neighbour fault broke the solve),
-    ``set_phase(phase)``, ``set_setpoint(i, kind, value)``, ``upload_calibration(i,
-    direction, points) -> code``, ``read_calibration(i, direction)``, ``telemetry(i)``,
-    ``status_summary()``, ``version(i)``, ``ping(i)``, ``clear_faults(i)``, ``faults()``.
+    host side: ``host_stream`` is the host's end of the UART to node 0 (``write`` puts
+    bytes on the wire at ``now_us``, ``read`` / ``in_waiting`` return what node 0 sent).
+    ``beam`` is a :class:`robomat.beamlink.Beam` on it whose clock is the simulated time
+    (its waits run the chain), the one host API, the same as for a real beam; it keeps a
+    ``journal`` of every message. :func:`solve` composes ``Beam.goal`` with the chain's
+    wire counters into a :class:`SolveResult`. With ``host="raw"`` there is no ``beam``:
+    an outside program owns the stream (``robomat sim --pty``: the bridge paces
+    ``run(dt_s)`` against the wall clock).
 
     hardware: ``set_adc(i, counts)``, ``set_adc_all(counts)``, ``duties()`` (fractions,
     0 for a stopped node: its board's heater deadline cuts the MOSFET), ``temps_c()``
@@ -56,9 +49,7 @@ from __future__ import annotations
 
 import hashlib
 import heapq
-import math
 import time
-from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
@@ -68,56 +59,22 @@ import numpy as np
 from .. import ik
 from .. import protocol as P
 from .._native import load
-from ..errors import InputError, LinkError, NodeFault
+from ..beamlink import HOST, NODE_FAULTS, Beam, ChainFault
+from ..errors import InputError, LinkError
 from ..firmware import timing
 from .links import LinkFaults, Wire, split_frames
 
-__all__ = ["Chain", "ChainFault", "SolveResult", "SimTimeout", "PHASES", "STATUS_NAMES"]
+__all__ = ["HOST", "NODE_FAULTS", "Chain", "ChainFault", "SimClock", "SolveResult",
+           "SimTimeout", "solve"]
 
 Q16 = float(1 << 16)
-Q24 = float(1 << 24)
-Q28 = float(1 << 28)
-Q30 = float(1 << 30)
-Q32 = float(1 << 32)
-BROADCAST = 0xFFFF
-PHASES = {"hold": 0, "positive": 1, "negative": 2, "direct": 3}
-SETPOINT_KINDS = {"off": 0, "kappa": 1, "temp": 2}
-STATUS_NAMES = {0: "converged", 1: "max_iterations", 2: "local_minimum", 3: "unreachable",
-                4: "running", 5: "aborted"}
-LINK_STAT_FIELDS = ("tx_frames", "rx_frames", "retransmits", "timeouts", "crc_errors",
-                    "length_errors", "sync_errors", "header_errors", "duplicates",
-                    "out_of_order", "naks_sent", "naks_received", "resyncs", "acks_ignored",
-                    "tx_short")
+#: rm_link's counters, from the C struct itself (a list here would drift from rm_link.h).
+LINK_STAT_FIELDS = tuple(name for name, _ in load().ffi.typeof("rm_link_stats_t").fields)
 _TX_MAX = 512
 #: The transmit FIFO of the host's USB-UART adapter (an FT232R's is 256 bytes): what the
 #: host can have queued toward node 0 beyond the line rate (robomat sim --pty).
 HOST_TX_FIFO_BYTES = 256
 _IK_IDS = frozenset(P.layout(name).id for name in ("IK_GOAL", "IK_PREFIX", "IK_SUFFIX"))
-
-
-NODE_FAULTS = frozenset(P.ENUMS["node_fault"].values())
-NEIGHBOUR_LOST = P.ENUMS["node_fault"]["NEIGHBOUR_LOST"]
-NEIGHBOUR_RESET = P.ENUMS["node_fault"]["NEIGHBOUR_RESET"]
-HOST = -1  # "noticed by" of what the host itself noticed about node 0
-
-
-def _is_node_fault(m: P.Message) -> bool:
-    """A FAULT_REPORT of a lost or restarted neighbour: the chain is broken there."""
-    return m.name == "FAULT_REPORT" and m["code"] in NODE_FAULTS
-
-
-class ChainFault(NodeFault):
-    """A node stopped answering or restarted while the host waited: ``who`` is that node,
-    ``noticed_by`` the neighbour that reported it (:data:`HOST` for node 0, which the host
-    watches itself), ``code`` NEIGHBOUR_LOST or NEIGHBOUR_RESET."""
-
-    def __init__(self, who: int, noticed_by: int, code: int, waiting_for: str,
-                 report_index: int | None = None) -> None:
-        self.who, self.noticed_by, self.code, self.waiting_for = who, noticed_by, code, waiting_for
-        self.report_index = report_index  # the FAULT_REPORT's place in the inbox, if any
-        what = "reset" if code == NEIGHBOUR_RESET else "stopped answering"
-        by = "the host" if noticed_by == HOST else f"node {noticed_by}"
-        super().__init__(f"node {who} {what} (noticed by {by}, waiting for {waiting_for})")
 
 
 class SimTimeout(LinkError):
@@ -139,13 +96,29 @@ class SolveResult:
     bytes_per_node: np.ndarray      # their bytes (whole frames, retransmissions included)
     wire_bytes_per_node: np.ndarray  # every byte each node put on its wires meanwhile
     payload_messages_per_node: np.ndarray  # IK payloads each node's links accepted
-    faults: list[P.Message] = field(default_factory=list)
+    faults: list[P.Message] = field(default_factory=list)  # FAULT_REPORTs meanwhile
     reason: str = ""   # why, when status is "aborted" (never empty then)
     fault: ChainFault | None = None  # the lost or restarted node that aborted it, if one did
 
     @property
     def converged(self) -> bool:
         return self.status == "converged"
+
+
+class SimClock:
+    """The simulated time as a :class:`robomat.beamlink.Clock`: sleeping runs the chain,
+    and ends early when bytes reach the host (the client has something to read)."""
+
+    def __init__(self, chain: Chain) -> None:
+        self.chain = chain
+
+    def now_us(self) -> int:
+        return self.chain.now_us
+
+    def sleep(self, dt_s: float) -> None:
+        chain = self.chain
+        seen = chain.host_deliveries
+        chain.run(dt_s, until=lambda: chain.host_deliveries != seen)
 
 
 class _HostStream:
@@ -185,10 +158,10 @@ class Chain:
     def __init__(self, n: int, seed: int = 0, baud: int = 115200, latency_us: int = 50,
                  tick_us: int = 10_000,
                  link_faults: LinkFaults | dict[str, LinkFaults] | None = None,
-                 temp_c: float = 22.0, host: str = "link",
+                 temp_c: float = 22.0, host: str = "beam",
                  length_m: float | None = None) -> None:
-        if host not in ("link", "raw"):
-            raise InputError(f"host must be 'link' or 'raw', got {host!r}")
+        if host not in ("beam", "raw"):
+            raise InputError(f"host must be 'beam' or 'raw', got {host!r}")
         self.host_mode = host
         self.length_m = length_m  # default element length for solve()
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
@@ -251,18 +224,25 @@ class Chain:
             self._out[(i + 1, 0)] = make(f"{i + 1}>{i}", (i, 1))
 
     def _init_host(self) -> None:
-        """The host's end of the base UART (every engine's chain has the same one)."""
+        """The host's end of the base UART (every engine's chain has the same one), and
+        the client on it unless an outside program owns it (``host="raw"``)."""
         self.host_stream = _HostStream(self)
-        self.link = P.Link(self.host_stream, clock_us=lambda: self.now_us)
-        self.inbox: list[P.Message] = []
-        # The host's own liveness of node 0 (as the nodes keep of each other): the last
-        # valid frame from it, and whether it had been numbered when a BOOT came (reset).
-        self.host_last_rx_us = 0
-        self._host_rx_frames = 0
-        self._host_first_tx_us: int | None = None  # the host spoke first: silence since
-        self._enumerated = False
-        self._host_out: deque[bytes] = deque()
+        self.host_deliveries = 0
         self._digest = hashlib.sha256()
+        self.beam: Beam | None = None
+        if self.host_mode == "beam":
+            self.beam = Beam(self.host_stream, clock=SimClock(self), journal=True,
+                             timeout_s=max(self.request_limit_s(),
+                                           timing.enumeration_limit_us(self.n) / 1e6))
+
+    def request_limit_s(self) -> float:
+        """Backstop of a request's round trip: a lost node is reported within the
+        silence, and a request crosses at most as many hops as a pass pair."""
+        return (timing.lost_after_us() + timing.ik_watchdog_us(self.n)) / 1e6
+
+    def solve_limit_s(self, max_sweeps: int) -> float:
+        """Backstop of a whole solve: node 0 ends every pass pair within its watchdog."""
+        return (max_sweeps + 1) * timing.ik_watchdog_us(self.n) / 1e6
 
     # ------------------------------------------------------------------ helpers
     def adc_for_temp(self, temp_c: float) -> int:
@@ -353,6 +333,7 @@ class Chain:
         node, port = self._dest[wid]
         if node < 0:
             self.host_stream._rx += data
+            self.host_deliveries += 1
             self._pump_host()
             return
         if self.running[node]:
@@ -366,25 +347,10 @@ class Chain:
         self._drain(node)
 
     def _pump_host(self) -> None:
-        if self.host_mode == "raw":
-            return  # an outside program owns the byte stream (robomat sim --pty)
-        link = self.link
-        link.poll(self.now_us)
-        if link.stats["rx_frames"] != self._host_rx_frames:
-            self._host_rx_frames = link.stats["rx_frames"]
-            self.host_last_rx_us = self.now_us
-        while True:
-            payload = link.recv()
-            if payload is None:
-                break
-            try:
-                msg = P.decode_message(payload)
-            except InputError:
-                msg = P.Message("UNDECODABLE", {"payload": payload})
-            if msg.name != "HEARTBEAT":  # its arrival (above) is all it carries
-                self.inbox.append(msg)
-        while self._host_out and link.can_send():
-            link.send(self._host_out.popleft(), self.now_us)
+        """The host reads as bytes arrive and keeps its retransmission timer, as a host
+        with a reader thread would (an outside program does its own: host="raw")."""
+        if self.beam is not None:
+            self.beam.poll()
 
     # ------------------------------------------------------------------ the scheduler
     def _tick(self) -> None:
@@ -427,8 +393,8 @@ class Chain:
         if self._next_tick <= now:
             self._tick()
 
-    def run(self, dt_s: float) -> None:
-        """Run for ``dt_s`` simulated seconds."""
+    def run(self, dt_s: float, until: Callable[[], bool] | None = None) -> None:
+        """Run for ``dt_s`` simulated seconds (less, as soon as ``until()`` holds)."""
         end = self.now_us + int(round(dt_s * 1e6))
         while True:
             t = min([self._next_tick] + [a[0] for a in self._arrivals[:1]]
@@ -436,6 +402,8 @@ class Chain:
             if t > end:
                 break
             self.step()
+            if until is not None and until():
+                return
         self.now_us = max(self.now_us, end)
 
     def run_until(self, pred: Callable[[], bool], timeout_s: float, what: str = "") -> None:
@@ -464,240 +432,6 @@ class Chain:
     def reset(self, i: int, at_s: float | None = None) -> None:
         """Node i restarts (rm_node_init) now or at ``at_s``; bytes in flight to it are lost."""
         self._schedule("reset", i, at_s)
-
-    # ------------------------------------------------------------------ host side
-    def send(self, name: str, **fields: Any) -> None:
-        """Send one message from the host (queued while the link window is full)."""
-        payload = P.encode_message(name, fields)
-        if self._host_first_tx_us is None:
-            self._host_first_tx_us = self.now_us
-        if not self._host_out and self.link.can_send():
-            self.link.send(payload, self.now_us)
-        else:
-            self._host_out.append(payload)
-
-    def wait_for(self, name: str, pred: Callable[[P.Message], bool] | None = None,
-                 timeout_s: float | None = None, start: int | None = None) -> P.Message:
-        """The first message ``name`` (matching ``pred``) in the inbox from index ``start``
-        on (default: messages that arrive from now), running the chain until it comes.
-
-        :class:`ChainFault` as soon as a node is reported lost or restarted (or node 0
-        falls silent or boots again, which the host sees itself): the awaited message
-        may then never come. :class:`SimTimeout` after ``timeout_s`` simulated seconds
-        (default: :meth:`request_limit_s`, a backstop the firmware's own watchdogs beat).
-        """
-        if timeout_s is None:
-            timeout_s = self.request_limit_s()
-        pos = len(self.inbox) if start is None else start
-        found: list[P.Message] = []
-        what = f"{name} at the host"
-        silence_us = timing.lost_after_us()
-
-        def seen() -> bool:
-            nonlocal pos
-            while pos < len(self.inbox):
-                m = self.inbox[pos]
-                pos += 1
-                if m.name == name and (pred is None or pred(m)):
-                    found.append(m)
-                    return True
-                self._raise_if_broken(m, what, pos - 1)
-            self.check_host_liveness(what, silence_us)
-            return False
-
-        self.run_until(seen, timeout_s, what)
-        return found[0]
-
-    def check_host_liveness(self, what: str, silence_us: int | None = None) -> None:
-        """:class:`ChainFault` if node 0 has been silent for the nodes' own silence
-        (it sends a HEARTBEAT every half second): the host watches node 0 as node 1
-        does, since node 1's report of it could not get past node 0."""
-        quiet_since = self.host_last_rx_us if self._host_rx_frames else self._host_first_tx_us
-        limit = timing.lost_after_us() if silence_us is None else silence_us
-        if quiet_since is not None and self.now_us - quiet_since >= limit:
-            raise ChainFault(0, HOST, NEIGHBOUR_LOST, what)
-
-    def request_limit_s(self) -> float:
-        """Backstop of a request's round trip: a lost node is reported within the
-        silence, and a request crosses at most as many hops as a pass pair."""
-        return (timing.lost_after_us() + timing.ik_watchdog_us(self.n)) / 1e6
-
-    def _raise_if_broken(self, m: P.Message, what: str, index: int) -> None:
-        """A wait cannot end well once a node is lost or restarted: say which, now."""
-        if _is_node_fault(m):
-            raise ChainFault(int(m["value"]), int(m["node"]), int(m["code"]), what, index)
-        if m.name == "BOOT" and self._enumerated:
-            raise ChainFault(0, HOST, NEIGHBOUR_RESET, what)
-
-    def _request(self, name: str, reply: str, node: int, timeout_s: float | None = None,
-                 **fields: Any) -> P.Message:
-        start = len(self.inbox)
-        self.send(name, dst=node, **fields)
-        return self.wait_for(reply, lambda m: m["node"] == node
-                             and (reply != "ERROR" or m["request"] == P.layout(name).id),
-                             timeout_s, start)
-
-    def faults(self) -> list[P.Message]:
-        """Every FAULT_REPORT the host received so far."""
-        return [m for m in self.inbox if m.name == "FAULT_REPORT"]
-
-    # ------------------------------------------------------------------ commands
-    def enumerate(self, timeout_s: float | None = None) -> int:
-        """ENUM_ASSIGN(0) into node 0; returns n from the ENUM_COUNT that comes back."""
-        start = len(self.inbox)
-        self.send("ENUM_ASSIGN", index=0)
-        limit = (timeout_s if timeout_s is not None
-                 else timing.enumeration_limit_us(self.n) / 1e6)
-        count = int(self.wait_for("ENUM_COUNT", None, limit, start)["count"])
-        self._enumerated = True
-        return count
-
-    def ping(self, i: int, token: int = 0x1234) -> P.Message:
-        return self._request("PING", "PONG", i, token=token)
-
-    def version(self, i: int) -> P.Message:
-        return self._request("VERSION_REQUEST", "VERSION_REPORT", i)
-
-    def telemetry(self, i: int) -> P.Message:
-        return self._request("TELEMETRY_REQUEST", "TELEMETRY", i)
-
-    def clear_faults(self, i: int) -> int:
-        return int(self._request("FAULT_CLEAR", "ERROR", i)["code"])
-
-    def set_phase(self, phase: str | int) -> None:
-        """Broadcast SHAPE_PHASE: 'hold', 'positive', 'negative' or 'direct' (or 0..3)."""
-        value = PHASES.get(phase) if isinstance(phase, str) else int(phase)
-        if value is None or value not in PHASES.values():
-            raise InputError(f"phase must be one of {', '.join(PHASES)}, got {phase!r}")
-        self.send("SHAPE_PHASE", dst=BROADCAST, phase=value)
-
-    def set_setpoint(self, i: int, kind: str, value: float = 0.0,
-                     wait: bool = True) -> int | None:
-        """SETPOINT for node i (or BROADCAST): kind 'off', 'kappa' [1/m] or 'temp' [C]."""
-        if kind not in SETPOINT_KINDS:
-            raise InputError(f"setpoint kind must be one of {', '.join(SETPOINT_KINDS)}, "
-                             f"got {kind!r}")
-        raw = int(round(value * Q16))
-        if wait and i != BROADCAST:
-            return int(self._request("SETPOINT", "ERROR", i, kind=SETPOINT_KINDS[kind],
-                                     value=raw)["code"])
-        self.send("SETPOINT", dst=i, kind=SETPOINT_KINDS[kind], value=raw)
-        return None
-
-    def upload_calibration(self, i: int, direction: int,
-                           points: Iterable[tuple[float, float]]) -> int:
-        """Upload (temperature C, kappa 1/m) points for direction 0 (positive) or 1
-        (negative) to node i; returns the node's CALIB_COMMIT code (0 = accepted)."""
-        pts = [{"temp_c": int(round(t * 256)), "kappa": int(round(k * Q16))}
-               for t, k in points]
-        self.send("CALIB_BEGIN", dst=i, direction=direction, points=len(pts))
-        for s in range(0, len(pts), 8):
-            self.send("CALIB_POINTS", dst=i, direction=direction, start=s,
-                      points=pts[s:s + 8])
-        return int(self._request("CALIB_COMMIT", "ERROR", i, direction=direction,
-                                 points=len(pts))["code"])
-
-    def read_calibration(self, i: int, direction: int) -> list[tuple[float, float]]:
-        out: list[tuple[float, float]] = []
-        start = 0
-        while True:
-            m = self._request("CALIB_READ", "CALIB_DATA", i, direction=direction,
-                              start=start, count=8)
-            out += [(p["temp_c"] / 256.0, p["kappa"] / Q16) for p in m["points"]]
-            start += len(m["points"])
-            if not m["points"] or start >= m["total"]:
-                return out
-
-    def status_summary(self, token: int = 1, timeout_s: float | None = None) -> dict[str, Any]:
-        """One STATUS_SUMMARY of the whole chain (heating / reached / faulted counts and
-        the temperature range), aggregated node by node on its way to the host."""
-        start = len(self.inbox)
-        self.send("STATUS_REQUEST", token=token)
-        m = self.wait_for("STATUS_SUMMARY", lambda x: x["token"] == token, timeout_s, start)
-        out = dict(m.fields)
-        out["temp_min"] /= 256.0
-        out["temp_max"] /= 256.0
-        return out
-
-    def configure_ik(self, length: float, window: int = 3, **options: Any) -> None:
-        """Broadcast IK_CONFIG: element length [m], window and robomat.ik.IKOptions fields
-        (position_tolerance_m, orientation_tolerance_rad, theta_max, max_step_rad, damping,
-        local_iterations, max_iterations, stall_iterations)."""
-        from ..beamlink import ik_config_fields  # the one encoding of IK_CONFIG
-
-        self.send("IK_CONFIG", dst=BROADCAST, **ik_config_fields(length, window, **options))
-
-    def solve(self, goal: Any, length: float | None = None, window: int = 3,
-              planar: bool = False, position_only: bool = False,
-              timeout_s: float | None = None, **options: Any) -> SolveResult:
-        """Solve the IK on the nodes for a 4x4 goal pose, from their committed values.
-
-        Sends IK_CONFIG (broadcast) and IK_GOAL, waits for IK_STATUS (or a neighbour fault:
-        then the status is "aborted"); :class:`SimTimeout` if neither comes within
-        ``timeout_s`` simulated seconds (default: 2 s + 1 s per node).
-        """
-        if length is None:
-            length = self.length_m
-        if length is None:
-            raise InputError("solve needs the element length (length=, or Chain(length_m=))")
-        g = np.asarray(goal, dtype=float)
-        if g.shape != (4, 4) or not np.all(np.isfinite(g)):
-            raise InputError("goal must be a finite 4x4 pose")
-        from ..beamlink import ik_config_fields
-
-        max_sweeps = ik_config_fields(length, min(window, self.n), **options)["max_sweeps"]
-        self.configure_ik(length, min(window, self.n), **options)
-        quat, pos = ik.pose_to_wire(g)
-        if np.max(np.abs(pos)) >= 32767.0:
-            raise InputError("goal position outside the Q16.16 range")
-        wall = time.perf_counter()
-        t0 = self.now_us
-        before = (self.wire_ik_frames, self.wire_ik_bytes, self.wire_tx_bytes,
-                  self._node_field("ik_messages"))
-        start = len(self.inbox)
-        self.send("IK_GOAL", quat=[max(-(1 << 30), min(1 << 30, int(round(q * Q30))))
-                                   for q in quat],
-                  pos=[int(round(p * Q16)) for p in pos],
-                  flags=(1 if planar else 0) | (2 if position_only else 0))
-        # A backstop only: node 0 ends every pass pair within its watchdog (status
-        # aborted), and a lost or restarted node is reported sooner still (below).
-        limit = (timeout_s if timeout_s is not None
-                 else (max_sweeps + 1) * timing.ik_watchdog_us(self.n) / 1e6)
-        reason = ""
-        fault: ChainFault | None = None
-        try:
-            m = self.wait_for("IK_STATUS", None, limit, start)
-            status = STATUS_NAMES.get(m["status"], "?")
-            sweeps = int(m["sweeps"])
-            error = m["error"] / Q24 if m["error"] != 0xFFFFFFFF else math.inf
-            if status == "aborted":
-                # Node 0 aborts as it relays a neighbour's FAULT_REPORT, which then
-                # follows IK_STATUS on the same link: give it a moment to arrive.
-                self.run(0.1)
-                lost = [(k, x) for k, x in enumerate(self.inbox) if k >= start
-                        and _is_node_fault(x)]
-                if lost:
-                    k, x = lost[0]
-                    fault = ChainFault(int(x["value"]), int(x["node"]), int(x["code"]),
-                                       "IK_STATUS at the host", k)
-                    reason = str(fault)
-                else:
-                    reason = (f"node 0 gave the solve up after sweep {sweeps}: no pass pair "
-                              f"came back within its watchdog "
-                              f"({timing.ik_watchdog_us(self.n) / 1e6:g} s) and no node "
-                              f"reported a fault")
-        except ChainFault as exc:  # a node died or restarted: the solve cannot finish
-            status, sweeps, error, reason, fault = "aborted", 0, math.inf, str(exc), exc
-        faults = [x for x in self.inbox[start:] if x.name == "FAULT_REPORT"]
-        return SolveResult(
-            kappa=self.kappa(), tau=self.tau(), status=status,
-            sweeps=sweeps, error=error, sim_time_s=(self.now_us - t0) / 1e6,
-            wall_time_s=time.perf_counter() - wall,
-            messages_per_node=self.wire_ik_frames - before[0],
-            bytes_per_node=self.wire_ik_bytes - before[1],
-            wire_bytes_per_node=self.wire_tx_bytes - before[2],
-            payload_messages_per_node=self._node_field("ik_messages") - before[3],
-            faults=faults, reason=reason, fault=fault)
 
     # ------------------------------------------------------------------ hardware & state
     def _node_field(self, name: str) -> np.ndarray:
@@ -769,9 +503,10 @@ class Chain:
             for port in per.values():
                 for k, v in port.items():
                     tot[k] += v
-        for k, v in self.link.stats.items():
-            if k in tot:
-                tot[k] += v
+        if self.beam is not None:
+            for k, v in self.beam.link.stats.items():
+                if k in tot:
+                    tot[k] += v
         return tot
 
     def wire_stats(self) -> dict[str, dict[str, Any]]:
@@ -791,3 +526,51 @@ class Chain:
                  "ik_bytes", "forwarded", "dropped")
         return [{k: int(getattr(self.nodes[i].stats, k)) for k in names}
                 for i in range(self.n)]
+
+
+def solve(chain: Chain, goal: Any, length: float | None = None, window: int = 3,
+          planar: bool = False, position_only: bool = False,
+          timeout_s: float | None = None, **options: Any) -> SolveResult:
+    """Solve the IK on the simulated nodes for a 4x4 goal pose, from their committed
+    values: ``chain.beam``'s IK_CONFIG and :meth:`~robomat.beamlink.Beam.goal` (the one
+    request path), with what the chain counted on its wires meanwhile.
+
+    ``length`` defaults to ``chain.length_m``; status "aborted" when a node broke the
+    solve (the reason and the :class:`ChainFault`, if one, are in the result);
+    ``timeout_s`` (simulated) defaults to :meth:`Chain.solve_limit_s`, a backstop.
+    """
+    beam = chain.beam
+    if beam is None or beam.journal is None:
+        raise InputError("solve needs the chain's own host client (Chain(host='beam'))")
+    if length is None:
+        length = chain.length_m
+    if length is None:
+        raise InputError("solve needs the element length (length=, or Chain(length_m=))")
+    g = np.asarray(goal, dtype=float)
+    if g.shape != (4, 4) or not np.all(np.isfinite(g)):
+        raise InputError("goal must be a finite 4x4 pose")
+    from ..beamlink import ik_config_fields
+
+    max_sweeps = ik_config_fields(length, min(window, chain.n), **options)["max_sweeps"]
+    quat, pos = ik.pose_to_wire(g)
+    if np.max(np.abs(pos)) >= 32767.0:
+        raise InputError("goal position outside the Q16.16 range")
+    beam.configure_ik(length, window, **options)
+    wall = time.perf_counter()
+    t0 = chain.now_us
+    before = (chain.wire_ik_frames, chain.wire_ik_bytes, chain.wire_tx_bytes,
+              chain._node_field("ik_messages"))
+    start = len(beam.journal)
+    limit = chain.solve_limit_s(max_sweeps) if timeout_s is None else timeout_s
+    status = beam.goal(quat, pos, planar=planar, position_only=position_only,
+                       timeout_s=limit)
+    return SolveResult(
+        kappa=chain.kappa(), tau=chain.tau(), status=status.status,
+        sweeps=status.sweeps, error=status.error, sim_time_s=(chain.now_us - t0) / 1e6,
+        wall_time_s=time.perf_counter() - wall,
+        messages_per_node=chain.wire_ik_frames - before[0],
+        bytes_per_node=chain.wire_ik_bytes - before[1],
+        wire_bytes_per_node=chain.wire_tx_bytes - before[2],
+        payload_messages_per_node=chain._node_field("ik_messages") - before[3],
+        faults=[m for m in beam.journal[start:] if m.name == "FAULT_REPORT"],
+        reason=status.reason, fault=status.fault)

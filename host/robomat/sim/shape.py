@@ -36,21 +36,21 @@ import numpy as np
 
 from .. import calibration as calib
 from .. import kinematics as kin
-from ..beamlink import ERROR_NAMES
+from ..beamlink import ERROR_NAMES, NEIGHBOUR_RESET, Beam, NodeRefused
 from ..errors import InputError, LinkError, NodeFault, RobomatError
 from ..plant import BeamPlant, weight_tension_n
 from ..tendon import TendonPair
 from .chain import (
     HOST,
-    NEIGHBOUR_RESET,
     NODE_FAULTS,
     Chain,
     ChainFault,
-    SimTimeout,
     SolveResult,
+    solve,
 )
 
 DIRECTIONS = (("positive", 1, 0), ("negative", -1, 1))   # (phase, sign, table index)
+CALIB_DIRECTIONS = {index: name for name, _, index in DIRECTIONS}
 #: FAULT_REPORT codes: the heater's (rm_heater.h) and the node's (shared/protocol.json).
 FAULT_NAMES = {1: "over-temperature (MAXTEMP)", 2: "thermistor open", 3: "thermistor shorted",
                4: "stale temperature reading", 5: "no temperature rise after a setpoint",
@@ -194,13 +194,27 @@ class BeamSim:
         self._steps: list[tuple[int, str]] = [(0, "start-up")]
         self.on_step = on_step  # called as each step begins (fault drills hook in here)
 
+    @property
+    def beam(self) -> Beam:
+        """The host's client on the chain's base node (the one request path)."""
+        if self.chain.beam is None:
+            raise InputError("this chain's host end belongs to an outside program (raw)")
+        return self.chain.beam
+
+    @property
+    def journal(self) -> list[Any]:
+        """Every message the host received, in order (empty while an outside program
+        owns the host end)."""
+        beam = self.chain.beam
+        return [] if beam is None or beam.journal is None else beam.journal
+
     # ------------------------------------------------------------------ naming failures
     @contextmanager
     def during(self, step: str) -> Iterator[None]:
         """Run one step of the run; any failure in it becomes a :class:`NodeFault` whose
         one line names the node and who noticed it, from the reports the host received,
         or else what was awaited and the links' counters."""
-        self._steps.append((len(self.chain.inbox), step))
+        self._steps.append((len(self.journal), step))
         try:
             if self.on_step is not None:
                 self.on_step(step)
@@ -221,7 +235,7 @@ class BeamSim:
     def _hold(self) -> None:
         """Ask every node still reachable to stop heating (a failed run ends cold)."""
         try:
-            self.chain.set_phase("hold")
+            self.beam.shape_phase("hold")
         except RobomatError:
             pass  # the host link itself is gone: the nodes' own liveness turns them off
 
@@ -254,7 +268,7 @@ class BeamSim:
         """One phrase per fault so far, with the step it was noticed in; a node that both
         its neighbours report is named once, with both of them."""
         groups: dict[tuple[Any, ...], list[int]] = {}
-        for k, m in enumerate(self.chain.inbox):
+        for k, m in enumerate(self.journal):
             if m.name != "FAULT_REPORT":
                 continue
             f = dict(m.fields)
@@ -312,8 +326,8 @@ class BeamSim:
         to the first node whose tip port is known down, so two passes that agree (and
         agree with the beam) are a count no late frame made up."""
         with self.during("enumeration"):
-            first = self.chain.enumerate()
-            second = self.chain.enumerate()
+            first = self.beam.enumerate()
+            second = self.beam.enumerate()
             if first != second or second != self.n:
                 raise RunFailure(self.failure_line(
                     f"enumeration counted {first} then {second} nodes, expected {self.n}: "
@@ -350,8 +364,13 @@ class BeamSim:
         UPLOAD_TRIES times. A lost node ends the wait at once (ChainFault) instead."""
         for attempt in range(UPLOAD_TRIES):
             try:
-                code = self.chain.upload_calibration(i, table_index, points)
-            except SimTimeout:
+                self.beam.calib_upload(i, CALIB_DIRECTIONS[table_index], points)
+                code = 0
+            except ChainFault:
+                raise
+            except NodeRefused as exc:
+                code = exc.code
+            except LinkError:
                 if attempt == UPLOAD_TRIES - 1:
                     raise
                 self.upload_retries += 1
@@ -365,7 +384,7 @@ class BeamSim:
         """IK on the MCUs; planar (the tabletop beam) unless asked otherwise."""
         self._say("goal sent; solving the IK on the simulated MCUs")
         with self.during("the IK"):
-            result = self.chain.solve(goal, self.length_m, planar=planar, **options)
+            result = solve(self.chain, goal, self.length_m, planar=planar, **options)
             if result.fault is not None:
                 raise result.fault
             if result.status == "aborted":
@@ -375,13 +394,13 @@ class BeamSim:
         return result
 
     def _summary(self) -> dict[str, Any]:
-        return self.chain.status_summary()
+        return self.beam.status_summary()
 
     def check_faults(self, what: str) -> None:
         """Raise NodeFault naming every node a FAULT_REPORT has named so far, or node 0
         if the host has not heard from it for the nodes' silence."""
-        self.chain.check_host_liveness(what)
-        if self.chain.faults():
+        self.beam.check_silence(what)
+        if self.fault_list():
             self._hold()
             raise RunFailure("; ".join(self.named_faults()))
 
@@ -404,7 +423,7 @@ class BeamSim:
         return False
 
     def fault_list(self) -> list[dict[str, Any]]:
-        return [dict(m.fields) for m in self.chain.faults()]
+        return [dict(m.fields) for m in self.journal if m.name == "FAULT_REPORT"]
 
     def change_shape(self, goal: np.ndarray, ik_result: SolveResult) -> ShapeReport:
         opts = self.options
@@ -422,7 +441,7 @@ class BeamSim:
             with self.during(f"heating ({phase})"):
                 state = self.tendons.pull(sign, load_n, timeout_s=30.0)
                 report.tension_n = state.tension_n
-                self.chain.set_phase(phase)
+                self.beam.shape_phase(phase)
                 # "heating" counts nodes with a temperature target, "reached" those of
                 # them at it: a target below room temperature heats nothing and counts in
                 # neither.
@@ -436,7 +455,7 @@ class BeamSim:
                     self.advance(opts.hold_s)
                     self.check_faults(f"the hold ({phase})")
             with self.during(f"cooling ({phase})"):
-                self.chain.set_phase("hold")
+                self.beam.shape_phase("hold")
                 locked = self._wait_phase(lambda s: s["temp_max"] < opts.lock_c,
                                           opts.phase_timeout_s, f"cooling ({phase})")
             if locked:
@@ -472,7 +491,7 @@ def upload_and_verify(cal: calib.Calibration, seed: int = 0) -> dict[str, int]:
     mismatched = 0
     for i in range(cal.n):
         for direction, _, table_index in DIRECTIONS:
-            back = sim.chain.read_calibration(i, table_index)
+            back = sim.beam.calib_download(i, CALIB_DIRECTIONS[table_index])
             sent = cal.table(i, direction)
             if len(back) != len(sent) or any(
                     abs(a[0] - b[0]) > 1 / 256 + 1e-9 or abs(a[1] - b[1]) > 2e-3

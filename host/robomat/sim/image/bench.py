@@ -20,7 +20,7 @@ import numpy as np
 from ... import configurations
 from ... import kinematics as kin
 from ...errors import RobomatError
-from ..chain import Chain
+from ..chain import Chain, solve
 from .chain import ImageChain
 
 LENGTH_M = 0.05
@@ -56,13 +56,13 @@ def ik_equivalence(n: int = 10, names: str = "abcdefghij",
     for name, goal in ik_goals(n, names, three_d):
         planar = _planar(goal)
         host = Chain(n, length_m=LENGTH_M)
-        host.enumerate()
-        ref = host.solve(goal, planar=planar)
+        host.beam.enumerate()
+        ref = solve(host, goal, planar=planar)
         image = ImageChain(n, length_m=LENGTH_M)
-        image.enumerate()
+        image.beam.enumerate()
         before = image.executed_cycles()
         wall = time.perf_counter()
-        res = image.solve(goal, planar=planar)
+        res = solve(image, goal, planar=planar)
         wall = time.perf_counter() - wall
         cycles = image.executed_cycles() - before
         sweeps = max(res.sweeps, 1)

@@ -137,11 +137,11 @@ class ImageChain(Chain):
     def __init__(self, n: int, seed: int = 0, baud: int = 115200, latency_us: int = 50,
                  tick_us: int = 10_000,
                  link_faults: LinkFaults | dict[str, LinkFaults] | None = None,
-                 temp_c: float = 22.0, host: str = "link",
+                 temp_c: float = 22.0, host: str = "beam",
                  length_m: float | None = None, firmware: Path | str | None = None,
                  boot: bool = True) -> None:
-        if host not in ("link", "raw"):
-            raise InputError(f"host must be 'link' or 'raw', got {host!r}")
+        if host not in ("beam", "raw"):
+            raise InputError(f"host must be 'beam' or 'raw', got {host!r}")
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
             raise InputError(f"n must be an integer >= 1 node, got {n!r}")
         if tick_us <= 0:
@@ -256,9 +256,11 @@ class ImageChain(Chain):
         if self._next_tick <= now:
             self._tick()
 
-    def run(self, dt_s: float) -> None:
+    def run(self, dt_s: float, until: Callable[[], bool] | None = None) -> None:
         end = self.now_us + int(round(dt_s * 1e6))
         while self.now_us < end:
+            if until is not None and until():
+                return
             t = min([self._next_tick] + [a[0] for a in self._arrivals[:1]]
                     + [a[0] for a in self._actions[:1]])
             if t > end:
@@ -313,17 +315,11 @@ class ImageChain(Chain):
             mcu.uc.reg_write(A.UC_ARM_REG_PRIMASK, 0)
         mcu.sleeping = False
 
-    def solve(self, goal: Any, length: float | None = None, window: int = 3,
-              planar: bool = False, position_only: bool = False,
-              timeout_s: float | None = None, **options: Any) -> Any:
-        """Chain.solve with a longer default limit (5 s + 3 s per node): here the nodes
-        compute at 48 MHz, about 500,000 cycles (10 ms) per node and sweep at n = 10, one
-        node after the other, so configuration e's 40 sweeps take about 11 s of simulated
-        time instead of the host engine's 3.6 s."""
-        if timeout_s is None:
-            timeout_s = 5.0 + 3.0 * self.n
-        return super().solve(goal, length, window, planar, position_only, timeout_s,
-                             **options)
+    def solve_limit_s(self, max_sweeps: int) -> float:
+        """5 s + 3 s per node: here the nodes compute at 48 MHz, about 500,000 cycles
+        (10 ms) per node and sweep at n = 10, one node after the other, so configuration
+        e's 40 sweeps take about 11 s of simulated time instead of the host engine's 3.6 s."""
+        return 5.0 + 3.0 * self.n
 
     # ------------------------------------------------------------------ node state in SRAM
     def _member(self, *path: Any) -> Member:
