@@ -479,7 +479,13 @@ class Beam:
 
     def send(self, name: str, timeout_s: float | None = None, **fields: Any) -> None:
         """Send one message, waiting for room in the link window first."""
-        payload = proto.encode_message(name, fields)
+        self.send_payload(proto.encode_message(name, fields), timeout_s,
+                          f"{name} to {_describe(fields.get('dst', 0))}")
+
+    def send_payload(self, payload: bytes, timeout_s: float | None = None,
+                     what: str = "a payload") -> None:
+        """Send one encoded payload (any bytes: tests send garbage), waiting for room in
+        the link window first."""
         limit = self.timeout_s if timeout_s is None else timeout_s
         end_us = self.clock.now_us() + round(limit * 1e6)
         self._mark = self._rx_seq
@@ -493,9 +499,9 @@ class Beam:
                     return
             self.poll()
             if self.clock.now_us() > end_us:
-                raise LinkError(f"could not send {name} to {_describe(fields.get('dst', 0))}: "
-                                f"{proto.WINDOW} frames unacknowledged for {limit:g} s "
-                                f"on {self.url} (is the beam powered and connected?)")
+                raise LinkError(f"could not send {what}: {proto.WINDOW} frames unacknowledged "
+                                f"for {limit:g} s on {self.url} (is the beam powered and "
+                                "connected?)")
             self.clock.sleep(0.001)
 
     def _take(self, match: Callable[[proto.Message], bool]) -> proto.Message | None:
