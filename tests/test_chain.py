@@ -11,8 +11,9 @@ import pytest
 from robomat import configurations
 from robomat import kinematics as kin
 from robomat import protocol as P
+from robomat.errors import LinkError
 from robomat.firmware import solve_distributed, timing
-from robomat.sim import Chain, LinkFaults, SimTimeout
+from robomat.sim import Chain, LinkFaults, solve
 
 LENGTH = 0.05
 NEIGHBOUR_LOST, NEIGHBOUR_RESET = 8, 9
@@ -29,7 +30,7 @@ def random_goal(n: int, seed: int, planar: bool) -> tuple[np.ndarray, np.ndarray
 
 def solved_chain(n: int, **kw) -> Chain:
     chain = Chain(n, **kw)
-    assert chain.enumerate() == n
+    assert chain.beam.enumerate() == n
     return chain
 
 
@@ -47,7 +48,7 @@ def assert_agrees(res, ref) -> None:
 def test_configuration_c_agrees_exactly_with_solve_distributed():
     n = 10
     goal = configurations.get("c").goal(n, LENGTH)
-    res = solved_chain(n).solve(goal, LENGTH, window=3)
+    res = solve(solved_chain(n), goal, LENGTH, window=3)
     ref = solve_distributed(goal, n, LENGTH, window=3)
     assert res.converged and ref.converged
     assert_agrees(res, ref)
@@ -61,7 +62,7 @@ def test_random_goal_agrees_exactly_from_a_bent_start(planar):
     _, k0, t0 = random_goal(n, seed=99, planar=planar)
     chain = solved_chain(n)
     chain.set_state(k0 * 0.5, t0 * 0.5)
-    res = chain.solve(goal, LENGTH, window=3, planar=planar)
+    res = solve(chain, goal, LENGTH, window=3, planar=planar)
     ref = solve_distributed(goal, n, LENGTH, window=3, planar=planar,
                             kappa0=chain_start(k0 * 0.5), tau0=chain_start(t0 * 0.5))
     assert_agrees(res, ref)
@@ -78,8 +79,8 @@ def test_second_solve_starts_from_the_committed_shape():
     goal_a = configurations.get("a").goal(n, LENGTH)
     goal_c = configurations.get("c").goal(n, LENGTH)
     chain = solved_chain(n)
-    first = chain.solve(goal_a, LENGTH)
-    second = chain.solve(goal_c, LENGTH, window=2)
+    first = solve(chain, goal_a, LENGTH)
+    second = solve(chain, goal_c, LENGTH, window=2)
     ref = solve_distributed(goal_c, n, LENGTH, window=2, kappa0=first.kappa, tau0=first.tau)
     assert_agrees(second, ref)
 
@@ -89,7 +90,7 @@ def test_unreachable_goal_stalls_on_the_same_sweep(position_only):
     n = 10
     goal = np.eye(4)
     goal[:3, 3] = [0.2, 0.1, 0.6]  # beyond the 0.5 m beam
-    res = solved_chain(n).solve(goal, LENGTH, position_only=position_only)
+    res = solve(solved_chain(n), goal, LENGTH, position_only=position_only)
     ref = solve_distributed(goal, n, LENGTH, position_only=position_only)
     # the nodes only know they stalled; the float check calls it unreachable
     assert (res.status, ref.status) == ("local_minimum", "unreachable")
@@ -113,7 +114,7 @@ def test_messages_and_bytes_per_node_per_sweep_do_not_depend_on_n():
     for n in (10, 200):
         goal = configurations.get("c").goal(n, LENGTH)
         chain = solved_chain(n)
-        res = chain.solve(goal, LENGTH, window=3)
+        res = solve(chain, goal, LENGTH, window=3)
         assert res.converged
         assert chain.link_totals()["retransmits"] == 0  # clean links: every frame once
         interior = range(1, n - 3)  # the last nodes hand on shorter windows
@@ -136,9 +137,9 @@ def test_messages_and_bytes_per_node_per_sweep_do_not_depend_on_n():
 def test_lossy_links_converge_to_the_clean_answer(faults):
     n = 10
     goal = configurations.get("c").goal(n, LENGTH)
-    clean = solved_chain(n).solve(goal, LENGTH)
+    clean = solve(solved_chain(n), goal, LENGTH)
     chain = solved_chain(n, seed=3, link_faults=faults)
-    res = chain.solve(goal, LENGTH)
+    res = solve(chain, goal, LENGTH)
     assert res.converged and res.sweeps == clean.sweeps
     np.testing.assert_array_equal(res.kappa, clean.kappa)
     np.testing.assert_array_equal(res.tau, clean.tau)
@@ -156,9 +157,9 @@ def heating_chain(n: int) -> Chain:
     phase."""
     chain = solved_chain(n)
     for i in range(n):
-        assert chain.upload_calibration(i, 0, TABLE_POS) == 0
-    chain.set_setpoint(0xFFFF, "kappa", 5.0)
-    chain.set_phase("positive")
+        chain.beam.calib_upload(i, "positive", TABLE_POS)
+    chain.beam.set_setpoint(0xFFFF, "kappa", 5.0)
+    chain.beam.shape_phase("positive")
     chain.run(1.0)
     assert np.all(chain.duties() > 0)
     return chain
@@ -169,9 +170,9 @@ def test_a_node_that_stops_is_reported_and_every_heater_ends_off():
     chain.stop(5)
     silence_s = timing.lost_after_us() / 1e6
     chain.run(silence_s - 0.1)
-    assert chain.faults() == []  # not a moment before the silence is up
+    assert list(chain.beam.fault_reports) == []  # not a moment before the silence is up
     chain.run(0.2)
-    lost = {(m["node"], m["code"], m["value"]) for m in chain.faults()}
+    lost = {(f.node, f.code, f.value) for f in chain.beam.fault_reports}
     assert (4, NEIGHBOUR_LOST, 5) in lost  # the base side names the dead node
     chain.run(1.0)  # the next control step (0.5 s) of every node that heard the hold
     assert np.all(chain.duties() == 0.0)
@@ -183,7 +184,7 @@ def test_a_node_that_stops_mid_sweep_aborts_the_solve_in_bounded_time():
     goal = configurations.get("c").goal(n, LENGTH)
     chain = solved_chain(n)
     chain.stop(6, at_s=chain.now_s + 0.2)
-    res = chain.solve(goal, LENGTH)
+    res = solve(chain, goal, LENGTH)
     assert res.status == "aborted"
     assert res.reason == ("node 6 stopped answering (noticed by node 5, waiting for "
                           "IK_STATUS at the host)")
@@ -197,11 +198,11 @@ def test_a_node_reset_while_heating_is_reported_and_every_heater_ends_off():
     chain = heating_chain(n)
     chain.reset(4)
     chain.run(2.0)
-    resets = {(m["node"], m["code"], m["value"]) for m in chain.faults()}
+    resets = {(f.node, f.code, f.value) for f in chain.beam.fault_reports}
     assert (3, NEIGHBOUR_RESET, 4) in resets
     assert np.all(chain.duties() == 0.0)
     assert chain.nodes[4].index == 0xFFFF  # it forgot everything
-    assert chain.enumerate() == n  # and the chain recovers by enumerating again
+    assert chain.beam.enumerate() == n  # and the chain recovers by enumerating again
 
 
 def test_reset_during_ik_aborts():
@@ -209,7 +210,7 @@ def test_reset_during_ik_aborts():
     goal = configurations.get("f").goal(n, LENGTH)
     chain = solved_chain(n)
     chain.reset(4, at_s=chain.now_s + 0.15)
-    res = chain.solve(goal, LENGTH, timeout_s=10.0)
+    res = solve(chain, goal, LENGTH, timeout_s=10.0)
     assert res.status == "aborted"
     assert {(m["node"], m["code"], m["value"]) for m in res.faults} >= {(3, NEIGHBOUR_RESET, 4)}
 
@@ -218,8 +219,8 @@ def test_waiting_for_a_missing_answer_raises_in_simulated_time():
     chain = solved_chain(3)
     chain.stop(2)
     t0_s = chain.now_s
-    with pytest.raises(SimTimeout, match="PONG"):
-        chain._request("PING", "PONG", 2, timeout_s=0.5, token=1)
+    with pytest.raises(LinkError, match="timeout after 0.5 s waiting for PONG from node 2"):
+        chain.beam.ping(2, timeout_s=0.5)
     assert 0.5 <= chain.now_s - t0_s < 0.6
 
 
@@ -229,7 +230,7 @@ def test_waiting_for_a_missing_answer_raises_in_simulated_time():
 def run_digest(seed: int) -> tuple[str, np.ndarray]:
     faults = LinkFaults(corrupt=0.02, drop=0.02, duplicate=0.01, delay=0.01)
     chain = solved_chain(6, seed=seed, link_faults=faults)
-    res = chain.solve(configurations.get("b").goal(6, LENGTH), LENGTH)
+    res = solve(chain, configurations.get("b").goal(6, LENGTH), LENGTH)
     return chain.digest(), res.kappa
 
 
@@ -249,10 +250,10 @@ def test_bad_arguments_are_clear():
     with pytest.raises(ValueError, match="fault rate drop"):
         LinkFaults(drop=1.5)
     chain = Chain(2)
-    with pytest.raises(ValueError, match="phase must be"):
-        chain.set_phase("sideways")
+    with pytest.raises(ValueError, match="shape phase 'sideways' must be one of"):
+        chain.beam.shape_phase("sideways")
     with pytest.raises(ValueError, match="goal must be"):
-        chain.solve(np.eye(3), LENGTH)
+        solve(chain, np.eye(3), LENGTH)
 
 
 # ------------------------------------------------------------------ plant hooks
@@ -272,8 +273,8 @@ def test_plant_hooks_read_and_write_every_node_per_tick():
     chain.run(1.0)
     assert len(ticks) == 100 and np.all(np.diff(ticks) == chain.tick_us)
     np.testing.assert_allclose(chain.temps_c(), [25, 28, 31, 34, 37], atol=0.1)
-    chain.set_setpoint(0xFFFF, "temp", 50.0)
-    chain.set_phase("direct")
+    chain.beam.set_setpoint(0xFFFF, "temp", 50.0)
+    chain.beam.shape_phase("direct")
     chain.run(1.0)
     # all below target - 8 C (the PID band): full allowed power everywhere
     np.testing.assert_allclose(chain.duties(), 13653 / 32768)
@@ -292,26 +293,27 @@ def test_raw_host_mode_hands_the_byte_stream_out():
         while (m := host.recv_message()) is not None:
             got.append(m)
     assert [m["count"] for m in got if m.name == "ENUM_COUNT"] == [2]
-    assert chain.inbox == []  # the chain's own host link stayed out of it
+    assert chain.beam is None  # no client of the chain's own took any of it
 
 
 def test_a_second_goal_while_solving_is_refused_and_the_first_completes():
     n = 10
     goal = configurations.get("c").goal(n, LENGTH)
     chain = solved_chain(n)
-    start = len(chain.inbox)
-    chain.configure_ik(LENGTH)
+    start = len(chain.beam.journal)
+    chain.beam.configure_ik(LENGTH)
     goal_msg = {"quat": [1 << 30, 0, 0, 0], "pos": [0, 0, int(0.4 * 65536)], "flags": 0}
     sent = []
 
     def interfere(ch: Chain) -> None:
         if not sent and ch.nodes[0].state == 3:  # RM_NODE_IK: node 0 is solving
-            ch.send("IK_GOAL", **goal_msg)
+            ch.beam.send("IK_GOAL", **goal_msg)
             sent.append(ch.now_us)
 
     chain.on_tick = interfere
-    res = chain.solve(goal, LENGTH)
+    res = solve(chain, goal, LENGTH)
     chain.on_tick = None
-    refused = [m for m in chain.inbox[start:] if m.name == "ERROR" and m["request"] == 8]
+    refused = [m for m in chain.beam.journal[start:]
+               if m.name == "ERROR" and m["request"] == 8]
     assert [m["code"] for m in refused] == [-6]  # RM_ERR_FULL: one solve at a time
     assert_agrees(res, solve_distributed(goal, n, LENGTH))
