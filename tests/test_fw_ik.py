@@ -147,13 +147,13 @@ def test_simulated_mcus_escape_the_stall_bit_for_bit():
     """The escape lives in the C node step, so the simulated chain of MCUs (rm_node over
     the wire) takes it on the same sweep and ends in the same values as solve_distributed;
     the Python stepwise driver too."""
-    from robomat.sim import Chain
+    from robomat.sim import Chain, solve
 
     n = 10
     goal = configurations.get("d").goal(n, LENGTH)
     chain = Chain(n)
-    assert chain.enumerate() == n
-    res = chain.solve(goal, LENGTH)
+    assert chain.beam.enumerate() == n
+    res = solve(chain, goal, LENGTH)
     ref = fk.solve_distributed(goal, n, LENGTH)
     step = fk.solve_distributed_stepwise(goal, n, LENGTH)
     assert res.status == ref.status == step.status == "converged"

@@ -53,8 +53,8 @@ def beam_holding(setpoint_c: float, seconds: float) -> tuple[BeamSim, Recorder]:
     sim = BeamSim(3, seed=1)
     assert sim.enumerate() == 3
     rec = Recorder(sim)
-    assert sim.chain.set_setpoint(NODE, "temp", setpoint_c) == 0
-    sim.chain.set_phase("direct")
+    sim.beam.set_setpoint(NODE, "temp", setpoint_c)
+    sim.beam.shape_phase("direct")
     sim.advance(seconds)
     return sim, rec
 
@@ -69,12 +69,12 @@ def run_until_fault(sim: BeamSim, rec: Recorder, limit_s: float) -> dict[str, An
 
 
 def assert_latched_until_cleared(sim: BeamSim, rec: Recorder, code: int) -> None:
-    reports = [m for m in sim.chain.faults() if m["node"] == NODE]
+    reports = [m for m in sim.fault_list() if m["node"] == NODE]
     assert [m["code"] for m in reports] == [code]  # reported once
     sim.advance(120.0)  # two minutes later: still latched, the heater still off
     assert rec.duty_after_fault and max(rec.duty_after_fault) == 0.0
-    assert sim.chain.telemetry(NODE)["faults"] & (1 << code)
-    assert sim.chain.clear_faults(NODE) == 0  # RM_OK: nothing observable persists
+    assert sim.beam.telemetry([NODE])[NODE].faults & (1 << code)
+    sim.beam.clear_fault(NODE)  # RM_OK (no NodeRefused): nothing observable persists
     assert sim.chain.nodes[NODE].heater.fault == 0
 
 

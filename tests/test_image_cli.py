@@ -14,7 +14,7 @@ import pytest
 
 from robomat import configurations
 from robomat.errors import InputError
-from robomat.sim import Chain
+from robomat.sim import Chain, solve
 from robomat.sim.image import cached_image, ensure_firmware
 from robomat.sim.image import cli as image_cli
 
@@ -34,8 +34,8 @@ def test_image_and_host_engines_give_the_same_ik_and_say_which_ran():
     assert a["heaters_off"]
     # the host engine as robomat sim --ik-only runs it (its own CLI path is test_sim's)
     host = Chain(3, length_m=0.05)
-    host.enumerate()
-    ref = host.solve(configurations.get("c").goal(3, 0.05), planar=False)
+    host.beam.enumerate()
+    ref = solve(host, configurations.get("c").goal(3, 0.05), planar=False)
     assert a["ik"]["kappa"] == ref.kappa.tolist() and a["ik"]["sweeps"] == ref.sweeps
     ns = argparse.Namespace(engine="host", firmware=None, bus="uart")
     assert image_cli.beam_sim_factory(ns, Chain) is Chain

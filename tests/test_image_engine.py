@@ -18,7 +18,7 @@ from elftools.elf.elffile import ELFFile
 
 from robomat import kinematics as kin
 from robomat.paths import build_dir
-from robomat.sim import Chain
+from robomat.sim import Chain, solve
 from robomat.sim.image import ImageChain, ensure_firmware
 from robomat.sim.image.mcu import Mcu
 from robomat.sim.image.peripherals import UnimplementedRegister
@@ -43,9 +43,9 @@ def test_three_node_ik_equals_the_host_engine_bit_for_bit(firmware):
     goals = [(goal_of([3.0, -2.0, 4.0], [0.0, 0.0, 0.0]), True),
              (goal_of([2.0, 3.0, -1.5], [0.3, -0.4, 0.2]), False)]
     host, image = Chain(3, length_m=LENGTH), ImageChain(3, length_m=LENGTH, firmware=firmware)
-    assert host.enumerate() == image.enumerate() == 3
+    assert host.beam.enumerate() == image.beam.enumerate() == 3
     for goal, planar in goals:
-        a, b = host.solve(goal, planar=planar), image.solve(goal, planar=planar)
+        a, b = solve(host, goal, planar=planar), solve(image, goal, planar=planar)
         assert a.converged and b.converged
         assert (a.sweeps, a.status) == (b.sweeps, b.status)
         np.testing.assert_array_equal(a.kappa, b.kappa)
@@ -68,8 +68,8 @@ def test_a_corrupted_window_solve_changes_the_answer_or_faults(firmware, tmp_pat
                    for k in (4, 3, 5)]
     goal = goal_of([3.0, -2.0, 4.0], [0.0] * 3)
     good = ImageChain(3, length_m=LENGTH, firmware=firmware)
-    good.enumerate()
-    ref = good.solve(goal, planar=True)
+    good.beam.enumerate()
+    ref = solve(good, goal, planar=True)
     outcomes = []
     for k, off in enumerate(offsets):
         bad = bytearray(data)
@@ -77,9 +77,9 @@ def test_a_corrupted_window_solve_changes_the_answer_or_faults(firmware, tmp_pat
         path = tmp_path / f"corrupt{k}.elf"
         path.write_bytes(bytes(bad))
         chain = ImageChain(3, length_m=LENGTH, firmware=path)
-        chain.enumerate()
+        chain.beam.enumerate()
         try:
-            res = chain.solve(goal, planar=True, timeout_s=3.0)
+            res = solve(chain, goal, planar=True, timeout_s=3.0)
         except Exception as exc:  # noqa: BLE001 - a hang or a fault is an accepted outcome
             outcomes.append(f"no answer: {exc}")
         else:
@@ -92,11 +92,11 @@ def test_a_corrupted_window_solve_changes_the_answer_or_faults(firmware, tmp_pat
 
 def heating_chain(n: int, firmware) -> ImageChain:
     chain = ImageChain(n, length_m=LENGTH, firmware=firmware)
-    assert chain.enumerate() == n
+    assert chain.beam.enumerate() == n
     for i in range(n):
-        assert chain.upload_calibration(i, 0, TABLE_POS) == 0
-    chain.set_setpoint(0xFFFF, "kappa", 5.0)
-    chain.set_phase("positive")
+        chain.beam.calib_upload(i, "positive", TABLE_POS)
+    chain.beam.set_setpoint(0xFFFF, "kappa", 5.0)
+    chain.beam.shape_phase("positive")
     chain.run(0.6)
     assert np.all(chain.duties() > 0)
     return chain
@@ -125,18 +125,18 @@ def test_a_hung_main_loop_loses_its_heater_then_the_watchdog_resets_it(firmware)
     board = chain.image.layout("rm_board_t")[("reset_by_watchdog",)]
     assert mcu.uc.mem_read(chain.image.symbol("board_state") + board.offset, 1)[0] == 1
     assert chain.nodes[1].index == 0xFFFF  # it forgot everything (read from its SRAM)
-    resets = {(m["node"], m["code"], m["value"]) for m in chain.faults()}
+    resets = {(f.node, f.code, f.value) for f in chain.beam.fault_reports}
     assert (0, NEIGHBOUR_RESET, 1) in resets or (2, NEIGHBOUR_RESET, 1) in resets
     assert chain.duties()[1] == 0.0
-    assert chain.enumerate() == 3  # and the chain recovers
+    assert chain.beam.enumerate() == 3  # and the chain recovers
 
 
 def test_stack_high_water_is_within_the_static_bound(firmware):
     chain = ImageChain(2, length_m=LENGTH, firmware=firmware)
-    chain.enumerate()
+    chain.beam.enumerate()
     for i in range(2):
-        assert chain.upload_calibration(i, 0, TABLE_POS) == 0
-    chain.solve(goal_of([3.0, -2.0], [0.0, 0.0]), planar=True)
+        chain.beam.calib_upload(i, "positive", TABLE_POS)
+    solve(chain, goal_of([3.0, -2.0], [0.0, 0.0]), planar=True)
     budget = json.loads((build_dir() / "fw" / "budget.json").read_text())
     static = budget["analysis"]["stack"]
     used = chain.stack_high_water_bytes()
@@ -197,8 +197,8 @@ def test_the_same_arguments_repeat_the_run_byte_for_byte(firmware):
     runs = []
     for _ in range(2):
         chain = ImageChain(2, seed=5, length_m=LENGTH, firmware=firmware)
-        chain.enumerate()
-        chain.ping(1)
+        chain.beam.enumerate()
+        chain.beam.ping(1)
         runs.append((chain.digest(), chain.now_us, chain.executed_cycles().tolist()))
     assert runs[0] == runs[1]
     assert runs[0][2][0] > 0
