@@ -361,16 +361,6 @@ def test_end_to_end_against_the_c_nodes() -> None:
         beam.close()
 
 
-def _sim_serve_available() -> bool:
-    import importlib.util
-
-    try:
-        return importlib.util.find_spec("robomat.sim.serve") is not None
-    except ImportError:
-        return False
-
-
-@pytest.mark.skipif(not _sim_serve_available(), reason="robomat sim --pty not written yet")
 def test_console_against_robomat_sim_pty() -> None:
     """The real thing: `robomat sim --pty` in its own process, the console attached to the
     path it prints, as a user would."""
