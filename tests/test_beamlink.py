@@ -1,5 +1,6 @@
 """The host's link to a beam: Link over loop:// and socket://, retransmission through a lossy
-port, the Beam client against the fake beam, and the pty/TCP bridges."""
+port, the Beam client against the simulated C nodes (raw host end: the test's own Beam on
+simulated time), and the pty/TCP bridges."""
 
 from __future__ import annotations
 
@@ -7,14 +8,18 @@ import os
 import time
 from typing import Any
 
+import numpy as np
 import pytest
 import serial
 
+from robomat import _native
 from robomat import protocol as proto
-from robomat.beamlink import Beam, error_name, host_firmware_version, open_port
+from robomat.beamlink import Beam, NodeVersion, error_name, host_firmware_version, open_port
 from robomat.errors import InputError, LinkError, NodeFault
-from robomat.fakebeam import FakeBeam
-from robomat.ptybridge import PtyBridge, TcpBridge
+from robomat.firmware import solve_distributed
+from robomat.ptybridge import PtyBridge, StreamEndpoint, TcpBridge
+from robomat.sim import Chain, LinkFaults
+from robomat.sim.chain import SimClock
 
 
 class LossyPort:
@@ -40,45 +45,36 @@ class LossyPort:
         return self.port.write(data)
 
 
-class DirectPort:
-    """A FakeBeam wired straight to the host (no thread): reading advances its clock by the
-    real time elapsed. ``drop_every`` loses every k-th frame the host writes."""
+class Tap:
+    """The host's end of a simulated chain, keeping every message the host wrote (what
+    node 0 received, before the wire's faults)."""
 
-    def __init__(self, beam: FakeBeam, drop_every: int = 0) -> None:
-        self.beam = beam
-        self.drop_every = drop_every
-        self.writes = 0
-        self.lost = 0
-        self.name = "direct://fake"
-        self._last = time.monotonic()
-        self._rx = bytearray()
-
-    def _pump(self) -> None:
-        now = time.monotonic()
-        self.beam.advance(now - self._last)
-        self._last = now
-        self._rx += self.beam.read_available()
+    def __init__(self, stream: Any) -> None:
+        self.stream = stream
+        self.name = "sim://chain"
+        self.sent: list[proto.Message] = []
+        self._parser = proto.FrameParser()
 
     @property
     def in_waiting(self) -> int:
-        self._pump()
-        return len(self._rx)
+        return self.stream.in_waiting
 
     def read(self, size: int = 1) -> bytes:
-        data = bytes(self._rx[:size])
-        del self._rx[:size]
-        return data
+        return self.stream.read(size)
 
     def write(self, data: bytes) -> int:
-        self.writes += 1
-        if self.drop_every and self.writes % self.drop_every == 0:
-            self.lost += 1
-            return len(data)
-        self.beam.write(bytes(data))
-        return len(data)
+        for raw in self._parser.feed(data):
+            frame = proto.Frame.from_raw(raw)
+            if frame.kind == proto.DATA and frame.payload:
+                self.sent.append(proto.decode_message(frame.payload))
+        return self.stream.write(data)
 
     def close(self) -> None:
         pass
+
+
+def served(chain: Chain) -> StreamEndpoint:
+    return StreamEndpoint(chain.host_stream, chain.run)
 
 
 # --------------------------------------------------------------------------- link layer
@@ -125,9 +121,9 @@ def test_open_port_failure_is_one_link_error(tmp_path: Any) -> None:
         open_port(str(missing))
 
 
-def test_socket_url_against_fake_beam_server() -> None:
-    fake = FakeBeam(3)
-    with TcpBridge(fake) as bridge:
+def test_socket_url_against_a_served_chain() -> None:
+    chain = Chain(3, host="raw")
+    with TcpBridge(served(chain), speed=4.0) as bridge:
         assert bridge.url.startswith("socket://127.0.0.1:")
         with Beam(bridge.url, timeout_s=3.0) as beam:
             assert beam.enumerate() == 3
@@ -138,13 +134,14 @@ def test_socket_url_against_fake_beam_server() -> None:
         # a second client after the first hung up: the beam keeps running, link restarts
         with Beam(bridge.url, timeout_s=3.0) as beam:
             assert beam.enumerate() == 3
-    assert [m.name for m in fake.received].count("ENUM_ASSIGN") == 2
+            assert beam.ping(2) >= 0.0
+    assert chain.nodes[2].index == 2
 
 
 def test_spy_url_writes_a_hex_dump(tmp_path: Any) -> None:
-    fake = FakeBeam(2)
+    chain = Chain(2, host="raw")
     dump = tmp_path / "dump.txt"
-    with PtyBridge(fake) as bridge:
+    with PtyBridge(served(chain), speed=4.0) as bridge:
         with Beam(f"spy://{bridge.port}?file={dump}", timeout_s=3.0) as beam:
             assert beam.enumerate() == 2
     text = dump.read_text()
@@ -157,26 +154,33 @@ def test_spy_url_writes_a_hex_dump(tmp_path: Any) -> None:
 
 
 @pytest.fixture
-def fake() -> FakeBeam:
-    return FakeBeam(4, versions={2: (0, 0, 9)})
+def chain() -> Chain:
+    return Chain(4, host="raw")
 
 
 @pytest.fixture
-def beam(fake: FakeBeam) -> Beam:
-    return Beam(DirectPort(fake), timeout_s=2.0)
+def tap(chain: Chain) -> Tap:
+    return Tap(chain.host_stream)
 
 
-def test_enumerate_versions_ping(beam: Beam, fake: FakeBeam) -> None:
+@pytest.fixture
+def beam(chain: Chain, tap: Tap) -> Beam:
+    return Beam(tap, timeout_s=2.0, clock=SimClock(chain))  # 2 s of simulated time
+
+
+def test_enumerate_versions_ping(beam: Beam, tap: Tap) -> None:
     assert beam.enumerate() == 4
     versions = beam.versions()
     assert sorted(versions) == [0, 1, 2, 3]
     ours = host_firmware_version()
-    assert (versions[0].major, versions[0].minor, versions[0].patch) == ours
-    assert versions[2].version == "0.0.9"
-    assert versions[2].build_id == 0x00C0FFEE
-    assert [v.older_than(ours) for v in versions.values()] == [False, False, True, False]
-    assert beam.ping(3) >= 0.0
-    pings = [m for m in fake.received if m.name == "PING"]
+    build_id = _native.load().lib.RM_FW_BUILD_ID
+    for v in versions.values():
+        assert (v.major, v.minor, v.patch, v.build_id) == (*ours, build_id)
+        assert not v.older_than(ours)
+    assert NodeVersion(2, 0, 0, 9, build_id, proto.VERSION).older_than(ours)
+    assert NodeVersion(2, *ours, build_id, proto.VERSION - 1).older_than(ours)
+    assert beam.ping(3) > 0.0
+    pings = [m for m in tap.sent if m.name == "PING"]
     assert pings[-1]["dst"] == 3
 
 
@@ -187,53 +191,52 @@ def test_telemetry_of_every_node(beam: Beam) -> None:
     assert all(abs(t.temp_c - 22.0) < 0.5 for t in tel.values())
 
 
-def test_goal_converges_and_sets_targets(beam: Beam, fake: FakeBeam) -> None:
+def test_goal_converges_and_sets_targets(beam: Beam, chain: Chain, tap: Tap) -> None:
     from robomat import configurations, ik
 
     pose = configurations.get("c").goal(4, 0.05)
     quat, pos = ik.pose_to_wire(pose)
     seen: list[str] = []
-    status = beam.goal(list(quat), list(pos), progress=lambda s: seen.append(s.status))
-    assert status.converged and status.sweeps >= 1
-    assert seen == ["running"]
-    # the beam solves the goal it received: the pose rounded to the wire formats
-    wire = ik.pose_from_wire([proto.from_fixed(proto.to_fixed(float(v), "q2_30"), "q2_30")
-                              for v in quat],
-                             [proto.from_fixed(proto.to_fixed(float(v), "q16_16"), "q16_16")
-                              for v in pos])
-    expected = ik.solve(wire, 4, 0.05).kappa
+    beam.enumerate()
+    status = beam.goal(list(quat), list(pos), length_m=0.05,
+                       progress=lambda s: seen.append(s.status))
+    ref = solve_distributed(pose, 4, 0.05)
+    assert status.converged and status.sweeps == ref.iterations
+    assert set(seen) <= {"running"}
+    np.testing.assert_array_equal(chain.kappa(), ref.kappa)  # the MCUs, bit for bit
     tel = beam.telemetry()
     for i in range(4):
-        assert tel[i].kappa_target == pytest.approx(expected[i], abs=2e-5)  # Q16.16 step
-    goal = [m for m in fake.received if m.name == "IK_GOAL"][-1]
+        assert tel[i].kappa_target == chain.kappa()[i]
+    goal = [m for m in tap.sent if m.name == "IK_GOAL"][-1]
     assert goal["pos"] == [proto.to_fixed(float(v), "q16_16") for v in pos]
 
 
-@pytest.mark.skipif("IK_CONFIG" not in proto.LAYOUTS, reason="protocol without IK_CONFIG")
-def test_goal_sends_ik_config_first(beam: Beam, fake: FakeBeam) -> None:
+def test_goal_sends_ik_config_first(beam: Beam, tap: Tap, chain: Chain) -> None:
     status = beam.goal([1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.12], position_only=True,
                        length_m=0.03, window=2, theta_max=0.4)
-    names = [m.name for m in fake.received]
+    names = [m.name for m in tap.sent]
     assert names.index("IK_CONFIG") < names.index("IK_GOAL")
-    config = fake.received[names.index("IK_CONFIG")]
+    config = tap.sent[names.index("IK_CONFIG")]
     assert config["dst"] == proto.BROADCAST and config["window"] == 2
     assert config["length"] == round(0.03 * (1 << 30))
     assert config["theta_max"] == round(0.4 * (1 << 28))
-    assert fake.length_m == pytest.approx(0.03)
     assert status.converged  # a straight 4 x 0.03 m beam reaches z = 0.12 m
+    assert np.all(chain.kappa() == 0.0)
 
 
 def test_unreachable_goal_is_reported(beam: Beam) -> None:
-    status = beam.goal([1.0, 0.0, 0.0, 0.0], [0.5, 0.0, 0.1], position_only=True)
-    assert status.status == "unreachable" and not status.converged
+    status = beam.goal([1.0, 0.0, 0.0, 0.0], [0.5, 0.0, 0.1], position_only=True,
+                       length_m=0.05)
+    assert status.status in ("unreachable", "local_minimum") and not status.converged
 
 
-def test_setpoints_accepted_and_refused(beam: Beam, fake: FakeBeam) -> None:
+def test_setpoints_accepted_and_refused(beam: Beam) -> None:
     beam.enumerate()
     beam.set_kappa(1, 4.0)
     beam.set_temperature(3, 45.5)
-    assert (fake.nodes[1].kind, fake.nodes[1].setpoint) == (1, 4.0)
-    assert (fake.nodes[3].kind, fake.nodes[3].setpoint) == (2, 45.5)
+    tel = beam.telemetry()
+    assert (tel[1].kind, tel[1].setpoint) == ("kappa", 4.0)
+    assert (tel[3].kind, tel[3].setpoint) == ("temp", 45.5)
     with pytest.raises(NodeFault, match=r"node 3 refused SETPOINT: RM_ERR_RANGE \(-2\)"):
         beam.set_temperature(3, 90.0)
     with pytest.raises(InputError, match="node 4 outside 0..3"):
@@ -242,39 +245,42 @@ def test_setpoints_accepted_and_refused(beam: Beam, fake: FakeBeam) -> None:
         beam.set_setpoint(0, "pressure", 1.0)
 
 
-def test_fault_report_and_clear(beam: Beam, fake: FakeBeam) -> None:
+def test_fault_report_and_clear(beam: Beam, chain: Chain) -> None:
     beam.enumerate()
-    fake.inject_fault(2, code=1, value=0x4B0000)
+    chain.set_adc(2, 4095)  # node 2's thermistor opens
+    chain.run(1.0)
     tel = beam.telemetry()
-    assert tel[2].faults == 0b10 and tel[1].faults == 0
-    assert [(f.node, f.code, f.value) for f in beam.fault_reports] == [(2, 1, 0x4B0000)]
+    assert tel[2].faults == 1 << 2 and tel[1].faults == 0  # RM_HEATER_FAULT_SENSOR_OPEN
+    assert [(f.node, f.code, f.value) for f in beam.fault_reports] == [(2, 2, 4095)]
+    with pytest.raises(NodeFault, match="node 2 refused FAULT_CLEAR: RM_ERR_FAULT"):
+        beam.clear_fault(2)  # the cause persists
+    chain.set_adc(2, chain.adc_for_temp(22.0))
+    chain.run(1.0)
     beam.clear_fault(2)
     assert beam.telemetry()[2].faults == 0
-    fake.inject_fault(1, code=4, persistent=True)
-    with pytest.raises(NodeFault, match="node 1 refused FAULT_CLEAR: RM_ERR_FAULT"):
-        beam.clear_fault(1)
 
 
 def test_calibration_round_trip_in_chunks(beam: Beam) -> None:
     beam.enumerate()
-    # 11 points: two CALIB_POINTS chunks (8 + 3); values exact in Q8.8 / Q16.16
-    table = [(20.0 + 4.0 * k, -0.5 * k * k / 4) for k in range(11)]
+    # 11 points: two CALIB_POINTS chunks (8 + 3); values exact in the node's formats
+    table = [(22.0 + 3.0 * k, -0.25 * k) for k in range(1, 12)]
     beam.calib_upload(1, "negative", table)
     assert beam.calib_download(1, "negative") == table
-    assert beam.calib_download(0, "negative") != table  # other nodes untouched
+    assert beam.calib_download(0, "negative") == []  # other nodes untouched
 
 
 def test_calibration_rejected(beam: Beam) -> None:
     beam.enumerate()
     with pytest.raises(NodeFault, match="RM_ERR_NOT_MONOTONE"):
         beam.calib_upload(0, "positive", [(30.0, 1.0), (25.0, 2.0), (40.0, 3.0)])
-    with pytest.raises(NodeFault, match="CALIB_BEGIN: RM_ERR_RANGE"):
-        beam.calib_upload(0, "positive", [(30.0, 1.0)] * 13)
+    with pytest.raises(NodeFault, match=r"node 0 refused CALIB_\w+: RM_ERR_INVAL"):
+        beam.calib_upload(0, "positive", [(20.0 + k, 0.5 * k) for k in range(13)])  # > 12
+    assert beam.calib_download(0, "positive") == []  # nothing half-taken
 
 
-def test_timeout_names_what_and_whom(beam: Beam, fake: FakeBeam) -> None:
+def test_timeout_names_what_and_whom(beam: Beam, chain: Chain) -> None:
     beam.enumerate()
-    fake.silent = True
+    chain.stop(0)
     beam.timeout_s = 0.3
     with pytest.raises(LinkError, match="waiting for PONG from node 2"):
         beam.ping(2)
@@ -293,25 +299,44 @@ def test_timeout_names_what_and_whom(beam: Beam, fake: FakeBeam) -> None:
     (lambda b: b.goal([1.0, 0, 0, 0], [0, 0, 0.2], timeout_s=0.2), "IK_STATUS from the base node"),
     (lambda b: b.enumerate(), "ENUM_COUNT from the tip node"),
 ])
-def test_every_wait_times_out_naming_it(beam: Beam, fake: FakeBeam, call: Any,
+def test_every_wait_times_out_naming_it(beam: Beam, chain: Chain, call: Any,
                                         awaited: str) -> None:
     beam.enumerate()
-    fake.silent = True
+    chain.stop(0)  # node 0 stops answering: nothing comes back
     beam.timeout_s = 0.2
     with pytest.raises(LinkError, match=f"timeout after 0.2 s waiting for {awaited} on "
-                                        "direct://fake"):
+                                        "sim://chain"):
         call(beam)
 
 
-def test_client_survives_a_lossy_line(fake: FakeBeam) -> None:
-    port = DirectPort(fake, drop_every=3)
-    beam = Beam(port, timeout_s=5.0)
+def test_a_silent_node_0_is_a_chain_fault_named_by_the_host(beam: Beam, chain: Chain) -> None:
+    from robomat.beamlink import HOST, NEIGHBOUR_LOST, ChainFault
+    from robomat.firmware import timing
+
+    beam.enumerate()
+    chain.stop(0)
+    beam.timeout_s = 60.0
+    t0_s = chain.now_s
+    with pytest.raises(ChainFault, match=r"node 0 stopped answering \(noticed by the host"):
+        beam.ping(2)
+    silence_s = timing.lost_after_us() / 1e6
+    assert silence_s - 0.6 <= chain.now_s - t0_s <= silence_s + 0.1  # not the 60 s timeout
+    try:
+        beam.ping(1)
+    except ChainFault as exc:
+        assert (exc.who, exc.noticed_by, exc.code) == (0, HOST, NEIGHBOUR_LOST)
+
+
+def test_client_survives_a_lossy_line() -> None:
+    lossy = LinkFaults(drop=0.3, corrupt=0.1)
+    chain = Chain(4, host="raw", link_faults={"host>0": lossy, "0>host": lossy})
+    beam = Beam(chain.host_stream, timeout_s=5.0, clock=SimClock(chain))
     assert beam.enumerate() == 4
     assert len(beam.versions()) == 4
-    beam.set_kappa(2, -3.0)
-    assert port.lost >= 2
+    beam.set_temperature(2, 30.0)
+    assert chain.injected_totals()["drop"] >= 2
     assert beam.link.stats["retransmits"] >= 1
-    assert fake.nodes[2].setpoint == -3.0
+    assert beam.telemetry([2])[2].setpoint == 30.0
 
 
 def test_error_names_come_from_rm_err_h() -> None:
@@ -363,20 +388,21 @@ def test_pty_is_raw_both_ways() -> None:
     assert bytes(rec.inbound) == data
 
 
-def test_fake_beam_through_pty_with_pyserial() -> None:
-    fake = FakeBeam(5)
-    with PtyBridge(fake, speed=2.0) as bridge:
+def test_simulated_chain_through_pty_with_pyserial() -> None:
+    chain = Chain(5, host="raw")
+    with PtyBridge(served(chain), speed=4.0) as bridge:
         assert bridge.port.startswith("/dev/")
         with Beam(bridge.port, timeout_s=3.0) as beam:
             assert beam.enumerate() == 5
             beam.set_temperature(4, 50.0)
-            assert beam.telemetry([4])[4].temp_target_c == pytest.approx(50.0)
-    assert fake.now_s > 0.0
+            tel = beam.telemetry([4])[4]
+            assert (tel.kind, tel.setpoint) == ("temp", 50.0)
+    assert chain.now_s > 1.5  # the tip knew it was the tip (enumeration) in simulated time
 
 
 def test_pty_closed_under_the_client_is_a_link_error() -> None:
-    fake = FakeBeam(2)
-    bridge = PtyBridge(fake)
+    chain = Chain(2, host="raw")
+    bridge = PtyBridge(served(chain), speed=4.0)
     path = bridge.start()
     beam = Beam(path, timeout_s=2.0)
     assert beam.enumerate() == 2
