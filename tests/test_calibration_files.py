@@ -16,8 +16,8 @@ from robomat.beamlink import Beam
 from robomat.calibration import Calibration, tables_from_arrays
 from robomat.cli import main
 from robomat.console import Console
-from robomat.fakebeam import FakeBeam
-from robomat.ptybridge import PtyBridge
+from robomat.ptybridge import PtyBridge, StreamEndpoint
+from robomat.sim import Chain
 
 N = 4
 
@@ -146,19 +146,19 @@ def test_sim_refuses_it_in_one_line(corrupt: tuple[Path, str],
 
 
 @pytest.fixture(scope="module")
-def con() -> Iterator[tuple[Console, FakeBeam]]:
-    fake = FakeBeam(N)
-    bridge = PtyBridge(fake)
+def con() -> Iterator[tuple[Console, Chain]]:
+    chain = Chain(N, host="raw")  # the C nodes, served on a pty as `robomat sim --pty` does
+    bridge = PtyBridge(StreamEndpoint(chain.host_stream, chain.run), speed=4.0)
     bridge.start()
     beam = Beam(bridge.port, timeout_s=3.0)
     console = Console(beam, out=io.StringIO(), color=False)
-    yield console, fake
+    yield console, chain
     console.close()
     beam.close()
     bridge.stop()
 
 
-def test_console_uploads_the_good_file(con: tuple[Console, FakeBeam], tmp_path: Path) -> None:
+def test_console_uploads_the_good_file(con: tuple[Console, Chain], tmp_path: Path) -> None:
     console, _ = con
     path = tmp_path / "cal.json"
     path.write_text(json.dumps(good()))
@@ -170,7 +170,7 @@ def test_console_uploads_the_good_file(con: tuple[Console, FakeBeam], tmp_path: 
 
 
 @pytest.mark.parametrize("corrupt", CORRUPTIONS, ids=IDS, indirect=True)
-def test_console_calib_upload_refuses_it_in_one_line(con: tuple[Console, FakeBeam],
+def test_console_calib_upload_refuses_it_in_one_line(con: tuple[Console, Chain],
                                                      corrupt: tuple[Path, str]) -> None:
     console, _ = con
     path, message = corrupt
