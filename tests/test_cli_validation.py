@@ -28,8 +28,8 @@ from robomat import validate as v
 from robomat.beamlink import Beam
 from robomat.cli import main
 from robomat.console import Console, run_commands
-from robomat.fakebeam import FakeBeam
-from robomat.ptybridge import PtyBridge
+from robomat.ptybridge import PtyBridge, StreamEndpoint
+from robomat.sim import Chain
 
 PORT = "/dev/robomat-no-such-port"
 
@@ -396,10 +396,15 @@ def test_ik_plot_is_written_whole_into_a_new_folder(tmp_path: Path,
 
 # --------------------------------------------------------------- console commands
 
+def served_chain(n: int) -> PtyBridge:
+    """n simulated C nodes on a pty, as `robomat sim --pty` serves them."""
+    chain = Chain(n, host="raw")
+    return PtyBridge(StreamEndpoint(chain.host_stream, chain.run), speed=4.0)
+
+
 @pytest.fixture(scope="module")
 def beam() -> Iterator[tuple[Beam, str]]:
-    fake = FakeBeam(4)
-    bridge = PtyBridge(fake)
+    bridge = served_chain(4)
     bridge.start()
     link = Beam(bridge.port, timeout_s=3.0)
     yield link, bridge.port
@@ -459,7 +464,7 @@ def test_bad_console_arguments_are_refused_in_one_line(
 
 def test_console_goal_1e300_exits_2_and_errors_have_units(
         capsys: pytest.CaptureFixture[str]) -> None:
-    bridge = PtyBridge(FakeBeam(4))
+    bridge = served_chain(4)
     port = bridge.start()
     try:
         check_goal_output(port, capsys)
