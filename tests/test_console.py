@@ -1,4 +1,7 @@
-"""robomat console against the fake beam served on a pseudo-terminal (real serial I/O)."""
+"""robomat console against simulated C nodes served on a pseudo-terminal (real serial I/O).
+
+Where a test needs a reply real nodes never send (an older node, a garbled PONG), the
+served stream is rewritten on its way to the host (:class:`Rewriting`)."""
 
 from __future__ import annotations
 
@@ -13,28 +16,61 @@ from typing import Any
 import pytest
 from simpty import sim_pty
 
+from robomat import _native, configurations
 from robomat import console as console_mod
 from robomat import protocol as proto
-from robomat.beamlink import Beam
+from robomat.beamlink import Beam, host_firmware_version
 from robomat.calibration import Calibration
 from robomat.cli import main
 from robomat.console import Console, Shell, run_commands
-from robomat.fakebeam import FakeBeam
+from robomat.firmware import solve_distributed
 from robomat.ptybridge import PtyBridge, StreamEndpoint
+from robomat.sim import Chain
+
+OURS = "{}.{}.{}".format(*host_firmware_version())
+PONG = proto.MESSAGE_IDS["PONG"]
+
+
+class Rewriting(StreamEndpoint):
+    """A chain's host end whose DATA payloads toward the host pass through ``rewrite``
+    (re-framed with their sequence number: the link sees a valid frame)."""
+
+    def __init__(self, chain: Chain, rewrite: Any) -> None:
+        super().__init__(chain.host_stream, chain.run)
+        self.rewrite = rewrite
+        self._parser = proto.FrameParser()
+
+    def read_available(self) -> bytes:
+        out = bytearray()
+        for raw in self._parser.feed(super().read_available()):
+            frame = proto.Frame.from_raw(raw)
+            if frame.kind == proto.DATA and frame.payload:
+                raw = proto.encode_frame(self.rewrite(frame.payload), frame.seq)
+            out += raw
+        return bytes(out)
+
+
+def node_2_is_older(payload: bytes) -> bytes:
+    """Node 2's VERSION_REPORT says 0.0.9."""
+    msg = proto.decode_message(payload)
+    if msg.name != "VERSION_REPORT" or msg["node"] != 2:
+        return payload
+    return proto.encode_message("VERSION_REPORT", {**msg.fields, "major": 0, "minor": 0,
+                                                   "patch": 9})
 
 
 @pytest.fixture
-def served() -> Iterator[tuple[FakeBeam, PtyBridge]]:
-    fake = FakeBeam(4, versions={2: (0, 0, 9)})
-    bridge = PtyBridge(fake)
+def served() -> Iterator[tuple[Chain, PtyBridge]]:
+    chain = Chain(4, host="raw")
+    bridge = PtyBridge(Rewriting(chain, node_2_is_older), speed=4.0)
     bridge.start()
-    yield fake, bridge
+    yield chain, bridge
     if bridge.running:
         bridge.stop()
 
 
 @pytest.fixture
-def con(served: tuple[FakeBeam, PtyBridge]) -> Iterator[Console]:
+def con(served: tuple[Chain, PtyBridge]) -> Iterator[Console]:
     _, bridge = served
     beam = Beam(bridge.port, timeout_s=3.0)
     c = Console(beam, out=io.StringIO(), color=False)
@@ -53,9 +89,10 @@ def test_status_lists_nodes_and_marks_old_firmware(con: Console) -> None:
     r = ok(con, "status")
     nodes = r.data["nodes"]
     assert [n["node"] for n in nodes] == [0, 1, 2, 3]
-    assert [n["firmware"] for n in nodes] == ["0.1.0", "0.1.0", "0.0.9", "0.1.0"]
+    assert [n["firmware"] for n in nodes] == [OURS, OURS, "0.0.9", OURS]
     assert [n["old_firmware"] for n in nodes] == [False, False, True, False]
-    assert all(n["build_id"] == "00c0ffee" and n["protocol"] == proto.VERSION for n in nodes)
+    build_id = f"{_native.load().lib.RM_FW_BUILD_ID:08x}"
+    assert all(n["build_id"] == build_id and n["protocol"] == proto.VERSION for n in nodes)
     lines = r.text.splitlines()
     assert len(lines) == 1 + 4 + 1  # header, 4 nodes, one warning
     assert "0.0.9 !" in lines[3] and "!" not in lines[1] + lines[2] + lines[4]
@@ -72,51 +109,61 @@ def test_old_firmware_row_is_coloured(con: Console) -> None:
 def test_goal_and_config_complete(con: Console) -> None:
     r = ok(con, "config c")
     assert r.data["status"] == "converged" and r.data["sweeps"] >= 1
-    assert "running: sweep 0" in con.out.getvalue()  # type: ignore[attr-defined]
+    # the nodes report only the verdict (no RUNNING progress); its sweeps are the
+    # reference's, since the MCUs agree with solve_distributed bit for bit
+    ref = solve_distributed(configurations.get("c").goal(4, console_mod.DEFAULT_LENGTH_M), 4,
+                            console_mod.DEFAULT_LENGTH_M)
+    assert r.data["sweeps"] == ref.iterations
     assert r.text.startswith("IK converged after")
     r = ok(con, "goal 0.03 0 0.19")
     assert r.data["position_only"] and r.data["position"] == pytest.approx([0.03, 0, 0.19],
                                                                            abs=2e-5)
     bad = con.execute("goal 0.5 0 0.1")
-    assert not bad.ok and "reported unreachable" in (bad.error or "")
+    # beyond the 0.2 m beam: the MCUs stall on the same sweep (local_minimum, as
+    # tests/test_chain.py's unreachable goals), the console says so in one line
+    assert not bad.ok and "the beam reported local_minimum after" in (bad.error or "")
     assert not con.execute("goal 1 2").ok
     unknown = con.execute("config z")
     assert not unknown.ok and "'z'" in (unknown.error or "")
 
 
-def test_set_and_clear_fault(con: Console, served: tuple[FakeBeam, PtyBridge]) -> None:
-    fake, bridge = served
+def test_set_and_clear_fault(con: Console, served: tuple[Chain, PtyBridge]) -> None:
+    chain, bridge = served
     ok(con, "set 1 kappa 4")
     ok(con, "set 3 temp 45.5")
+    ok(con, "phase direct")  # node 3 heats toward its temperature
     temps = {n["node"]: n for n in ok(con, "temps").data["nodes"]}
     assert temps[1]["kind"] == "kappa" and temps[1]["setpoint"] == 4.0
-    assert temps[3]["kind"] == "temp" and temps[3]["temp_target_c"] == 45.5
+    assert temps[3]["kind"] == "temp" and temps[3]["setpoint"] == 45.5
     refused = con.execute("set 3 temp 90")
     assert not refused.ok and "RM_ERR_RANGE" in (refused.error or "")
     with bridge.lock:
-        fake.inject_fault(2, code=1, value=17920)
+        chain.set_adc(2, 4095)  # node 2's thermistor opens
+    _wait(lambda: any(f.node == 2 for f in con.beam.fault_reports), con.beam)
     status = {n["node"]: n for n in ok(con, "status").data["nodes"]}
-    assert status[2]["fault_bits"] == [1] and status[1]["fault_bits"] == []
-    ok(con, "clear-fault 2")
-    status = {n["node"]: n for n in ok(con, "status").data["nodes"]}
-    assert status[2]["faults"] == 0
-    with bridge.lock:
-        fake.inject_fault(0, code=2)
+    assert status[2]["fault_bits"] == [2] and status[1]["fault_bits"] == []
+    refused = con.execute("clear-fault 2")  # the cause persists
+    assert not refused.ok and "RM_ERR_FAULT" in (refused.error or "")
     summary = ok(con, "summary")
     assert summary.data["nodes"] == 4 and summary.data["faulted"] == 1
-    assert summary.data["heating"] == 2  # nodes 1 (kappa) and 3 (45.5 C); 0 is faulted
-    ok(con, "clear-fault 0")
+    with bridge.lock:
+        chain.set_adc(2, chain.adc_for_temp(22.0))
+    _wait(lambda: con.execute("clear-fault 2").ok, con.beam)
+    status = {n["node"]: n for n in ok(con, "status").data["nodes"]}
+    assert status[2]["faults"] == 0
+    assert ok(con, "summary").data["faulted"] == 0
     ok(con, "set all off")
-    assert all(n.kind == 0 for n in fake.nodes)
+    assert all(n["kind"] == "off" for n in ok(con, "temps").data["nodes"])
 
 
 def test_calib_download_upload_round_trip(con: Console, tmp_path: Path) -> None:
     first = tmp_path / "beam.json"
-    ok(con, f"calib download {first}")
-    cal = Calibration.load(first)
-    assert cal.n == 4
-    # change one node's table (values exact in Q8.8 / Q16.16) and send the file back
-    cal.positive[3] = [(21.0, 0.0), (40.5, 1.25), (50.0, 6.5), (64.0, 18.0)]
+    empty = con.execute(f"calib download {first}")
+    assert not empty.ok and "node 0 has no positive table yet" in (empty.error or "")
+    # tables in values exact in the nodes' formats (Q8.8 C, Q10 1/m)
+    cal = Calibration([[(25.0, 0.5), (40.0, 5.0), (55.0, 10.0)]] * 4,
+                      [[(25.0, -0.5), (45.0, -8.0)]] * 4)
+    cal.positive[3] = [(21.0, 0.25), (40.5, 1.25), (50.0, 6.5), (64.0, 18.0)]
     cal.save(first)
     ok(con, f"calib upload {first}")
     second = tmp_path / "again.json"
@@ -140,14 +187,16 @@ def test_log_writes_csv_rows(con: Console, tmp_path: Path) -> None:
     path = tmp_path / "tel.csv"
     ok(con, f"log {path}")
     ok(con, "set 0 temp 40")
-    ok(con, "temps --count 3 --interval 0.05")
+    ok(con, "phase direct")
+    ok(con, "temps --count 3 --interval 0.2")
     r = ok(con, "log off")
     rows = list(csv.DictReader(path.open()))
     assert r.data["rows"] == len(rows) >= 12  # 3 refreshes x 4 nodes at least
     assert {int(row["node"]) for row in rows} == {0, 1, 2, 3}
     node0 = [row for row in rows if row["node"] == "0"]
-    assert all(float(row["temp_target_c"]) == 40.0 for row in node0)
-    assert float(node0[-1]["temp_c"]) > 22.0  # heating toward 40 C
+    assert all(float(row["setpoint"]) == 40.0 for row in node0)
+    assert float(node0[-1]["temp_target_c"]) == 40.0  # the phase reached its control step
+    assert float(node0[-1]["duty"]) > 0.0  # heating toward 40 C
     ok(con, "temps")
     assert len(list(csv.DictReader(path.open()))) == len(rows)  # off means off
 
@@ -160,20 +209,21 @@ def test_unknown_and_bad_commands_are_one_line(con: Console) -> None:
     assert "set NODE" in ok(con, "help set").text
 
 
-def test_shell_runs_piped_lines(con: Console, tmp_path: Path, served: tuple[FakeBeam, PtyBridge],
+def test_shell_runs_piped_lines(con: Console, tmp_path: Path, served: tuple[Chain, PtyBridge],
                                 monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(console_mod, "HISTORY_FILE", tmp_path / "history")
-    fake, bridge = served
+    chain, bridge = served
     ok(con, "enum")  # the link is open: a fault report from now on reaches the host
     with bridge.lock:
-        fake.inject_fault(1, code=5, value=7)
+        chain.set_adc(1, 4095)  # node 1's thermistor opens
+        chain.run(1.0)  # its next control step latches and reports it
     out = io.StringIO()
     shell = Shell(con, stdin=io.StringIO("status\nset 0 kappa 2\nquit\nstatus\n"), stdout=out)
     assert shell.run() == 0
     text = out.getvalue()
     assert "0.0.9 !" in text and "node 0: kappa 2 1/m accepted" in text
     assert text.count("node  firmware") == 1  # quit stopped before the second status
-    assert text.count("! FAULT on node 1: code 5 (value 7)") == 1  # shown once, after status
+    assert text.count("! FAULT on node 1: code 2 (value 4095)") == 1  # once, after status
 
 
 def test_completion(con: Console) -> None:
@@ -186,7 +236,7 @@ def test_completion(con: Console) -> None:
     assert shell.completedefault("--w", "temps --w", 6, 9) == ["--watch"]
 
 
-def test_cli_json_commands(served: tuple[FakeBeam, PtyBridge],
+def test_cli_json_commands(served: tuple[Chain, PtyBridge],
                            capsys: pytest.CaptureFixture[str]) -> None:
     _, bridge = served
     rc = main(["console", bridge.port, "--json", "--timeout", "3", "--cmd", "status",
@@ -202,7 +252,7 @@ def test_cli_json_commands(served: tuple[FakeBeam, PtyBridge],
     assert out.err == ""
 
 
-def test_cli_reads_piped_commands(served: tuple[FakeBeam, PtyBridge],
+def test_cli_reads_piped_commands(served: tuple[Chain, PtyBridge],
                                   capsys: pytest.CaptureFixture[str],
                                   monkeypatch: pytest.MonkeyPatch) -> None:
     _, bridge = served
@@ -215,7 +265,7 @@ def test_cli_reads_piped_commands(served: tuple[FakeBeam, PtyBridge],
     assert lines[2].startswith("node 2: ") and lines[2].endswith(" ms")
 
 
-def test_cli_failed_command_exits_non_zero(served: tuple[FakeBeam, PtyBridge],
+def test_cli_failed_command_exits_non_zero(served: tuple[Chain, PtyBridge],
                                           capsys: pytest.CaptureFixture[str]) -> None:
     _, bridge = served
     rc = main(["console", bridge.port, "--json", "--cmd", "set 0 temp 99", "--cmd", "status"])
@@ -227,7 +277,7 @@ def test_cli_failed_command_exits_non_zero(served: tuple[FakeBeam, PtyBridge],
     assert len(out.err.strip().splitlines()) == 1
 
 
-def test_port_vanishing_mid_session(served: tuple[FakeBeam, PtyBridge],
+def test_port_vanishing_mid_session(served: tuple[Chain, PtyBridge],
                                     capsys: pytest.CaptureFixture[str]) -> None:
     _, bridge = served
     first = Beam(bridge.port, timeout_s=5.0)
@@ -245,11 +295,11 @@ def test_port_vanishing_mid_session(served: tuple[FakeBeam, PtyBridge],
     assert "Traceback" not in out.err + out.out
 
 
-def test_timeout_is_one_line(served: tuple[FakeBeam, PtyBridge],
+def test_timeout_is_one_line(served: tuple[Chain, PtyBridge],
                              capsys: pytest.CaptureFixture[str]) -> None:
-    fake, bridge = served
+    chain, bridge = served
     with bridge.lock:
-        fake.silent = True
+        chain.stop(0)  # nothing answers
     rc = main(["console", bridge.port, "--timeout", "0.3", "--cmd", "status"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 1 and len(err) == 1
@@ -257,18 +307,13 @@ def test_timeout_is_one_line(served: tuple[FakeBeam, PtyBridge],
     assert "nothing answers" in err[0]
 
 
-class GarblingBeam(FakeBeam):
-    """Answers PING with a payload that is not a valid PONG."""
-
-    def _handle_node(self, node: Any, msg: proto.Message) -> None:
-        if msg.name == "PING":
-            self._outbox.append(bytes([proto.MESSAGE_IDS["PONG"], 0xFE, 0xFF, 0, 1]))
-            return
-        super()._handle_node(node, msg)
+def garble_pongs(payload: bytes) -> bytes:
+    """Every PONG becomes a payload that does not decode."""
+    return bytes([PONG, 0xFE, 0xFF, 0, 1]) if payload[0] == PONG else payload
 
 
 def test_garbled_reply_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:
-    with PtyBridge(GarblingBeam(2)) as bridge:
+    with PtyBridge(Rewriting(Chain(2, host="raw"), garble_pongs), speed=4.0) as bridge:
         rc = main(["console", bridge.port, "--timeout", "2", "--cmd", "enum",
                    "--cmd", "ping 1"])
     err = capsys.readouterr().err.strip().splitlines()
@@ -302,7 +347,7 @@ def test_missing_port_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[
 
 
 def test_run_commands_stops_after_a_lost_port(con: Console,
-                                              served: tuple[FakeBeam, PtyBridge]) -> None:
+                                              served: tuple[Chain, PtyBridge]) -> None:
     ok(con, "enum")
     served[1].stop()
     out, err = io.StringIO(), io.StringIO()
@@ -323,8 +368,6 @@ def _wait(pred: Any, beam: Beam, limit_s: float = 10.0) -> None:
 
 
 def test_end_to_end_against_the_c_nodes() -> None:
-    from robomat.sim.chain import Chain
-
     chain = Chain(5, host="raw")
     with PtyBridge(StreamEndpoint(chain.host_stream, chain.run)) as bridge:
         beam = Beam(bridge.port, timeout_s=5.0)
