@@ -4,8 +4,8 @@
 simulated beam exactly as to a real one: it opens the printed ``/dev/pts/N`` with pyserial
 like a USB serial adapter. :class:`TcpBridge` does the same on ``socket://127.0.0.1:PORT``.
 
-The endpoint protocol (what the simulator implements; :class:`robomat.fakebeam.FakeBeam`
-is an example):
+The endpoint protocol (what the simulator implements; :class:`StreamEndpoint` makes one of
+a simulated chain's host end):
 
 ``write(data: bytes) -> None``
     bytes the host sent (the node's base-port UART receive line); called as they arrive.
