@@ -345,10 +345,6 @@ class _Port:
 # --------------------------------------------------------------------------- the client
 
 
-def _sat32(raw: int) -> int:
-    return min(max(raw, -0x80000000), 0x7FFFFFFF)
-
-
 def _describe(node: int) -> str:
     if node == proto.BROADCAST:
         return "every node"
@@ -713,9 +709,8 @@ class Beam:
         self._drop(lambda m: m.name == "IK_STATUS")
         if length_m is not None:
             self.configure_ik(length_m, window, **ik_options)
-        self.send("IK_GOAL", quat=[_sat32(proto.to_fixed(float(v), "q2_30")) for v in quat],
-                  pos=[_sat32(proto.to_fixed(float(v), "q16_16")) for v in position],
-                  flags=int(planar) | int(position_only) << 1)
+        self.send_payload(proto.ik_goal_payload(quat, position, planar, position_only),
+                          what="IK_GOAL to node 0")
         mark = self._mark
         try:
             while True:
