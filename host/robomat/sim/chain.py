@@ -497,7 +497,7 @@ class Chain:
         return out
 
     def link_totals(self) -> dict[str, int]:
-        """Sum of every node's link counters and of the host link's."""
+        """Sum of every node's link counters and of the host client's link."""
         tot = dict.fromkeys(LINK_STAT_FIELDS, 0)
         for per in self.link_stats():
             for port in per.values():

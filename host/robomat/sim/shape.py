@@ -190,7 +190,7 @@ class BeamSim:
         self.chain.on_tick = self._on_tick
         self._tensions = (0.0, 0.0)
         self.chain.set_adc_all(self.plant.adc_counts())
-        # (inbox length when it began, step name): which step a fault report arrived in
+        # (journal length when it began, step name): which step a fault report arrived in
         self._steps: list[tuple[int, str]] = [(0, "start-up")]
         self.on_step = on_step  # called as each step begins (fault drills hook in here)
 

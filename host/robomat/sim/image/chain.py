@@ -2,9 +2,9 @@
 
 :class:`ImageChain` is a :class:`robomat.sim.chain.Chain` whose nodes are :class:`Mcu`
 instances instead of the host-compiled core: the same wires (``links.Wire``: 115200 baud,
-latency, seeded faults, names ``"host>0"``, ``"i>i+1"``...), the same host link, commands,
-``solve``, counters and ``on_tick`` coupling, so the plant, tendons, sequencing, JSON and
-plots of ``robomat sim`` run on either engine.
+latency, seeded faults, names ``"host>0"``, ``"i>i+1"``...), the same host stream and its
+``Beam``, counters and ``on_tick`` coupling, so :func:`robomat.sim.chain.solve`, the plant,
+tendons, sequencing, JSON and plots of ``robomat sim`` run on either engine.
 
 Bytes: a node's USART shifts each byte out in 10 bit times (BRR); the chain cuts the stream
 into frames by their length byte and puts each frame on its wire when its last byte is out,
