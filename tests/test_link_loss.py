@@ -36,14 +36,8 @@ def test_ten_percent_loss_on_every_link_gives_the_clean_curvatures_bit_for_bit(
         assert run["link"]["retransmits"] > 0
         # a payload a full send queue dropped is made good by sending the table again
         assert run["upload_retries"] >= (run["dropped"] > 0)
-
-
-def test_a_payload_a_full_queue_dropped_is_uploaded_again(cal, clean_kappa):
-    """Seed 4 at 15 % drops two payloads at node 0 (the host paces its sends by the
-    link window, so 10 % drops none on seeds 0..11): the retry path really runs."""
-    run = lossy_run(N, 0.15, 4, cal)
-    assert run["dropped"] == 2 and run["upload_retries"] >= 1
-    assert run["status"] == "converged" and run["kappa"] == clean_kappa
+    if bus == "uart":  # seed 1 drops two payloads at node 0: the retry path really runs
+        assert runs[1]["dropped"] == 2 and runs[1]["upload_retries"] >= 1
 
 
 def test_twenty_percent_loss_converges_on_at_least_four_of_five_seeds(cal, clean_kappa):

@@ -116,9 +116,11 @@ class SimClock:
         return self.chain.now_us
 
     def sleep(self, dt_s: float) -> None:
+        # At least one node tick: the client's polling interval is for a real port; here
+        # nothing reaches the host between events, and a delivery ends the sleep at once.
         chain = self.chain
         seen = chain.host_deliveries
-        chain.run(dt_s, until=lambda: chain.host_deliveries != seen)
+        chain.run(max(dt_s, chain.tick_us / 1e6), until=lambda: chain.host_deliveries != seen)
 
 
 class _HostStream:
