@@ -25,10 +25,11 @@ FW_HEX := $(FW_DIR)/robomat.hex
 FW_MAP := $(FW_DIR)/robomat.map
 FW_LDSCRIPT := $(FW_BOARD_DIR)/stm32f042f6.ld
 
-# Issue 3's budgets, not the part's (32 KiB flash, 6 KiB RAM). docs/board.md has the measured
-# figures and where the bytes go; override one for an experiment: make firmware FW_..._BUDGET=
-# Flash: 24 KiB (issue 12's flash map: the application gets 24 KiB of the part's 32); issue
-# 14's stall escape and saturating sums in the IK took the image past issue 3's 16 KiB.
+# The application's budgets. Flash: the application slot of the flash map (docs/board.md,
+# "Flash map"; the linker script's MEMORY): 24 KiB of the part's 32, beside a 4 KiB chain
+# bootloader, two 1 KiB calibration/identity pages and 2 KiB spare. Static RAM 2 KiB and
+# stack 1 KiB of the part's 6 KiB (issue 3). docs/board.md has the measured figures and
+# where the bytes go; override one for an experiment: make firmware FW_..._BUDGET=
 FW_FLASH_BUDGET ?= 24576
 FW_RAM_BUDGET ?= 2048
 FW_STACK_BUDGET ?= 1024
@@ -59,7 +60,11 @@ FW_CFLAGS := $(FW_ARCH) -Os -ffreestanding -ffunction-sections -fdata-sections -
 # checked stack bound.
 # -nostdlib: no newlib, no crt0; libgcc for 64-bit multiply and the software divides.
 FW_LDFLAGS_BASE := $(FW_ARCH) -nostdlib -T$(FW_LDSCRIPT) -Wl,--no-warn-rwx-segments
-FW_LDFLAGS := $(FW_LDFLAGS_BASE) -Wl,--gc-sections -Wl,-Map=$(FW_MAP) -Wl,--cref
+# FW_LDFLAGS_EXTRA: more linker flags, e.g. -Wl,--undefined=SYM to keep an extra object's
+# symbol through --gc-sections (the flash-map test grows the image that way).
+FW_LDFLAGS_EXTRA ?=
+FW_LDFLAGS := $(FW_LDFLAGS_BASE) -Wl,--gc-sections -Wl,-Map=$(FW_MAP) -Wl,--cref \
+    $(FW_LDFLAGS_EXTRA)
 # The same objects without --gc-sections: what the core costs once the node uses all of it.
 FW_ALL_ELF := $(FW_DIR)/robomat-all.elf
 

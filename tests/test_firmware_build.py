@@ -160,6 +160,30 @@ def test_a_float_anywhere_fails_the_link(build, tmp_path):
 
 
 @needs_arm
+def test_flash_map_calibration_pages_at_their_final_addresses(build):
+    # docs/board.md's flash map: two 1 KiB pages after the application's 24 KiB slot
+    assert symbol(build, "__rm_calib_page0") == 0x08007000
+    assert symbol(build, "__rm_calib_page1") == 0x08007400
+    image = (build / "fw" / "robomat.bin").read_bytes()
+    assert 0x08000000 + len(image) <= 0x08000000 + 24 * 1024
+
+
+@needs_arm
+def test_an_image_that_grows_into_the_calibration_pages_fails_the_link(build, tmp_path):
+    copy = tmp_path / "b"
+    shutil.copytree(build, copy)
+    extra = tmp_path / "big_table.c"
+    # 12 KiB of constants on top of the ~17 KiB image: past 0x08007000
+    extra.write_text("#include <stdint.h>\n"
+                     "extern const uint32_t rm_test_big[3072];\n"
+                     "const uint32_t rm_test_big[3072] = {1};\n")
+    result = make(copy, f"FW_EXTRA_SRCS={extra}", "FW_FLASH_BUDGET=32768",
+                  "FW_LDFLAGS_EXTRA=-Wl,--undefined=rm_test_big")
+    assert result.returncode != 0
+    assert "region `APP' overflowed" in result.stderr
+
+
+@needs_arm
 def test_missing_toolchain_names_the_packages(tmp_path):
     result = make(tmp_path, "ARM_PREFIX=/nonexistent/arm-none-eabi-")
     assert result.returncode != 0

@@ -1,17 +1,39 @@
 /*
- * stm32f042f6.ld - STM32F042F6P6: 32 KiB flash at 0x08000000, 6 KiB SRAM at 0x20000000.
+ * stm32f042f6.ld - STM32F042F6P6: 32 KiB flash at 0x08000000 (1 KiB pages), 6 KiB SRAM at
+ * 0x20000000.
  *
- * The linker enforces the part's physical limits and the no-float rule; the project's
- * tighter budgets (flash 16 KiB, static RAM 2 KiB, stack 1 KiB) are enforced after the
- * link by tools/check_budgets.py, which prints the table first.
+ * The flash map (docs/board.md, "Flash map"):
+ *
+ *   0x08000000   4 KiB  chain bootloader (issue 15; not written yet)
+ *   0x08001000  24 KiB  application
+ *   0x08007000   1 KiB  calibration / identity page 0   (__rm_calib_page0)
+ *   0x08007400   1 KiB  calibration / identity page 1   (__rm_calib_page1)
+ *   0x08007800   2 KiB  spare
+ *
+ * Today, with no bootloader, the application links at 0x08000000: the M0 has no VTOR and
+ * boots from the vector table at 0x08000000, so region APP spans the bootloader's slot and
+ * the application's (28 KiB) and ends where the calibration pages start; the link fails if
+ * the image grows into them. tools/check_budgets.py holds the image to the application's
+ * 24 KiB (FW_FLASH_BUDGET), so it will fit its final slot once the bootloader exists (then
+ * APP becomes ORIGIN = 0x08001000, LENGTH = 24K and the vectors are copied to SRAM at
+ * 0x20000000 and remapped there by SYSCFG_CFGR1.MEM_MODE). The tighter budgets (flash
+ * 24 KiB, static RAM 2 KiB, stack 1 KiB) are checked after the link, which prints the
+ * table first.
  */
 ENTRY(Reset_Handler)
 
 MEMORY
 {
-    FLASH (rx)  : ORIGIN = 0x08000000, LENGTH = 32K
+    APP   (rx)  : ORIGIN = 0x08000000, LENGTH = 28K
+    CALIB (r)   : ORIGIN = 0x08007000, LENGTH = 2K
+    SPARE (r)   : ORIGIN = 0x08007800, LENGTH = 2K
     RAM   (rwx) : ORIGIN = 0x20000000, LENGTH = 6K
 }
+
+/* The persisted calibration and identity: one 1 KiB page each, erased and written whole.
+ * Nothing is linked there; C finds them through these symbols, the host through the map. */
+__rm_calib_page0 = ORIGIN(CALIB);
+__rm_calib_page1 = ORIGIN(CALIB) + 1K;
 
 /* The stack grows down from the top of RAM; .data and .bss sit at the bottom. */
 _estack = ORIGIN(RAM) + LENGTH(RAM);
@@ -19,30 +41,30 @@ RM_STACK_RESERVE = 1K;
 
 SECTIONS
 {
-    .isr_vector ORIGIN(FLASH) :
+    .isr_vector ORIGIN(APP) :
     {
         KEEP(*(.isr_vector))
-    } > FLASH
+    } > APP
 
     /* Version record at a fixed address: tools read it without symbols. */
     .rm_version :
     {
         KEEP(*(.rm_version))
-    } > FLASH
+    } > APP
 
     .text :
     {
         *(.text .text.*)
         *(.rodata .rodata.*)
         . = ALIGN(4);
-    } > FLASH
+    } > APP
 
     /* libgcc's objects carry unwind tables; keep them placed (a few bytes) so the link
      * does not depend on how libgcc was built. */
     .ARM.exidx :
     {
         *(.ARM.exidx* .gnu.linkonce.armexidx.*)
-    } > FLASH
+    } > APP
 
     _sidata = LOADADDR(.data);
     .data :
@@ -52,7 +74,7 @@ SECTIONS
         *(.data .data.*)
         . = ALIGN(4);
         _edata = .;
-    } > RAM AT > FLASH
+    } > RAM AT > APP
 
     .bss (NOLOAD) :
     {
@@ -68,6 +90,8 @@ ASSERT(SIZEOF(.isr_vector) == 0xC0, "vector table must be 48 words (16 system + 
 ASSERT(ADDR(.rm_version) == 0x080000C0, "version record must sit at 0x080000C0")
 ASSERT(SIZEOF(.rm_version) == 16, "version record must be 16 bytes")
 ASSERT(_sbss == _edata, "startup.c: .bss must follow .data directly (one copy/zero loop)")
+ASSERT(__rm_calib_page0 == 0x08007000 && __rm_calib_page1 == 0x08007400,
+    "flash map: the calibration pages sit at 0x08007000 and 0x08007400 (docs/board.md)")
 ASSERT(_ebss + RM_STACK_RESERVE <= _estack, "RAM: .data + .bss + 1 KiB stack exceed 6 KiB")
 
 /* No float or double anywhere: any soft-float helper pulled from libgcc fails the link. */
