@@ -25,10 +25,9 @@ import argparse
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "host"))
+from robomat.thermistor import Thermistor, load
 
-from robomat.thermistor import Thermistor, load  # noqa: E402
+ROOT = Path(__file__).resolve().parents[1]
 
 SHIFT = 5
 Q8 = 256

@@ -6,6 +6,7 @@
     gen_protocol.py --markdown docs/protocol.md
     gen_protocol.py --vectors shared/vectors/frames.json   # once; then committed
     gen_protocol.py --fuzz-seeds build/fuzz/seeds       # libFuzzer seeds from the vectors
+    gen_protocol.py --facts       # the committed rm_err.h, rm_facts.h, robomat/facts.py
 
 ``--out`` also writes ``rm_link_vectors.h`` (the committed vectors as a C table).
 
@@ -22,10 +23,11 @@ import random
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "host"))
+import shared_facts  # tools/, beside this script
 
-from robomat import protocol as P  # noqa: E402
+from robomat import protocol as P
+
+ROOT = Path(__file__).resolve().parents[1]
 
 C_FORMAT_TYPES = {("i32", "q16_16"): "q16_16_t", ("i32", "q2_30"): "q2_30_t",
                   ("i16", "q1_15"): "q1_15_t"}
@@ -521,15 +523,22 @@ def gen_markdown() -> str:
         "",
         P.SPEC["routing"]["doc"],
         "",
-        "| id | message | route | payload bytes | doc |",
-        "|---|---|---|---|---|",
+        "Each message's `toward` (the way it travels: tip, base or both) and `handler` (the",
+        "node's function in firmware/core that acts on it, or host) are declared with it;",
+        "the node's direction check (RM_MSG_TOWARD_*_BITS) and `robomat.facts.MESSAGES` are",
+        "generated from them.",
+        "",
+        "| id | message | route | toward | handler | payload bytes | doc |",
+        "|---|---|---|---|---|---|---|",
     ]
+    descs = {m["name"]: m for m in json.loads(shared_facts.PROTOCOL.read_text())["messages"]}
     for lay in P.LAYOUTS.values():
         size = (f"{lay.fixed_size} + {lay.items.item_size} x {lay.items.count_field} "
                 f"(<= {lay.max_size})" if lay.items else str(lay.fixed_size))
         route = "routed" if lay.routed else "neighbour"
-        out.append(f"| {lay.id} | [{lay.name}](#{lay.name.lower()}) | {route} | {size} | "
-                   f"{lay.doc} |")
+        d = descs[lay.name]
+        out.append(f"| {lay.id} | [{lay.name}](#{lay.name.lower()}) | {route} | {d['toward']} | "
+                   f"`{d['handler']}` | {size} | {lay.doc} |")
     for lay in P.LAYOUTS.values():
         out += ["", f"### {lay.name}", "", f"id {lay.id}, {lay.doc}.", "",
                 "| offset | field | type | format | unit | doc |",
@@ -671,11 +680,15 @@ def main() -> int:
     parser.add_argument("--out", type=Path, help="folder for rm_msgs.h")
     parser.add_argument("--markdown", type=Path, help="write the protocol docs here")
     parser.add_argument("--vectors", type=Path, help="write the test vectors here")
+    parser.add_argument("--facts", action="store_true", help="write the committed files of "
+                        "tools/shared_facts.py (shared/facts.json and the message descriptors)")
     parser.add_argument("--fuzz-seeds", type=Path, help="write libFuzzer seeds (from the "
                         "committed vectors) into this folder")
     args = parser.parse_args()
-    if not (args.out or args.markdown or args.vectors or args.fuzz_seeds):
-        parser.error("nothing to do: give --out, --markdown, --vectors or --fuzz-seeds")
+    if not (args.out or args.markdown or args.vectors or args.fuzz_seeds or args.facts):
+        parser.error("nothing to do: give --out, --markdown, --vectors, --fuzz-seeds or --facts")
+    if args.facts:
+        shared_facts.write()
     committed = ROOT / "shared" / "vectors" / "frames.json"
     if args.out:
         write_if_changed(args.out / "rm_msgs.h", gen_header())

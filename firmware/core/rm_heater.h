@@ -47,25 +47,10 @@
 
 #include <stdint.h>
 
+#include "rm_facts.h"
 #include "rm_fix.h"
 
 /* cffi:begin */
-/* Fault codes: they travel in fault reports, so values are append-only, never renumbered. */
-enum rm_heater_fault {
-    RM_HEATER_FAULT_NONE = 0,
-    RM_HEATER_FAULT_MAXTEMP = 1,      /* temperature >= maxtemp: immediate */
-    RM_HEATER_FAULT_SENSOR_OPEN = 2,  /* ADC above the raw limit (open NTC or wire) */
-    RM_HEATER_FAULT_SENSOR_SHORT = 3, /* ADC below the raw limit (shorted NTC) */
-    RM_HEATER_FAULT_SENSOR_STALE = 4, /* no new sample for stale_us */
-    RM_HEATER_FAULT_WATCH = 5,        /* heating failed: no rise after a new setpoint */
-    RM_HEATER_FAULT_RUNAWAY = 6,      /* stable-state thermal runaway */
-    RM_HEATER_FAULT_DEADLINE = 7,     /* control loop stopped: refresh deadline passed */
-    /* 8 and 9 are the node's own FAULT_REPORT codes (shared/protocol.json node_fault): the
-     * heater's codes share that space (and TELEMETRY.faults' 16 bits), so they skip them. */
-    RM_HEATER_FAULT_HEATER_POWER = 10, /* holding needs far more power than the model allows
-                                        * for the reading: sensor detached or heater misplaced */
-    RM_HEATER_FAULT_SENSOR_STUCK = 11  /* ADC code unchanged for stuck_us while driving hard */
-};
 
 /* Thermal-runaway state machine (Marlin's TRState). */
 enum rm_heater_tr_state {
@@ -74,25 +59,9 @@ enum rm_heater_tr_state {
     RM_HEATER_TR_STABLE = 2         /* reached once: the runaway timer guards it */
 };
 
-/* Defaults (docs/heater.md). */
-#define RM_HEATER_DEFAULT_MAXTEMP_C 75
-#define RM_HEATER_DEFAULT_MAX_TARGET_C 65
-#define RM_HEATER_DEFAULT_WATCH_INCREASE_C 2
-#define RM_HEATER_DEFAULT_WATCH_PERIOD_US 180000000
-#define RM_HEATER_DEFAULT_HYSTERESIS_C 3
-#define RM_HEATER_DEFAULT_RUNAWAY_PERIOD_US 120000000
-#define RM_HEATER_DEFAULT_STALE_US 2000000
-#define RM_HEATER_DEFAULT_MAX_DURATION_US 3000000
+/* The fault codes (enum rm_heater_fault) and the defaults (RM_HEATER_DEFAULT_*) are shared
+ * facts: rm_facts.h, generated from shared/facts.json. */
 #define RM_HEATER_PERIOD_MAX_US 2147483647
-/* Plausibility (beyond Marlin; docs/heater.md derives each number from the plant). */
-#define RM_HEATER_DEFAULT_AMBIENT_C_Q8 4608         /* 18 C: the coldest ambient specified */
-#define RM_HEATER_DEFAULT_R_TH_C_PER_W_Q8 10667     /* 41.67 K/W: 1 / (0.020 + 2 * 0.002) W/K */
-#define RM_HEATER_DEFAULT_FULL_POWER_W_Q8 614       /* 2.40 W: 12 V into 60 ohm at 100 % */
-#define RM_HEATER_DEFAULT_POWER_MARGIN_Q8 320       /* 1.25 */
-#define RM_HEATER_DEFAULT_POWER_US 60000000
-#define RM_HEATER_DEFAULT_STUCK_DUTY_Q15 6827       /* 0.5 W: half the 1 W cap */
-#define RM_HEATER_DEFAULT_STUCK_US 30000000
-#define RM_HEATER_DEFAULT_HEAT_TAU_S 1200           /* 60 K/W * 20 J/K: the slowest element */
 /* The power check's averages of the applied duty and of the reading: exponential, over 2^6
  * updates (32 s at the 0.5 s control period, which heat_tau's ">> 5" assumes), so the PID's
  * sample-to-sample ripple and the ADC's noise do not count. */

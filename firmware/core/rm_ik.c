@@ -62,13 +62,13 @@ static RM_NOINLINE int32_t mul_sat(int64_t a, int32_t b, int32_t shift)
 
 void rm_ik_options_default(rm_ik_options_t *opts)
 {
-    opts->position_tolerance_m_q32 = 0;
-    opts->orientation_tolerance_rad_q28 = 268435; /* 1e-3 */
-    opts->theta_max_rad_q28 = 134217728;          /* 0.5 */
-    opts->max_step_rad_q28 = 67108864;            /* 0.25 */
-    opts->damping_q24 = 838861;                   /* 0.05 */
-    opts->local_iterations = 4;
-    opts->stall_sweeps = 8;
+    opts->position_tolerance_m_q32 = 0; /* 0: 1e-3 of the beam length (rm_ik_node_init) */
+    opts->orientation_tolerance_rad_q28 = RM_IK_DEFAULT_ORIENTATION_TOLERANCE_RAD_Q28;
+    opts->theta_max_rad_q28 = RM_IK_DEFAULT_THETA_MAX_RAD_Q28;
+    opts->max_step_rad_q28 = RM_IK_DEFAULT_MAX_STEP_RAD_Q28;
+    opts->damping_q24 = RM_IK_DEFAULT_DAMPING_Q24;
+    opts->local_iterations = RM_IK_DEFAULT_LOCAL_ITERATIONS;
+    opts->stall_sweeps = RM_IK_DEFAULT_STALL_SWEEPS;
 }
 
 uint32_t rm_ik_node_size(void)

@@ -26,12 +26,13 @@
 
 #include <stdint.h>
 
+#include "rm_facts.h"
 #include "rm_fix.h"
 #include "rm_kin.h"
 #include "rm_math.h"
 
 /* cffi:begin */
-#define RM_IK_WINDOW_MAX 3
+/* RM_IK_WINDOW_MAX and the RM_IK_DEFAULT_* options are shared facts (rm_facts.h). */
 #define RM_IK_ERROR_UNMEASURED 4294967295
 #define RM_IK_FLAG_PLANAR 1
 #define RM_IK_FLAG_POSITION_ONLY 2

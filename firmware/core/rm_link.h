@@ -57,6 +57,7 @@
 
 #include <stdint.h>
 
+#include "rm_facts.h"
 #include "rm_hal.h"
 
 #define RM_LINK_SYNC 0x7Eu
@@ -88,26 +89,8 @@
 #define RM_LINK_KIND_SYN 64
 #define RM_LINK_KIND_SYNREQ 80
 
-/* Counters of one port. All wrap modulo 2^16 (2^32 for frames); only differences matter. */
-typedef struct rm_link_stats {
-    uint32_t tx_frames;      /* payloads accepted by rm_link_send */
-    uint32_t rx_frames;      /* frames that passed length, sync, CRC and header checks */
-    uint16_t retransmits;    /* DATA frames sent again (NAK or timeout) */
-    uint16_t timeouts;       /* retransmission timer expiries */
-    uint16_t crc_errors;
-    uint16_t length_errors;  /* length byte outside 5..64 */
-    uint16_t sync_errors;    /* last byte of a frame not 0x7E */
-    uint16_t header_errors;  /* CRC fine but kind unknown or payload rule broken */
-    uint16_t duplicates;     /* DATA frames already delivered (dropped, re-acked) */
-    uint16_t out_of_order;   /* DATA frames after a gap (dropped, NAKed once) */
-    uint16_t naks_sent;
-    uint16_t naks_received;
-    uint16_t resyncs;        /* a SYN moved our expected number */
-    uint16_t acks_ignored;   /* ACK/NAK that acknowledge nothing we could have sent */
-    uint16_t syn_requests;   /* SYNREQ sent: DATA arrived before the peer's SYN */
-    uint16_t rehandshakes;   /* our side reopened (SYNREQ, or an ACK of frames never sent) */
-    uint16_t tx_short;       /* uart_write took less than a whole frame */
-} rm_link_stats_t;
+/* rm_link_stats_t, the counters of one port, is a shared fact (rm_facts.h). All wrap modulo
+ * 2^16 (2^32 for frames); only differences matter. */
 
 /*
  * Streaming frame parser (usable alone: the fuzz target and the host codec do). The small

@@ -23,6 +23,9 @@ RM_NODE_CHECK(ports, RM_PORT_BASE == 0 && RM_PORT_TIP == 1); /* neighbour_event 
 RM_NODE_CHECK(fault_codes, RM_HEATER_FAULT_SENSOR_STUCK < 16
                                && RM_HEATER_FAULT_DEADLINE < RM_NODE_FAULT_NEIGHBOUR_LOST
                                && RM_HEATER_FAULT_HEATER_POWER > RM_NODE_FAULT_NEIGHBOUR_RESET);
+/* send_telemetry: each value fits its field of TELEMETRY.state */
+RM_NODE_CHECK(telemetry_state, RM_NODE_IK <= RM_TELEMETRY_STATE_STATE_MASK
+                                   && RM_SHAPE_PHASE_DIRECT <= RM_TELEMETRY_STATE_PHASE_MASK);
 RM_NODE_CHECK(zero_init, RM_NODE_UNASSIGNED == 0 && RM_SHAPE_PHASE_HOLD == 0);
 RM_NODE_CHECK(upload, sizeof(((rm_node_t *)0)->upload.temp_c_q8)
                           == RM_CALIB_MAX_POINTS * sizeof(int16_t));
@@ -592,7 +595,9 @@ static void send_telemetry(rm_node_t *node)
     rm_put_le32(&buf[RM_MSG_TELEMETRY_KAPPA_TARGET_AT], (uint32_t)node->kappa_target_q16);
     rm_put_le16(&buf[RM_MSG_TELEMETRY_FAULTS_AT], fault_bits(node));
     buf[RM_MSG_TELEMETRY_STATE_AT] =
-        (uint8_t)(node->state | (node->phase << 4) | (node->reached << 6));
+        (uint8_t)(node->state << RM_TELEMETRY_STATE_STATE_SHIFT
+                  | node->phase << RM_TELEMETRY_STATE_PHASE_SHIFT
+                  | node->reached << RM_TELEMETRY_STATE_REACHED_SHIFT);
     reply(node, buf, RM_MSG_TELEMETRY, sizeof(buf));
 }
 
@@ -815,12 +820,8 @@ static int tip_port_down(const rm_node_t *node)
            || (tip->stats.rx_frames == 0u && tip->stats.timeouts >= RM_NODE_TIP_TRIES);
 }
 
-/* Neighbour messages by the way they travel (bit = message id): base -> tip ones arrive
- * on the base port, tip -> base ones on the tip port; BOOT and HEARTBEAT either way. */
-#define TOWARD_TIP ((1ul << RM_MSG_ENUM_ASSIGN) | (1ul << RM_MSG_IK_GOAL) \
-                    | (1ul << RM_MSG_IK_PREFIX) | (1ul << RM_MSG_STATUS_REQUEST))
-#define TOWARD_BASE ((1ul << RM_MSG_ENUM_COUNT) | (1ul << RM_MSG_IK_SUFFIX) \
-                     | (1ul << RM_MSG_STATUS_SUMMARY))
+/* Which way each neighbour message travels: RM_MSG_TOWARD_TIP_BITS / _BASE_BITS (rm_facts.h,
+ * from each message's "toward" in shared/protocol.json); one bit per id, so ids below 32. */
 RM_NODE_CHECK(toward, RM_MSG_STATUS_REQUEST < 32 && RM_MSG_STATUS_SUMMARY < 32);
 
 /* One payload. Not inlined: the IK steps (ik_pending) run only once this frame is gone. */
@@ -846,7 +847,7 @@ static RM_NOINLINE void on_payload(rm_node_t *node, uint8_t port,
         return;
     }
     /* a neighbour message travelling the other way than its kind does is ignored */
-    if ((from_base ? TOWARD_BASE : TOWARD_TIP) >> p[0] & 1u) return;
+    if ((from_base ? RM_MSG_TOWARD_BASE_BITS : RM_MSG_TOWARD_TIP_BITS) >> p[0] & 1u) return;
     switch (p[0]) {
     case RM_MSG_BOOT:
         if (was_seen) neighbour_event(node, port, RM_NODE_FAULT_NEIGHBOUR_RESET);
@@ -915,7 +916,7 @@ int32_t rm_node_init(rm_node_t *node, const rm_hal_t *hal)
     node->index = RM_NODE_INDEX_NONE;
     node->ik_status = RM_IK_STATUS_RUNNING;
     node->ik_window = RM_IK_WINDOW_MAX;
-    node->ik_max_sweeps = 100;
+    node->ik_max_sweeps = RM_IK_DEFAULT_MAX_SWEEPS;
     node->ik_error_q24 = RM_IK_ERROR_UNMEASURED;
     rm_ik_options_default(&node->ik_opts);
     /* None of the inits below can fail: the links need only the uart_write checked above,

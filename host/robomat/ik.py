@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from . import fastik
+from . import facts, fastik
 from . import kinematics as kin
 from .kinematics import FloatArray
 
@@ -89,12 +89,12 @@ class IKOptions:
     """
 
     position_tolerance_m: float | None = None
-    orientation_tolerance_rad: float = 1e-3
-    theta_max: float = 0.5
+    orientation_tolerance_rad: float = facts.IK_DEFAULT_ORIENTATION_TOLERANCE_RAD
+    theta_max: float = facts.IK_DEFAULT_THETA_MAX_RAD
     max_iterations: int | None = None
-    max_step_rad: float = 0.25
-    damping: float = 0.05
-    local_iterations: int = 4
+    max_step_rad: float = facts.IK_DEFAULT_MAX_STEP_RAD
+    damping: float = facts.IK_DEFAULT_DAMPING
+    local_iterations: int = facts.IK_DEFAULT_LOCAL_ITERATIONS
     stall_iterations: int | None = None
     planar: bool = False
     position_only: bool = False
@@ -572,7 +572,7 @@ class Node:
     """
 
     def __init__(self, index: int, n: int, window: int, prob: _Problem, kappa: float,
-                 tau: float, opts: IKOptions, stall: int = 8) -> None:
+                 tau: float, opts: IKOptions, stall: int = facts.IK_DEFAULT_STALL_SWEEPS) -> None:
         self.index = index
         self.n = n
         self.window = window
@@ -762,7 +762,8 @@ def _solve_distributed(prob: _Problem, kappa: FloatArray, tau: FloatArray, windo
 # ------------------------------------------------------------------------------- front door
 
 
-def solve(goal: Any, n: int, length: float, method: str = "distributed", window: int = 3,
+def solve(goal: Any, n: int, length: float, method: str = "distributed",
+          window: int = facts.IK_WINDOW_MAX,
           kappa0: Any = None, tau0: Any = None, planar: bool = False,
           position_only: bool = False, options: IKOptions | None = None,
           **overrides: Any) -> IKResult:
@@ -793,8 +794,10 @@ def solve(goal: Any, n: int, length: float, method: str = "distributed", window:
     start = time.perf_counter()
     messages = nbytes = 0
     if method == "distributed":
-        max_sweeps = opts.max_iterations if opts.max_iterations is not None else 100
-        stall = opts.stall_iterations if opts.stall_iterations is not None else 8
+        max_sweeps = (opts.max_iterations if opts.max_iterations is not None
+                      else facts.IK_DEFAULT_MAX_SWEEPS)
+        stall = (opts.stall_iterations if opts.stall_iterations is not None
+                 else facts.IK_DEFAULT_STALL_SWEEPS)
         (k, t, converged, stalled, iterations, local_solves, messages, nbytes, escapes,
          history) = _solve_distributed(prob, k, t, window, opts, max_sweeps, stall)
     else:

@@ -22,7 +22,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import ik
+from .. import facts, ik
 from .. import kinematics as kin
 from .._native import load
 from ..kinematics import FloatArray
@@ -35,7 +35,7 @@ Q24 = float(1 << 24)
 Q28 = float(1 << 28)
 Q30 = float(1 << 30)
 Q32 = float(1 << 32)
-FIRMWARE_WINDOW_MAX = 3
+FIRMWARE_WINDOW_MAX = facts.IK_WINDOW_MAX
 _MAX_LENGTH_M = 2.0 - 1.0 / Q30
 
 
@@ -127,7 +127,8 @@ def _options(opts: ik.IKOptions, ffi: Any, lib: Any) -> Any:
         raise ValueError(f"local_iterations must be in 1..255 for the firmware, got "
                          f"{opts.local_iterations}")
     c.local_iterations = int(opts.local_iterations)
-    stall = opts.stall_iterations if opts.stall_iterations is not None else 8
+    stall = (opts.stall_iterations if opts.stall_iterations is not None
+             else facts.IK_DEFAULT_STALL_SWEEPS)
     if not 1 <= stall <= 65535:
         raise ValueError(f"stall_iterations must be in 1..65535 sweeps for the firmware, got "
                          f"{stall}")
@@ -163,7 +164,8 @@ class _Chain:
         self.ffi, self.lib = _lib()
         self.opts, self.goal, self.n, self.length, self.window = opts, g, n, length, window
         self.prob = ik._problem(g, n, length, opts)
-        self.max_sweeps = opts.max_iterations if opts.max_iterations is not None else 100
+        self.max_sweeps = (opts.max_iterations if opts.max_iterations is not None
+                           else facts.IK_DEFAULT_MAX_SWEEPS)
         copts = _options(opts, self.ffi, self.lib)
         lq = _length_q30(length)
         size = self.lib.rm_ik_node_size()
@@ -213,8 +215,9 @@ class _Chain:
                            history=[h / Q24 for h in history_q24], escapes=escapes)
 
 
-def solve_distributed(goal: Any, n: int, length: float, window: int = 3, kappa0: Any = None,
-                      tau0: Any = None, planar: bool = False, position_only: bool = False,
+def solve_distributed(goal: Any, n: int, length: float, window: int = FIRMWARE_WINDOW_MAX,
+                      kappa0: Any = None, tau0: Any = None, planar: bool = False,
+                      position_only: bool = False,
                       **options: Any) -> ik.IKResult:
     """The distributed IK of ``robomat.ik`` run by the fixed-point C node step on n C node
     contexts; returns an :class:`robomat.ik.IKResult` with ``method="firmware"``.
@@ -238,7 +241,8 @@ def solve_distributed(goal: Any, n: int, length: float, window: int = 3, kappa0:
                         int(res.messages), hist, start)
 
 
-def solve_distributed_stepwise(goal: Any, n: int, length: float, window: int = 3,
+def solve_distributed_stepwise(goal: Any, n: int, length: float,
+                               window: int = FIRMWARE_WINDOW_MAX,
                                kappa0: Any = None, tau0: Any = None, planar: bool = False,
                                position_only: bool = False, **options: Any) -> ik.IKResult:
     """:func:`solve_distributed` with the sweeps driven from Python, one C handler call per

@@ -16,6 +16,7 @@ from typing import Any, NamedTuple
 
 from .. import _native
 from ..errors import InputError
+from ..facts import HeaterFault  # enum rm_heater_fault: one declaration, shared/facts.json
 
 __all__ = [
     "CalibrationError",
@@ -33,23 +34,6 @@ TEMP_Q = 256  # Q8 C
 DUTY_Q = 32768  # Q1.15
 KAPPA_Q = 1024  # Q5.10 1/m
 GAIN_Q = 1 << 24  # Q8.24
-
-
-class HeaterFault(IntEnum):
-    """``enum rm_heater_fault`` (tests/test_heater_safety.py checks the values agree with the C
-    enum, stay clear of the node's codes and have a name in ``robomat.sim.shape``)."""
-
-    NONE = 0
-    MAXTEMP = 1
-    SENSOR_OPEN = 2
-    SENSOR_SHORT = 3
-    SENSOR_STALE = 4
-    WATCH = 5
-    RUNAWAY = 6
-    DEADLINE = 7
-    # 8 and 9 are the node's FAULT_REPORT codes (shared/protocol.json ``node_fault``).
-    HEATER_POWER = 10
-    SENSOR_STUCK = 11
 
 
 class CalibStatus(IntEnum):
