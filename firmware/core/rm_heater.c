@@ -300,3 +300,5 @@ uint8_t rm_heater_fault(const rm_heater_t *h) { return h->fault; }
 int16_t rm_heater_temp_c_q8(const rm_heater_t *h) { return h->temp_c_q8; }
 
 int16_t rm_heater_target_c_q8(const rm_heater_t *h) { return h->target_c_q8; }
+
+uint16_t rm_heater_adc_counts(const rm_heater_t *h) { return h->adc_counts; }

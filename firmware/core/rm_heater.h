@@ -154,6 +154,8 @@ int32_t rm_heater_clear(rm_heater_t *h, uint32_t now_us);
 uint8_t rm_heater_fault(const rm_heater_t *h);
 int16_t rm_heater_temp_c_q8(const rm_heater_t *h);
 int16_t rm_heater_target_c_q8(const rm_heater_t *h);
+/* The last sample's raw ADC code (what a sensor fault reports). */
+uint16_t rm_heater_adc_counts(const rm_heater_t *h);
 /* cffi:end */
 
 #endif

@@ -1,0 +1,303 @@
+/* rm_node_ik.c - the node's part of the distributed IK: IK_GOAL, the prefix and suffix
+ * passes, node 0's verdict, IK_CONFIG and the solve's watchdog (docs/node.md, "IK"). */
+#include "rm_node_internal.h"
+
+RM_NODE_CHECK(pose, RM_MSG_IK_GOAL_QUAT_AT == POSE_AT && RM_MSG_IK_PREFIX_QUAT_AT == POSE_AT
+                        && RM_MSG_IK_SUFFIX_QUAT_AT == POSE_AT
+                        && RM_MSG_IK_GOAL_POS_AT == POSE_AT + 16
+                        && RM_MSG_IK_PREFIX_POS_AT == POSE_AT + 16
+                        && RM_MSG_IK_SUFFIX_POS_AT == POSE_AT + 16);
+/* The IK's structs hold as many pairs as the messages carry at most (rm_msg_check limits
+ * the count), so a checked payload always fits. */
+RM_NODE_CHECK(pairs, RM_MSG_IK_PREFIX_MAX_ITEMS == 2 && RM_MSG_IK_SUFFIX_MAX_ITEMS == 2
+                         && RM_MSG_IK_PREFIX_ITEM_SIZE == 8 && RM_MSG_IK_SUFFIX_ITEM_SIZE == 8
+                         && sizeof(((rm_ik_prefix_msg_t *)0)->window) == 2 * sizeof(rm_ik_pair_t)
+                         && sizeof(((rm_ik_suffix_msg_t *)0)->ahead) == 2 * sizeof(rm_ik_pair_t));
+#define RM_NODE_POSE_RUN(t) (offsetof(t, quat_q30) == 0 && offsetof(t, position_q16) == 16)
+RM_NODE_CHECK(ik_runs, RM_NODE_POSE_RUN(rm_ik_prefix_msg_t) && RM_NODE_POSE_RUN(rm_ik_suffix_msg_t)
+                           && RM_NODE_POSE_RUN(rm_ik_goal_msg_t)
+                           && sizeof(rm_ik_pair_t) == 8 && offsetof(rm_ik_pair_t, tau_q16) == 4
+                           && RM_ITEM_IK_PAIR_KAPPA_AT == 0 && RM_ITEM_IK_PAIR_TAU_AT == 4);
+
+RM_NOINLINE void node_ik_finish(rm_node_t *node, uint8_t status)
+{
+    uint8_t buf[RM_MSG_IK_STATUS_SIZE];
+    node->ik_status = status;
+    node->state = RM_NODE_READY;
+    buf[RM_MSG_IK_STATUS_STATUS_AT] = status;
+    rm_put_le16(&buf[RM_MSG_IK_STATUS_SWEEPS_AT], node->ik_sweeps);
+    rm_put_le32(&buf[RM_MSG_IK_STATUS_ERROR_AT], node->ik_error_q24);
+    node_reply(node, buf, RM_MSG_IK_STATUS, sizeof(buf));
+}
+
+void node_ik_abort(rm_node_t *node)
+{
+    if (node->state == RM_NODE_IK) node_ik_finish(node, RM_IK_STATUS_ABORTED);
+    node->ik_ready = 0;
+}
+
+static void commit_value(rm_node_t *node)
+{
+    rm_ik_pair_t v = rm_ik_node_value(ik_of(node));
+    node->kappa_q16 = v.kappa_q16;
+    node->tau_q16 = v.tau_q16;
+    node->kappa_target_q16 = v.kappa_q16;
+    node->setpoint_kind = RM_SETPOINT_KIND_KAPPA;
+    node->setpoint_q16 = v.kappa_q16;
+}
+
+/*
+ * The pass messages IK_PREFIX and IK_SUFFIX: the pose run, their own fields, then the pair
+ * count (u8, at `count_at`) and the pairs right after it. In rm_ik's two structs the pose,
+ * the pairs and the count sit at the same offsets (RM_NODE_CHECK pass), so one copy each
+ * way serves both; the length is count_at + 1 + 8 per pair for both ids.
+ */
+#define PASS_PAIRS offsetof(rm_ik_prefix_msg_t, window)
+#define PASS_COUNT offsetof(rm_ik_prefix_msg_t, window_count)
+RM_NODE_CHECK(pass, PASS_PAIRS == offsetof(rm_ik_suffix_msg_t, ahead)
+                        && PASS_COUNT == offsetof(rm_ik_suffix_msg_t, ahead_count)
+                        && RM_MSG_IK_PREFIX_PAIRS_AT == RM_MSG_IK_PREFIX_COUNT_AT + 1
+                        && RM_MSG_IK_SUFFIX_PAIRS_AT == RM_MSG_IK_SUFFIX_COUNT_AT + 1
+                        && RM_MSG_IK_PREFIX_SIZE == RM_MSG_IK_PREFIX_COUNT_AT + 1
+                        && RM_MSG_IK_SUFFIX_SIZE == RM_MSG_IK_SUFFIX_COUNT_AT + 1);
+
+/* Wire `p` (checked) -> the struct at `mem`: pose, count and pairs (the caller does the
+ * fields in between). */
+static RM_NOINLINE void pass_in(uint8_t *mem, const uint8_t *p, uint8_t count_at)
+{
+    uint8_t count = p[count_at];
+    node_words_in(mem, &p[POSE_AT], POSE_WORDS);
+    mem[PASS_COUNT] = count;
+    node_words_in(mem + PASS_PAIRS, &p[count_at + 1u], 2u * count);
+}
+
+#define SUFFIX_MAX (RM_MSG_IK_SUFFIX_SIZE + 2 * RM_MSG_IK_SUFFIX_ITEM_SIZE)
+
+/* The struct at `mem` as IK_PREFIX (toward the tip) or IK_SUFFIX (toward the base). Not
+ * inlined: its buffer would otherwise sit in ik_forward's frame under the IK step. */
+static RM_NOINLINE void send_pass(rm_node_t *node, uint8_t id, const uint8_t *mem)
+{
+    uint8_t buf[SUFFIX_MAX];
+    uint8_t count = mem[PASS_COUNT];
+    uint8_t count_at = RM_MSG_IK_PREFIX_COUNT_AT;
+    buf[0] = id;
+    node_words_out(&buf[POSE_AT], mem, POSE_WORDS);
+    if (id == RM_MSG_IK_SUFFIX) {
+        const rm_ik_suffix_msg_t *s = (const rm_ik_suffix_msg_t *)(const void *)mem;
+        rm_put_le32(&buf[RM_MSG_IK_SUFFIX_ERROR_AT], s->error_q24);
+        rm_put_le16(&buf[RM_MSG_IK_SUFFIX_SWEEP_AT], s->sweep);
+        buf[RM_MSG_IK_SUFFIX_FLAGS_AT] = s->done ? 1u : 0u;
+        count_at = RM_MSG_IK_SUFFIX_COUNT_AT;
+    } else {
+        rm_put_le16(&buf[RM_MSG_IK_PREFIX_SWEEP_AT],
+                    ((const rm_ik_prefix_msg_t *)(const void *)mem)->sweep);
+    }
+    buf[count_at] = count;
+    node_words_out(&buf[count_at + 1u], mem + PASS_PAIRS, 2u * count);
+    node_send_raw(node, id == RM_MSG_IK_SUFFIX ? RM_PORT_BASE : RM_PORT_TIP, buf,
+             (uint16_t)(count_at + 1u + RM_MSG_IK_SUFFIX_ITEM_SIZE * count));
+}
+
+static RM_NOINLINE void send_suffix(rm_node_t *node, uint32_t error_q24, uint8_t done,
+                                          uint16_t sweep)
+{
+    rm_ik_suffix_msg_t s;
+    rm_ik_make_suffix(ik_of(node), error_q24, done, sweep, &s);
+    send_pass(node, RM_MSG_IK_SUFFIX, POSE_OUT(&s));
+}
+
+/*
+ * Node 0's verdict after a backward pass of sweep >= 1 (robomat.ik._solve_distributed):
+ * converged when the tip met the goal; else a stall with no escape left (rm_ik's stall
+ * rule, which every node keeps from the errors it sees: no 1e-4 relative progress on the
+ * best error for stall_sweeps sweeps, escaped by mirroring the bends at most
+ * RM_IK_MAX_ESCAPES times) is a local minimum; else stop at max_sweeps. Returns 1 when the
+ * solve goes on.
+ */
+static int base_decide(rm_node_t *node, uint32_t error_q24, uint8_t done)
+{
+    node->ik_error_q24 = error_q24;
+    if (done) {
+        node_ik_finish(node, RM_IK_STATUS_CONVERGED);
+        return 0;
+    }
+    if (rm_ik_node_stalled(ik_of(node))) {
+        node_ik_finish(node, RM_IK_STATUS_LOCAL_MINIMUM);
+        return 0;
+    }
+    if (node->ik_sweeps >= node->ik_max_sweeps) {
+        node_ik_finish(node, RM_IK_STATUS_MAX_ITERATIONS);
+        return 0;
+    }
+    return 1;
+}
+
+/* IK_GOAL `p` (checked): set up this node's IK for it. */
+static int32_t ik_start(rm_node_t *node, const uint8_t *p)
+{
+    rm_ik_goal_msg_t goal;
+    uint8_t window = node->ik_window;
+    int32_t err;
+    /* No index or n yet: rm_ik_node_init answers RM_ERR_INVAL (n == 0, index >= n). */
+    if (node->length_m_q30 <= 0) return RM_ERR_INVAL;
+    if (window > node->n) window = (uint8_t)node->n;
+    err = rm_ik_node_init(ik_of(node), node->index, node->n, window, node->length_m_q30,
+                          (rm_ik_pair_t){node->kappa_q16, node->tau_q16}, &node->ik_opts);
+    if (err) return err;
+    node_words_in(POSE_IN(&goal), &p[POSE_AT], POSE_WORDS);
+    goal.flags = p[RM_MSG_IK_GOAL_FLAGS_AT];
+    err = rm_ik_set_goal(ik_of(node), &goal);
+    if (err) return err;
+    node->ik_ready = 1;
+    return RM_OK;
+}
+
+void node_on_goal(rm_node_t *node, const uint8_t *raw, uint16_t len)
+{
+    int32_t err;
+    if (node->index == 0u && node->state == RM_NODE_IK) {
+        node_reply_error(node, RM_MSG_IK_GOAL, RM_ERR_FULL); /* one solve at a time */
+        return;
+    }
+    err = ik_start(node, raw);
+    if (err) {
+        node->ik_ready = 0;
+        if (node->index == 0u) node_reply_error(node, RM_MSG_IK_GOAL, err);
+        return;
+    }
+    if (node->index == 0u) {
+        node->state = RM_NODE_IK;
+        node->ik_status = RM_IK_STATUS_RUNNING;
+        node->ik_sweeps = 0;
+        node->ik_error_q24 = RM_IK_ERROR_UNMEASURED;
+        node->ik_started_us = now_of(node);
+    }
+    if (!is_tip(node)) {
+        node_send_raw(node, RM_PORT_TIP, raw, len);
+    } else if (node->index == 0u) {
+        node->ik_pending = IK_SWEEP;
+    } else {
+        /* the first backward pass only distributes suffixes: nothing measured yet */
+        send_suffix(node, RM_IK_ERROR_UNMEASURED, 0, 0);
+    }
+}
+
+/*
+ * IK_PREFIX / IK_SUFFIX run from rm_node_rx after on_payload returned (node->ik_pending),
+ * with the payload still in the link's buffer and already checked by on_payload; they
+ * read it into rm_ik's structs here.
+ *
+ * ik_forward is the forward step: p = an IK_PREFIX payload, or p = 0 for node 0 starting
+ * the next sweep from its own prefix (with n = 1 the node is its own tip: every sweep of
+ * the solve runs in this loop). The message in and out lives in the IK node's scratch,
+ * not in this frame under the window solve (the M0's 1 KiB stack); the solve reuses it,
+ * so the tip reads the sweep number from the payload again.
+ */
+static RM_NOINLINE void ik_forward(rm_node_t *node, const uint8_t *p)
+{
+    rm_ik_node_t *ik = ik_of(node);
+    rm_ik_prefix_msg_t *msg = rm_ik_prefix_scratch(ik);
+    uint32_t err_q24 = 0;
+    uint8_t done = 0;
+    if (p) {
+        if (!node->ik_ready) return;
+        pass_in(POSE_IN(msg), p, RM_MSG_IK_PREFIX_COUNT_AT);
+        msg->sweep = rm_get_le16(&p[RM_MSG_IK_PREFIX_SWEEP_AT]);
+    }
+    for (;;) {
+        if (!p) node->ik_sweeps++;
+        int32_t rc = rm_ik_on_prefix(ik, p ? msg : 0, msg, &err_q24, &done);
+        if (rc < 0) {
+            if (!p) node_ik_finish(node, RM_IK_STATUS_ABORTED);
+            return;
+        }
+        commit_value(node);
+        if (rc == 1) { /* pass the prefix on */
+            if (!p) msg->sweep = node->ik_sweeps;
+            send_pass(node, RM_MSG_IK_PREFIX, POSE_OUT(msg));
+            return;
+        }
+        if (p) { /* the tip: the backward pass starts with the measured error */
+            send_suffix(node, err_q24, done, rm_get_le16(&p[RM_MSG_IK_PREFIX_SWEEP_AT]));
+            return;
+        }
+        if (!base_decide(node, err_q24, done)) return;
+    }
+}
+
+static RM_NOINLINE void on_suffix(rm_node_t *node, const uint8_t *p)
+{
+    rm_ik_suffix_msg_t s;
+    if (!node->ik_ready) return;
+    pass_in(POSE_IN(&s), p, RM_MSG_IK_SUFFIX_COUNT_AT);
+    s.error_q24 = rm_get_le32(&p[RM_MSG_IK_SUFFIX_ERROR_AT]);
+    s.sweep = (uint16_t)rm_get_le16(&p[RM_MSG_IK_SUFFIX_SWEEP_AT]);
+    s.done = (uint8_t)(p[RM_MSG_IK_SUFFIX_FLAGS_AT] & 1u);
+    if (rm_ik_on_suffix(ik_of(node), &s) != RM_OK) return;
+    if (node->index != 0u) {
+        send_suffix(node, s.error_q24, s.done, s.sweep);
+        return;
+    }
+    /* only the answer to the pass node 0 started (not a late one of an older solve) */
+    if (node->state != RM_NODE_IK || s.sweep != node->ik_sweeps) return;
+    node->ik_started_us = now_of(node);
+    if (s.sweep == 0u || base_decide(node, s.error_q24, s.done)) node->ik_pending = IK_SWEEP;
+}
+
+/* The IK step on_payload left for after its return: always its handler's last action, so
+ * running it here, with the payload still in the link's buffer, keeps the order. */
+void node_ik_pending(rm_node_t *node, const uint8_t *p)
+{
+    uint8_t what = node->ik_pending;
+    node->ik_pending = 0;
+    if (what == RM_MSG_IK_PREFIX) ik_forward(node, p);
+    if (what == RM_MSG_IK_SUFFIX) on_suffix(node, p);
+    if (what == IK_SWEEP || node->ik_pending == IK_SWEEP) {
+        node->ik_pending = 0;
+        ik_forward(node, 0);
+    }
+}
+
+RM_NODE_CHECK(ik_config_run,
+              offsetof(rm_ik_options_t, max_step_rad_q28)
+                      == offsetof(rm_ik_options_t, theta_max_rad_q28) + 4
+                  && offsetof(rm_ik_options_t, damping_q24)
+                         == offsetof(rm_ik_options_t, theta_max_rad_q28) + 8
+                  && sizeof(((rm_ik_options_t *)0)->damping_q24) == 4
+                  && RM_MSG_IK_CONFIG_MAX_STEP_AT == RM_MSG_IK_CONFIG_THETA_MAX_AT + 4
+                  && RM_MSG_IK_CONFIG_DAMPING_AT == RM_MSG_IK_CONFIG_THETA_MAX_AT + 8);
+
+/* IK_CONFIG `p` (checked). */
+void node_ik_config(rm_node_t *node, const uint8_t *p)
+{
+    rm_ik_options_t *o = &node->ik_opts;
+    node->length_m_q30 = (q2_30_t)rm_get_le32(&p[RM_MSG_IK_CONFIG_LENGTH_AT]);
+    node->ik_window = p[RM_MSG_IK_CONFIG_WINDOW_AT];
+    node->ik_max_sweeps = (uint16_t)rm_get_le16(&p[RM_MSG_IK_CONFIG_MAX_SWEEPS_AT]);
+    o->stall_sweeps = (uint16_t)rm_get_le16(&p[RM_MSG_IK_CONFIG_STALL_SWEEPS_AT]);
+    o->local_iterations = p[RM_MSG_IK_CONFIG_LOCAL_ITERATIONS_AT];
+    /* theta_max, max_step, damping: a run of 32-bit words both here and on the wire */
+    node_words_in((uint8_t *)(void *)&o->theta_max_rad_q28, &p[RM_MSG_IK_CONFIG_THETA_MAX_AT], 3);
+    o->orientation_tolerance_rad_q28 =
+        (q4_28_t)rm_get_le32(&p[RM_MSG_IK_CONFIG_ORIENTATION_TOLERANCE_AT]);
+    o->position_tolerance_m_q32 = (int64_t)rm_get_le32(&p[RM_MSG_IK_CONFIG_POSITION_TOLERANCE_AT]);
+}
+
+/* The solve's backstop, called each tick while node 0 runs a solve (RM_NODE_IK). */
+void node_ik_watchdog(rm_node_t *node, uint32_t now_us)
+{
+    /* A pass pair that never comes back: the link retransmits every frame until it
+     * is acked, so only a dead or restarted node keeps it away, and liveness reports
+     * that within RM_NODE_SILENCE_US (which aborts the solve at once). This backstop
+     * waits that long on top of the pass's own time and of RM_NODE_IK_HOP_RTOS
+     * longest retransmission timeouts per node, so a slow lossy link is never the
+     * reason to give up. Unsigned: the start is never in the future; the hop count
+     * saturates at RM_NODE_IK_HOPS_MAX so the limit fits 32 bits
+     * (1e7 + 2e6 + 1000 * 4 * 1e6 us < 2^32). */
+    uint32_t hops = node->n < RM_NODE_IK_HOPS_MAX ? node->n : RM_NODE_IK_HOPS_MAX;
+    uint32_t limit = RM_NODE_SILENCE_US + RM_NODE_IK_PASS_US
+                     + hops * (RM_NODE_IK_HOP_RTOS * RM_LINK_RTO_MAX_US);
+    if (now_us - node->ik_started_us >= limit) {
+        node_ik_finish(node, RM_IK_STATUS_ABORTED);
+    }
+}
