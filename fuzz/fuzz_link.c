@@ -17,7 +17,10 @@
 #include "rm_link.h"
 #include "rm_msgs.h"
 
-#define CHECK(cond) do { if (!(cond)) abort(); } while (0)
+#define CHECK(cond)                                                                                \
+    do {                                                                                           \
+        if (!(cond)) abort();                                                                      \
+    } while (0)
 
 typedef struct sink {
     uint8_t buf[4096];
@@ -83,8 +86,9 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         uint16_t len = (uint16_t)((size - off) < chunk ? (size - off) : chunk);
         used = 0;
         do {
-            used = (uint16_t)(used + rm_frame_feed(&parser, data + off + used,
-                                                   (uint16_t)(len - used), &flen));
+            used = (uint16_t)(used
+                              + rm_frame_feed(&parser, data + off + used, (uint16_t)(len - used),
+                                              &flen));
             if (flen) {
                 check_frame(parser.buf, flen);
                 check_payload(&parser.buf[2], (uint16_t)(flen - RM_LINK_FRAME_MIN));
@@ -95,8 +99,9 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     }
     CHECK(frames == parser.frames);
     /* a frame consumes its bytes for good, an error at least one byte */
-    CHECK((uint32_t)parser.frames * RM_LINK_FRAME_MIN + parser.length_errors
-          + parser.sync_errors + parser.crc_errors <= size);
+    CHECK((uint32_t)parser.frames * RM_LINK_FRAME_MIN + parser.length_errors + parser.sync_errors
+              + parser.crc_errors
+          <= size);
     check_payload(data, (uint16_t)(size > 64u ? 64u : size));
 
     /* 2. the link: the same stream as received bytes, with sends and polls between chunks */
@@ -111,8 +116,8 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
         int32_t plen;
         used = 0;
         do {
-            used = (uint16_t)(used + rm_link_rx(&link, data + off + used,
-                                                (uint16_t)(len - used), now));
+            used = (uint16_t)(used
+                              + rm_link_rx(&link, data + off + used, (uint16_t)(len - used), now));
             plen = rm_link_recv(&link, &payload);
             CHECK(plen >= 0 && plen <= (int32_t)RM_LINK_PAYLOAD_MAX);
             if (plen > 0) check_payload(payload, (uint16_t)plen);
@@ -128,8 +133,9 @@ int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
     rm_frame_parser_init(&echo);
     used = 0;
     do {
-        used = (uint16_t)(used + rm_frame_feed(&echo, sink.buf + used,
-                                               (uint16_t)(sink.len - used), &flen));
+        used =
+            (uint16_t)(used
+                       + rm_frame_feed(&echo, sink.buf + used, (uint16_t)(sink.len - used), &flen));
         if (flen) check_frame(echo.buf, flen);
     } while (flen || used < sink.len);
     CHECK(echo.length_errors == 0 && echo.sync_errors == 0 && echo.crc_errors == 0);

@@ -41,7 +41,10 @@ static int32_t rm_calib_lerp(int32_t x0, int32_t x1, int32_t y0, int32_t y1, int
 }
 
 /* +1 for RM_CALIB_DIR_POS, -1 for NEG: sign * kappa = |kappa| on a valid curve. */
-static int32_t rm_calib_sign(uint8_t dir) { return dir == RM_CALIB_DIR_NEG ? -1 : 1; }
+static int32_t rm_calib_sign(uint8_t dir)
+{
+    return dir == RM_CALIB_DIR_NEG ? -1 : 1;
+}
 
 /*
  * Both lookups: x against the points xs[i] * sign (non-decreasing; strictly for the
@@ -50,8 +53,8 @@ static int32_t rm_calib_sign(uint8_t dir) { return dir == RM_CALIB_DIR_NEG ? -1 
  * interpolated (so a flat stretch of xs resolves to its first point, and x on a point
  * gives exactly its y). count >= 2.
  */
-static int32_t rm_calib_lookup(const int16_t *xs, const int16_t *ys, uint8_t count,
-                               int32_t sign, int32_t x, int16_t *y)
+static int32_t rm_calib_lookup(const int16_t *xs, const int16_t *ys, uint8_t count, int32_t sign,
+                               int32_t x, int16_t *y)
 {
     int32_t x0 = xs[0] * sign;
     unsigned i;
@@ -139,6 +142,5 @@ int32_t rm_calib_temp_for(const rm_calib_t *calib, int16_t kappa_q10, int16_t *t
         sign = -1;
     }
     if (c->count < 2u) return RM_ERR_INVAL;
-    return rm_calib_lookup(c->kappa_q10, c->temp_c_q8, c->count, sign, kappa_q10 * sign,
-                           temp_c_q8);
+    return rm_calib_lookup(c->kappa_q10, c->temp_c_q8, c->count, sign, kappa_q10 * sign, temp_c_q8);
 }

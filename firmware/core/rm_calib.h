@@ -37,9 +37,9 @@
 enum rm_calib_dir { RM_CALIB_DIR_POS = 0, RM_CALIB_DIR_NEG = 1, RM_CALIB_DIR_COUNT = 2 };
 
 enum rm_calib_status {
-    RM_CALIB_EXACT = 0,        /* inside the table */
-    RM_CALIB_CLAMPED_LOW = 1,  /* below the table: its coldest point */
-    RM_CALIB_CLAMPED_HIGH = 2  /* beyond the table: its hottest point */
+    RM_CALIB_EXACT = 0,       /* inside the table */
+    RM_CALIB_CLAMPED_LOW = 1, /* below the table: its coldest point */
+    RM_CALIB_CLAMPED_HIGH = 2 /* beyond the table: its hottest point */
 };
 
 typedef struct rm_calib_curve {

@@ -56,8 +56,7 @@ int32_t rm_heater_init(rm_heater_t *h, const rm_heater_config_t *cfg, uint32_t n
         return RM_ERR_INVAL;
     }
     if (cfg->max_target_c_q8 <= 0 || cfg->maxtemp_c_q8 <= cfg->max_target_c_q8
-        || cfg->watch_increase_c_q8 <= 0 || cfg->hysteresis_c_q8 <= 0
-        || cfg->duty_max_q15 < 0) {
+        || cfg->watch_increase_c_q8 <= 0 || cfg->hysteresis_c_q8 <= 0 || cfg->duty_max_q15 < 0) {
         return RM_ERR_INVAL;
     }
     if (cfg->r_th_c_per_w_q8 <= 0 || cfg->full_power_w_q8 <= 0 || cfg->power_margin_q8 < 256
@@ -152,7 +151,7 @@ int32_t rm_heater_sample(rm_heater_t *h, uint16_t adc_counts, uint32_t now_us)
 static int rm_heater_sample_fresh(const rm_heater_t *h, uint32_t now_us)
 {
     return h->has_sample
-        && rm_heater_elapsed_us(now_us, h->last_sample_us) <= (int32_t)h->cfg.stale_us;
+           && rm_heater_elapsed_us(now_us, h->last_sample_us) <= (int32_t)h->cfg.stale_us;
 }
 
 static void rm_heater_check_target(rm_heater_t *h, uint32_t now_us)
@@ -234,10 +233,9 @@ q1_15_t rm_heater_update(rm_heater_t *h, q1_15_t duty_request_q15, uint32_t now_
 
     /* The average of the duty applied since the last update (0..32767 << 8: the step
      * (x - avg) >> 6 keeps it in range, no overflow). */
-    h->duty_avg_q23 += (((int32_t)h->duty_q15 << 8) - h->duty_avg_q23)
-                       >> RM_HEATER_POWER_AVG_SHIFT;
-    h->temp_avg_c_q16 += ((int32_t)h->temp_c_q8 * 256 - h->temp_avg_c_q16)
-                         >> RM_HEATER_POWER_AVG_SHIFT;
+    h->duty_avg_q23 += (((int32_t)h->duty_q15 << 8) - h->duty_avg_q23) >> RM_HEATER_POWER_AVG_SHIFT;
+    h->temp_avg_c_q16 +=
+        ((int32_t)h->temp_c_q8 * 256 - h->temp_avg_c_q16) >> RM_HEATER_POWER_AVG_SHIFT;
 
     if (h->deadline_tripped) rm_heater_trip(h, RM_HEATER_FAULT_DEADLINE);
     /* Before the first sample last_sample_us is the init time: a grace of stale_us. */
@@ -295,10 +293,22 @@ int32_t rm_heater_clear(rm_heater_t *h, uint32_t now_us)
     return RM_OK;
 }
 
-uint8_t rm_heater_fault(const rm_heater_t *h) { return h->fault; }
+uint8_t rm_heater_fault(const rm_heater_t *h)
+{
+    return h->fault;
+}
 
-int16_t rm_heater_temp_c_q8(const rm_heater_t *h) { return h->temp_c_q8; }
+int16_t rm_heater_temp_c_q8(const rm_heater_t *h)
+{
+    return h->temp_c_q8;
+}
 
-int16_t rm_heater_target_c_q8(const rm_heater_t *h) { return h->target_c_q8; }
+int16_t rm_heater_target_c_q8(const rm_heater_t *h)
+{
+    return h->target_c_q8;
+}
 
-uint16_t rm_heater_adc_counts(const rm_heater_t *h) { return h->adc_counts; }
+uint16_t rm_heater_adc_counts(const rm_heater_t *h)
+{
+    return h->adc_counts;
+}

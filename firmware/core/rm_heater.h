@@ -75,8 +75,8 @@ typedef struct rm_heater_config {
     int16_t duty_max_q15;        /* power limit enforced here too (defence in depth) */
     uint32_t watch_period_us;
     uint32_t runaway_period_us;
-    uint32_t stale_us;           /* a sample older than this at an update: STALE */
-    uint32_t max_duration_us;    /* no update for longer: the tick forces 0, DEADLINE */
+    uint32_t stale_us;        /* a sample older than this at an update: STALE */
+    uint32_t max_duration_us; /* no update for longer: the tick forces 0, DEADLINE */
     /* Power plausibility (HEATER_POWER): the element's steady state is
      * T = ambient + P * r_th, so a reading T needs about (T - ambient) / r_th of power, plus
      * C dT/dt while it rises. In the runaway check's band (T >= target - hysteresis), a
@@ -84,39 +84,39 @@ typedef struct rm_heater_config {
      *     P * r_th > power_margin * ((Tavg - ambient) + heat_tau * max(0, T - Tavg) / 32 s)
      * for power_us latches the fault (Tavg: the reading's 32 s average; for a first-order
      * element, T - Tavg is 32 s times its rise rate, and heat_tau = r_th C). */
-    int16_t ambient_c_q8;        /* ambient estimate (Q8 C): the coldest one specified */
-    int16_t r_th_c_per_w_q8;     /* thermal resistance to ambient (Q8 K/W), 1..127.99 */
-    int16_t full_power_w_q8;     /* heater power at 100 % duty (Q8 W), 1..127.99 */
-    int16_t power_margin_q8;     /* plausible up to this times the model's need (Q8), 1..4 */
-    int16_t stuck_duty_q15;      /* "drives hard": duty at or above this (Q1.15), > 0 */
-    uint16_t heat_tau_s;         /* r_th C of the heaviest element (s), 0..4096: credits
+    int16_t ambient_c_q8;    /* ambient estimate (Q8 C): the coldest one specified */
+    int16_t r_th_c_per_w_q8; /* thermal resistance to ambient (Q8 K/W), 1..127.99 */
+    int16_t full_power_w_q8; /* heater power at 100 % duty (Q8 W), 1..127.99 */
+    int16_t power_margin_q8; /* plausible up to this times the model's need (Q8), 1..4 */
+    int16_t stuck_duty_q15;  /* "drives hard": duty at or above this (Q1.15), > 0 */
+    uint16_t heat_tau_s;     /* r_th C of the heaviest element (s), 0..4096: credits
                                   * a rising reading with the power its heat capacity takes */
-    uint32_t power_us;           /* implausible power sustained this long: HEATER_POWER */
-    uint32_t stuck_us;           /* ADC code unchanged this long while driving hard: STUCK */
+    uint32_t power_us;       /* implausible power sustained this long: HEATER_POWER */
+    uint32_t stuck_us;       /* ADC code unchanged this long while driving hard: STUCK */
 } rm_heater_config_t;
 
 typedef struct rm_heater {
     /* Bytes first: Thumb-1 reaches byte fields only within 31 bytes of the pointer. */
-    uint8_t fault;              /* enum rm_heater_fault, latched */
-    uint8_t tr_state;           /* enum rm_heater_tr_state */
+    uint8_t fault;    /* enum rm_heater_fault, latched */
+    uint8_t tr_state; /* enum rm_heater_tr_state */
     uint8_t watch_armed;
-    uint8_t watch_pending;      /* new setpoint: start the watch at the next update */
+    uint8_t watch_pending; /* new setpoint: start the watch at the next update */
     uint8_t has_sample;
-    uint8_t deadline_tripped;   /* written by rm_heater_pwm_tick only (and cleared by clear) */
-    int16_t temp_c_q8;          /* last sample's temperature (meaningless if not in limits) */
-    int16_t target_c_q8;        /* 0: off */
-    int16_t watch_temp_c_q8;    /* temperature the watch demands by watch_deadline_us */
-    uint16_t adc_counts;        /* last raw sample */
-    int16_t duty_q15;           /* duty allowed by the last update (the tick applies it) */
+    uint8_t deadline_tripped; /* written by rm_heater_pwm_tick only (and cleared by clear) */
+    int16_t temp_c_q8;        /* last sample's temperature (meaningless if not in limits) */
+    int16_t target_c_q8;      /* 0: off */
+    int16_t watch_temp_c_q8;  /* temperature the watch demands by watch_deadline_us */
+    uint16_t adc_counts;      /* last raw sample */
+    int16_t duty_q15;         /* duty allowed by the last update (the tick applies it) */
     rm_heater_config_t cfg;
     uint32_t last_sample_us;
     uint32_t last_update_us;
     uint32_t watch_deadline_us;
     uint32_t runaway_deadline_us;
-    int32_t duty_avg_q23;       /* average applied duty, Q1.15 << 8 (0..32767 << 8) */
-    int32_t temp_avg_c_q16;     /* average reading, Q8 C << 8 (same 32 s average) */
-    uint32_t power_since_us;    /* the power has been implausible since (re-armed otherwise) */
-    uint32_t stuck_since_us;    /* the ADC code or a light duty was last seen then */
+    int32_t duty_avg_q23;    /* average applied duty, Q1.15 << 8 (0..32767 << 8) */
+    int32_t temp_avg_c_q16;  /* average reading, Q8 C << 8 (same 32 s average) */
+    uint32_t power_since_us; /* the power has been implausible since (re-armed otherwise) */
+    uint32_t stuck_since_us; /* the ADC code or a light duty was last seen then */
 } rm_heater_t;
 
 void rm_heater_config_default(rm_heater_config_t *cfg);

@@ -8,12 +8,12 @@
 
 #define ROWS_MAX 6
 #define COLS_MAX (2 * RM_IK_WINDOW_MAX)
-#define J_LIMIT_Q28 (1 << 29)       /* |J| <= 2 keeps J J^T (6 terms of 2^58) in int64 */
-#define E_LIMIT_Q28 (1 << 30)       /* scaled errors saturate at +-4 */
+#define J_LIMIT_Q28 (1 << 29)         /* |J| <= 2 keeps J J^T (6 terms of 2^58) in int64 */
+#define E_LIMIT_Q28 (1 << 30)         /* scaled errors saturate at +-4 */
 #define FZ_SERIES_LIMIT_Q28 (1 << 27) /* |theta| <= 0.5 rad: series for sinc'(theta) */
-#define DEFAULT_POS_TOL_Q28 268435  /* 1e-3 of the beam length */
-#define TENTH_Q32 429496730         /* 1 / RM_IK_POSITION_WEIGHT */
-#define HUNDREDTH_Q32 42949673      /* 1 / RM_IK_POSITION_WEIGHT^2 */
+#define DEFAULT_POS_TOL_Q28 268435    /* 1e-3 of the beam length */
+#define TENTH_Q32 429496730           /* 1 / RM_IK_POSITION_WEIGHT */
+#define HUNDREDTH_Q32 42949673        /* 1 / RM_IK_POSITION_WEIGHT^2 */
 /* RM_NOINLINE here keeps a helper's locals out of its caller's frame (the frames would add
  * up), or keeps one copy of a sequence used at many call sites. */
 
@@ -134,8 +134,7 @@ int32_t rm_ik_node_init(rm_ik_node_t *node, uint32_t index, uint32_t n, uint8_t 
     if (node->opts.theta_max_rad_q28 <= 0 || node->opts.theta_max_rad_q28 > Q4_28_PI
         || node->opts.max_step_rad_q28 <= 0 || node->opts.max_step_rad_q28 > (4 << 28)
         || node->opts.local_iterations < 1u || node->opts.stall_sweeps < 1u
-        || node->opts.damping_q24 == 0u
-        || node->opts.orientation_tolerance_rad_q28 <= 0) {
+        || node->opts.damping_q24 == 0u || node->opts.orientation_tolerance_rad_q28 <= 0) {
         return RM_ERR_RANGE;
     }
     node->index = index;
@@ -161,12 +160,14 @@ int32_t rm_ik_node_init(rm_ik_node_t *node, uint32_t index, uint32_t n, uint8_t 
 
 /* Every message (prefix, suffix, goal) starts with the pose in rm_wire_pose_t's layout:
  * quat_q30[4], then position_q16[3]. */
-#define RM_IK_WIRE_FIRST(T)                                                              \
-    (offsetof(T, quat_q30) == offsetof(rm_wire_pose_t, quat_q30)                         \
+#define RM_IK_WIRE_FIRST(T)                                                                        \
+    (offsetof(T, quat_q30) == offsetof(rm_wire_pose_t, quat_q30)                                   \
      && offsetof(T, position_q16) == offsetof(rm_wire_pose_t, position_q16))
-typedef char rm_ik_check_wire[(RM_IK_WIRE_FIRST(rm_ik_prefix_msg_t)
-                               && RM_IK_WIRE_FIRST(rm_ik_suffix_msg_t)
-                               && RM_IK_WIRE_FIRST(rm_ik_goal_msg_t)) ? 1 : -1];
+typedef char
+    rm_ik_check_wire[(RM_IK_WIRE_FIRST(rm_ik_prefix_msg_t) && RM_IK_WIRE_FIRST(rm_ik_suffix_msg_t)
+                      && RM_IK_WIRE_FIRST(rm_ik_goal_msg_t))
+                         ? 1
+                         : -1];
 
 /* A pose from a message's leading wire pose (msg: any of the three messages), in a frame
  * of its own. */
@@ -209,8 +210,8 @@ typedef rm_ik_tip_error_t tip_error_t;
 
 /* _Problem.scaled_error, cost and done in one pass (and the tip position, for the next
  * Jacobian); rel: scratch for R* R^T. */
-static RM_NOINLINE void tip_error(const rm_ik_node_t *node, const rm_pose_t *tip,
-                                     rm_pose_t *rel, tip_error_t *out)
+static RM_NOINLINE void tip_error(const rm_ik_node_t *node, const rm_pose_t *tip, rm_pose_t *rel,
+                                  tip_error_t *out)
 {
     unsigned flags = node->flags;
     const uint8_t *rows = ROWS[flags & RM_IK_FLAG_PLANAR];
@@ -242,8 +243,9 @@ static RM_NOINLINE void tip_error(const rm_ik_node_t *node, const rm_pose_t *tip
     }
     out->cost = cost;
     int64_t tol = node->pos_tol_scaled_q28;
-    out->done = dp2 <= (uint64_t)(tol * tol) && ((flags & RM_IK_FLAG_POSITION_ONLY)
-                                                 || dw <= node->opts.orientation_tolerance_rad_q28);
+    out->done =
+        dp2 <= (uint64_t)(tol * tol)
+        && ((flags & RM_IK_FLAG_POSITION_ONLY) || dw <= node->opts.orientation_tolerance_rad_q28);
 }
 
 /* The wire's Q8.24 error: the float's sqrt(|10 dp / L|^2 + |dw|^2), 10 sqrt(cost) here
@@ -281,21 +283,21 @@ typedef struct solve {
     /* the pointers and bytes first: Thumb-1 byte loads reach 31 bytes in */
     const rm_ik_node_t *node;
     const rm_pose_t *prefix;
-    const uint8_t *rows;            /* the problem's rows (ROWS) */
-    rm_ik_scratch_t *a;             /* the node's scratch: Jacobian and y, or measurement */
+    const uint8_t *rows; /* the problem's rows (ROWS) */
+    rm_ik_scratch_t *a;  /* the node's scratch: Jacobian and y, or measurement */
     uint8_t m, nrows, ncols, planar;
-    int8_t y_shift;                 /* dq = J^T y 2^-y_shift (the normalisation of A) */
-    int64_t lambda2_q32;            /* (lambda / POSITION_WEIGHT)^2, Q32 */
-    window_t w;                     /* current values */
-    tip_error_t err;                /* of w, with its tip position */
+    int8_t y_shift;      /* dq = J^T y 2^-y_shift (the normalisation of A) */
+    int64_t lambda2_q32; /* (lambda / POSITION_WEIGHT)^2, Q32 */
+    window_t w;          /* current values */
+    tip_error_t err;     /* of w, with its tip position */
     union {
         struct {
-            rm_pose_t frame;            /* prefix T_0 ... T_i */
-            window_t trial;             /* the step's values, written after dls_solve */
+            rm_pose_t frame; /* prefix T_0 ... T_i */
+            window_t trial;  /* the step's values, written after dls_solve */
         } run;
         struct {
             int32_t l[ROWS_MAX * (ROWS_MAX + 1) / 2]; /* L(i, j); diagonal: m of 1/L(j, j) */
-            int8_t shift[ROWS_MAX];     /* 1/L(j, j) = (diagonal entry) 2^-shift[j] */
+            int8_t shift[ROWS_MAX];                   /* 1/L(j, j) = (diagonal entry) 2^-shift[j] */
         } chol;
     } b;
 } solve_t;
@@ -320,8 +322,8 @@ static q2_30_t arc_fz_q30(q4_28_t theta, const rm_kin_arc_t *arc)
     /* (cos t - sinc t) / t, well conditioned away from 0: one reciprocal. cos t - sinc t =
      * cos^2 h - sin^2 h - sinc h cos h = cos h (cos h - sinc h) - sin^2 h, in [-1.3, 1]
      * (Q60 exact, one rounding to Q30). */
-    int32_t num = cross2_q30(arc->cos_half, arc->cos_half - arc->sinc_half, arc->sin_half,
-                             arc->sin_half);
+    int32_t num =
+        cross2_q30(arc->cos_half, arc->cos_half - arc->sinc_half, arc->sin_half, arc->sin_half);
     if (theta < 0) num = -num;
     rm_recip_t r = rm_recip_u64((uint64_t)at);
     return mul_sat(num, r.m, r.shift - 28);
@@ -333,7 +335,7 @@ static q2_30_t arc_fz_q30(q4_28_t theta, const rm_kin_arc_t *arc)
  * Only the problem's rows are formed.
  */
 static RM_NOINLINE void put_column(solve_t *s, unsigned col, const q2_30_t g[3],
-                                      const int64_t p_q32[3], const int32_t *extra)
+                                   const int64_t p_q32[3], const int32_t *extra)
 {
     int32_t d[3];
     for (unsigned a = 0; a < 3u; a++) d[a] = scaled_q28(s->node, s->err.tip_p[a] - p_q32[a]);
@@ -355,8 +357,8 @@ static RM_NOINLINE void put_column(solve_t *s, unsigned col, const q2_30_t g[3],
 /* The bend column's own term (gx fx + gz fz) (l / (n l)), Q28, fx = sinc(h) (cos h -
  * sinc(h) / 2), fz = sinc'(theta): the factors scaled to Q28 first (|f| <= 1 / n, one
  * rounding of 2^-29 each), then one rounded two-term product per row. */
-static RM_NOINLINE void bend_term(const solve_t *s, q2_30_t g[3][3],
-                                     const rm_kin_arc_t *arc, q4_28_t theta, int32_t out[3])
+static RM_NOINLINE void bend_term(const solve_t *s, q2_30_t g[3][3], const rm_kin_arc_t *arc,
+                                  q4_28_t theta, int32_t out[3])
 {
     q2_30_t lob = s->node->l_over_beam_q30;
     int32_t fx = mul_sat(rm_mul_q30r(arc->sinc_half, arc->cos_half - arc->sinc_half / 2), lob, 32);
@@ -552,8 +554,10 @@ static RM_NOINLINE void constrained_step(solve_t *s)
             /* Wrapping here instead of at the end (ik wraps after the solve) keeps the
              * twist in Q4.28's range; the transform is periodic, so nothing else changes. */
             v += d;
-            if (v >= Q4_28_PI) v -= Q4_28_TWO_PI;
-            else if (v < -Q4_28_PI) v += Q4_28_TWO_PI;
+            if (v >= Q4_28_PI)
+                v -= Q4_28_TWO_PI;
+            else if (v < -Q4_28_PI)
+                v += Q4_28_TWO_PI;
         } else {
             v = v > limit - d ? limit : v < -limit - d ? -limit : v + d;
         }
@@ -568,7 +572,7 @@ static RM_NOINLINE void constrained_step(solve_t *s)
  * 256 - 2^-24).
  */
 static RM_NOINLINE void solve_window(rm_ik_node_t *node, const rm_pose_t *prefix,
-                                        rm_ik_pair_t *values, unsigned m)
+                                     rm_ik_pair_t *values, unsigned m)
 {
     solve_t s;
     s.node = node;
@@ -587,8 +591,8 @@ static RM_NOINLINE void solve_window(rm_ik_node_t *node, const rm_pose_t *prefix
     uint32_t damping = node->opts.damping_q24;
     for (unsigned it = 0; it < node->opts.local_iterations && !s.err.done; it++) {
         /* (lambda / POSITION_WEIGHT)^2 in Q32 (the rotation rows carry the weight) */
-        s.lambda2_q32 = rm_mul64x32_shift((int64_t)(((uint64_t)damping * damping) >> 16),
-                                          HUNDREDTH_Q32, 32);
+        s.lambda2_q32 =
+            rm_mul64x32_shift((int64_t)(((uint64_t)damping * damping) >> 16), HUNDREDTH_Q32, 32);
         window_jacobian(&s);
         constrained_step(&s);
         window_error(&s, 1);
@@ -604,8 +608,8 @@ static RM_NOINLINE void solve_window(rm_ik_node_t *node, const rm_pose_t *prefix
     }
     for (unsigned i = 0; i < m; i++) {
         /* kappa = theta / l: Q28 * 2^18 / Q30 -> Q16.16, by the setup reciprocal. */
-        values[i].kappa_q16 = mul_sat(s.w.q[2u * i], node->inv_length.m,
-                                      node->inv_length.shift - 18);
+        values[i].kappa_q16 =
+            mul_sat(s.w.q[2u * i], node->inv_length.m, node->inv_length.shift - 18);
         /* [-pi, pi) in Q4.28 rounds into [-pi, pi) in Q16.16 (pi = 205887.4 LSB); no
          * overflow: |tau| + 2^11 < 2^31. */
         values[i].tau_q16 = (s.w.q[2u * i + 1u] + (1 << 11)) >> 12;
@@ -616,7 +620,7 @@ static RM_NOINLINE void solve_window(rm_ik_node_t *node, const rm_pose_t *prefix
 
 /* The tip's scaled error norm (Q8.24) and done flag, outside the callers' frames. */
 static RM_NOINLINE void report_error(const rm_ik_node_t *node, const rm_pose_t *tip,
-                                        uint32_t *error_q24_out, uint8_t *done)
+                                     uint32_t *error_q24_out, uint8_t *done)
 {
     rm_pose_t rel;
     tip_error_t err;
@@ -627,15 +631,17 @@ static RM_NOINLINE void report_error(const rm_ik_node_t *node, const rm_pose_t *
 
 /* The prefix and suffix messages also share the value list and its count, at the same
  * offsets (window / ahead, window_count / ahead_count). */
-typedef char rm_ik_check_list[(offsetof(rm_ik_prefix_msg_t, window)
-                               == offsetof(rm_ik_suffix_msg_t, ahead)
-                               && offsetof(rm_ik_prefix_msg_t, window_count)
-                               == offsetof(rm_ik_suffix_msg_t, ahead_count)) ? 1 : -1];
+typedef char
+    rm_ik_check_list[(offsetof(rm_ik_prefix_msg_t, window) == offsetof(rm_ik_suffix_msg_t, ahead)
+                      && offsetof(rm_ik_prefix_msg_t, window_count)
+                             == offsetof(rm_ik_suffix_msg_t, ahead_count))
+                         ? 1
+                         : -1];
 
 /* A prefix or suffix message's leading part (msg: either): the pose, then the value list
  * src[0..count-1] (the rest zero) and its count. */
 static RM_NOINLINE void put_msg(void *msg, const rm_pose_t *pose, const rm_ik_pair_t *src,
-                                   unsigned count)
+                                unsigned count)
 {
     rm_wire_pose_t wire;
     uint8_t *bytes = msg;
@@ -661,8 +667,8 @@ static int32_t get_msg(const rm_ik_node_t *node, const void *msg, rm_pose_t *pos
 }
 
 /* Node.make_suffix: the backward message toward the base (node index - 1). */
-void rm_ik_make_suffix(const rm_ik_node_t *node, uint32_t error_q24, uint8_t done,
-                       uint16_t sweep, rm_ik_suffix_msg_t *out)
+void rm_ik_make_suffix(const rm_ik_node_t *node, uint32_t error_q24, uint8_t done, uint16_t sweep,
+                       rm_ik_suffix_msg_t *out)
 {
     unsigned count = 1u + node->ahead_count, m = node->window;
     const rm_pose_t *suffix = &node->suffix;
@@ -754,8 +760,8 @@ int32_t rm_ik_on_suffix(rm_ik_node_t *node, const rm_ik_suffix_msg_t *msg)
  * backward pass carries to the base, and which the tip notes for the stall rule); negative
  * RM_ERR_* on bad input. An armed escape mirrors the bends first.
  */
-int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg,
-                        rm_ik_prefix_msg_t *out, uint32_t *tip_error_q24, uint8_t *tip_done)
+int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg, rm_ik_prefix_msg_t *out,
+                        uint32_t *tip_error_q24, uint8_t *tip_done)
 {
     rm_pose_t prefix;
     rm_ik_pair_t *values; /* in the scratch: read before the solve, written after it */
@@ -781,8 +787,7 @@ int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg,
         node->local_solves++;
     }
     node->q[0] = values[0];
-    (void)rm_kin_advance_kappa(&prefix, values[0].kappa_q16, values[0].tau_q16,
-                               node->length_m_q30);
+    (void)rm_kin_advance_kappa(&prefix, values[0].kappa_q16, values[0].tau_q16, node->length_m_q30);
     if (node->index == node->n - 1u) {
         uint32_t error_q24;
         uint8_t done;
@@ -831,8 +836,7 @@ int32_t rm_ik_chain_error(const rm_ik_node_t *nodes, uint32_t n, uint32_t *error
  * history_q24 (NULL or max_sweeps + 1 entries) receives the error after every sweep.
  */
 int32_t rm_ik_chain_solve(rm_ik_node_t *nodes, uint32_t n, const rm_ik_goal_msg_t *goal,
-                          uint32_t max_sweeps, uint32_t *history_q24,
-                          rm_ik_chain_result_t *result)
+                          uint32_t max_sweeps, uint32_t *history_q24, rm_ik_chain_result_t *result)
 {
     rm_ik_suffix_msg_t smsg;
     rm_ik_prefix_msg_t pin, pout;
@@ -860,8 +864,8 @@ int32_t rm_ik_chain_solve(rm_ik_node_t *nodes, uint32_t n, const rm_ik_goal_msg_
         sweeps++;
         for (uint32_t i = 0; i < n; i++) {
             pin.sweep = (uint16_t)sweeps;
-            int32_t rc = rm_ik_on_prefix(&nodes[i], i == 0 ? 0 : &pin, &pout, &tip_error,
-                                         &tip_done);
+            int32_t rc =
+                rm_ik_on_prefix(&nodes[i], i == 0 ? 0 : &pin, &pout, &tip_error, &tip_done);
             if (rc < 0) return rc;
             pin = pout;
         }

@@ -36,11 +36,11 @@
 #define RM_IK_ERROR_UNMEASURED 4294967295
 #define RM_IK_FLAG_PLANAR 1
 #define RM_IK_FLAG_POSITION_ONLY 2
-#define RM_IK_POSITION_WEIGHT 10           /* ik.POSITION_WEIGHT */
-#define RM_IK_DAMPING_MIN_Q24 1678          /* ik.DAMPING_MIN = 1e-4 */
-#define RM_IK_PROGRESS_RELATIVE_Q26 6711    /* ik.PROGRESS_RELATIVE = 1e-4 */
-#define RM_IK_DAMPING_MAX_Q24 4294967295    /* ik.WINDOW_DAMPING_MAX = 256, less 2^-24 */
-#define RM_IK_MAX_ESCAPES 2                 /* ik.MAX_ESCAPES: stall escapes per solve */
+#define RM_IK_POSITION_WEIGHT 10         /* ik.POSITION_WEIGHT */
+#define RM_IK_DAMPING_MIN_Q24 1678       /* ik.DAMPING_MIN = 1e-4 */
+#define RM_IK_PROGRESS_RELATIVE_Q26 6711 /* ik.PROGRESS_RELATIVE = 1e-4 */
+#define RM_IK_DAMPING_MAX_Q24 4294967295 /* ik.WINDOW_DAMPING_MAX = 256, less 2^-24 */
+#define RM_IK_MAX_ESCAPES 2              /* ik.MAX_ESCAPES: stall escapes per solve */
 
 typedef struct rm_ik_pair {
     q16_16_t kappa_q16; /* [1/m] */
@@ -62,8 +62,8 @@ typedef struct rm_ik_suffix_msg {
     q16_16_t position_q16[3]; /* [m] */
     rm_ik_pair_t ahead[2];    /* q_j .. q_{j+m-2} */
     uint8_t ahead_count;
-    uint32_t error_q24;       /* scaled tip error norm; RM_IK_ERROR_UNMEASURED */
-    uint8_t done;             /* the tip met the goal */
+    uint32_t error_q24; /* scaled tip error norm; RM_IK_ERROR_UNMEASURED */
+    uint8_t done;       /* the tip met the goal */
     uint16_t sweep;
 } rm_ik_suffix_msg_t;
 
@@ -95,18 +95,18 @@ typedef struct rm_ik_chain_result {
     uint32_t error_q24;
     uint8_t converged;
     uint8_t stalled;
-    uint8_t escapes;      /* stall escapes taken (RM_IK_MAX_ESCAPES at most) */
+    uint8_t escapes; /* stall escapes taken (RM_IK_MAX_ESCAPES at most) */
 } rm_ik_chain_result_t;
 
 void rm_ik_options_default(rm_ik_options_t *opts);
 int32_t rm_ik_node_init(rm_ik_node_t *node, uint32_t index, uint32_t n, uint8_t window,
                         q2_30_t length_m_q30, rm_ik_pair_t value, const rm_ik_options_t *opts);
 int32_t rm_ik_set_goal(rm_ik_node_t *node, const rm_ik_goal_msg_t *goal);
-void rm_ik_make_suffix(const rm_ik_node_t *node, uint32_t error_q24, uint8_t done,
-                       uint16_t sweep, rm_ik_suffix_msg_t *out);
+void rm_ik_make_suffix(const rm_ik_node_t *node, uint32_t error_q24, uint8_t done, uint16_t sweep,
+                       rm_ik_suffix_msg_t *out);
 int32_t rm_ik_on_suffix(rm_ik_node_t *node, const rm_ik_suffix_msg_t *msg);
-int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg,
-                        rm_ik_prefix_msg_t *out, uint32_t *tip_error_q24, uint8_t *tip_done);
+int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg, rm_ik_prefix_msg_t *out,
+                        uint32_t *tip_error_q24, uint8_t *tip_done);
 uint32_t rm_ik_node_size(void);
 rm_ik_node_t *rm_ik_node_at(rm_ik_node_t *nodes, uint32_t index);
 rm_ik_pair_t rm_ik_node_value(const rm_ik_node_t *node);
@@ -116,14 +116,13 @@ uint8_t rm_ik_node_escapes(const rm_ik_node_t *node);
 int32_t rm_ik_chain_error(const rm_ik_node_t *nodes, uint32_t n, uint32_t *error_q24,
                           uint8_t *done);
 int32_t rm_ik_chain_solve(rm_ik_node_t *nodes, uint32_t n, const rm_ik_goal_msg_t *goal,
-                          uint32_t max_sweeps, uint32_t *history_q24,
-                          rm_ik_chain_result_t *result);
+                          uint32_t max_sweeps, uint32_t *history_q24, rm_ik_chain_result_t *result);
 /* cffi:end */
 
 /* A tip error as the window solve measures it (rm_ik.c). */
 typedef struct rm_ik_tip_error {
-    q4_28_t e[6];   /* scaled twist error [dp / L; log(R* R^T)] */
-    uint64_t cost;  /* sum of e^2 over the problem's rows, Q56 */
+    q4_28_t e[6];     /* scaled twist error [dp / L; log(R* R^T)] */
+    uint64_t cost;    /* sum of e^2 over the problem's rows, Q56 */
     int64_t tip_p[3]; /* the tip position measured [m] Q32.32 (the Jacobian's reference) */
     uint8_t done;
 } rm_ik_tip_error_t;
@@ -142,11 +141,11 @@ typedef union rm_ik_scratch {
         int64_t y[6];                        /* (J J^T + lambda^2 I)^-1 e, Q28 */
     } step;
     struct {
-        rm_pose_t rel;                       /* R* R^T */
-        rm_ik_tip_error_t err;               /* of the trial */
+        rm_pose_t rel;         /* R* R^T */
+        rm_ik_tip_error_t err; /* of the trial */
     } eval;
     struct {
-        rm_ik_prefix_msg_t msg;              /* rm_ik_prefix_scratch */
+        rm_ik_prefix_msg_t msg; /* rm_ik_prefix_scratch */
         rm_ik_pair_t values[RM_IK_WINDOW_MAX];
     } io;
 } rm_ik_scratch_t;
@@ -164,25 +163,25 @@ struct rm_ik_node {
     rm_ik_pair_t q[RM_IK_WINDOW_MAX]; /* own value q[0], then the ahead_count values ahead */
     /* Derived at init / set_goal (the only divisions, as reciprocals). Before the poses:
      * Thumb-1 loads reach 124 bytes into a struct without an extra add. */
-    rm_recip_t inv_beam;          /* 1 / (n l), l and n l in Q32 */
-    rm_recip_t inv_length;        /* 1 / l, l in Q30 */
-    q2_30_t l_over_beam_q30;      /* 1 / n */
-    q4_28_t pos_tol_scaled_q28;   /* position tolerance / (n l) */
-    q4_28_t limit_slack_q28;      /* one kappa LSB in theta: "at the limit" slack */
+    rm_recip_t inv_beam;        /* 1 / (n l), l and n l in Q32 */
+    rm_recip_t inv_length;      /* 1 / l, l in Q30 */
+    q2_30_t l_over_beam_q30;    /* 1 / n */
+    q4_28_t pos_tol_scaled_q28; /* position tolerance / (n l) */
+    q4_28_t limit_slack_q28;    /* one kappa LSB in theta: "at the limit" slack */
     uint32_t local_solves;
     rm_pose_t suffix;
     rm_pose_t goal;
-    rm_ik_scratch_t scratch;      /* rm_ik_on_prefix's window solve only */
+    rm_ik_scratch_t scratch; /* rm_ik_on_prefix's window solve only */
     /* The stall rule (ik.Node.note_error), from the tip errors this node sees: */
-    uint32_t best_q24;            /* best error since the start or the last escape */
-    uint16_t best_at;             /* its sweep */
-    uint16_t passes;              /* forward steps of this goal: node 0's sweep number */
-    uint16_t noted_at;            /* the last sweep noted (later ones only: a stale or
+    uint32_t best_q24;      /* best error since the start or the last escape */
+    uint16_t best_at;       /* its sweep */
+    uint16_t passes;        /* forward steps of this goal: node 0's sweep number */
+    uint16_t noted_at;      /* the last sweep noted (later ones only: a stale or
                                    * repeated suffix is not progress information) */
-    uint8_t escapes;              /* escapes taken */
-    uint8_t mirror_pending;       /* mirror the bends at the next forward step */
-    uint8_t stalled;              /* a stall with no escape left */
-    uint8_t within_reach;         /* |p*| <= n l: escapes are worth trying */
+    uint8_t escapes;        /* escapes taken */
+    uint8_t mirror_pending; /* mirror the bends at the next forward step */
+    uint8_t stalled;        /* a stall with no escape left */
+    uint8_t within_reach;   /* |p*| <= n l: escapes are worth trying */
 };
 
 /*

@@ -6,8 +6,8 @@
 /* RM_NOINLINE here keeps a helper out of line where that shortens the deepest stack path
  * (see its use). */
 
-#define TURNS_PER_RAD_Q29 1367130551LL /* round(8 / pi * 2^29) */
-#define SQRT2_Q30 1518500250           /* round(sqrt(2) * 2^30) */
+#define TURNS_PER_RAD_Q29 1367130551LL  /* round(8 / pi * 2^29) */
+#define SQRT2_Q30 1518500250            /* round(sqrt(2) * 2^30) */
 #define SINC_SERIES_LIMIT_Q28 (1 << 27) /* |h| <= 0.5 rad: series; beyond: sin(h) / h */
 
 void rm_pose_identity(rm_pose_t *out)
@@ -56,7 +56,7 @@ static q2_30_t sinc_q30(q4_28_t h_q28, q2_30_t sin_h_q30)
 {
     int32_t ah = h_q28 < 0 ? -h_q28 : h_q28;
     if (ah <= SINC_SERIES_LIMIT_Q28) {
-        int32_t h30 = h_q28 * 4; /* |h| <= 0.5: exact in Q2.30 */
+        int32_t h30 = h_q28 * 4;                          /* |h| <= 0.5: exact in Q2.30 */
         return rm_sinc_series_q30(rm_mul_q30r(h30, h30)); /* omitted terms < 3e-11 */
     }
     /* |h| > 0.5: a plain quotient is well conditioned; one reciprocal (no division). */
@@ -86,16 +86,16 @@ static RM_NOINLINE void arc_trig(rm_kin_arc_t *t, q4_28_t theta, q4_28_t tau)
 {
     if (theta > RM_KIN_THETA_LIMIT_Q28) theta = RM_KIN_THETA_LIMIT_Q28;
     if (theta < -RM_KIN_THETA_LIMIT_Q28) theta = -RM_KIN_THETA_LIMIT_Q28;
-    rm_sincos_turns_q30((rm_turns_t)rm_mul_shift(theta, TURNS_PER_RAD_Q29, 30u),
-                        &t->sin_half, &t->cos_half);
+    rm_sincos_turns_q30((rm_turns_t)rm_mul_shift(theta, TURNS_PER_RAD_Q29, 30u), &t->sin_half,
+                        &t->cos_half);
     rm_sincos_turns_q30(rm_turns_from_q28(tau), &t->sin_tau, &t->cos_tau);
     /* h = theta / 2: exact for even theta; the 1-LSB rounding (3.7e-9) is harmless */
     t->sinc_half = sinc_q30(theta / 2, t->sin_half);
 }
 
 /* f = f T from the element's trig values (the body of rm_kin_advance, formats there). */
-static RM_NOINLINE void arc_apply(rm_pose_t *f, const rm_kin_arc_t *t,
-                                      q2_30_t length_m_q30, q2_30_t g[3][3])
+static RM_NOINLINE void arc_apply(rm_pose_t *f, const rm_kin_arc_t *t, q2_30_t length_m_q30,
+                                  q2_30_t g[3][3])
 {
     q2_30_t sh = t->sin_half, ch = t->cos_half, st = t->sin_tau, ct = t->cos_tau;
     q2_30_t c = dot2_q30(ch, ch, -sh, sh);
@@ -130,8 +130,8 @@ static inline void advance(rm_pose_t *f, q4_28_t theta_rad_q28, q4_28_t tau_rad_
     arc_apply(f, t, length_m_q30, g);
 }
 
-void rm_kin_advance(rm_pose_t *f, q4_28_t theta_rad_q28, q4_28_t tau_rad_q28,
-                    q2_30_t length_m_q30, rm_kin_arc_t *arc, q2_30_t g[3][3])
+void rm_kin_advance(rm_pose_t *f, q4_28_t theta_rad_q28, q4_28_t tau_rad_q28, q2_30_t length_m_q30,
+                    rm_kin_arc_t *arc, q2_30_t g[3][3])
 {
     advance(f, theta_rad_q28, tau_rad_q28, length_m_q30, arc, g);
 }
@@ -151,9 +151,12 @@ int32_t rm_kin_theta_q28(q16_16_t kappa_per_m_q16, q2_30_t length_m_q30, q4_28_t
 {
     int32_t t = rm_mul_shift(kappa_per_m_q16, length_m_q30, 18u); /* saturated beyond +-8 */
     int32_t err = RM_ERR_RANGE;
-    if (t > RM_KIN_THETA_LIMIT_Q28) t = RM_KIN_THETA_LIMIT_Q28;
-    else if (t < -RM_KIN_THETA_LIMIT_Q28) t = -RM_KIN_THETA_LIMIT_Q28;
-    else err = RM_OK;
+    if (t > RM_KIN_THETA_LIMIT_Q28)
+        t = RM_KIN_THETA_LIMIT_Q28;
+    else if (t < -RM_KIN_THETA_LIMIT_Q28)
+        t = -RM_KIN_THETA_LIMIT_Q28;
+    else
+        err = RM_OK;
     *theta_q28 = t;
     return err;
 }
@@ -180,8 +183,8 @@ int32_t rm_kin_advance_kappa(rm_pose_t *f, q16_16_t kappa_per_m_q16, q16_16_t ta
 /* Tip pose F_n of a chain, re-orthonormalised every RM_KIN_ORTHO_EVERY elements so that
  * rounding cannot make the rotation drift away from a rotation. RM_ERR_RANGE if an
  * element's bend saturated (the pose is still computed), RM_ERR_INVAL on NULL input. */
-int32_t rm_kin_chain(rm_pose_t *tip, const q16_16_t *kappa_per_m_q16,
-                     const q16_16_t *tau_rad_q16, uint32_t n, q2_30_t length_m_q30)
+int32_t rm_kin_chain(rm_pose_t *tip, const q16_16_t *kappa_per_m_q16, const q16_16_t *tau_rad_q16,
+                     uint32_t n, q2_30_t length_m_q30)
 {
     int32_t status = RM_OK;
     if (tip == 0 || (n > 0 && (kappa_per_m_q16 == 0 || tau_rad_q16 == 0))) return RM_ERR_INVAL;

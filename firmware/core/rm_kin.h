@@ -37,24 +37,24 @@ typedef struct rm_wire_pose {
 
 /* What the Jacobian needs of one element besides its transform. */
 typedef struct rm_kin_arc {
-    q2_30_t cos_tau, sin_tau;     /* of the twist */
-    q2_30_t sin_half, cos_half;   /* of theta / 2 */
-    q2_30_t sinc_half;            /* sin(h) / h, h = theta / 2 */
+    q2_30_t cos_tau, sin_tau;   /* of the twist */
+    q2_30_t sin_half, cos_half; /* of theta / 2 */
+    q2_30_t sinc_half;          /* sin(h) / h, h = theta / 2 */
 } rm_kin_arc_t;
 
 void rm_pose_identity(rm_pose_t *out);
 void rm_pose_mul(rm_pose_t *out, const rm_pose_t *a, const rm_pose_t *b);
 void rm_kin_element(rm_pose_t *out, q4_28_t theta_rad_q28, q4_28_t tau_rad_q28,
                     q2_30_t length_m_q30, rm_kin_arc_t *arc);
-void rm_kin_advance(rm_pose_t *f, q4_28_t theta_rad_q28, q4_28_t tau_rad_q28,
-                    q2_30_t length_m_q30, rm_kin_arc_t *arc, q2_30_t g[3][3]);
+void rm_kin_advance(rm_pose_t *f, q4_28_t theta_rad_q28, q4_28_t tau_rad_q28, q2_30_t length_m_q30,
+                    rm_kin_arc_t *arc, q2_30_t g[3][3]);
 int32_t rm_kin_advance_kappa(rm_pose_t *f, q16_16_t kappa_per_m_q16, q16_16_t tau_rad_q16,
                              q2_30_t length_m_q30);
 int32_t rm_kin_theta_q28(q16_16_t kappa_per_m_q16, q2_30_t length_m_q30, q4_28_t *theta_q28);
 int32_t rm_kin_element_kappa(rm_pose_t *out, q16_16_t kappa_per_m_q16, q16_16_t tau_rad_q16,
                              q2_30_t length_m_q30);
-int32_t rm_kin_chain(rm_pose_t *tip, const q16_16_t *kappa_per_m_q16,
-                     const q16_16_t *tau_rad_q16, uint32_t n, q2_30_t length_m_q30);
+int32_t rm_kin_chain(rm_pose_t *tip, const q16_16_t *kappa_per_m_q16, const q16_16_t *tau_rad_q16,
+                     uint32_t n, q2_30_t length_m_q30);
 void rm_quat_normalise(q2_30_t q[4]);
 void rm_quat_from_rot(q2_30_t q[4], const rm_pose_t *rot);
 void rm_rot_from_quat(rm_pose_t *rot, const q2_30_t q[4]);

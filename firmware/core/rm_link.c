@@ -15,10 +15,10 @@
 #define RM_LINK_SYNCED 0x01u   /* the peer acked our SYN: DATA may flow */
 #define RM_LINK_NAK_SENT 0x02u /* NAKed the current gap already */
 #define RM_LINK_HAVE_RTT 0x04u
-#define RM_LINK_TIMER 0x08u    /* deadline_us is armed */
-#define RM_LINK_DELIVER 0x10u  /* parser frame holds an undelivered in-order payload */
-#define RM_LINK_ACK_DUE 0x20u  /* last ACK/NAK did not fit in the UART: resend on poll */
-#define RM_LINK_SYN_SENT 0x40u /* our SYN is out (retransmitted by the timer until acked) */
+#define RM_LINK_TIMER 0x08u      /* deadline_us is armed */
+#define RM_LINK_DELIVER 0x10u    /* parser frame holds an undelivered in-order payload */
+#define RM_LINK_ACK_DUE 0x20u    /* last ACK/NAK did not fit in the UART: resend on poll */
+#define RM_LINK_SYN_SENT 0x40u   /* our SYN is out (retransmitted by the timer until acked) */
 #define RM_LINK_RX_STARTED 0x80u /* a SYN arrived since init: we know the peer's numbering */
 
 /* RM_ALWAYS_INLINE here: a public entry the firmware calls only from this file has its body
@@ -30,12 +30,14 @@
 
 /* The cffi declarations spell these sizes as numbers. */
 typedef char rm_link_check_window[(RM_LINK_WINDOW == 4u) ? 1 : -1];
-typedef char rm_link_check_buf[(sizeof(((rm_frame_parser_t *)0)->buf) == RM_LINK_FRAME_MAX)
-                                   ? 1 : -1];
-typedef char rm_link_check_ring[(sizeof(((rm_link_t *)0)->tx_ring) == RM_LINK_TX_BYTES
-                                    && (RM_LINK_TX_BYTES & (RM_LINK_TX_BYTES - 1u)) == 0u
-                                    && RM_LINK_TX_BYTES >= RM_LINK_PAYLOAD_MAX
-                                    && RM_LINK_TX_BYTES <= 255u) ? 1 : -1];
+typedef char
+    rm_link_check_buf[(sizeof(((rm_frame_parser_t *)0)->buf) == RM_LINK_FRAME_MAX) ? 1 : -1];
+typedef char
+    rm_link_check_ring[(sizeof(((rm_link_t *)0)->tx_ring) == RM_LINK_TX_BYTES
+                        && (RM_LINK_TX_BYTES & (RM_LINK_TX_BYTES - 1u)) == 0u
+                        && RM_LINK_TX_BYTES >= RM_LINK_PAYLOAD_MAX && RM_LINK_TX_BYTES <= 255u)
+                           ? 1
+                           : -1];
 #define RING_MASK (RM_LINK_TX_BYTES - 1u)
 
 /* ------------------------------------------------------------------------- CRC */
@@ -65,8 +67,8 @@ int32_t rm_frame_encode(uint8_t kind, uint8_t seq, const uint8_t *payload, uint1
     if (seq > SEQ_MASK) return RM_ERR_INVAL;
     if (kind == RM_LINK_KIND_DATA) {
         if (len < 1u || len > RM_LINK_PAYLOAD_MAX || !payload) return RM_ERR_INVAL;
-    } else if (kind == RM_LINK_KIND_ACK || kind == RM_LINK_KIND_NAK
-               || kind == RM_LINK_KIND_SYN || kind == RM_LINK_KIND_SYNREQ) {
+    } else if (kind == RM_LINK_KIND_ACK || kind == RM_LINK_KIND_NAK || kind == RM_LINK_KIND_SYN
+               || kind == RM_LINK_KIND_SYNREQ) {
         if (len != 0u) return RM_ERR_INVAL;
     } else {
         return RM_ERR_INVAL;
@@ -102,8 +104,10 @@ static void parser_error(rm_frame_parser_t *p, uint16_t *counter)
     p->flags |= RM_FRAME_ERROR;
     for (k = 1; k < i && p->buf[k] != RM_LINK_SYNC; k++) {
     }
-    if (k < i) k++;                          /* keep buf[k + 1..pos) */
-    else p->flags |= RM_FRAME_HUNTING;       /* no inner sync: keep nothing, hunt */
+    if (k < i)
+        k++; /* keep buf[k + 1..pos) */
+    else
+        p->flags |= RM_FRAME_HUNTING; /* no inner sync: keep nothing, hunt */
     if (p->rd >= p->end) p->rd = p->end = (uint8_t)i;
     while (i > k) p->buf[--p->rd] = p->buf[--i];
     p->pos = 0;
@@ -118,8 +122,8 @@ static void parser_error(rm_frame_parser_t *p, uint16_t *counter)
 /* rm_frame_feed's body, inline in rm_link_rx (RM_ALWAYS_INLINE's reason), from data[used]
  * on; returns the new `used` (data is not touched once used reaches len: NULL with len
  * 0 is fine). */
-static RM_ALWAYS_INLINE unsigned frame_feed(rm_frame_parser_t *p, const uint8_t *data,
-                                          unsigned len, unsigned used, uint8_t *frame_len)
+static RM_ALWAYS_INLINE unsigned frame_feed(rm_frame_parser_t *p, const uint8_t *data, unsigned len,
+                                            unsigned used, uint8_t *frame_len)
 {
     *frame_len = 0;
     if (p->flags & RM_FRAME_READY) {
@@ -160,8 +164,7 @@ static RM_ALWAYS_INLINE unsigned frame_feed(rm_frame_parser_t *p, const uint8_t 
     }
 }
 
-uint16_t rm_frame_feed(rm_frame_parser_t *p, const uint8_t *data, uint16_t len,
-                       uint8_t *frame_len)
+uint16_t rm_frame_feed(rm_frame_parser_t *p, const uint8_t *data, uint16_t len, uint8_t *frame_len)
 {
     return (uint16_t)frame_feed(p, data, len, 0, frame_len);
 }
@@ -263,7 +266,7 @@ int32_t rm_link_init(rm_link_t *link, const rm_hal_t *hal, uint8_t port, uint32_
 static RM_ALWAYS_INLINE int can_send(const rm_link_t *link, uint16_t len)
 {
     return rm_link_in_flight(link) < RM_LINK_WINDOW
-        && (uint16_t)(link->tx_used + len) <= RM_LINK_TX_BYTES;
+           && (uint16_t)(link->tx_used + len) <= RM_LINK_TX_BYTES;
 }
 
 int32_t rm_link_can_send(const rm_link_t *link, uint16_t len)
@@ -303,8 +306,10 @@ int32_t rm_link_send(rm_link_t *link, const uint8_t *payload, uint16_t len, uint
 /* The retransmission timer runs while frames are in flight. */
 static void restart_timer(rm_link_t *link, uint32_t now_us)
 {
-    if (rm_link_in_flight(link)) arm_timer(link, now_us);
-    else link->flags &= (uint8_t)~RM_LINK_TIMER;
+    if (rm_link_in_flight(link))
+        arm_timer(link, now_us);
+    else
+        link->flags &= (uint8_t)~RM_LINK_TIMER;
 }
 
 /*
@@ -346,8 +351,8 @@ static void rtt_sample(rm_link_t *link, uint32_t rtt_us)
         link->rttvar_us4 = link->rttvar_us4 + mag - (link->rttvar_us4 >> 2);
     }
     rto = (link->srtt_us8 >> 3)
-        + (link->rttvar_us4 > RM_LINK_RTO_GRANULARITY_US ? link->rttvar_us4
-                                                         : RM_LINK_RTO_GRANULARITY_US);
+          + (link->rttvar_us4 > RM_LINK_RTO_GRANULARITY_US ? link->rttvar_us4
+                                                           : RM_LINK_RTO_GRANULARITY_US);
     if (rto < RM_LINK_RTO_MIN_US) rto = RM_LINK_RTO_MIN_US;
     if (rto > RM_LINK_RTO_MAX_US) rto = RM_LINK_RTO_MAX_US;
     link->rto_us = rto;
@@ -410,8 +415,10 @@ static int on_frame(rm_link_t *link, const uint8_t *f, uint8_t flen, uint32_t no
         /* The peer has no numbering for us (it restarted): open the link again. While our
          * SYN is out already, further SYNREQs (one per DATA frame it got before the SYN)
          * are ignored. */
-        if (link->flags & RM_LINK_SYNCED) rehandshake(link, now_us);
-        else if (!(link->flags & RM_LINK_SYN_SENT)) send_syn(link, now_us);
+        if (link->flags & RM_LINK_SYNCED)
+            rehandshake(link, now_us);
+        else if (!(link->flags & RM_LINK_SYN_SENT))
+            send_syn(link, now_us);
         return 0;
     }
     if (kind == RM_LINK_KIND_SYN) {
@@ -491,7 +498,9 @@ void rm_link_poll(rm_link_t *link, uint32_t now_us)
         /* doubling backoff; rto_us <= RTO_MAX, so the shift cannot overflow */
         link->rto_us <<= 1;
         if (link->rto_us > RM_LINK_RTO_MAX_US) link->rto_us = RM_LINK_RTO_MAX_US;
-        if (link->flags & RM_LINK_SYNCED) send_unacked(link, now_us, 1);
-        else send_syn(link, now_us);
+        if (link->flags & RM_LINK_SYNCED)
+            send_unacked(link, now_us, 1);
+        else
+            send_syn(link, now_us);
     }
 }

@@ -101,34 +101,34 @@ typedef struct rm_frame_parser {
     uint8_t pos;
     uint8_t rd;
     uint8_t end;
-    uint8_t flags;     /* RM_FRAME_HUNTING, RM_FRAME_READY, RM_FRAME_ERROR */
+    uint8_t flags; /* RM_FRAME_HUNTING, RM_FRAME_READY, RM_FRAME_ERROR */
     uint16_t crc_errors;
     uint16_t length_errors;
     uint16_t sync_errors;
     uint32_t frames;
-    uint8_t buf[64];   /* frame being assembled at buf[0..pos); bytes to re-scan at [rd..end) */
+    uint8_t buf[64]; /* frame being assembled at buf[0..pos); bytes to re-scan at [rd..end) */
 } rm_frame_parser_t;
 
 typedef struct rm_link {
     const rm_hal_t *hal;
     uint8_t port;
-    uint8_t tx_una;          /* oldest unacked sequence number */
-    uint8_t tx_next;         /* next sequence number to send */
-    uint8_t rx_next;         /* next sequence number expected */
-    uint8_t flags;           /* RM_LINK_* bits of rm_link.c */
-    uint8_t retx_mask;       /* slot i was retransmitted (Karn: no RTT sample from it) */
-    uint8_t tx_off[4];       /* ring offset of each slot's payload (index = seq & 3) */
-    uint8_t tx_len[4];       /* payload bytes of each slot */
-    uint8_t tx_head;         /* next free ring offset */
-    uint8_t tx_used;         /* ring bytes held by unacked payloads */
+    uint8_t tx_una;    /* oldest unacked sequence number */
+    uint8_t tx_next;   /* next sequence number to send */
+    uint8_t rx_next;   /* next sequence number expected */
+    uint8_t flags;     /* RM_LINK_* bits of rm_link.c */
+    uint8_t retx_mask; /* slot i was retransmitted (Karn: no RTT sample from it) */
+    uint8_t tx_off[4]; /* ring offset of each slot's payload (index = seq & 3) */
+    uint8_t tx_len[4]; /* payload bytes of each slot */
+    uint8_t tx_head;   /* next free ring offset */
+    uint8_t tx_used;   /* ring bytes held by unacked payloads */
     rm_link_stats_t stats;
-    uint32_t tx_sent_us[4];  /* last transmission of each slot */
-    uint32_t srtt_us8;       /* smoothed RTT * 8 [us] */
-    uint32_t rttvar_us4;     /* RTT variation * 4 [us] */
-    uint32_t rto_us;         /* current retransmission timeout [us] */
-    uint32_t deadline_us;    /* when the oldest unacked frame times out (if TIMER) */
+    uint32_t tx_sent_us[4]; /* last transmission of each slot */
+    uint32_t srtt_us8;      /* smoothed RTT * 8 [us] */
+    uint32_t rttvar_us4;    /* RTT variation * 4 [us] */
+    uint32_t rto_us;        /* current retransmission timeout [us] */
+    uint32_t deadline_us;   /* when the oldest unacked frame times out (if TIMER) */
     rm_frame_parser_t parser;
-    uint8_t tx_ring[128];    /* RM_LINK_TX_BYTES */
+    uint8_t tx_ring[128]; /* RM_LINK_TX_BYTES */
 } rm_link_t;
 
 /* CRC-16/CCITT-FALSE of data[0..len) continuing from `crc` (start with 0xFFFF). */
@@ -149,8 +149,7 @@ void rm_frame_parser_init(rm_frame_parser_t *p);
  * p->buf[0..*frame_len), valid until the next call) and to 0 otherwise. With len 0 it
  * finishes bytes queued for a re-scan. Never fails: errors are counted in p.
  */
-uint16_t rm_frame_feed(rm_frame_parser_t *p, const uint8_t *data, uint16_t len,
-                       uint8_t *frame_len);
+uint16_t rm_frame_feed(rm_frame_parser_t *p, const uint8_t *data, uint16_t len, uint8_t *frame_len);
 
 /* Start a port. hal->uart_write(hal->context, port, ...) carries every byte out. */
 int32_t rm_link_init(rm_link_t *link, const rm_hal_t *hal, uint8_t port, uint32_t now_us);

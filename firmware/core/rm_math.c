@@ -7,9 +7,9 @@
  * negative values are undefined, so they are written as multiplications.
  */
 
-#define TURNS_PER_RAD_Q16 683565276LL    /* round(2^32 / (2 pi)): rad Q16.16 -> turns << 16 */
-#define TURNS_PER_RAD_Q29 1367130551     /* round(8 / pi * 2^29): rad Q4.28 -> turns */
-#define PI_HALF_Q30 1686629713           /* round(pi / 2 * 2^30) */
+#define TURNS_PER_RAD_Q16 683565276LL /* round(2^32 / (2 pi)): rad Q16.16 -> turns << 16 */
+#define TURNS_PER_RAD_Q29 1367130551  /* round(8 / pi * 2^29): rad Q4.28 -> turns */
+#define PI_HALF_Q30 1686629713        /* round(pi / 2 * 2^30) */
 
 /* Taylor coefficients in Q2.30 (Horner order, rm_horner_q30): |x| <= pi/4 after range
  * reduction, so the first omitted terms are x^11/11! < 1.8e-9 (sin) and x^12/12! < 1.2e-10
@@ -22,9 +22,8 @@ static const int32_t COS_Q30[6] = {Q2_30_ONE, -536870912, 44739243, -1491308, 26
 /* atan(2^-i) in Q4.28 for i = 0..9 (CORDIC vectoring table); from i = 10 on the rounded
  * atan(2^-i) is exactly 2^(28-i) (atan(t) = t - t^3/3: the cubic is < 2^-2 LSB there). */
 #define ATAN_TABLE_N 10u
-static const int32_t ATAN_Q28[ATAN_TABLE_N] = {
-    210828714, 124459457, 65760959, 33381290, 16755422, 8385879, 4193963, 2097109,
-    1048571, 524287};
+static const int32_t ATAN_Q28[ATAN_TABLE_N] = {210828714, 124459457, 65760959, 33381290, 16755422,
+                                               8385879,   4193963,   2097109,  1048571,  524287};
 
 /*
  * rad Q16.16 (any value) -> binary angle. The product is < 2^61, so no overflow; the
@@ -161,8 +160,7 @@ static unsigned clz64(uint64_t x)
 /* Linear start values a - b v (Q30, v / 2^32 as below) of newton(): [0] 1/v on [0.5, 1),
  * 48/17 - 32/17 v (relative error 1/17); [1] 1/sqrt(v) on [0.25, 1), 2.13275 - 1.2187 v
  * (minimax, relative error 8.6e-2). */
-static const uint32_t NEWTON_START[2][2] = {{3031741059u, 2021160706u},
-                                            {2290022875u, 1308569161u}};
+static const uint32_t NEWTON_START[2][2] = {{3031741059u, 2021160706u}, {2290022875u, 1308569161u}};
 
 /* The top 32 bits of x << k (x normalised by its leading zeros). */
 static uint32_t top32(uint64_t x, unsigned k)
@@ -286,8 +284,10 @@ int32_t rm_mul_shift(int32_t a, int32_t b, unsigned shift)
 q4_28_t rm_wrap_pi_q28(q4_28_t angle_rad_q28)
 {
     int64_t x = angle_rad_q28;
-    if (x >= Q4_28_PI) x -= Q4_28_TWO_PI;
-    else if (x < -(int64_t)Q4_28_PI) x += Q4_28_TWO_PI;
+    if (x >= Q4_28_PI)
+        x -= Q4_28_TWO_PI;
+    else if (x < -(int64_t)Q4_28_PI)
+        x += Q4_28_TWO_PI;
     return (q4_28_t)x;
 }
 
@@ -304,7 +304,9 @@ q4_28_t rm_wrap_pi_q16_to_q28(q16_16_t angle_rad_q16)
      * implementation-defined unsigned -> signed conversion. */
     uint32_t u = (uint32_t)angle_rad_q16 * 4096u - (uint32_t)k * (uint32_t)Q4_28_TWO_PI;
     int32_t x = u >= 0x80000000u ? -(int32_t)(~u) - 1 : (int32_t)u;
-    if (x >= Q4_28_PI) x -= Q4_28_TWO_PI;
-    else if (x < -Q4_28_PI) x += Q4_28_TWO_PI;
+    if (x >= Q4_28_PI)
+        x -= Q4_28_TWO_PI;
+    else if (x < -Q4_28_PI)
+        x += Q4_28_TWO_PI;
     return x;
 }

@@ -42,8 +42,8 @@ q4_28_t rm_wrap_pi_q28(q4_28_t angle_rad_q28);
 /* cffi:end */
 
 #define Q4_28_ONE ((q4_28_t)0x10000000)
-#define Q4_28_PI ((q4_28_t)843314857)       /* round(pi * 2^28) */
-#define Q4_28_TWO_PI ((q4_28_t)1686629713)  /* round(2 pi * 2^28) */
+#define Q4_28_PI ((q4_28_t)843314857)      /* round(pi * 2^28) */
+#define Q4_28_TWO_PI ((q4_28_t)1686629713) /* round(2 pi * 2^28) */
 #define Q4_28_MAX ((q4_28_t)INT32_MAX)
 #define Q4_28_MIN ((q4_28_t)INT32_MIN)
 
@@ -77,7 +77,7 @@ int64_t rm_rshift_round64(int64_t x, unsigned s);
 static inline int64_t rm_mul64x32_shift_inline(int64_t a, int32_t b, int32_t shift)
 {
     int64_t p0 = (int64_t)(uint32_t)((uint64_t)a & 0xFFFFFFFFULL) * b; /* |p0| < 2^63 */
-    int64_t top = (a >> 32) * b + (p0 >> 32);    /* a*b = top * 2^32 + low, |top| <= 2^62 */
+    int64_t top = (a >> 32) * b + (p0 >> 32); /* a*b = top * 2^32 + low, |top| <= 2^62 */
     uint32_t low = (uint32_t)((uint64_t)p0 & 0xFFFFFFFFULL);
     if (shift > 32) {
         /* the low word lies below the rounding bit: round(top / 2^(shift - 32)) (a shift
@@ -115,7 +115,6 @@ int32_t rm_horner_q30(const int32_t *c, unsigned n, int32_t u);
  * of sin, shared with rm_sincos_turns_q30): the first omitted term h^10/11! is < 3e-11
  * for |h| <= 0.5 and < 2.3e-9 for |h| <= pi/4. Result in (0.9, 1]: no saturation. */
 q2_30_t rm_sinc_series_q30(int32_t u_q30);
-
 
 /*
  * a / d for a divisor prepared once by rm_recip_u64: round(a * 2^extra / d) where the

@@ -30,8 +30,8 @@ static const rm_msg_items_t *rm_msg_items_of(uint8_t id)
 /* Struct members <-> little-endian bytes, one walker for both directions: to_wire,
  * src is the struct and dst the wire bytes, else the other way round. Returns the
  * wire bytes done. */
-static uint16_t rm_msg_walk(const rm_msg_field_t *f, uint8_t n, const uint8_t *src,
-                            uint8_t *dst, int to_wire)
+static uint16_t rm_msg_walk(const rm_msg_field_t *f, uint8_t n, const uint8_t *src, uint8_t *dst,
+                            int to_wire)
 {
     uint16_t w = 0;
     for (; n > 0u; n--, f++) {
@@ -42,16 +42,19 @@ static uint16_t rm_msg_walk(const rm_msg_field_t *f, uint8_t n, const uint8_t *s
             uint8_t b;
             if (to_wire) {
                 const uint8_t *p = src + at;
-                v = f->width == 1u ? *p
-                  : f->width == 2u ? *(const uint16_t *)(const void *)p
-                                   : *(const uint32_t *)(const void *)p;
+                v = f->width == 1u   ? *p
+                    : f->width == 2u ? *(const uint16_t *)(const void *)p
+                                     : *(const uint32_t *)(const void *)p;
                 for (b = 0; b < f->width; b++, v >>= 8) dst[w++] = (uint8_t)v;
             } else {
                 uint8_t *p = dst + at;
                 for (b = 0; b < f->width; b++) v |= (uint32_t)src[w++] << (8u * b);
-                if (f->width == 1u) *p = (uint8_t)v;
-                else if (f->width == 2u) *(uint16_t *)(void *)p = (uint16_t)v;
-                else *(uint32_t *)(void *)p = v;
+                if (f->width == 1u)
+                    *p = (uint8_t)v;
+                else if (f->width == 2u)
+                    *(uint16_t *)(void *)p = (uint16_t)v;
+                else
+                    *(uint32_t *)(void *)p = v;
             }
         }
     }
@@ -60,17 +63,18 @@ static uint16_t rm_msg_walk(const rm_msg_field_t *f, uint8_t n, const uint8_t *s
 
 /* Message id's fixed fields, then its `count` items (as rm_msg_walk; the wire side
  * starts after the id byte). Returns the wire bytes done. */
-static uint16_t rm_msg_walk_all(uint8_t id, uint8_t count, const uint8_t *src,
-                                uint8_t *dst, int to_wire)
+static uint16_t rm_msg_walk_all(uint8_t id, uint8_t count, const uint8_t *src, uint8_t *dst,
+                                int to_wire)
 {
     const rm_msg_desc_t *d = &rm_msg_descs[id];
     uint16_t n = rm_msg_walk(&rm_msg_fields[d->first], d->nfields, src, dst, to_wire);
     uint8_t i;
     for (i = 0; i < count; i++) {
         uint16_t item = (uint16_t)(d->items_offset + d->item_stride * i);
-        n = (uint16_t)(n + rm_msg_walk(&rm_msg_fields[d->item_first], d->item_nfields,
-                                       to_wire ? src + item : src + n,
-                                       to_wire ? dst + n : dst + item, to_wire));
+        n = (uint16_t)(n
+                       + rm_msg_walk(&rm_msg_fields[d->item_first], d->item_nfields,
+                                     to_wire ? src + item : src + n, to_wire ? dst + n : dst + item,
+                                     to_wire));
     }
     return n;
 }
@@ -134,8 +138,7 @@ int32_t rm_msg_decode_body(uint8_t id, void *msg_body, const uint8_t *buf, uint1
     if (buf[0] != id) return RM_ERR_INVAL;
     err = rm_msg_check(buf, len);
     if (err < 0) return err;
-    (void)rm_msg_walk_all(id, it ? buf[it->count_at] : 0u, &buf[1],
-                          (uint8_t *)msg_body, 0);
+    (void)rm_msg_walk_all(id, it ? buf[it->count_at] : 0u, &buf[1], (uint8_t *)msg_body, 0);
     return RM_OK;
 }
 

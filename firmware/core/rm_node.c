@@ -4,10 +4,10 @@
 
 /* The cffi block spells these sizes as numbers. */
 RM_NODE_CHECK(ik, sizeof(rm_ik_node_t) <= sizeof(((rm_node_t *)0)->ik_storage));
-RM_NODE_CHECK(queue, sizeof(((rm_node_t *)0)->queue.item)
-                             == RM_NODE_QUEUE * sizeof(rm_node_queued_t)
-                         && sizeof(((rm_node_queued_t *)0)->buf) == RM_LINK_PAYLOAD_MAX);
-RM_NODE_CHECK(index_none, RM_NODE_INDEX_NONE == 0xFFFF); /* is_tip */
+RM_NODE_CHECK(queue,
+              sizeof(((rm_node_t *)0)->queue.item) == RM_NODE_QUEUE * sizeof(rm_node_queued_t)
+                  && sizeof(((rm_node_queued_t *)0)->buf) == RM_LINK_PAYLOAD_MAX);
+RM_NODE_CHECK(index_none, RM_NODE_INDEX_NONE == 0xFFFF);     /* is_tip */
 RM_NODE_CHECK(ports, RM_PORT_BASE == 0 && RM_PORT_TIP == 1); /* neighbour_event */
 /* FAULT_REPORT codes and TELEMETRY.faults bits: the heater's codes and the node's share
  * one space of 16 (fault_bits); the heater skips the node's 8 and 9. */
@@ -18,18 +18,17 @@ RM_NODE_CHECK(fault_codes, RM_HEATER_FAULT_SENSOR_STUCK < 16
 RM_NODE_CHECK(telemetry_state, RM_NODE_IK <= RM_TELEMETRY_STATE_STATE_MASK
                                    && RM_SHAPE_PHASE_DIRECT <= RM_TELEMETRY_STATE_PHASE_MASK);
 RM_NODE_CHECK(zero_init, RM_NODE_UNASSIGNED == 0 && RM_SHAPE_PHASE_HOLD == 0);
-RM_NODE_CHECK(upload, sizeof(((rm_node_t *)0)->upload.temp_c_q8)
-                          == RM_CALIB_MAX_POINTS * sizeof(int16_t));
+RM_NODE_CHECK(upload,
+              sizeof(((rm_node_t *)0)->upload.temp_c_q8) == RM_CALIB_MAX_POINTS * sizeof(int16_t));
 RM_NODE_CHECK(routed, RM_MSG_PING_DST_AT == DST_AT && RM_MSG_PING_HOPS_AT == HOPS_AT);
-RM_NODE_CHECK(reply_node, RM_MSG_PONG_NODE_AT == NODE_AT && RM_MSG_ERROR_NODE_AT == NODE_AT
-                              && RM_MSG_VERSION_REPORT_NODE_AT == NODE_AT
-                              && RM_MSG_IK_STATUS_NODE_AT == NODE_AT
-                              && RM_MSG_TELEMETRY_NODE_AT == NODE_AT
-                              && RM_MSG_FAULT_REPORT_NODE_AT == NODE_AT
-                              && RM_MSG_CALIB_DATA_NODE_AT == NODE_AT);
+RM_NODE_CHECK(reply_node,
+              RM_MSG_PONG_NODE_AT == NODE_AT && RM_MSG_ERROR_NODE_AT == NODE_AT
+                  && RM_MSG_VERSION_REPORT_NODE_AT == NODE_AT && RM_MSG_IK_STATUS_NODE_AT == NODE_AT
+                  && RM_MSG_TELEMETRY_NODE_AT == NODE_AT && RM_MSG_FAULT_REPORT_NODE_AT == NODE_AT
+                  && RM_MSG_CALIB_DATA_NODE_AT == NODE_AT);
 /* node_send_small: the neighbour messages of one u16 field at byte 1 */
-RM_NODE_CHECK(small, RM_MSG_HEARTBEAT_SIZE == 3
-                         && RM_MSG_ENUM_ASSIGN_SIZE == 3 && RM_MSG_ENUM_COUNT_SIZE == 3);
+RM_NODE_CHECK(small, RM_MSG_HEARTBEAT_SIZE == 3 && RM_MSG_ENUM_ASSIGN_SIZE == 3
+                         && RM_MSG_ENUM_COUNT_SIZE == 3);
 
 int32_t rm_node_init(rm_node_t *node, const rm_hal_t *hal)
 {

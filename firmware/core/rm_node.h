@@ -42,17 +42,17 @@
 
 /* cffi:begin */
 #define RM_NODE_TICK_US 10000
-#define RM_NODE_CONTROL_TICKS 50         /* PID period: 50 ticks = RM_PID_DEFAULT_PERIOD_US */
-#define RM_NODE_TIP_TRIES 4              /* tip-port handshake timeouts: nobody is there */
-#define RM_NODE_HEARTBEAT_US 1000000     /* a port's transmit idle this long: HEARTBEAT */
-#define RM_NODE_SILENCE_US 10000000      /* no valid frame on a port this long: lost */
-#define RM_NODE_REACHED_C_Q8 128         /* "reached its target": within 0.5 C below it */
-#define RM_NODE_IK_PASS_US 2000000       /* node 0 waits this, the silence and */
-#define RM_NODE_IK_HOP_RTOS 4            /* this many longest RTOs per node, */
-#define RM_NODE_IK_HOPS_MAX 1000         /* for at most this many nodes, for a pass pair */
+#define RM_NODE_CONTROL_TICKS 50     /* PID period: 50 ticks = RM_PID_DEFAULT_PERIOD_US */
+#define RM_NODE_TIP_TRIES 4          /* tip-port handshake timeouts: nobody is there */
+#define RM_NODE_HEARTBEAT_US 1000000 /* a port's transmit idle this long: HEARTBEAT */
+#define RM_NODE_SILENCE_US 10000000  /* no valid frame on a port this long: lost */
+#define RM_NODE_REACHED_C_Q8 128     /* "reached its target": within 0.5 C below it */
+#define RM_NODE_IK_PASS_US 2000000   /* node 0 waits this, the silence and */
+#define RM_NODE_IK_HOP_RTOS 4        /* this many longest RTOs per node, */
+#define RM_NODE_IK_HOPS_MAX 1000     /* for at most this many nodes, for a pass pair */
 #define RM_NODE_INDEX_NONE 65535
-#define RM_NODE_QUEUE 2                  /* payloads held while a link window is full */
-#define RM_NODE_IK_WORDS 55              /* uint64 words reserved for the rm_ik_node_t */
+#define RM_NODE_QUEUE 2     /* payloads held while a link window is full */
+#define RM_NODE_IK_WORDS 55 /* uint64 words reserved for the rm_ik_node_t */
 
 enum rm_node_state {
     RM_NODE_UNASSIGNED = 0, /* no index yet (after init) */
@@ -63,14 +63,14 @@ enum rm_node_state {
 
 /* Counters of the node (all wrap; only differences matter). */
 typedef struct rm_node_stats {
-    uint32_t rx_messages;   /* payloads delivered by the links */
-    uint32_t tx_messages;   /* payloads accepted by the links */
-    uint32_t rx_bytes;      /* payload bytes delivered */
-    uint32_t tx_bytes;      /* payload bytes accepted */
-    uint32_t ik_messages;   /* IK_GOAL / IK_PREFIX / IK_SUFFIX sent */
-    uint32_t ik_bytes;      /* payload bytes of those */
-    uint16_t forwarded;     /* routed messages passed on */
-    uint16_t dropped;       /* payloads lost: send queue full, or undecodable */
+    uint32_t rx_messages; /* payloads delivered by the links */
+    uint32_t tx_messages; /* payloads accepted by the links */
+    uint32_t rx_bytes;    /* payload bytes delivered */
+    uint32_t tx_bytes;    /* payload bytes accepted */
+    uint32_t ik_messages; /* IK_GOAL / IK_PREFIX / IK_SUFFIX sent */
+    uint32_t ik_bytes;    /* payload bytes of those */
+    uint16_t forwarded;   /* routed messages passed on */
+    uint16_t dropped;     /* payloads lost: send queue full, or undecodable */
 } rm_node_stats_t;
 
 /* Payloads rm_link_send refused (RM_ERR_FULL): one FIFO for both ports; each port keeps its
@@ -78,7 +78,7 @@ typedef struct rm_node_stats {
 typedef struct rm_node_queued {
     uint8_t len;
     uint8_t port;
-    uint8_t buf[59];        /* RM_LINK_PAYLOAD_MAX */
+    uint8_t buf[59]; /* RM_LINK_PAYLOAD_MAX */
 } rm_node_queued_t;
 
 typedef struct rm_node_queue {
@@ -90,10 +90,10 @@ typedef struct rm_node_queue {
 typedef struct rm_node_upload {
     /* The bytes first: Thumb-1 reaches byte fields only within 31 bytes of the pointer. */
     uint8_t direction;
-    uint8_t points;         /* announced by CALIB_BEGIN; 0 = no upload open */
-    uint8_t bad;            /* a chunk was out of range */
-    uint16_t received;      /* bit i: point i arrived */
-    int16_t temp_c_q8[12];  /* RM_CALIB_MAX_POINTS */
+    uint8_t points;        /* announced by CALIB_BEGIN; 0 = no upload open */
+    uint8_t bad;           /* a chunk was out of range */
+    uint16_t received;     /* bit i: point i arrived */
+    int16_t temp_c_q8[12]; /* RM_CALIB_MAX_POINTS */
     int16_t kappa_q10[12];
 } rm_node_upload_t;
 
@@ -120,17 +120,17 @@ typedef struct rm_node {
     uint16_t ik_sweeps;     /* sweeps of the last or running solve */
     uint16_t node_faults;   /* bits 1 << RM_NODE_FAULT_* */
     uint16_t ik_max_sweeps;
-    int16_t temp_target_c_q8;  /* temperature target handed to the heater (0 = off) */
-    q1_15_t duty_q15;       /* duty given to pwm_set at the last tick */
+    int16_t temp_target_c_q8; /* temperature target handed to the heater (0 = off) */
+    q1_15_t duty_q15;         /* duty given to pwm_set at the last tick */
     const rm_hal_t *hal;
-    uint32_t ticks;         /* rm_node_tick calls since init */
-    q16_16_t kappa_q16;     /* committed curvature [1/m] */
-    q16_16_t tau_q16;       /* committed twist [rad] */
-    q16_16_t setpoint_q16;  /* SETPOINT value: kappa [1/m] or temperature [C] */
+    uint32_t ticks;            /* rm_node_tick calls since init */
+    q16_16_t kappa_q16;        /* committed curvature [1/m] */
+    q16_16_t tau_q16;          /* committed twist [rad] */
+    q16_16_t setpoint_q16;     /* SETPOINT value: kappa [1/m] or temperature [C] */
     q16_16_t kappa_target_q16; /* curvature the heater works toward (IK or SETPOINT) */
-    uint32_t ik_error_q24;  /* node 0: error after the last sweep */
-    uint32_t ik_started_us; /* node 0: when the current pass pair started (watchdog) */
-    q2_30_t length_m_q30;   /* element length */
+    uint32_t ik_error_q24;     /* node 0: error after the last sweep */
+    uint32_t ik_started_us;    /* node 0: when the current pass pair started (watchdog) */
+    q2_30_t length_m_q30;      /* element length */
     /* Per-port liveness bookkeeping (RM_PORT_COUNT each; arrays, not a struct per port: a
      * shift indexes them, a struct of 12 B takes a multiply): */
     uint32_t last_rx_us[2];     /* last valid frame (any kind) from this port */

@@ -2,8 +2,8 @@
  * CALIB_COMMIT and CALIB_READ (docs/node.md, "Calibration upload"). */
 #include "rm_node_internal.h"
 
-#define CALIB_DATA_MAX (RM_MSG_CALIB_DATA_SIZE \
-                        + RM_MSG_CALIB_DATA_MAX_ITEMS * RM_MSG_CALIB_DATA_ITEM_SIZE)
+#define CALIB_DATA_MAX                                                                             \
+    (RM_MSG_CALIB_DATA_SIZE + RM_MSG_CALIB_DATA_MAX_ITEMS * RM_MSG_CALIB_DATA_ITEM_SIZE)
 
 /* CALIB_READ: a chunk of the active table of direction `dir` (checked) as CALIB_DATA. */
 void node_send_calib_data(rm_node_t *node, uint8_t dir, uint8_t start, uint8_t count)
@@ -12,8 +12,10 @@ void node_send_calib_data(rm_node_t *node, uint8_t dir, uint8_t start, uint8_t c
     const rm_calib_curve_t *curve = &node->calib.dir[dir];
     uint8_t *item = &buf[RM_MSG_CALIB_DATA_POINTS_AT];
     if (count > RM_MSG_CALIB_DATA_MAX_ITEMS) count = RM_MSG_CALIB_DATA_MAX_ITEMS;
-    if (start >= curve->count) count = 0;
-    else if (count > curve->count - start) count = (uint8_t)(curve->count - start);
+    if (start >= curve->count)
+        count = 0;
+    else if (count > curve->count - start)
+        count = (uint8_t)(curve->count - start);
     buf[RM_MSG_CALIB_DATA_DIRECTION_AT] = dir;
     buf[RM_MSG_CALIB_DATA_TOTAL_AT] = curve->count;
     buf[RM_MSG_CALIB_DATA_START_AT] = start;
@@ -21,10 +23,10 @@ void node_send_calib_data(rm_node_t *node, uint8_t dir, uint8_t start, uint8_t c
     for (unsigned i = 0; i < count; i++, item += RM_MSG_CALIB_DATA_ITEM_SIZE) {
         rm_put_le16(&item[RM_ITEM_CALIB_POINT_TEMP_C_AT], (uint16_t)curve->temp_c_q8[start + i]);
         rm_put_le32(&item[RM_ITEM_CALIB_POINT_KAPPA_AT],
-              (uint32_t)((q16_16_t)curve->kappa_q10[start + i] * 64));
+                    (uint32_t)((q16_16_t)curve->kappa_q10[start + i] * 64));
     }
     node_reply(node, buf, RM_MSG_CALIB_DATA,
-          (uint16_t)(RM_MSG_CALIB_DATA_SIZE + RM_MSG_CALIB_DATA_ITEM_SIZE * count));
+               (uint16_t)(RM_MSG_CALIB_DATA_SIZE + RM_MSG_CALIB_DATA_ITEM_SIZE * count));
 }
 
 /* The CALIB_* requests (checked). */
@@ -75,8 +77,7 @@ int32_t node_calib_commit(rm_node_t *node, const uint8_t *p)
     } else if (up->bad) {
         code = RM_ERR_RANGE;
     } else {
-        code = rm_calib_load(&node->calib, up->direction, up->temp_c_q8, up->kappa_q10,
-                             up->points);
+        code = rm_calib_load(&node->calib, up->direction, up->temp_c_q8, up->kappa_q10, up->points);
     }
     up->points = 0;
     return code;

@@ -10,9 +10,8 @@
 RM_NOINLINE void node_neighbour_event(rm_node_t *node, uint8_t port, uint8_t code)
 {
     /* the neighbour's index: index - 1 on the base port (0), index + 1 on the tip port (1) */
-    uint16_t who = node->index == RM_NODE_INDEX_NONE
-                       ? (uint16_t)RM_NODE_INDEX_NONE
-                       : (uint16_t)(node->index - 1u + 2u * port);
+    uint16_t who = node->index == RM_NODE_INDEX_NONE ? (uint16_t)RM_NODE_INDEX_NONE
+                                                     : (uint16_t)(node->index - 1u + 2u * port);
     node->node_faults |= (uint16_t)(1u << code);
     node_heater_off(node);
     node_ik_abort(node);

@@ -37,8 +37,8 @@ int32_t node_fault_clear(rm_node_t *node)
     return code;
 }
 
-RM_NODE_CHECK(calib_temps, RM_CALIB_TEMP_MIN_C >= 0
-                               && RM_CALIB_TEMP_MAX_C <= RM_HEATER_DEFAULT_MAX_TARGET_C);
+RM_NODE_CHECK(calib_temps,
+              RM_CALIB_TEMP_MIN_C >= 0 && RM_CALIB_TEMP_MAX_C <= RM_HEATER_DEFAULT_MAX_TARGET_C);
 
 /* Heater control step: ADC -> safety -> target from the phase -> PID -> duty. */
 void node_control(rm_node_t *node, uint32_t now_us)
@@ -65,8 +65,7 @@ void node_control(rm_node_t *node, uint32_t now_us)
     /* No clamp to [0, max_target] needed: set_point admits only temperatures in it, and
      * every calibration temperature is (RM_NODE_CHECK calib_temps; the node's heater runs
      * the default config). */
-    if (target != node->temp_target_c_q8
-        && rm_heater_set_target(h, target, now_us) == RM_OK) {
+    if (target != node->temp_target_c_q8 && rm_heater_set_target(h, target, now_us) == RM_OK) {
         node->temp_target_c_q8 = target;
         node->reached = 0;
     }
@@ -79,9 +78,10 @@ void node_control(rm_node_t *node, uint32_t now_us)
     uint8_t fault = rm_heater_fault(h);
     if (fault && !node->fault_reported) {
         node->fault_reported = 1;
-        node_report_fault(node, fault,
-                     (fault == RM_HEATER_FAULT_SENSOR_OPEN || fault == RM_HEATER_FAULT_SENSOR_SHORT)
-                         ? (int32_t)rm_heater_adc_counts(h)
-                         : (int32_t)temp * 256);
+        node_report_fault(
+            node, fault,
+            (fault == RM_HEATER_FAULT_SENSOR_OPEN || fault == RM_HEATER_FAULT_SENSOR_SHORT)
+                ? (int32_t)rm_heater_adc_counts(h)
+                : (int32_t)temp * 256);
     }
 }

@@ -15,9 +15,9 @@ RM_NODE_CHECK(pairs, RM_MSG_IK_PREFIX_MAX_ITEMS == 2 && RM_MSG_IK_SUFFIX_MAX_ITE
                          && sizeof(((rm_ik_suffix_msg_t *)0)->ahead) == 2 * sizeof(rm_ik_pair_t));
 #define RM_NODE_POSE_RUN(t) (offsetof(t, quat_q30) == 0 && offsetof(t, position_q16) == 16)
 RM_NODE_CHECK(ik_runs, RM_NODE_POSE_RUN(rm_ik_prefix_msg_t) && RM_NODE_POSE_RUN(rm_ik_suffix_msg_t)
-                           && RM_NODE_POSE_RUN(rm_ik_goal_msg_t)
-                           && sizeof(rm_ik_pair_t) == 8 && offsetof(rm_ik_pair_t, tau_q16) == 4
-                           && RM_ITEM_IK_PAIR_KAPPA_AT == 0 && RM_ITEM_IK_PAIR_TAU_AT == 4);
+                           && RM_NODE_POSE_RUN(rm_ik_goal_msg_t) && sizeof(rm_ik_pair_t) == 8
+                           && offsetof(rm_ik_pair_t, tau_q16) == 4 && RM_ITEM_IK_PAIR_KAPPA_AT == 0
+                           && RM_ITEM_IK_PAIR_TAU_AT == 4);
 
 RM_NOINLINE void node_ik_finish(rm_node_t *node, uint8_t status)
 {
@@ -95,11 +95,11 @@ static RM_NOINLINE void send_pass(rm_node_t *node, uint8_t id, const uint8_t *me
     buf[count_at] = count;
     node_words_out(&buf[count_at + 1u], mem + PASS_PAIRS, 2u * count);
     node_send_raw(node, id == RM_MSG_IK_SUFFIX ? RM_PORT_BASE : RM_PORT_TIP, buf,
-             (uint16_t)(count_at + 1u + RM_MSG_IK_SUFFIX_ITEM_SIZE * count));
+                  (uint16_t)(count_at + 1u + RM_MSG_IK_SUFFIX_ITEM_SIZE * count));
 }
 
 static RM_NOINLINE void send_suffix(rm_node_t *node, uint32_t error_q24, uint8_t done,
-                                          uint16_t sweep)
+                                    uint16_t sweep)
 {
     rm_ik_suffix_msg_t s;
     rm_ik_make_suffix(ik_of(node), error_q24, done, sweep, &s);
@@ -295,8 +295,8 @@ void node_ik_watchdog(rm_node_t *node, uint32_t now_us)
      * saturates at RM_NODE_IK_HOPS_MAX so the limit fits 32 bits
      * (1e7 + 2e6 + 1000 * 4 * 1e6 us < 2^32). */
     uint32_t hops = node->n < RM_NODE_IK_HOPS_MAX ? node->n : RM_NODE_IK_HOPS_MAX;
-    uint32_t limit = RM_NODE_SILENCE_US + RM_NODE_IK_PASS_US
-                     + hops * (RM_NODE_IK_HOP_RTOS * RM_LINK_RTO_MAX_US);
+    uint32_t limit =
+        RM_NODE_SILENCE_US + RM_NODE_IK_PASS_US + hops * (RM_NODE_IK_HOP_RTOS * RM_LINK_RTO_MAX_US);
     if (now_us - node->ik_started_us >= limit) {
         node_ik_finish(node, RM_IK_STATUS_ABORTED);
     }

@@ -54,7 +54,7 @@ static void on_request(rm_node_t *node, const uint8_t *p, int unicast)
             break;
         }
         node_send_calib_data(node, p[RM_MSG_CALIB_READ_DIRECTION_AT], p[RM_MSG_CALIB_READ_START_AT],
-                        p[RM_MSG_CALIB_READ_COUNT_AT]);
+                             p[RM_MSG_CALIB_READ_COUNT_AT]);
         return;
     default:
         return; /* replies addressed to a node, or unknown: nothing to do */
@@ -92,8 +92,7 @@ static void on_routed(rm_node_t *node, uint8_t port, const uint8_t *raw, uint16_
     if (dst == RM_DST_BROADCAST) {
         on_request(node, raw, 0);
         uint8_t out = other_port(port);
-        if (out == RM_PORT_TIP ? !is_tip(node) && node->seen[RM_PORT_TIP]
-                               : node->index != 0u) {
+        if (out == RM_PORT_TIP ? !is_tip(node) && node->seen[RM_PORT_TIP] : node->index != 0u) {
             forward(node, out, raw, len);
         }
         return;
@@ -116,8 +115,7 @@ static void on_routed(rm_node_t *node, uint8_t port, const uint8_t *raw, uint16_
 RM_NODE_CHECK(toward, RM_MSG_STATUS_REQUEST < 32 && RM_MSG_STATUS_SUMMARY < 32);
 
 /* One payload. Not inlined: the IK steps (ik_pending) run only once this frame is gone. */
-RM_NOINLINE void node_on_payload(rm_node_t *node, uint8_t port,
-                                                               const uint8_t *p, uint16_t len)
+RM_NOINLINE void node_on_payload(rm_node_t *node, uint8_t port, const uint8_t *p, uint16_t len)
 {
     uint32_t now_us = now_of(node);
     uint8_t was_seen = node->seen[port];

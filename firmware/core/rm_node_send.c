@@ -24,8 +24,8 @@ RM_NOINLINE void node_words_out(uint8_t *wire, const uint8_t *mem, unsigned n)
 }
 
 /* link_send counts the IK traffic: the IK messages are the ids IK_GOAL .. IK_SUFFIX */
-RM_NODE_CHECK(ik_ids, RM_MSG_IK_PREFIX == RM_MSG_IK_GOAL + 1
-                          && RM_MSG_IK_SUFFIX == RM_MSG_IK_GOAL + 2);
+RM_NODE_CHECK(ik_ids,
+              RM_MSG_IK_PREFIX == RM_MSG_IK_GOAL + 1 && RM_MSG_IK_SUFFIX == RM_MSG_IK_GOAL + 2);
 
 static RM_NOINLINE int queued_for(const rm_node_t *node, uint8_t port)
 {
@@ -38,7 +38,7 @@ static RM_NOINLINE int queued_for(const rm_node_t *node, uint8_t port)
 
 /* Offer a payload to the port's link; 1 and counted if it took it, else 0. */
 static RM_NOINLINE int link_send(rm_node_t *node, uint8_t port, const uint8_t *payload,
-                                      uint16_t len)
+                                 uint16_t len)
 {
     uint32_t now_us = now_of(node);
     if (rm_link_send(&node->link[port], payload, len, now_us) != RM_OK) return 0;
@@ -57,8 +57,7 @@ static RM_NOINLINE int link_send(rm_node_t *node, uint8_t port, const uint8_t *p
  * (order per port is kept). A port that never heard from a neighbour gets nothing queued:
  * its window is full of frames nobody will ever ack (the tip's tip port).
  */
-RM_NOINLINE void node_send_raw(rm_node_t *node, uint8_t port, const uint8_t *payload,
-                                      uint16_t len)
+RM_NOINLINE void node_send_raw(rm_node_t *node, uint8_t port, const uint8_t *payload, uint16_t len)
 {
     rm_node_queue_t *q = &node->queue;
     if (!queued_for(node, port) && link_send(node, port, payload, len)) return;

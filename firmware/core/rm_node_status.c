@@ -3,13 +3,12 @@
 #include "rm_node_internal.h"
 
 /* send_summary: STATUS_SUMMARY is seven u16/i16 after the id, in enum summary's order. */
-RM_NODE_CHECK(summary, RM_MSG_STATUS_SUMMARY_SIZE == 15 && RM_MSG_STATUS_SUMMARY_TOKEN_AT == 1
-                           && RM_MSG_STATUS_SUMMARY_NODES_AT == 3
-                           && RM_MSG_STATUS_SUMMARY_HEATING_AT == 5
-                           && RM_MSG_STATUS_SUMMARY_REACHED_AT == 7
-                           && RM_MSG_STATUS_SUMMARY_FAULTED_AT == 9
-                           && RM_MSG_STATUS_SUMMARY_TEMP_MIN_AT == 11
-                           && RM_MSG_STATUS_SUMMARY_TEMP_MAX_AT == 13);
+RM_NODE_CHECK(summary,
+              RM_MSG_STATUS_SUMMARY_SIZE == 15 && RM_MSG_STATUS_SUMMARY_TOKEN_AT == 1
+                  && RM_MSG_STATUS_SUMMARY_NODES_AT == 3 && RM_MSG_STATUS_SUMMARY_HEATING_AT == 5
+                  && RM_MSG_STATUS_SUMMARY_REACHED_AT == 7 && RM_MSG_STATUS_SUMMARY_FAULTED_AT == 9
+                  && RM_MSG_STATUS_SUMMARY_TEMP_MIN_AT == 11
+                  && RM_MSG_STATUS_SUMMARY_TEMP_MAX_AT == 13);
 
 static RM_NOINLINE uint16_t fault_bits(const rm_node_t *node)
 {
@@ -27,16 +26,23 @@ void node_send_telemetry(rm_node_t *node)
     rm_put_le16(&buf[RM_MSG_TELEMETRY_DUTY_AT], (uint16_t)node->duty_q15);
     rm_put_le32(&buf[RM_MSG_TELEMETRY_KAPPA_TARGET_AT], (uint32_t)node->kappa_target_q16);
     rm_put_le16(&buf[RM_MSG_TELEMETRY_FAULTS_AT], fault_bits(node));
-    buf[RM_MSG_TELEMETRY_STATE_AT] =
-        (uint8_t)(node->state << RM_TELEMETRY_STATE_STATE_SHIFT
-                  | node->phase << RM_TELEMETRY_STATE_PHASE_SHIFT
-                  | node->reached << RM_TELEMETRY_STATE_REACHED_SHIFT);
+    buf[RM_MSG_TELEMETRY_STATE_AT] = (uint8_t)(node->state << RM_TELEMETRY_STATE_STATE_SHIFT
+                                               | node->phase << RM_TELEMETRY_STATE_PHASE_SHIFT
+                                               | node->reached << RM_TELEMETRY_STATE_REACHED_SHIFT);
     node_reply(node, buf, RM_MSG_TELEMETRY, sizeof(buf));
 }
 
 /* STATUS_SUMMARY's fields, in wire order (RM_NODE_CHECK summary). */
-enum summary { SUM_TOKEN, SUM_NODES, SUM_HEATING, SUM_REACHED, SUM_FAULTED, SUM_TEMP_MIN,
-               SUM_TEMP_MAX, SUM_FIELDS };
+enum summary {
+    SUM_TOKEN,
+    SUM_NODES,
+    SUM_HEATING,
+    SUM_REACHED,
+    SUM_FAULTED,
+    SUM_TEMP_MIN,
+    SUM_TEMP_MAX,
+    SUM_FIELDS
+};
 
 /* The summary from the tip side (`in`, checked) or a new one (in = 0, for `token`), with
  * this node added, toward the base. */

@@ -25,6 +25,12 @@ int32_t rm_ntc_check(uint16_t adc_counts)
     return RM_NTC_OK;
 }
 
-uint16_t rm_ntc_adc_valid_min(void) { return RM_NTC_ADC_VALID_MIN; }
+uint16_t rm_ntc_adc_valid_min(void)
+{
+    return RM_NTC_ADC_VALID_MIN;
+}
 
-uint16_t rm_ntc_adc_valid_max(void) { return RM_NTC_ADC_VALID_MAX; }
+uint16_t rm_ntc_adc_valid_max(void)
+{
+    return RM_NTC_ADC_VALID_MAX;
+}

@@ -108,8 +108,7 @@ q1_15_t rm_pid_update(rm_pid_t *pid, int16_t target_c_q8, int16_t temp_c_q8)
         /* Q8 -> Q24 saturated: (step * 2^24 + 2^7) >> 8 is exactly step * 2^16 */
         int32_t raw_q24 = rm_pid_mul(step_c_q8, (int32_t)1 << 24, 8u);
         int32_t diff_q24 = rm_pid_sub(raw_q24, pid->rate_c_q24);
-        pid->rate_c_q24 = rm_pid_add(pid->rate_c_q24,
-                                     rm_pid_mul(diff_q24, cfg->d_alpha_q15, 15u));
+        pid->rate_c_q24 = rm_pid_add(pid->rate_c_q24, rm_pid_mul(diff_q24, cfg->d_alpha_q15, 15u));
     }
     pid->last_temp_c_q8 = temp_c_q8;
     pid->primed = 1;

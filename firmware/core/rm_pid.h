@@ -46,19 +46,19 @@ typedef struct rm_pid_config {
     int32_t ki_q24;
     int32_t kd_q24;
     int16_t d_alpha_q15;
-    int16_t duty_max_q15;  /* power limit: output clamp, 0..Q1_15_MAX */
-    int16_t band_c_q8;     /* functional band half-width (Q8 C); <= 0: PID everywhere */
+    int16_t duty_max_q15; /* power limit: output clamp, 0..Q1_15_MAX */
+    int16_t band_c_q8;    /* functional band half-width (Q8 C); <= 0: PID everywhere */
 } rm_pid_config_t;
 
 typedef struct rm_pid {
     /* Small fields first: Thumb-1 reaches bytes only within 31 bytes of the pointer. */
-    uint8_t primed;         /* last_temp_c_q8 holds a sample */
-    uint8_t in_band;        /* last update ran the PID (not bang-bang or off) */
+    uint8_t primed;  /* last_temp_c_q8 holds a sample */
+    uint8_t in_band; /* last update ran the PID (not bang-bang or off) */
     int16_t last_temp_c_q8;
     rm_pid_config_t cfg;
-    int32_t i_duty_q24;     /* integral term, in [0, duty_max] */
-    int32_t rate_c_q24;     /* low-passed measurement change per sample, Q8.24 C */
-    int32_t p_duty_q24;     /* last terms, for telemetry and tests */
+    int32_t i_duty_q24; /* integral term, in [0, duty_max] */
+    int32_t rate_c_q24; /* low-passed measurement change per sample, Q8.24 C */
+    int32_t p_duty_q24; /* last terms, for telemetry and tests */
     int32_t d_duty_q24;
 } rm_pid_t;
 

@@ -15,7 +15,7 @@
 
 #define CASES 24u
 #define N_MAX 7u
-#define NODE_BYTES 512u  /* >= rm_ik_node_size(), checked at run time */
+#define NODE_BYTES 512u /* >= rm_ik_node_size(), checked at run time */
 
 static uint32_t state = 0x2545F491u;
 
@@ -37,8 +37,8 @@ static uint64_t node_buf[N_MAX * NODE_BYTES / 8u];
 
 int main(void)
 {
-    const q2_30_t length_q30 = (q2_30_t)(0.05 * (1 << 30));  /* 5 cm elements */
-    const int32_t kappa_span_q16 = (int32_t)(0.45 / 0.05 * 65536.0);  /* |kappa l| <= 0.45 */
+    const q2_30_t length_q30 = (q2_30_t)(0.05 * (1 << 30));          /* 5 cm elements */
+    const int32_t kappa_span_q16 = (int32_t)(0.45 / 0.05 * 65536.0); /* |kappa l| <= 0.45 */
     const int32_t tau_span_q16 = (int32_t)(0.5 * 65536.0);
     rm_ik_options_t opts;
     unsigned failures = 0;
@@ -75,8 +75,8 @@ int main(void)
         for (i = 0; i < 3u; i++) goal.position_q16[i] = wire.position_q16[i];
         goal.flags = planar ? RM_IK_FLAG_PLANAR : 0u;
         for (i = 0; i < n && err == 0; i++) {
-            err = rm_ik_node_init(rm_ik_node_at(nodes, i), i, n, window, length_q30, start[i],
-                                  &opts);
+            err =
+                rm_ik_node_init(rm_ik_node_at(nodes, i), i, n, window, length_q30, start[i], &opts);
         }
         if (err == 0) err = rm_ik_chain_solve(nodes, n, &goal, 100u, 0, &res);
         if (err != 0) {
@@ -84,12 +84,13 @@ int main(void)
             fprintf(stderr, "case %u: error %ld\n", (unsigned)c, (long)err);
             continue;
         }
-        printf("case %u n %u window %u flags %u goal", (unsigned)c, (unsigned)n,
-               (unsigned)window, (unsigned)goal.flags);
+        printf("case %u n %u window %u flags %u goal", (unsigned)c, (unsigned)n, (unsigned)window,
+               (unsigned)goal.flags);
         for (i = 0; i < 4u; i++) printf(" %ld", (long)goal.quat_q30[i]);
         for (i = 0; i < 3u; i++) printf(" %ld", (long)goal.position_q16[i]);
         printf(" start");
-        for (i = 0; i < n; i++) printf(" %ld %ld", (long)start[i].kappa_q16, (long)start[i].tau_q16);
+        for (i = 0; i < n; i++)
+            printf(" %ld %ld", (long)start[i].kappa_q16, (long)start[i].tau_q16);
         printf(" result %lu %lu %lu %lu %u %u values", (unsigned long)res.sweeps,
                (unsigned long)res.local_solves, (unsigned long)res.messages,
                (unsigned long)res.error_q24, (unsigned)res.converged, (unsigned)res.stalled);

@@ -13,12 +13,12 @@
 
 static int failures;
 
-#define EXPECT(cond)                                                          \
-    do {                                                                      \
-        if (!(cond)) {                                                        \
-            fprintf(stderr, "%s:%d: expected %s\n", __FILE__, __LINE__, #cond); \
-            failures++;                                                       \
-        }                                                                     \
+#define EXPECT(cond)                                                                               \
+    do {                                                                                           \
+        if (!(cond)) {                                                                             \
+            fprintf(stderr, "%s:%d: expected %s\n", __FILE__, __LINE__, #cond);                    \
+            failures++;                                                                            \
+        }                                                                                          \
     } while (0)
 
 /* ---- vectors */
@@ -34,8 +34,7 @@ static void test_vectors(void)
         rm_frame_parser_t p;
         uint8_t flen;
         uint16_t used;
-        int32_t n = rm_frame_encode(v->kind, v->seq, v->payload, v->payload_len, out,
-                                    sizeof(out));
+        int32_t n = rm_frame_encode(v->kind, v->seq, v->payload, v->payload_len, out, sizeof(out));
         EXPECT(n == v->frame_len && memcmp(out, v->frame, v->frame_len) == 0);
         rm_frame_parser_init(&p);
         used = rm_frame_feed(&p, v->frame, v->frame_len, &flen);
@@ -91,8 +90,8 @@ static void deliver(wire_t *from, rm_link_t *to, uint32_t now, uint32_t *next_ex
     int32_t plen;
     const uint8_t *payload;
     do {
-        used = (uint16_t)(used + rm_link_rx(to, from->buf + used, (uint16_t)(from->len - used),
-                                            now));
+        used =
+            (uint16_t)(used + rm_link_rx(to, from->buf + used, (uint16_t)(from->len - used), now));
         plen = rm_link_recv(to, &payload);
         if (plen > 0) {
             uint32_t got = (uint32_t)payload[0] | (uint32_t)payload[1] << 8;
@@ -153,8 +152,8 @@ static void test_lossy_pair(void)
         now += 1000u; /* 1 ms per step */
     }
     EXPECT(got_a == total && got_b == total);
-    EXPECT(a.stats.retransmits > 0 && b.stats.crc_errors + b.stats.length_errors
-                                          + b.stats.sync_errors > 0);
+    EXPECT(a.stats.retransmits > 0
+           && b.stats.crc_errors + b.stats.length_errors + b.stats.sync_errors > 0);
     EXPECT(a.stats.tx_frames == total && b.stats.tx_frames == total);
     printf("test_link: 2 x %u payloads through a lossy wire in %u ms: a retransmits %u, "
            "timeouts %u, naks rx %u; b crc %u, length %u, sync %u, duplicates %u, "

@@ -20,12 +20,12 @@
 
 static unsigned long failures;
 
-#define EXPECT(cond, a, b, s)                                                              \
-    do {                                                                                   \
-        if (!(cond) && failures++ < 10u) {                                                 \
-            fprintf(stderr, "%s:%d: %s fails for a=%lld b=%lld s=%d\n", __FILE__,          \
-                    __LINE__, #cond, (long long)(a), (long long)(b), (int)(s));            \
-        }                                                                                  \
+#define EXPECT(cond, a, b, s)                                                                      \
+    do {                                                                                           \
+        if (!(cond) && failures++ < 10u) {                                                         \
+            fprintf(stderr, "%s:%d: %s fails for a=%lld b=%lld s=%d\n", __FILE__, __LINE__, #cond, \
+                    (long long)(a), (long long)(b), (int)(s));                                     \
+        }                                                                                          \
     } while (0)
 
 static uint64_t state = 0x9E3779B97F4A7C15ULL;
@@ -87,10 +87,23 @@ static void check_64(int64_t x, int32_t b)
 
 int main(void)
 {
-    static const int64_t edges[] = {0, 1, -1, 2, -2, INT32_MAX, INT32_MIN, (int64_t)INT32_MAX + 1,
-                                    (int64_t)INT32_MIN - 1, INT64_MAX, INT64_MIN,
-                                    (int64_t)1 << 62, -((int64_t)1 << 62), 0x40000000,
-                                    -0x40000000, 0x20000000, 12345678901LL};
+    static const int64_t edges[] = {0,
+                                    1,
+                                    -1,
+                                    2,
+                                    -2,
+                                    INT32_MAX,
+                                    INT32_MIN,
+                                    (int64_t)INT32_MAX + 1,
+                                    (int64_t)INT32_MIN - 1,
+                                    INT64_MAX,
+                                    INT64_MIN,
+                                    (int64_t)1 << 62,
+                                    -((int64_t)1 << 62),
+                                    0x40000000,
+                                    -0x40000000,
+                                    0x20000000,
+                                    12345678901LL};
     unsigned i, j;
     for (i = 0; i < sizeof(edges) / sizeof(edges[0]); i++) {
         for (j = 0; j < sizeof(edges) / sizeof(edges[0]); j++) {

@@ -4,10 +4,10 @@
 #include "rm_err.h"
 
 /* The cffi block spells the sizes as literals: fail the build if they drift apart. */
-typedef char rm_host_ring_size_check[
-    (sizeof(((rm_host_ring_t *)0)->data) == RM_HOST_TX_BYTES) ? 1 : -1];
-typedef char rm_host_port_count_check[
-    (sizeof(((rm_host_board_t *)0)->tx) / sizeof(rm_host_ring_t) == RM_PORT_COUNT) ? 1 : -1];
+typedef char
+    rm_host_ring_size_check[(sizeof(((rm_host_ring_t *)0)->data) == RM_HOST_TX_BYTES) ? 1 : -1];
+typedef char rm_host_port_count_check
+    [(sizeof(((rm_host_board_t *)0)->tx) / sizeof(rm_host_ring_t) == RM_PORT_COUNT) ? 1 : -1];
 
 #define RM_HOST_ADC_MAX 4095u
 
@@ -122,5 +122,5 @@ void rm_host_board_set_now(rm_host_board_t *board, uint32_t now_us)
 
 void rm_host_board_advance(rm_host_board_t *board, uint32_t dt_us)
 {
-    board->now_us += dt_us;  /* unsigned: wraps at 2^32 by definition */
+    board->now_us += dt_us; /* unsigned: wraps at 2^32 by definition */
 }

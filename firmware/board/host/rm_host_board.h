@@ -31,19 +31,19 @@
 #define RM_HOST_TX_BYTES 512
 
 typedef struct rm_host_ring {
-    uint8_t data[512];  /* RM_HOST_TX_BYTES (cffi needs the literal) */
-    uint16_t head;      /* index of the oldest byte */
-    uint16_t count;     /* bytes queued, 0..RM_HOST_TX_BYTES */
+    uint8_t data[512]; /* RM_HOST_TX_BYTES (cffi needs the literal) */
+    uint16_t head;     /* index of the oldest byte */
+    uint16_t count;    /* bytes queued, 0..RM_HOST_TX_BYTES */
 } rm_host_ring_t;
 
 typedef struct rm_host_board {
-    rm_hal_t hal;                      /* context = this board */
-    rm_host_ring_t tx[2];              /* RM_PORT_COUNT, indexed by enum rm_port */
-    uint32_t tx_refused[2];            /* bytes uart_write refused (ring too full) */
-    uint16_t adc_counts;               /* what adc_read returns: 0..4095 */
-    q1_15_t pwm_duty_q15;              /* last duty given to pwm_set, negatives stored as 0 */
-    uint32_t pwm_set_calls;            /* pwm_set calls since init (refresh checks) */
-    uint32_t now_us;                   /* what now_us returns */
+    rm_hal_t hal;           /* context = this board */
+    rm_host_ring_t tx[2];   /* RM_PORT_COUNT, indexed by enum rm_port */
+    uint32_t tx_refused[2]; /* bytes uart_write refused (ring too full) */
+    uint16_t adc_counts;    /* what adc_read returns: 0..4095 */
+    q1_15_t pwm_duty_q15;   /* last duty given to pwm_set, negatives stored as 0 */
+    uint32_t pwm_set_calls; /* pwm_set calls since init (refresh checks) */
+    uint32_t now_us;        /* what now_us returns */
 } rm_host_board_t;
 
 /* Empty rings, ADC 0, duty 0, time 0, and the HAL filled with this board as context. */
