@@ -30,8 +30,16 @@ sim: $(STAMP)
 	@mkdir -p $(BUILD)
 	$(ROBOMAT) sim --nodes 10 --config g --plot $(BUILD)/sim.png
 
+# The C style (.clang-format) in check mode. Not yet checked: the generated headers
+# (rm_err.h, rm_facts.h: tools/shared_facts.py lays them out) and the STM32 board port,
+# which the image engine's work is changing now (formatted once that has landed).
+C_FORMAT_FILES = $(filter-out firmware/core/rm_err.h firmware/core/rm_facts.h, \
+    $(sort $(wildcard firmware/core/*.[ch] firmware/board/host/*.[ch] tests/c/*.[ch] \
+    fuzz/*.[ch])))
+
 lint: $(STAMP)
 	$(VENV)/bin/ruff check host tests tools
+	$(VENV)/bin/clang-format --dry-run -Werror $(C_FORMAT_FILES)
 
 # pytest runs outside make's own variables: the tests that run make themselves would
 # otherwise be sub-makes of this one (their messages "make[1]: ...", our MAKEFLAGS).
