@@ -33,6 +33,12 @@ C_FORMAT_TYPES = {("i32", "q16_16"): "q16_16_t", ("i32", "q2_30"): "q2_30_t",
                   ("i16", "q1_15"): "q1_15_t"}
 
 
+def field_of(d: dict) -> P.Field:
+    """One field declaration of protocol.json (robomat.protocol has validated the file)."""
+    return P.Field(d["name"], d["type"], int(d.get("count", 1)), d.get("format"), d.get("unit"),
+                   d.get("enum"), d.get("doc", ""))
+
+
 def write_if_changed(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     if not path.exists() or path.read_text() != text:
@@ -109,7 +115,7 @@ def gen_header() -> str:
             out.append(f"#define RM_MSG_{up}_MAX_ITEMS {lay.items.max}")
     out.append("")
     for name, fields in P.SPEC["items"].items():
-        fs = tuple(P._field(f) for f in fields["fields"])
+        fs = tuple(field_of(f) for f in fields["fields"])
         out.append(f"/* {fields.get('doc', '')} */")
         out += struct_decl(f"rm_msg_{name}", fs, [])
     for lay in layouts:
@@ -215,7 +221,7 @@ def gen_offsets(layouts: list[P.Layout]) -> list[str]:
     for name, d in P.SPEC["items"].items():
         off = 0
         for fd in d["fields"]:
-            f = P._field(fd)
+            f = field_of(fd)
             out.append(f"#define RM_ITEM_{name.upper()}_{f.name.upper()}_AT {off}")
             off += f.size
     out.append("")
@@ -241,7 +247,7 @@ def gen_tables(layouts: list[P.Layout]) -> list[str]:
 
     item_first: dict[str, tuple[int, int]] = {}
     for name in P.SPEC["items"]:
-        fs = tuple(P._field(f) for f in P.SPEC["items"][name]["fields"])
+        fs = tuple(field_of(f) for f in P.SPEC["items"][name]["fields"])
         item_first[name] = add(f"rm_msg_{name}_t", fs)
     for lay in layouts:
         struct = f"rm_msg_{lay.name.lower()}_t"
@@ -435,7 +441,7 @@ def gen_markdown() -> str:
                 "| offset | field | type | format | unit | doc |", "|---|---|---|---|---|---|"]
         off = 0
         for fd in d["fields"]:
-            f = P._field(fd)
+            f = field_of(fd)
             out.append(_field_row(f, off))
             off += f.size
     out += ["", "## Enumerations", ""]
