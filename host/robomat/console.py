@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from . import configurations
+from . import configurations, facts
 from . import protocol as proto
 from . import validate as v
 from .beamlink import Beam, IkStatus, NodeVersion, Telemetry, host_firmware_version
@@ -701,7 +701,7 @@ class Shell(cmd.Cmd):
         if name in ("set", "clear-fault", "ping") and pos == 1:
             options = nodes
         elif name == "set" and pos == 2:
-            options = ["kappa", "temp", "off"]
+            options = [k.name.lower() for k in facts.SetpointKind]
         elif name == "config" and pos == 1:
             options = list(configurations.load())
         elif name == "calib" and pos == 1:
@@ -709,7 +709,7 @@ class Shell(cmd.Cmd):
         elif name == "temps":
             options = ["--watch", "--interval", "--count"]
         elif name == "phase" and pos == 1:
-            options = ["hold", "positive", "negative", "direct"]
+            options = [p.name.lower() for p in facts.ShapePhase]
         elif name == "help" and pos == 1:
             options = list(Console.COMMANDS)
         elif (name == "calib" and pos == 2) or (name == "log" and pos == 1):
