@@ -570,8 +570,7 @@ def main() -> int:
     committed = ROOT / "shared" / "vectors" / "frames.json"
     if args.out:
         write_if_changed(args.out / "rm_msgs.h", gen_header())
-        if committed.exists():
-            write_if_changed(args.out / "rm_link_vectors.h", gen_vectors_header(committed))
+        write_if_changed(args.out / "rm_link_vectors.h", gen_vectors_header(committed))
     if args.fuzz_seeds:
         write_seeds(args.fuzz_seeds, committed)
     if args.markdown:
