@@ -410,7 +410,7 @@ int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg, rm_ik
         if ((unsigned)c > count) count = (unsigned)c;
     }
     if (node->index + m <= node->n) {
-        rm_ik_solve_window(node, &prefix, values, count);
+        solve_window(node, &prefix, values, count);
         node->local_solves++;
     }
     node->q[0] = values[0];

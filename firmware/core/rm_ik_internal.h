@@ -33,8 +33,8 @@ int32_t rm_ik_scaled_q28(const rm_ik_node_t *node, int64_t p_q32);
 void rm_ik_tip_error(const rm_ik_node_t *node, const rm_pose_t *tip, rm_pose_t *rel,
                      tip_error_t *out);
 
-/* rm_ik_window.c */
-void rm_ik_solve_window(rm_ik_node_t *node, const rm_pose_t *prefix, rm_ik_pair_t *values,
-                        unsigned m);
+/* rm_ik_window.c. Not rm_ik_-prefixed: tests/test_image_engine.py finds the window solve in
+ * the image by this name. */
+void solve_window(rm_ik_node_t *node, const rm_pose_t *prefix, rm_ik_pair_t *values, unsigned m);
 
 #endif

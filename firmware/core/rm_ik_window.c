@@ -317,8 +317,8 @@ static RM_NOINLINE void constrained_step(solve_t *s)
  * quadrupled on failure up to ik.WINDOW_DAMPING_MAX = 256 (here the largest Q8.24 value,
  * 256 - 2^-24).
  */
-RM_NOINLINE void rm_ik_solve_window(rm_ik_node_t *node, const rm_pose_t *prefix,
-                                    rm_ik_pair_t *values, unsigned m)
+RM_NOINLINE void solve_window(rm_ik_node_t *node, const rm_pose_t *prefix, rm_ik_pair_t *values,
+                              unsigned m)
 {
     solve_t s;
     s.node = node;
