@@ -61,6 +61,8 @@ enum rm_heater_tr_state {
 
 /* The fault codes (enum rm_heater_fault) and the defaults (RM_HEATER_DEFAULT_*) are shared
  * facts: rm_facts.h, generated from shared/facts.json. */
+
+/* The longest period a config may set (the timers compare signed 32-bit differences). */
 #define RM_HEATER_PERIOD_MAX_US 2147483647
 /* The power check's averages of the applied duty and of the reading: exponential, over 2^6
  * updates (32 s at the 0.5 s control period, which heat_tau's ">> 5" assumes), so the PID's

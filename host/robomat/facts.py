@@ -101,8 +101,8 @@ class ShapePhase(IntEnum):
 
 
 class NodeFault(IntEnum):
-    """FAULT_REPORT.code values beyond the heater's (1..7, 10, 11: rm_heater.h); bit numbers in
-    TELEMETRY.faults.
+    """FAULT_REPORT.code values beyond the heater's (1..7, 10, 11: shared/facts.json
+    heater_fault); bit numbers in TELEMETRY.faults.
     """
 
     NEIGHBOUR_LOST = 8
