@@ -47,25 +47,10 @@
 
 #include <stdint.h>
 
+#include "rm_facts.h"
 #include "rm_fix.h"
 
 /* cffi:begin */
-/* Fault codes: they travel in fault reports, so values are append-only, never renumbered. */
-enum rm_heater_fault {
-    RM_HEATER_FAULT_NONE = 0,
-    RM_HEATER_FAULT_MAXTEMP = 1,      /* temperature >= maxtemp: immediate */
-    RM_HEATER_FAULT_SENSOR_OPEN = 2,  /* ADC above the raw limit (open NTC or wire) */
-    RM_HEATER_FAULT_SENSOR_SHORT = 3, /* ADC below the raw limit (shorted NTC) */
-    RM_HEATER_FAULT_SENSOR_STALE = 4, /* no new sample for stale_us */
-    RM_HEATER_FAULT_WATCH = 5,        /* heating failed: no rise after a new setpoint */
-    RM_HEATER_FAULT_RUNAWAY = 6,      /* stable-state thermal runaway */
-    RM_HEATER_FAULT_DEADLINE = 7,     /* control loop stopped: refresh deadline passed */
-    /* 8 and 9 are the node's own FAULT_REPORT codes (shared/protocol.json node_fault): the
-     * heater's codes share that space (and TELEMETRY.faults' 16 bits), so they skip them. */
-    RM_HEATER_FAULT_HEATER_POWER = 10, /* holding needs far more power than the model allows
-                                        * for the reading: sensor detached or heater misplaced */
-    RM_HEATER_FAULT_SENSOR_STUCK = 11  /* ADC code unchanged for stuck_us while driving hard */
-};
 
 /* Thermal-runaway state machine (Marlin's TRState). */
 enum rm_heater_tr_state {
@@ -74,25 +59,11 @@ enum rm_heater_tr_state {
     RM_HEATER_TR_STABLE = 2         /* reached once: the runaway timer guards it */
 };
 
-/* Defaults (docs/heater.md). */
-#define RM_HEATER_DEFAULT_MAXTEMP_C 75
-#define RM_HEATER_DEFAULT_MAX_TARGET_C 65
-#define RM_HEATER_DEFAULT_WATCH_INCREASE_C 2
-#define RM_HEATER_DEFAULT_WATCH_PERIOD_US 180000000
-#define RM_HEATER_DEFAULT_HYSTERESIS_C 3
-#define RM_HEATER_DEFAULT_RUNAWAY_PERIOD_US 120000000
-#define RM_HEATER_DEFAULT_STALE_US 2000000
-#define RM_HEATER_DEFAULT_MAX_DURATION_US 3000000
+/* The fault codes (enum rm_heater_fault) and the defaults (RM_HEATER_DEFAULT_*) are shared
+ * facts: rm_facts.h, generated from shared/facts.json. */
+
+/* The longest period a config may set (the timers compare signed 32-bit differences). */
 #define RM_HEATER_PERIOD_MAX_US 2147483647
-/* Plausibility (beyond Marlin; docs/heater.md derives each number from the plant). */
-#define RM_HEATER_DEFAULT_AMBIENT_C_Q8 4608         /* 18 C: the coldest ambient specified */
-#define RM_HEATER_DEFAULT_R_TH_C_PER_W_Q8 10667     /* 41.67 K/W: 1 / (0.020 + 2 * 0.002) W/K */
-#define RM_HEATER_DEFAULT_FULL_POWER_W_Q8 614       /* 2.40 W: 12 V into 60 ohm at 100 % */
-#define RM_HEATER_DEFAULT_POWER_MARGIN_Q8 320       /* 1.25 */
-#define RM_HEATER_DEFAULT_POWER_US 60000000
-#define RM_HEATER_DEFAULT_STUCK_DUTY_Q15 6827       /* 0.5 W: half the 1 W cap */
-#define RM_HEATER_DEFAULT_STUCK_US 30000000
-#define RM_HEATER_DEFAULT_HEAT_TAU_S 1200           /* 60 K/W * 20 J/K: the slowest element */
 /* The power check's averages of the applied duty and of the reading: exponential, over 2^6
  * updates (32 s at the 0.5 s control period, which heat_tau's ">> 5" assumes), so the PID's
  * sample-to-sample ripple and the ADC's noise do not count. */
@@ -106,8 +77,8 @@ typedef struct rm_heater_config {
     int16_t duty_max_q15;        /* power limit enforced here too (defence in depth) */
     uint32_t watch_period_us;
     uint32_t runaway_period_us;
-    uint32_t stale_us;           /* a sample older than this at an update: STALE */
-    uint32_t max_duration_us;    /* no update for longer: the tick forces 0, DEADLINE */
+    uint32_t stale_us;        /* a sample older than this at an update: STALE */
+    uint32_t max_duration_us; /* no update for longer: the tick forces 0, DEADLINE */
     /* Power plausibility (HEATER_POWER): the element's steady state is
      * T = ambient + P * r_th, so a reading T needs about (T - ambient) / r_th of power, plus
      * C dT/dt while it rises. In the runaway check's band (T >= target - hysteresis), a
@@ -115,39 +86,39 @@ typedef struct rm_heater_config {
      *     P * r_th > power_margin * ((Tavg - ambient) + heat_tau * max(0, T - Tavg) / 32 s)
      * for power_us latches the fault (Tavg: the reading's 32 s average; for a first-order
      * element, T - Tavg is 32 s times its rise rate, and heat_tau = r_th C). */
-    int16_t ambient_c_q8;        /* ambient estimate (Q8 C): the coldest one specified */
-    int16_t r_th_c_per_w_q8;     /* thermal resistance to ambient (Q8 K/W), 1..127.99 */
-    int16_t full_power_w_q8;     /* heater power at 100 % duty (Q8 W), 1..127.99 */
-    int16_t power_margin_q8;     /* plausible up to this times the model's need (Q8), 1..4 */
-    int16_t stuck_duty_q15;      /* "drives hard": duty at or above this (Q1.15), > 0 */
-    uint16_t heat_tau_s;         /* r_th C of the heaviest element (s), 0..4096: credits
+    int16_t ambient_c_q8;    /* ambient estimate (Q8 C): the coldest one specified */
+    int16_t r_th_c_per_w_q8; /* thermal resistance to ambient (Q8 K/W), 1..127.99 */
+    int16_t full_power_w_q8; /* heater power at 100 % duty (Q8 W), 1..127.99 */
+    int16_t power_margin_q8; /* plausible up to this times the model's need (Q8), 1..4 */
+    int16_t stuck_duty_q15;  /* "drives hard": duty at or above this (Q1.15), > 0 */
+    uint16_t heat_tau_s;     /* r_th C of the heaviest element (s), 0..4096: credits
                                   * a rising reading with the power its heat capacity takes */
-    uint32_t power_us;           /* implausible power sustained this long: HEATER_POWER */
-    uint32_t stuck_us;           /* ADC code unchanged this long while driving hard: STUCK */
+    uint32_t power_us;       /* implausible power sustained this long: HEATER_POWER */
+    uint32_t stuck_us;       /* ADC code unchanged this long while driving hard: STUCK */
 } rm_heater_config_t;
 
 typedef struct rm_heater {
     /* Bytes first: Thumb-1 reaches byte fields only within 31 bytes of the pointer. */
-    uint8_t fault;              /* enum rm_heater_fault, latched */
-    uint8_t tr_state;           /* enum rm_heater_tr_state */
+    uint8_t fault;    /* enum rm_heater_fault, latched */
+    uint8_t tr_state; /* enum rm_heater_tr_state */
     uint8_t watch_armed;
-    uint8_t watch_pending;      /* new setpoint: start the watch at the next update */
+    uint8_t watch_pending; /* new setpoint: start the watch at the next update */
     uint8_t has_sample;
-    uint8_t deadline_tripped;   /* written by rm_heater_pwm_tick only (and cleared by clear) */
-    int16_t temp_c_q8;          /* last sample's temperature (meaningless if not in limits) */
-    int16_t target_c_q8;        /* 0: off */
-    int16_t watch_temp_c_q8;    /* temperature the watch demands by watch_deadline_us */
-    uint16_t adc_counts;        /* last raw sample */
-    int16_t duty_q15;           /* duty allowed by the last update (the tick applies it) */
+    uint8_t deadline_tripped; /* written by rm_heater_pwm_tick only (and cleared by clear) */
+    int16_t temp_c_q8;        /* last sample's temperature (meaningless if not in limits) */
+    int16_t target_c_q8;      /* 0: off */
+    int16_t watch_temp_c_q8;  /* temperature the watch demands by watch_deadline_us */
+    uint16_t adc_counts;      /* last raw sample */
+    int16_t duty_q15;         /* duty allowed by the last update (the tick applies it) */
     rm_heater_config_t cfg;
     uint32_t last_sample_us;
     uint32_t last_update_us;
     uint32_t watch_deadline_us;
     uint32_t runaway_deadline_us;
-    int32_t duty_avg_q23;       /* average applied duty, Q1.15 << 8 (0..32767 << 8) */
-    int32_t temp_avg_c_q16;     /* average reading, Q8 C << 8 (same 32 s average) */
-    uint32_t power_since_us;    /* the power has been implausible since (re-armed otherwise) */
-    uint32_t stuck_since_us;    /* the ADC code or a light duty was last seen then */
+    int32_t duty_avg_q23;    /* average applied duty, Q1.15 << 8 (0..32767 << 8) */
+    int32_t temp_avg_c_q16;  /* average reading, Q8 C << 8 (same 32 s average) */
+    uint32_t power_since_us; /* the power has been implausible since (re-armed otherwise) */
+    uint32_t stuck_since_us; /* the ADC code or a light duty was last seen then */
 } rm_heater_t;
 
 void rm_heater_config_default(rm_heater_config_t *cfg);
@@ -185,6 +156,8 @@ int32_t rm_heater_clear(rm_heater_t *h, uint32_t now_us);
 uint8_t rm_heater_fault(const rm_heater_t *h);
 int16_t rm_heater_temp_c_q8(const rm_heater_t *h);
 int16_t rm_heater_target_c_q8(const rm_heater_t *h);
+/* The last sample's raw ADC code (what a sensor fault reports). */
+uint16_t rm_heater_adc_counts(const rm_heater_t *h);
 /* cffi:end */
 
 #endif
