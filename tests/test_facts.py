@@ -50,12 +50,8 @@ DECLARATIONS = [
 #: Today's known duplicates in files another helper is rewriting: switched after the
 #: issue-12 host merge (each entry then goes, so the scan becomes stricter).
 KNOWN = {
-    ("host/robomat/sim/chain.py", "link counters"),  # LINK_STAT_FIELDS, without syn_requests
     ("host/robomat/protocol.py", "link counters"),  # LINK_COUNTERS of the Python link
-    ("host/robomat/sim/chain.py", "calibration chunk size"),  # points=pts[s:s + 8]
-    ("host/robomat/fakebeam.py", "calibration chunk size"),  # min(f["count"], 8)
     ("host/robomat/beamlink.py", "IK defaults"),  # max_sweeps 100, stall_sweeps 8
-    ("host/robomat/fakebeam.py", "error codes"),  # its own RM_ERR_* constants
 }
 
 
