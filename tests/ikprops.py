@@ -13,8 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from robomat import _native, ik
-from robomat import kinematics as kin
+from robomat import _native
+from robomat.reference import ik
+from robomat.reference import kinematics as kin
 
 Q16 = float(1 << 16)
 Q24 = float(1 << 24)

@@ -14,12 +14,12 @@ import serial
 
 from robomat import _native
 from robomat import protocol as proto
-from robomat.beamlink import Beam, NodeVersion, error_name, host_firmware_version, open_port
 from robomat.errors import InputError, LinkError, NodeFault
 from robomat.firmware import solve_distributed
-from robomat.ptybridge import PtyBridge, StreamEndpoint, TcpBridge
+from robomat.hardware.beam import Beam, NodeVersion, error_name, host_firmware_version, open_port
 from robomat.sim import Chain, LinkFaults
 from robomat.sim.chain import SimClock
+from robomat.sim.ptybridge import PtyBridge, StreamEndpoint, TcpBridge
 
 
 class LossyPort:
@@ -192,7 +192,7 @@ def test_telemetry_of_every_node(beam: Beam) -> None:
 
 
 def test_goal_converges_and_sets_targets(beam: Beam, chain: Chain, tap: Tap) -> None:
-    from robomat import configurations, ik
+    from robomat.reference import configurations, ik
 
     pose = configurations.get("c").goal(4, 0.05)
     quat, pos = ik.pose_to_wire(pose)
@@ -310,8 +310,8 @@ def test_every_wait_times_out_naming_it(beam: Beam, chain: Chain, call: Any,
 
 
 def test_a_silent_node_0_is_a_chain_fault_named_by_the_host(beam: Beam, chain: Chain) -> None:
-    from robomat.beamlink import HOST, NEIGHBOUR_LOST, ChainFault
     from robomat.firmware import timing
+    from robomat.hardware.beam import HOST, NEIGHBOUR_LOST, ChainFault
 
     beam.enumerate()
     chain.stop(0)

@@ -12,9 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robomat import bench, cli, ik
-from robomat import kinematics as kin
+from robomat import bench, cli
 from robomat.bench import common, goals, quality, scaling
+from robomat.reference import ik
+from robomat.reference import kinematics as kin
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from robomat import cli
-from robomat import kinematics as kin
 from robomat.bench import compare
+from robomat.reference import kinematics as kin
 
 
 def test_quick_run_without_pinocchio_and_ikpy_says_so(

@@ -8,8 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robomat import calibration as cal_mod
-from robomat.calibration import (
+from robomat.errors import InputError
+from robomat.hardware import calibration as cal_mod
+from robomat.hardware.calibration import (
     DIRECTIONS,
     Calibration,
     CalibrationOptions,
@@ -17,8 +18,7 @@ from robomat.calibration import (
     tables_from_arrays,
     validate_table,
 )
-from robomat.errors import InputError
-from robomat.plant import BeamPlant, weight_tension_n
+from robomat.sim.plant import BeamPlant, weight_tension_n
 
 LOAD_N = weight_tension_n(0.5)
 

@@ -12,12 +12,12 @@ from typing import Any
 
 import pytest
 
-from robomat.beamlink import Beam
-from robomat.calibration import Calibration, tables_from_arrays
 from robomat.cli import main
 from robomat.console import Console
-from robomat.ptybridge import PtyBridge, StreamEndpoint
+from robomat.hardware.beam import Beam
+from robomat.hardware.calibration import Calibration, tables_from_arrays
 from robomat.sim import Chain
+from robomat.sim.ptybridge import PtyBridge, StreamEndpoint
 
 N = 4
 

@@ -8,11 +8,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from robomat import configurations
-from robomat import kinematics as kin
 from robomat import protocol as P
 from robomat.errors import LinkError
 from robomat.firmware import solve_distributed, timing
+from robomat.reference import configurations
+from robomat.reference import kinematics as kin
 from robomat.sim import Chain, LinkFaults, solve
 
 LENGTH = 0.05

@@ -10,9 +10,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from robomat import calibration as calib
-from robomat import configurations
-from robomat.plant import BeamPlant
+from robomat.hardware import calibration as calib
+from robomat.reference import configurations
+from robomat.sim.plant import BeamPlant
 from robomat.sim.shape import BeamSim, RunFailure, ShapeOptions
 
 N = 5

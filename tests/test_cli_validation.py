@@ -25,11 +25,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from robomat import validate as v
-from robomat.beamlink import Beam
 from robomat.cli import main
 from robomat.console import Console, run_commands
-from robomat.ptybridge import PtyBridge, StreamEndpoint
+from robomat.hardware.beam import Beam
 from robomat.sim import Chain
+from robomat.sim.ptybridge import PtyBridge, StreamEndpoint
 
 PORT = "/dev/robomat-no-such-port"
 
@@ -51,10 +51,10 @@ def guarded(monkeypatch: pytest.MonkeyPatch, tmp_path_factory: pytest.TempPathFa
     import robomat.bench.quality
     import robomat.bench.scaling
     import robomat.bench.sim
-    import robomat.calibration
     import robomat.commands.console
     import robomat.commands.ik
     import robomat.commands.servo
+    import robomat.hardware.calibration
     import robomat.sim.serve
     import robomat.sim.shape
 

@@ -16,16 +16,17 @@ from typing import Any
 import pytest
 from simpty import sim_pty
 
-from robomat import _native, configurations
+from robomat import _native
 from robomat import console as console_mod
 from robomat import protocol as proto
-from robomat.beamlink import Beam, host_firmware_version
-from robomat.calibration import Calibration
 from robomat.cli import main
 from robomat.console import Console, Shell, run_commands
 from robomat.firmware import solve_distributed
-from robomat.ptybridge import PtyBridge, StreamEndpoint
+from robomat.hardware.beam import Beam, host_firmware_version
+from robomat.hardware.calibration import Calibration
+from robomat.reference import configurations
 from robomat.sim import Chain
+from robomat.sim.ptybridge import PtyBridge, StreamEndpoint
 
 OURS = "{}.{}.{}".format(*host_firmware_version())
 PONG = proto.MESSAGE_IDS["PONG"]

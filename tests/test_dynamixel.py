@@ -14,7 +14,8 @@ import serial
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from robomat.dynamixel import (
+from robomat.errors import InputError, LinkError
+from robomat.hardware.dynamixel import (
     ErrorBit,
     Rx64,
     Rx64Bus,
@@ -25,8 +26,7 @@ from robomat.dynamixel import (
     encode_signed10,
     load_raw_to_permille,
 )
-from robomat.errors import InputError, LinkError
-from robomat.servo_sim import (
+from robomat.sim.servo import (
     INST_ACTION,
     INST_READ,
     INST_REG_WRITE,

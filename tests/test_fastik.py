@@ -12,8 +12,8 @@ from conftest import examples
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from robomat import fastik, ik
-from robomat import kinematics as kin
+from robomat.reference import fastik, ik
+from robomat.reference import kinematics as kin
 
 #: Agreement demanded of every number (positions in m, angles in rad, Jacobian entries).
 TOL = 1e-12
@@ -139,7 +139,7 @@ def test_bend_limit_configurations_take_the_same_path(config: str) -> None:
     pass for 170-250 iterations at damping 1e-4, and the twists drift along the beam's
     self-motion, where the reference itself does not repeat to 1e-12 (see _assert_same).
     g is an ordinary goal (9 iterations): 1e-12 holds outright."""
-    from robomat import configurations
+    from robomat.reference import configurations
 
     n, length = 10, 0.05
     goal = configurations.get(config).goal(n, length)
@@ -159,7 +159,7 @@ def test_the_stall_escape_takes_the_same_path() -> None:
     of the bends, converged after 84 iterations in both; without escapes (ik.MAX_ESCAPES
     patched to 0, which the kernel reads at every call) both stop at the same local
     minimum."""
-    from robomat import configurations
+    from robomat.reference import configurations
 
     n, length = 10, 0.05
     goal = configurations.get("d").goal(n, length)
@@ -299,7 +299,7 @@ def test_unknown_backend_is_named() -> None:
 
 
 def test_solve_runs_the_c_path_by_default_and_says_so() -> None:
-    from robomat import configurations
+    from robomat.reference import configurations
 
     n, length = 12, 0.05
     goal = configurations.get("g").goal(n, length)

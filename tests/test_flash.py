@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 
 from robomat import cli
 from robomat.errors import InputError
-from robomat.flashing import (
+from robomat.hardware.flashing import (
     Bootloader,
     BootloaderNack,
     BootloaderTimeout,
@@ -30,7 +30,7 @@ from robomat.flashing import (
     parse_gpio,
     run_gpio,
 )
-from robomat.ptybridge import PtyBridge
+from robomat.sim.ptybridge import PtyBridge
 from robomat.sim.stm32_rom import RomFaults, Stm32RomBootloader, parse_fault
 
 ROOT = Path(__file__).resolve().parents[1]

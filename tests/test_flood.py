@@ -11,11 +11,11 @@ import os
 import random
 
 from robomat import protocol as P
-from robomat.beamlink import Beam
 from robomat.console import Console
-from robomat.ptybridge import PtyBridge, StreamEndpoint
+from robomat.hardware.beam import Beam
 from robomat.sim import Chain
 from robomat.sim.chain import HOST_TX_FIFO_BYTES
+from robomat.sim.ptybridge import PtyBridge, StreamEndpoint
 
 FLOOD_BYTES = 278_000  # the flood
 

@@ -10,9 +10,10 @@ import sys
 import numpy as np
 import pytest
 
-from robomat import _native, configurations, ik
-from robomat import kinematics as kin
+from robomat import _native
 from robomat.firmware import kinematics as fk
+from robomat.reference import configurations, ik
+from robomat.reference import kinematics as kin
 
 LENGTH = 0.05
 

@@ -24,9 +24,10 @@ from conftest import examples
 from hypothesis import assume, example, given, settings
 from hypothesis import strategies as st
 
-from robomat import _native, ik
-from robomat import kinematics as kin
+from robomat import _native
 from robomat.firmware import kinematics as fk
+from robomat.reference import ik
+from robomat.reference import kinematics as kin
 
 THETA_MAX = 0.5
 # Damping values a default window solve steps through (0.05 halved on success, quadrupled
@@ -107,7 +108,7 @@ AT_LIMIT_SLACK = P.Beam(
 def _configured(n: int, bend: float, twist: float, goal_config: str, node: int) -> P.Beam:
     """A uniform beam of 5 cm elements (bend as a fraction of the limit) solving for a
     configuration's tip: the corners the strategy may rarely hit exactly."""
-    from robomat import configurations
+    from robomat.reference import configurations
 
     length_q30 = int(round(0.05 * P.Q30))
     kq = int(round(bend * THETA_MAX / 0.05 * P.Q16))
@@ -553,7 +554,7 @@ def test_the_bound_is_tight_where_the_window_is_well_conditioned(n: int) -> None
     Q16.16 LSB, so a C step off by one twist LSB fails the property above (a truncating
     instead of rounding twist conversion does; docs/fixed_point.md lists the mutations
     it catches). At the default damping 0.05 it is 4e-5 .. 1.5e-3 rad (the DLS's gain)."""
-    from robomat import configurations
+    from robomat.reference import configurations
 
     length = 0.05
     k, t = configurations.get("c").profile(n, length)

@@ -16,9 +16,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from robomat import _native, configurations, ik
-from robomat import kinematics as kin
+from robomat import _native
 from robomat.firmware import kinematics as fk
+from robomat.reference import configurations, ik
+from robomat.reference import kinematics as kin
 
 Q16 = 1 << 16
 Q30 = 1 << 30

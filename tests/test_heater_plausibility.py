@@ -12,9 +12,9 @@ from pathlib import Path
 
 import pytest
 
-from robomat import thermistor
 from robomat.firmware import thermal
 from robomat.firmware.thermal import HeaterFault
+from robomat.reference import thermistor
 from robomat.sim import shape
 
 TH = thermistor.load()

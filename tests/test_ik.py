@@ -10,8 +10,8 @@ import sys
 import numpy as np
 import pytest
 
-from robomat import configurations, ik
-from robomat import kinematics as kin
+from robomat.reference import configurations, ik
+from robomat.reference import kinematics as kin
 
 L = 0.05
 

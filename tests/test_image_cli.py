@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from robomat import configurations
 from robomat.errors import InputError
+from robomat.reference import configurations
 from robomat.sim import Chain, solve
 from robomat.sim.image import cached_image, ensure_firmware
 from robomat.sim.image import cli as image_cli

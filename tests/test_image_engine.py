@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 from elftools.elf.elffile import ELFFile
 
-from robomat import kinematics as kin
 from robomat.paths import build_dir
+from robomat.reference import kinematics as kin
 from robomat.sim import Chain, solve
 from robomat.sim.image import ImageChain, ensure_firmware
 from robomat.sim.image.mcu import Mcu

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from robomat import kinematics as kin
+from robomat.reference import kinematics as kin
 
 L = 0.05
 
@@ -147,7 +147,7 @@ def test_profile_shape_mismatch_is_rejected() -> None:
 
 
 def test_rotation_log_and_wire_quaternion_at_half_turns() -> None:
-    from robomat import ik
+    from robomat.reference import ik
 
     rng = np.random.default_rng(5)
     for k in range(400):

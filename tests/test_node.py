@@ -9,8 +9,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from robomat import _native
-from robomat.beamlink import NodeRefused, ik_config_fields
 from robomat.firmware import timing
+from robomat.hardware.beam import NodeRefused, ik_config_fields
 from robomat.sim import Chain
 
 DUTY_MAX = 13653 / 32768  # RM_PID_DUTY_MAX_1W_Q15: the 1 W cap

@@ -9,9 +9,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from robomat import thermistor
 from robomat.firmware import thermal
 from robomat.paths import TOOLS
+from robomat.reference import thermistor
 
 TH = thermistor.load()
 

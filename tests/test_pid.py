@@ -9,9 +9,9 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from robomat import thermistor
 from robomat.firmware import thermal
-from robomat.thermistor import LumpedElement
+from robomat.reference import thermistor
+from robomat.reference.thermistor import LumpedElement
 
 TH = thermistor.load()
 DT_S = 0.5

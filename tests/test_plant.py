@@ -7,10 +7,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from robomat import kinematics as kin
-from robomat import thermistor
 from robomat.errors import InputError
-from robomat.plant import (
+from robomat.reference import kinematics as kin
+from robomat.reference import thermistor
+from robomat.sim.plant import (
     DUTY_Q15_ONE,
     BeamPlant,
     PlantParams,

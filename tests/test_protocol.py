@@ -20,10 +20,10 @@ import serial
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from robomat import ik
 from robomat import protocol as P
 from robomat.errors import InputError, LinkError
 from robomat.firmware import codec as C
+from robomat.reference import ik
 
 ROOT = Path(__file__).resolve().parents[1]
 VECTORS = json.loads((ROOT / "shared" / "vectors" / "frames.json").read_text())
@@ -698,7 +698,7 @@ def test_ik_messages_round_trip_through_the_wire() -> None:
     """robomat.ik's PrefixMsg/SuffixMsg survive the wire within the formats' resolution."""
     import numpy as np
 
-    from robomat import kinematics as kin
+    from robomat.reference import kinematics as kin
 
     pose = kin.tip_pose(np.array([1.5, -0.7, 2.0]), np.array([0.3, -0.2, 0.1]), 0.05)
     quat, pos = ik.pose_to_wire(pose)

@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robomat import configurations
-from robomat import kinematics as kin
 from robomat.firmware import solve_distributed
+from robomat.reference import configurations
+from robomat.reference import kinematics as kin
 from robomat.sim.can import can_id, frame_bits
 from robomat.sim.shape import BeamSim, ShapeOptions
 

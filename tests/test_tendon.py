@@ -6,10 +6,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from robomat.dynamixel import Rx64, Rx64Bus
 from robomat.errors import InputError
-from robomat.servo_sim import Rx64Model, SimulatedBus, TendonSpring
-from robomat.tendon import (
+from robomat.hardware.dynamixel import Rx64, Rx64Bus
+from robomat.hardware.tendon import (
     DynamixelTendon,
     SimulatedTendon,
     TendonConfig,
@@ -17,6 +16,7 @@ from robomat.tendon import (
     TendonPair,
     TendonTimeout,
 )
+from robomat.sim.servo import Rx64Model, SimulatedBus, TendonSpring
 
 
 def test_load_tension_conversion_uses_spool_and_stall_torque() -> None:

@@ -25,7 +25,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from robomat.thermistor import Thermistor, load
+from robomat.reference.thermistor import Thermistor, load
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -17,8 +17,8 @@ from typing import IO, Any
 
 import numpy as np
 
-from .. import ik
 from ..paths import ROOT
+from ..reference import ik
 from ..validate import write_text
 from . import goals
 

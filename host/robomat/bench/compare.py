@@ -59,8 +59,8 @@ from typing import Any
 
 import numpy as np
 
-from .. import ik
-from .. import kinematics as kin
+from ..reference import ik
+from ..reference import kinematics as kin
 from . import common, goals
 
 NAME = "compare"

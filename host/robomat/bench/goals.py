@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .. import kinematics as kin
-from ..kinematics import FloatArray
+from ..reference import kinematics as kin
+from ..reference.kinematics import FloatArray
 
 #: Range of the total bend sum|theta_i| [rad] of a random goal configuration.
 TOTAL_BEND_RAD = (1.0, 2.0)

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 
 from ..firmware import thermal
-from ..plant import BeamPlant, PlantParams
+from ..sim.plant import BeamPlant, PlantParams
 from . import common
 
 NAME = "heater"

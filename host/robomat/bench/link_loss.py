@@ -16,11 +16,11 @@ from typing import Any
 
 import numpy as np
 
-from .. import calibration as calib
-from .. import configurations
 from ..errors import RobomatError
-from ..plant import BeamPlant
+from ..hardware import calibration as calib
+from ..reference import configurations
 from ..sim.links import LinkFaults
+from ..sim.plant import BeamPlant
 
 LENGTH_M = 0.05
 

@@ -27,8 +27,8 @@ from typing import Any
 
 import numpy as np
 
-from .. import configurations, ik
-from .. import kinematics as kin
+from ..reference import configurations, ik
+from ..reference import kinematics as kin
 from ..validate import savefig
 from . import common, goals
 

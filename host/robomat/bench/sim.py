@@ -22,9 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from .. import configurations
 from ..errors import RobomatError
-from ..plant import BeamPlant
+from ..reference import configurations
+from ..sim.plant import BeamPlant
 from ..validate import savefig
 from . import common
 
@@ -77,7 +77,7 @@ def _ik_trial(n: int, bus: str, config: str, seed: int) -> dict[str, Any]:
 
 
 def _shape_trial(n: int, config: str, seed: int) -> dict[str, Any]:
-    from .. import calibration as calib
+    from ..hardware import calibration as calib
     from ..sim.shape import BeamSim
 
     cal = calib.calibrate(BeamPlant(n, seed=seed))   # the lab's job, before the run

@@ -12,9 +12,10 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-from .. import bench, configurations
+from .. import bench
 from .. import validate as v
 from ..bench import common
+from ..reference import configurations
 
 CONFIG_OPTIONS = ("--config", "--configs")
 

@@ -14,11 +14,11 @@ import sys
 import time
 from pathlib import Path
 
-from .. import calibration
 from .. import validate as v
 from ..errors import InputError
-from ..plant import BeamPlant, weight_tension_n
-from ..tendon import TendonConfig
+from ..hardware import calibration
+from ..hardware.tendon import TendonConfig
+from ..sim.plant import BeamPlant, weight_tension_n
 
 DEFAULT_OUT = Path("build/calibration.json")
 #: 1,000 elements calibrate in 3 s wall (measured); the simulated beam stops there too

@@ -19,9 +19,9 @@ import argparse
 import sys
 
 from .. import validate as v
-from ..beamlink import DEFAULT_BAUD, Beam
 from ..console import DEFAULT_LENGTH_M, Console, Shell, run_commands
 from ..errors import InputError
+from ..hardware.beam import DEFAULT_BAUD, Beam
 
 #: What pyserial and USB-UART adapters support; 0 is not a rate.
 BAUD_MIN, BAUD_MAX = 50, 4_000_000

@@ -32,7 +32,7 @@ from pathlib import Path
 import serial
 
 from ..errors import InputError, LinkError
-from ..flashing import (
+from ..hardware.flashing import (
     BAUD_MAX,
     BAUD_MIN,
     DEFAULT_BAUD,

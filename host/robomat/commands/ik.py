@@ -9,11 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import configurations, ik
-from .. import kinematics as kin
 from .. import validate as v
 from ..errors import InputError
-from ..plotting import Shape, plot_beams
+from ..reference import configurations, ik
+from ..reference import kinematics as kin
+from ..reference.plotting import Shape, plot_beams
 
 DEFAULT_LENGTH_M = 0.05
 #: The largest beam each method solves on this 2-core machine in seconds, and in well

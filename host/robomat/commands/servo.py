@@ -20,7 +20,8 @@ import json
 from typing import Any
 
 from .. import validate as v
-from ..dynamixel import (
+from ..errors import InputError
+from ..hardware.dynamixel import (
     DEFAULT_BAUD_RATE,
     LOAD_MAX_RAW,
     MAX_ID,
@@ -28,8 +29,12 @@ from ..dynamixel import (
     Rx64Bus,
     baud_register_value,
 )
-from ..errors import InputError
-from ..tendon import DEFAULT_SPOOL_RADIUS_M, DEFAULT_STALL_TORQUE_NM, DynamixelTendon, TendonConfig
+from ..hardware.tendon import (
+    DEFAULT_SPOOL_RADIUS_M,
+    DEFAULT_STALL_TORQUE_NM,
+    DynamixelTendon,
+    TendonConfig,
+)
 
 #: The RX-64's rates are 2,000,000 / (n + 1) for n = 0..254.
 BAUD_MIN, BAUD_MAX = 7_843, 2_000_000

@@ -17,12 +17,12 @@ from typing import Any
 
 import numpy as np
 
-from .. import calibration as calib
-from .. import configurations
-from .. import kinematics as kin
 from .. import validate as v
 from ..errors import InputError, RobomatError
-from ..plotting import pyplot
+from ..hardware import calibration as calib
+from ..reference import configurations
+from ..reference import kinematics as kin
+from ..reference.plotting import pyplot
 from ..sim.image import cli as image_cli
 
 DEFAULT_LENGTH_M = 0.05
@@ -310,7 +310,7 @@ def _print_summary(out: dict[str, Any]) -> None:
 
 def plot_run(path: Path, sim: Any, goal: np.ndarray, start_kappa: np.ndarray,
              goal_kappa: np.ndarray | None, ik_kappa: list[float] | None, what: str) -> None:
-    from ..plotting import beam_points
+    from ..reference.plotting import beam_points
 
     plt = pyplot()
     fig, (ax, axt) = plt.subplots(1, 2, figsize=(11, 4.8))

@@ -22,10 +22,11 @@ from typing import Any
 
 import numpy as np
 
-from .. import facts, ik
-from .. import kinematics as kin
+from .. import facts
 from .._native import load
-from ..kinematics import FloatArray
+from ..reference import ik
+from ..reference import kinematics as kin
+from ..reference.kinematics import FloatArray
 
 __all__ = ["element_transform", "tip_pose", "solve_distributed", "solve_distributed_stepwise",
            "quantize_kinematics", "FIRMWARE_WINDOW_MAX"]

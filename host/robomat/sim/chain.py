@@ -56,12 +56,12 @@ from typing import Any
 
 import numpy as np
 
-from .. import ik
 from .. import protocol as P
 from .._native import load
-from ..beamlink import HOST, NODE_FAULTS, Beam, ChainFault
 from ..errors import InputError, LinkError
 from ..firmware import timing
+from ..hardware.beam import HOST, NODE_FAULTS, Beam, ChainFault
+from ..reference import ik
 from .links import LinkFaults, Wire, split_frames
 
 __all__ = ["HOST", "NODE_FAULTS", "Chain", "ChainFault", "SimClock", "SolveResult",
@@ -551,7 +551,7 @@ def solve(chain: Chain, goal: Any, length: float | None = None, window: int = 3,
     g = np.asarray(goal, dtype=float)
     if g.shape != (4, 4) or not np.all(np.isfinite(g)):
         raise InputError("goal must be a finite 4x4 pose")
-    from ..beamlink import ik_config_fields
+    from ..hardware.beam import ik_config_fields
 
     max_sweeps = ik_config_fields(length, min(window, chain.n), **options)["max_sweeps"]
     quat, pos = ik.pose_to_wire(g)

@@ -20,8 +20,8 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
-from ..plant import weight_tension_n
-from ..ptybridge import PtyBridge, StreamEndpoint
+from .plant import weight_tension_n
+from .ptybridge import PtyBridge, StreamEndpoint
 from .shape import BeamSim, ShapeOptions
 
 PHASE_POSITIVE = 1

@@ -34,12 +34,11 @@ from typing import Any
 
 import numpy as np
 
-from .. import calibration as calib
-from .. import kinematics as kin
-from ..beamlink import ERROR_NAMES, NEIGHBOUR_RESET, Beam, NodeRefused
 from ..errors import InputError, LinkError, NodeFault, RobomatError
-from ..plant import BeamPlant, weight_tension_n
-from ..tendon import TendonPair
+from ..hardware import calibration as calib
+from ..hardware.beam import ERROR_NAMES, NEIGHBOUR_RESET, Beam, NodeRefused
+from ..hardware.tendon import TendonPair
+from ..reference import kinematics as kin
 from .chain import (
     HOST,
     NODE_FAULTS,
@@ -48,6 +47,7 @@ from .chain import (
     SolveResult,
     solve,
 )
+from .plant import BeamPlant, weight_tension_n
 
 DIRECTIONS = (("positive", 1, 0), ("negative", -1, 1))   # (phase, sign, table index)
 CALIB_DIRECTIONS = {index: name for name, _, index in DIRECTIONS}

@@ -60,7 +60,7 @@ from collections.abc import Generator
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..flashing import (
+from ..hardware.flashing import (
     ACK,
     CMD_EXTENDED_ERASE,
     CMD_GET,
@@ -394,7 +394,7 @@ class _ResetAfterGo:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from ..ptybridge import PtyBridge
+    from .ptybridge import PtyBridge
 
     parser = argparse.ArgumentParser(
         prog="python -m robomat.sim.stm32_rom",

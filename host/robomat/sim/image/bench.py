@@ -20,9 +20,9 @@ from typing import Any
 
 import numpy as np
 
-from ... import configurations
-from ... import kinematics as kin
 from ...errors import RobomatError
+from ...reference import configurations
+from ...reference import kinematics as kin
 from ..chain import Chain, solve
 from .chain import ImageChain
 
@@ -126,8 +126,8 @@ def ik_equivalence(n: int = 10, names: str = "abcdefghij",
 def shape_change(n: int, config: str = "g", seed: int = 0,
                  engines: tuple[str, ...] = ("host", "image")) -> dict[str, Any]:
     """A whole shape change on each engine from the same calibration and seed."""
-    from ... import calibration as calib
-    from ...plant import BeamPlant
+    from ...hardware import calibration as calib
+    from ..plant import BeamPlant
     from ..shape import BeamSim
     from .beam import image_beam_sim
 

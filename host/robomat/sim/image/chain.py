@@ -35,10 +35,10 @@ from typing import Any
 
 import numpy as np
 
-from ... import ik
 from ...errors import InputError
 from ...paths import build_dir
-from ...thermistor import load as load_thermistor
+from ...reference import ik
+from ...reference.thermistor import load as load_thermistor
 from ..chain import LINK_STAT_FIELDS, Chain
 from ..links import LinkFaults, byte_time_us
 from .elf import Image, Member, load_image

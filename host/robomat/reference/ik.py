@@ -42,7 +42,8 @@ from typing import Any
 
 import numpy as np
 
-from . import facts, fastik
+from .. import facts
+from . import fastik
 from . import kinematics as kin
 from .kinematics import FloatArray
 

@@ -46,7 +46,7 @@ from types import TracebackType
 import serial
 from dynamixel_sdk import COMM_SUCCESS, GroupSyncWrite, PacketHandler, PortHandler
 
-from .errors import InputError, LinkError, RobomatError
+from ..errors import InputError, LinkError, RobomatError
 
 try:
     from termios import error as _TermiosError

@@ -73,10 +73,10 @@ from functools import cache
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from . import kinematics as kin
-from . import thermistor
-from .errors import InputError
-from .kinematics import FloatArray
+from ..errors import InputError
+from ..reference import kinematics as kin
+from ..reference import thermistor
+from ..reference.kinematics import FloatArray
 
 GRAVITY_M_PER_S2 = 9.80665
 KELVIN = thermistor.KELVIN

@@ -31,12 +31,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from . import configurations, facts
-from . import protocol as proto
-from . import validate as v
-from .beamlink import Beam, IkStatus, NodeVersion, Telemetry, host_firmware_version
-from .calibration import DIRECTIONS, Calibration
-from .errors import InputError, LinkError, RobomatError
+from .. import facts
+from .. import protocol as proto
+from .. import validate as v
+from ..errors import InputError, LinkError, RobomatError
+from ..hardware.beam import Beam, IkStatus, NodeVersion, Telemetry, host_firmware_version
+from ..hardware.calibration import DIRECTIONS, Calibration
+from ..reference import configurations
 
 DEFAULT_LENGTH_M = 0.05
 HISTORY_FILE = Path(os.environ.get("ROBOMAT_HISTORY", Path.home() / ".robomat_history"))
@@ -268,7 +269,7 @@ class Console:
 
     # -- goals ----------------------------------------------------------------------------
     def _run_goal(self, pose: Any, position_only: bool, what: str, r: Result) -> None:
-        from .ik import pose_to_wire
+        from ..reference.ik import pose_to_wire
 
         quat, pos = pose_to_wire(pose)
         self._say(f"goal {what}: tip at ({pos[0]:.4f}, {pos[1]:.4f}, {pos[2]:.4f}) m"
@@ -303,7 +304,7 @@ class Console:
         scaled error e = sqrt(|w dp / L|^2 + |dw|^2) (w = ik.POSITION_WEIGHT, L the beam's
         length), which bounds them: dp <= e L / w, dw <= e. A position-only goal has no
         orientation error (None)."""
-        from . import kinematics as kin
+        from ..reference import kinematics as kin
 
         count = self.beam.node_count()
         if status.error < 255.0 and _planar(pose):
@@ -323,7 +324,7 @@ class Console:
         return self._bounds(status, position_only)
 
     def _bounds(self, status: IkStatus, position_only: bool) -> dict[str, Any]:
-        from .ik import POSITION_WEIGHT
+        from ..reference.ik import POSITION_WEIGHT
 
         if status.error >= 255.0:  # 0xFFFFFFFF on the wire: not measured yet
             return {"position_error_m": None, "orientation_error_rad": None,
@@ -335,7 +336,7 @@ class Console:
 
     def cmd_goal(self, args: Sequence[str], r: Result) -> None:
         """goal X Y Z [RX RY RZ]: tip position [m] and optional rotation vector [rad]."""
-        from . import kinematics as kin
+        from ..reference import kinematics as kin
 
         if len(args) not in (3, 6):
             raise InputError(f"goal needs X Y Z [RX RY RZ] (3 or 6 numbers), got {len(args)}")

@@ -31,10 +31,10 @@ from typing import Any, Protocol
 
 import serial
 
-from . import __version__
-from . import protocol as proto
-from .errors import InputError, LinkError, NodeFault
-from .paths import CORE
+from .. import __version__
+from .. import protocol as proto
+from ..errors import InputError, LinkError, NodeFault
+from ..paths import CORE
 
 DEFAULT_BAUD = 115200
 DEFAULT_TIMEOUT_S = 1.0
@@ -105,7 +105,7 @@ WALL_CLOCK = WallClock()
 def _silence_us() -> int:
     """How long node 0 may stay quiet before the host calls it lost: the nodes' own silence
     (a live node sends a HEARTBEAT every half second, to the host too)."""
-    from .firmware import timing
+    from ..firmware import timing
 
     return timing.lost_after_us()
 
@@ -237,7 +237,7 @@ def ik_config_fields(length_m: float, window: int = 3, **options: Any) -> dict[s
     """IK_CONFIG fields for element length ``length_m`` [m], window ``window`` and
     :class:`robomat.ik.IKOptions` fields, in the firmware's formats (the one encoding:
     ``robomat.sim.chain.Chain.configure_ik`` uses it too; the angle fields are Q4.28)."""
-    from . import ik
+    from ..reference import ik
 
     unknown = set(options) - set(ik.IKOptions.__dataclass_fields__)
     if unknown:

@@ -34,9 +34,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .errors import InputError
-from .kinematics import FloatArray
-from .plant import BeamPlant, temperature_from_adc, weight_tension_n
+from ..errors import InputError
+from ..reference.kinematics import FloatArray
+from ..sim.plant import BeamPlant, temperature_from_adc, weight_tension_n
 
 DIRECTIONS = ("positive", "negative")
 TABLE_TEMP_MIN_C = 20.0
@@ -242,7 +242,7 @@ class Calibration:
     def save(self, path: str | Path) -> Path:
         """Write the tables and metadata as JSON (atomically: a failure leaves no half
         file); returns the path."""
-        from .validate import write_text
+        from ..validate import write_text
 
         return write_text(path, json.dumps(self.to_json(), indent=1) + "\n")
 
@@ -275,7 +275,7 @@ class Calibration:
 
     def plot(self, path: str | Path) -> Path:
         """Figure 11 style: curvature vs temperature per element, one panel per direction."""
-        from .plotting import pyplot
+        from ..reference.plotting import pyplot
 
         plt = pyplot()
         fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=False)
@@ -296,7 +296,7 @@ class Calibration:
         fig.suptitle("curvature vs temperature under constant load"
                      + (f" ({load_kg * 1000:.0f} g)" if load_kg is not None else ""))
         fig.tight_layout()
-        from .validate import savefig
+        from ..validate import savefig
 
         try:
             return savefig(fig, path, dpi=110)

@@ -48,7 +48,7 @@ from dataclasses import dataclass
 from types import TracebackType
 from typing import Protocol
 
-from .dynamixel import (
+from ..hardware.dynamixel import (
     BROADCAST_ID,
     POSITION_MAX_TICKS,
     RX64_MODEL_NUMBER,

@@ -32,10 +32,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from ._native import BASE_CFLAGS, SANITIZE_FLAGS, _cdef, _tag, build_and_import, sanitizing
-from .errors import BuildError
+from .._native import BASE_CFLAGS, SANITIZE_FLAGS, _cdef, _tag, build_and_import, sanitizing
+from ..errors import BuildError
+from ..paths import ROOT
 from .kinematics import FloatArray
-from .paths import ROOT
 
 #: The host-only C of this module (never compiled into the M0 image).
 CSRC = ROOT / "host" / "csrc"

@@ -29,8 +29,8 @@ import math
 from dataclasses import dataclass
 from functools import cache
 
-from .errors import InputError
-from .paths import SHARED
+from ..errors import InputError
+from ..paths import SHARED
 
 KELVIN = 273.15
 

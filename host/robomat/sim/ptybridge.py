@@ -45,7 +45,7 @@ from collections.abc import Callable
 from types import TracebackType
 from typing import Any, Protocol
 
-from .errors import InputError
+from ..errors import InputError
 
 BACKLOG_MAX = 1 << 16
 DEFAULT_TICK_S = 0.001

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
-from .errors import InputError, LinkError
+from ..errors import InputError, LinkError
 
 # ST AN3155 (the USART bootloader protocol) and the STM32F04x (RM0091, AN2606). The
 # simulated ROM (robomat.sim.stm32_rom) uses the same names; the tests use the numbers.

@@ -24,8 +24,8 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
-from .errors import InputError, LinkError
-from .paths import SHARED
+from ..errors import InputError, LinkError
+from ..paths import SHARED
 
 PROTOCOL_PATH = SHARED / "protocol.json"
 SPEC: dict[str, Any] = json.loads(PROTOCOL_PATH.read_text())
@@ -407,7 +407,7 @@ def ik_goal_payload(quat: Iterable[float], position: Iterable[float], planar: bo
 def ik_payload(msg: Any) -> bytes:
     """IK_PREFIX / IK_SUFFIX payload of a ``robomat.ik.PrefixMsg`` / ``SuffixMsg`` (floats in,
     saturated and rounded to the wire formats; an infinite or NaN error = not measured)."""
-    from . import ik
+    from ..reference import ik
 
     quat = [_q(v, "q2_30") for v in msg.quat]
     pos = [_q(v, "q16_16") for v in msg.position]
@@ -426,7 +426,7 @@ def ik_from_message(message: Message) -> Any:
     """``robomat.ik.PrefixMsg`` / ``SuffixMsg`` from a decoded IK_PREFIX / IK_SUFFIX."""
     import numpy as np
 
-    from . import ik
+    from ..reference import ik
 
     f = message.fields
     quat = np.array([from_fixed(v, "q2_30") for v in f["quat"]])

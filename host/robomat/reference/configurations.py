@@ -10,9 +10,9 @@ from typing import Any
 
 import numpy as np
 
+from ..paths import SHARED
 from . import kinematics as kin
 from .kinematics import FloatArray
-from .paths import SHARED
 
 CONFIG_FILE = SHARED / "configurations.json"
 

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..validate import savefig
 from . import kinematics as kin
 from .kinematics import FloatArray
-from .validate import savefig
 
 
 def pyplot():  # noqa: ANN201 - matplotlib's module type

@@ -38,9 +38,9 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from ..errors import InputError, RobomatError
+from ..sim.servo import Rx64Model, TendonLoad, TendonSpring
 from .dynamixel import LOAD_MAX_RAW, POSITION_MAX_TICKS, Rx64, Rx64Bus, decode_signed10
-from .errors import InputError, RobomatError
-from .servo_sim import Rx64Model, TendonLoad, TendonSpring
 
 __all__ = ["TendonError", "TendonTimeout", "TendonConfig", "TendonState", "TendonController",
            "DynamixelTendon", "SimulatedTendon", "TendonPair", "DEFAULT_STALL_TORQUE_NM",

@@ -1,0 +1,1 @@
+"""robomat.hardware."""
