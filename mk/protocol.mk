@@ -22,7 +22,7 @@ PROTO_SRCS := firmware/core/rm_link.c firmware/core/rm_msgs.c
 PROTO_HDRS := firmware/core/rm_link.h firmware/core/rm_hal.h firmware/core/rm_err.h \
     firmware/core/rm_facts.h firmware/core/rm_fix.h
 PROTO_GEN_INPUTS := shared/protocol.json shared/vectors/frames.json tools/gen_protocol.py \
-    host/robomat/protocol.py
+    $(wildcard host/robomat/protocol/*.py)
 PROTO_SAN := -fsanitize=address,undefined -fno-sanitize-recover=undefined \
     -fno-omit-frame-pointer
 

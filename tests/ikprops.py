@@ -1,5 +1,5 @@
 """The harness of tests/test_fw_ik_props.py: one node's window solve and one whole sweep,
-run by the fixed-point C (rm_ik through cffi) and by the float reference (robomat.ik.Node)
+run by the fixed-point C (rm_ik through cffi) and by the float reference (robomat.reference.ik.Node)
 from the *same* inputs (the C's: Q16.16 values, the wire poses, the Q2.30 length), and the
 error bound of docs/fixed_point.md ("How far the fixed-point step may be from the float
 step") computed for each example from the formats and the float problem's conditioning.

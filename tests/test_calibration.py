@@ -1,4 +1,4 @@
-"""The Figure 11 calibration procedure on the simulated beam (robomat.calibration)."""
+"""The Figure 11 calibration procedure on the simulated beam (robomat.hardware.calibration)."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
-"""Corrupt calibration files: one validator (robomat.calibration.load) refuses each with one
-line naming the field, for `robomat sim --calibration` and the console's `calib upload`
+"""Corrupt calibration files: one validator (robomat.hardware.calibration.load) refuses each with
+one line naming the field, for `robomat sim --calibration` and the console's `calib upload`
 alike (issue 9: the sim path used to crash on files the console refused)."""
 
 from __future__ import annotations

@@ -61,7 +61,7 @@ def guarded(monkeypatch: pytest.MonkeyPatch, tmp_path_factory: pytest.TempPathFa
     monkeypatch.setattr(robomat.commands.ik.ik, "solve", tripwire("ik.solve"))
     monkeypatch.setattr(robomat.sim.shape, "BeamSim", tripwire("BeamSim"))
     monkeypatch.setattr(robomat.sim.serve, "serve_pty", tripwire("serve_pty"))
-    monkeypatch.setattr(robomat.calibration, "calibrate", tripwire("calibrate"))
+    monkeypatch.setattr(robomat.hardware.calibration, "calibrate", tripwire("calibrate"))
     monkeypatch.setattr(robomat.commands.console, "Beam", tripwire("opening the beam's port"))
     monkeypatch.setattr(robomat.commands.servo, "Rx64Bus", tripwire("opening the servo port"))
     monkeypatch.setattr(robomat.bench.quality, "measure", tripwire("bench quality"))

@@ -1,6 +1,6 @@
-"""The compiled centralized IK (robomat.fastik, host/csrc/rm_fastik.c) against the numpy
-reference (robomat.kinematics, robomat.ik._solve_centralized): equal to 1e-12 on drawn beams
-and goals, with the same iterations, status and error history."""
+"""The compiled centralized IK (robomat.reference.fastik, host/csrc/rm_fastik.c) against the numpy
+reference (robomat.reference.kinematics, robomat.reference.ik._solve_centralized): equal to 1e-12 on
+drawn beams and goals, with the same iterations, status and error history."""
 
 from __future__ import annotations
 
@@ -295,7 +295,7 @@ def test_unknown_backend_is_named() -> None:
     assert fastik.backend_for("centralized", "auto") == "c"
 
 
-# ------------------------------------------------------------- robomat.ik.solve dispatch
+# ------------------------------------------------------------- robomat.reference.ik.solve dispatch
 
 
 def test_solve_runs_the_c_path_by_default_and_says_so() -> None:

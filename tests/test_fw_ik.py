@@ -1,5 +1,5 @@
 """The fixed-point distributed IK (rm_ik through robomat.firmware.kinematics) against the
-float distributed IK (robomat.ik), and the C node contract."""
+float distributed IK (robomat.reference.ik), and the C node contract."""
 
 from __future__ import annotations
 
@@ -379,7 +379,7 @@ def test_runs_clean_under_asan_and_ubsan():
     -fsanitize=address,undefined build of the core."""
     script = (
         "import numpy as np\n"
-        "from robomat import configurations\n"
+        "from robomat.reference import configurations\n"
         "from robomat.firmware import kinematics as fk\n"
         "g = configurations.get('c').goal(12, 0.05)\n"
         "for planar in (False, True):\n"

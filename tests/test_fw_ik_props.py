@@ -1,5 +1,5 @@
 """Hypothesis properties of the fixed-point IK (rm_ik) against the float reference
-(robomat.ik), issue 14: one LM step of one window solve and one whole sweep, on drawn
+(robomat.reference.ik), issue 14: one LM step of one window solve and one whole sweep, on drawn
 beams (n 3..64, bends up to the bend limit and exactly at it, near kappa = 0, twists over
 the full circle and at the wrap-around, element lengths 5 mm .. 0.5 m), drawn goals (near,
 far, unreachable), every window size, 3-D, planar and position-only.

@@ -1,5 +1,5 @@
 """Fixed-point kinematics (rm_kin through robomat.firmware.kinematics) against the float
-reference (robomat.kinematics), with the bounds of issue 3 section 4.
+reference (robomat.reference.kinematics), with the bounds of issue 3 section 4.
 
 The C computes with its wire inputs: kappa and tau rounded to Q16.16, the length to Q2.30
 (``quantize_kinematics``). The arithmetic is judged against the float reference at those

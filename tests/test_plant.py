@@ -1,4 +1,4 @@
-"""The plant model of the physical beam (robomat.plant), with real numbers."""
+"""The plant model of the physical beam (robomat.sim.plant), with real numbers."""
 
 from __future__ import annotations
 

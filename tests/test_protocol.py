@@ -695,7 +695,8 @@ def test_c_and_python_links_behave_identically(ops: list[tuple[str, bytes, int]]
 
 
 def test_ik_messages_round_trip_through_the_wire() -> None:
-    """robomat.ik's PrefixMsg/SuffixMsg survive the wire within the formats' resolution."""
+    """robomat.reference.ik's PrefixMsg/SuffixMsg survive the wire within the formats'
+    resolution."""
     import numpy as np
 
     from robomat.reference import kinematics as kin

@@ -32,7 +32,8 @@ from pathlib import Path
 
 def image_info(path: Path) -> str:
     """'robomat 0.1.0 build 0x1234abcd' from a .bin's version record (ValueError if it has
-    none or is too large): robomat.flashing.load_image, kept for tests/test_firmware_build.py."""
+    none or is too large): robomat.hardware.flashing.load_image, kept for
+    tests/test_firmware_build.py."""
     from robomat.hardware.flashing import load_image
 
     return load_image(path).version

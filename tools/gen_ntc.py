@@ -5,7 +5,7 @@ Usage: ``python tools/gen_ntc.py --out build/gen`` (run by ``tools/generate.py``
 
 The table holds the temperature, in Q8 degrees Celsius (int16, 1/256 C), at every 32nd
 ADC code (129 breakpoints over 0..4096), evaluated by the float reference
-(:mod:`robomat.thermistor`, Beta model from ``shared/thermistor.json``) at the *centre* of
+(:mod:`robomat.reference.thermistor`, Beta model from ``shared/thermistor.json``) at the *centre* of
 the code. The firmware interpolates linearly between breakpoints; because the spacing is a
 power of two, the interpolation is one multiply and one shift (no division, no stored
 slopes). Linear interpolation at this spacing is within 0.075 C of the float curve over

@@ -1,4 +1,4 @@
-/* rm_fastik: double-precision centralized IK, a mirror of robomat.ik (see rm_fastik.h).
+/* rm_fastik: double-precision centralized IK, a mirror of robomat.reference.ik (see rm_fastik.h).
  *
  * Every formula follows the numpy reference operation for operation (same association,
  * same branches, same constants), so the two agree to rounding: where numpy's order is

@@ -1,10 +1,10 @@
-/* rm_fastik: the centralized IK of robomat.ik in double precision, for the host only.
+/* rm_fastik: the centralized IK of robomat.reference.ik in double precision, for the host only.
  *
- * A step-for-step C mirror of robomat.ik._solve_centralized (Levenberg-Marquardt on the
+ * A step-for-step C mirror of robomat.reference.ik._solve_centralized (Levenberg-Marquardt on the
  * 2n bend angles and twists in the 6x6 damped-least-squares form, step clamping, the
  * bend-limit active set with the firmware's one-LSB at-limit slack, the stall escape that
  * mirrors every bend, the best pose kept over all escapes) and of the kinematics it uses
- * (robomat.kinematics: element transforms, frames, the analytic Jacobian, rotation log,
+ * (robomat.reference.kinematics: element transforms, frames, the analytic Jacobian, rotation log,
  * pose errors). The numpy code is the reference; tests/test_fastik.py holds the two
  * together to 1e-12.
  *
@@ -30,7 +30,7 @@ enum {
     RM_FASTIK_EWORK = -2      /* the workspace is smaller than rm_fastik_work_doubles(n) */
 };
 
-/* The problem of robomat.ik._Problem plus the solver limits (all in SI units). */
+/* The problem of robomat.reference.ik._Problem plus the solver limits (all in SI units). */
 typedef struct {
     int n;                       /* elements */
     double length_m;             /* arc length of one element l */

@@ -4,7 +4,7 @@ Every check here refuses with one line that names the option (or field), the val
 allowed range or form, so the CLI can print it and exit 2 (1 stays "goal not reached").
 The same checker serves every path that reads that kind of input: ``robomat ik --goal``
 and the console's ``goal`` share :func:`goal_position_m`, ``sim --calibration`` and
-``calib upload`` share :func:`robomat.calibration.load`, and so on.
+``calib upload`` share :func:`robomat.hardware.calibration.load`, and so on.
 
 * argparse converters (``type=``): :func:`int_in`, :func:`float_in`, :func:`node_at_time`,
   :func:`node_window`, :func:`output_file`, :func:`output_dir`, :func:`input_file`. They

@@ -3,8 +3,8 @@ Pinocchio + damped least squares and ikpy, on the same goals in the same run (is
 
 The solvers (columns):
 
-* ``robomat`` = ``robomat.ik.solve(method="centralized")`` as it runs by default, the
-  compiled kernel (``backend="c"``, :mod:`robomat.fastik`);
+* ``robomat`` = ``robomat.reference.ik.solve(method="centralized")`` as it runs by default, the
+  compiled kernel (``backend="c"``, :mod:`robomat.reference.fastik`);
 * ``numpy`` = the same solver on its numpy float reference (``backend="numpy"``);
 * ``distributed`` = the window method in Python floats, ``firmware`` = the fixed-point C
   node step (``robomat.firmware.solve_distributed``);
@@ -167,9 +167,10 @@ def _import(name: str) -> tuple[Any, str]:
 
 def _robomat(method: str, n: int, length: float, **options: Any) -> Run:
     if "backend" in options and "backend" not in ik.IKOptions.__dataclass_fields__:
-        # A robomat.ik without the fast path runs the numpy reference, and only that.
+        # A robomat.reference.ik without the fast path runs the numpy reference, and only that.
         if options.pop("backend") != "numpy":
-            raise RuntimeError("robomat.ik.solve has no backend option here (no fast path)")
+            raise RuntimeError("robomat.reference.ik.solve has no backend option here "
+                               "(no fast path)")
 
     def solve(goal: np.ndarray, position_only: bool) -> Outcome:
         res = ik.solve(goal, n, length, method=method, position_only=position_only,

@@ -2,7 +2,7 @@
 
 Runs K seeded nominal heat-hold-cool cycles (default 1,000) of the firmware's heater loop
 (``rm_heater`` + ``rm_pid`` through cffi, sample -> PID -> update every 0.5 s) on the
-plant (:class:`robomat.plant.BeamPlant`, its ADC noise), with the spread of docs/heater.md:
+plant (:class:`robomat.sim.plant.BeamPlant`, its ADC noise), with the spread of docs/heater.md:
 ambient uniform in ``AMBIENT_RANGE_C`` (one room per beam of ``BEAM_N`` elements), heat
 capacity and loss to the air log-normal per element (``HEAT_CAPACITY_SIGMA``,
 ``CONDUCTANCE_SIGMA``), setpoints uniform over the calibration range ``SETPOINT_RANGE_C``,

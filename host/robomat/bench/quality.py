@@ -4,7 +4,7 @@ configurations a-j from random initial conditions (the paper's Figures 9 and 10)
 For every configuration (its tip pose is the goal; n = 10 elements of 0.05 m by default),
 ``trials`` random initial conditions (:func:`.goals.random_start`: theta_i uniform within
 the bend limit, tau_i uniform in [-pi, pi), i.e. any bending plane; the same starts for
-every method) are solved by each method with the default tolerances of :mod:`robomat.ik`
+every method) are solved by each method with the default tolerances of :mod:`robomat.reference.ik`
 (0.1 % of the beam length, 1 mrad). Reported per (configuration, method): success rate,
 median and 95th-percentile final position and orientation errors, median iterations
 (sweeps), the status counts. The solutions for configuration g are drawn in Cartesian
@@ -13,7 +13,7 @@ space (Figure 10).
 Next to the random starts, the straight start a user gets by default (issue 14): every
 configuration from kappa = tau = 0 at n = 3, 5, 10, 30, 100, 300 and 1,000 (``--straight``),
 by every method, with the iterations (centralized) or sweeps (distributed, firmware)
-needed and the stall escapes taken (``robomat.ik.MAX_ESCAPES``).
+needed and the stall escapes taken (``robomat.reference.ik.MAX_ESCAPES``).
 """
 
 from __future__ import annotations

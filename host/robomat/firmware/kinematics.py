@@ -7,8 +7,8 @@ computes in integers only; see ``docs/fixed_point.md`` for the formats and error
 
 :func:`solve_distributed` runs the C node step (``rm_ik_on_prefix`` / ``rm_ik_make_suffix``
 / ``rm_ik_on_suffix``) over a chain of n C node contexts exactly like
-``robomat.ik._solve_distributed`` does with its Python nodes. The sweeps run in the C chain
-driver ``rm_ik_chain_solve`` (it only passes messages between the per-node handlers);
+``robomat.reference.ik._solve_distributed`` does with its Python nodes. The sweeps run in
+the C chain driver ``rm_ik_chain_solve`` (it only passes messages between the per-node handlers);
 :func:`solve_distributed_stepwise` is the same loop written in Python, kept as the
 readable reference and tested to give the identical result.
 """
@@ -220,13 +220,14 @@ def solve_distributed(goal: Any, n: int, length: float, window: int = FIRMWARE_W
                       kappa0: Any = None, tau0: Any = None, planar: bool = False,
                       position_only: bool = False,
                       **options: Any) -> ik.IKResult:
-    """The distributed IK of ``robomat.ik`` run by the fixed-point C node step on n C node
-    contexts; returns an :class:`robomat.ik.IKResult` with ``method="firmware"``.
+    """The distributed IK of ``robomat.reference.ik`` run by the fixed-point C node step on n C node
+    contexts; returns an :class:`robomat.reference.ik.IKResult` with ``method="firmware"``.
 
-    Arguments as :func:`robomat.ik.solve` (``options`` are :class:`robomat.ik.IKOptions`
-    fields). ``window`` is at most 3 in the firmware. The reported errors are the true
-    errors of the returned configuration (float kinematics); ``history`` holds the scaled
-    tip error the backward pass carried after each sweep (Q8.24, as floats).
+    Arguments as :func:`robomat.reference.ik.solve` (``options`` are
+    :class:`robomat.reference.ik.IKOptions` fields). ``window`` is at most 3 in the firmware.
+    The reported errors are the true errors of the returned configuration (float
+    kinematics); ``history`` holds the scaled tip error the backward pass carried after each
+    sweep (Q8.24, as floats).
     """
     chain = _Chain(goal, n, length, window, kappa0, tau0, planar, position_only, options)
     ffi, lib = chain.ffi, chain.lib

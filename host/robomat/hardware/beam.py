@@ -235,7 +235,7 @@ class FaultReport:
 
 def ik_config_fields(length_m: float, window: int = 3, **options: Any) -> dict[str, int]:
     """IK_CONFIG fields for element length ``length_m`` [m], window ``window`` and
-    :class:`robomat.ik.IKOptions` fields, in the firmware's formats (the one encoding:
+    :class:`robomat.reference.ik.IKOptions` fields, in the firmware's formats (the one encoding:
     ``robomat.sim.chain.Chain.configure_ik`` uses it too; the angle fields are Q4.28)."""
     from ..reference import ik
 
@@ -687,7 +687,7 @@ class Beam:
 
     def configure_ik(self, length_m: float, window: int = 3, **ik_options: Any) -> None:
         """Broadcast IK_CONFIG: element length [m], window (at most the node count) and
-        :class:`robomat.ik.IKOptions` fields; the nodes send no reply."""
+        :class:`robomat.reference.ik.IKOptions` fields; the nodes send no reply."""
         self.send("IK_CONFIG", dst=proto.BROADCAST,
                   **ik_config_fields(length_m, min(window, self.node_count()), **ik_options))
 

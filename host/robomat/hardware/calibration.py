@@ -1,4 +1,5 @@
-"""The paper's Figure 11 calibration, run on the simulated beam (:class:`robomat.plant.BeamPlant`).
+"""The paper's Figure 11 calibration, run on the simulated beam
+(:class:`robomat.sim.plant.BeamPlant`).
 
 Procedure, for each bending direction (positive tendon, then negative):
 
@@ -488,7 +489,7 @@ def calibrate(plant: BeamPlant, options: CalibrationOptions | None = None, *,
     plant.hang_weights()
     metadata = {
         "created_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-        "source": "simulated plant (robomat.plant.BeamPlant)",
+        "source": "simulated plant (robomat.sim.plant.BeamPlant)",
         "plant_seed": plant.seed,
         "noise_seed": plant.seed if seed is None else seed,
         "n_elements": n,

@@ -2,7 +2,7 @@
 
 The RX-64 pulls the beam's tendons. This module speaks its control table through the
 SDK's :class:`~dynamixel_sdk.PortHandler` and ``PacketHandler(1.0)``; everything above it
-(:mod:`robomat.tendon`, ``robomat servo``) only sees :class:`Rx64Bus` and plain numbers
+(:mod:`robomat.hardware.tendon`, ``robomat servo``) only sees :class:`Rx64Bus` and plain numbers
 whose names carry their units.
 
 Units of the RX-64 (from the ROBOTIS e-manual):
@@ -18,7 +18,7 @@ Units of the RX-64 (from the ROBOTIS e-manual):
 What the SDK does that shapes this module (measured on dynamixel-sdk 4.1):
 
 * it opens its port with ``serial.Serial(port=...)``: pyserial URLs do not reach it,
-  a device path or a pseudo-terminal does (see :mod:`robomat.servo_sim`);
+  a device path or a pseudo-terminal does (see :mod:`robomat.sim.servo`);
 * it polls the port with a zero read timeout (a busy loop) and gives a status packet
   only ``2 * 16 ms + 2 ms`` to arrive. :class:`_Port` waits in ``select`` instead and
   lets the caller choose the reply timeout, so a slow USB adapter or a loaded host does

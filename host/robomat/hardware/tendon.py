@@ -5,9 +5,9 @@ the planar beam), each wound on the spool of one RX-64 servo. Everything that se
 a shape change talks to :class:`TendonController`; two implementations share one
 control law (:class:`_ServoTendon`):
 
-* :class:`DynamixelTendon` drives a real servo through :class:`robomat.dynamixel.Rx64Bus`
-  (and, in tests, the simulated servo of :mod:`robomat.servo_sim` on a pty);
-* :class:`SimulatedTendon` steps the same :class:`~robomat.servo_sim.Rx64Model`
+* :class:`DynamixelTendon` drives a real servo through :class:`robomat.hardware.dynamixel.Rx64Bus`
+  (and, in tests, the simulated servo of :mod:`robomat.sim.servo` on a pty);
+* :class:`SimulatedTendon` steps the same :class:`~robomat.sim.servo.Rx64Model`
   in-process, in simulated time, for the N-node beam simulator.
 
 Pulling to a tension uses the servo's own torque limit as the regulator: the limit is
@@ -348,7 +348,7 @@ class SimulatedTendon(_ServoTendon):
     (which must call :meth:`step` of every tendon) so heaters, elements and tendons move
     together while a pull waits. ``spring`` is what the tendon pulls, seen from the servo
     (a :class:`TendonSpring`, e.g. from :meth:`TendonConfig.spring`, or any
-    :class:`~robomat.servo_sim.TendonLoad`); the beam simulator may replace
+    :class:`~robomat.sim.servo.TendonLoad`); the beam simulator may replace
     ``self.model.spring`` as elements soften.
     """
 

@@ -224,7 +224,7 @@ def payload_size(name: str, count: int = 0) -> int:
 
 
 def body_size(name: str, count: int = 0) -> int:
-    """Bytes after the id byte (what robomat.ik counts as the logical message size)."""
+    """Bytes after the id byte (what robomat.reference.ik counts as the logical message size)."""
     return payload_size(name, count) - 1
 
 
@@ -381,7 +381,7 @@ def forwarded(payload: bytes) -> bytes:
     return payload[:3] + bytes((min(payload[3] + 1, 0xFF),)) + payload[4:]
 
 
-# --------------------------------------------------------------------------- robomat.ik bridge
+# ----------------------------------------------------------------- robomat.reference.ik bridge
 
 ERROR_UNMEASURED = 0xFFFFFFFF  # IK_SUFFIX.error before the first measurement
 
@@ -405,8 +405,9 @@ def ik_goal_payload(quat: Iterable[float], position: Iterable[float], planar: bo
 
 
 def ik_payload(msg: Any) -> bytes:
-    """IK_PREFIX / IK_SUFFIX payload of a ``robomat.ik.PrefixMsg`` / ``SuffixMsg`` (floats in,
-    saturated and rounded to the wire formats; an infinite or NaN error = not measured)."""
+    """IK_PREFIX / IK_SUFFIX payload of a ``robomat.reference.ik.PrefixMsg`` / ``SuffixMsg``
+    (floats in, saturated and rounded to the wire formats; an infinite or NaN error = not
+    measured)."""
     from ..reference import ik
 
     quat = [_q(v, "q2_30") for v in msg.quat]
@@ -423,7 +424,7 @@ def ik_payload(msg: Any) -> bytes:
 
 
 def ik_from_message(message: Message) -> Any:
-    """``robomat.ik.PrefixMsg`` / ``SuffixMsg`` from a decoded IK_PREFIX / IK_SUFFIX."""
+    """``robomat.reference.ik.PrefixMsg`` / ``SuffixMsg`` from a decoded IK_PREFIX / IK_SUFFIX."""
     import numpy as np
 
     from ..reference import ik

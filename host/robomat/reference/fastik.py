@@ -1,7 +1,7 @@
 """The centralized IK compiled: ``host/csrc/rm_fastik.c`` (double precision) through cffi.
 
-``robomat.ik.solve(method="centralized")`` runs this by default (``IKResult.backend ==
-"c"``); ``backend="numpy"`` runs the numpy reference ``robomat.ik._solve_centralized``
+``robomat.reference.ik.solve(method="centralized")`` runs this by default (``IKResult.backend ==
+"c"``); ``backend="numpy"`` runs the numpy reference ``robomat.reference.ik._solve_centralized``
 instead, which stays as it is and checks this one: tests/test_fastik.py holds them together
 to 1e-12 on drawn beams and goals (tip pose, Jacobian, solved curvatures, iterations,
 status, escapes). The C is a step-for-step mirror of the reference (same damping schedule,
@@ -94,7 +94,7 @@ def _auto() -> str:
     try:
         load()
     except Exception as exc:  # no compiler, no cffi backend: the reference still works
-        warnings.warn(f"robomat.fastik unavailable, the centralized IK runs on numpy: "
+        warnings.warn(f"robomat.reference.fastik unavailable, the centralized IK runs on numpy: "
                       f"{type(exc).__name__}: {exc}", RuntimeWarning, stacklevel=3)
         return "numpy"
     return "c"
@@ -134,7 +134,8 @@ def _homogeneous(affine: FloatArray) -> FloatArray:
 
 
 def frames(kappa: ArrayLike, tau: ArrayLike, length: float) -> FloatArray:
-    """Frames ``F_0 .. F_n``, shape (n+1, 4, 4), like :func:`robomat.kinematics.frames`."""
+    """Frames ``F_0 .. F_n``, shape (n+1, 4, 4), like
+    :func:`robomat.reference.kinematics.frames`."""
     k, t = _profile(kappa, tau)
     mod = load()
     n = k.shape[0]
@@ -144,12 +145,12 @@ def frames(kappa: ArrayLike, tau: ArrayLike, length: float) -> FloatArray:
 
 
 def tip_pose(kappa: ArrayLike, tau: ArrayLike, length: float) -> FloatArray:
-    """Tip pose ``F_n`` (4, 4), like :func:`robomat.kinematics.tip_pose`."""
+    """Tip pose ``F_n`` (4, 4), like :func:`robomat.reference.kinematics.tip_pose`."""
     return frames(kappa, tau, length)[-1]
 
 
 def jacobian(kappa: ArrayLike, tau: ArrayLike, length: float) -> FloatArray:
-    """Geometric Jacobian (6, 2n), like :func:`robomat.kinematics.jacobian`."""
+    """Geometric Jacobian (6, 2n), like :func:`robomat.reference.kinematics.jacobian`."""
     k, t = _profile(kappa, tau)
     mod = load()
     n = k.shape[0]
@@ -217,7 +218,7 @@ def _kernel(prob: Any, kappa: FloatArray, tau: FloatArray, length: float,
 def solve_centralized(prob: Any, kappa: FloatArray, tau: FloatArray, length: float,
                       max_iterations: int, stall: int, generic: bool = False,
                       ) -> tuple[FloatArray, FloatArray, bool, bool, int, int, list[float]]:
-    """The C twin of ``robomat.ik._solve_centralized`` (same arguments and return value:
+    """The C twin of ``robomat.reference.ik._solve_centralized`` (same arguments and return value:
     kappa [1/m], wrapped tau [rad], converged, stalled, iterations, escapes, history of the
     scaled error norm). ``prob`` is an ``ik._Problem``."""
     from . import ik
@@ -232,7 +233,7 @@ def solve_centralized(prob: Any, kappa: FloatArray, tau: FloatArray, length: flo
 def solve(goal: Any, n: int, length: float, window: int, kappa0: Any, tau0: Any,
           planar: bool, position_only: bool, options: Any,
           overrides: dict[str, Any]) -> Any:
-    """``robomat.ik.solve(method="centralized")`` on the kernel, or None when the options
+    """``robomat.reference.ik.solve(method="centralized")`` on the kernel, or None when the options
     pick the numpy reference (``backend="numpy"``, or ``"auto"`` where the kernel does not
     build). Same arguments, validation and errors as ik.solve, and the same IKResult
     (``backend="c"``); its pose errors come from the kernel's frames of the returned pose

@@ -85,7 +85,7 @@ class IKOptions:
     stall_iterations: iterations (sweeps) without 1e-4 relative progress on the best error
         -> a stall (default 30 iterations, 8 sweeps): escaped by mirroring the bends at most
         MAX_ESCAPES times while the goal is within reach, then local minimum.
-    backend: centralized only: "auto" (the C kernel robomat.fastik if it builds), "c" or
+    backend: centralized only: "auto" (the C kernel robomat.reference.fastik if it builds), "c" or
         "numpy" (the float reference of this module); IKResult.backend says which ran.
     """
 
@@ -151,7 +151,7 @@ class IKResult:
     history: list[float] = field(default_factory=list)
     #: stall escapes taken (ik.MAX_ESCAPES: mirrors of the bends)
     escapes: int = 0
-    backend: str = "numpy"  # "c": the centralized method ran in robomat.fastik
+    backend: str = "numpy"  # "c": the centralized method ran in robomat.reference.fastik
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict with the same field names."""
@@ -777,7 +777,7 @@ def solve(goal: Any, n: int, length: float, method: str = "distributed",
     :class:`IKOptions` (e.g. ``theta_max=0.4``). Raises ``ValueError`` on bad input; an
     unreachable goal returns the best configuration found, status ``"unreachable"``.
     """
-    if method == "centralized":  # robomat.fastik unless the options pick backend="numpy"
+    if method == "centralized":  # robomat.reference.fastik unless the options pick backend="numpy"
         fast = fastik.solve(goal, n, length, window, kappa0, tau0, planar, position_only,
                             options, overrides)
         if fast is not None:

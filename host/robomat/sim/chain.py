@@ -28,7 +28,7 @@ API (the lead's plant / shape-change code builds on this)
 
     host side: ``host_stream`` is the host's end of the UART to node 0 (``write`` puts
     bytes on the wire at ``now_us``, ``read`` / ``in_waiting`` return what node 0 sent).
-    ``beam`` is a :class:`robomat.beamlink.Beam` on it whose clock is the simulated time
+    ``beam`` is a :class:`robomat.hardware.beam.Beam` on it whose clock is the simulated time
     (its waits run the chain), the one host API, the same as for a real beam; it keeps a
     ``journal`` of every message. :func:`solve` composes ``Beam.goal`` with the chain's
     wire counters into a :class:`SolveResult`. With ``host="raw"`` there is no ``beam``:
@@ -106,7 +106,7 @@ class SolveResult:
 
 
 class SimClock:
-    """The simulated time as a :class:`robomat.beamlink.Clock`: sleeping runs the chain,
+    """The simulated time as a :class:`robomat.hardware.beam.Clock`: sleeping runs the chain,
     and ends early when bytes reach the host (the client has something to read)."""
 
     def __init__(self, chain: Chain) -> None:
@@ -534,7 +534,7 @@ def solve(chain: Chain, goal: Any, length: float | None = None, window: int = 3,
           planar: bool = False, position_only: bool = False,
           timeout_s: float | None = None, **options: Any) -> SolveResult:
     """Solve the IK on the simulated nodes for a 4x4 goal pose, from their committed
-    values: ``chain.beam``'s IK_CONFIG and :meth:`~robomat.beamlink.Beam.goal` (the one
+    values: ``chain.beam``'s IK_CONFIG and :meth:`~robomat.hardware.beam.Beam.goal` (the one
     request path), with what the chain counted on its wires meanwhile.
 
     ``length`` defaults to ``chain.length_m``; status "aborted" when a node broke the

@@ -54,7 +54,7 @@ constant inputs) and stable for any dt.
 
 **Sensing**: the NTC divider of ``shared/thermistor.json`` seen by the 12-bit ADC, with
 Gaussian noise of ``adc_noise_counts`` (seeded) added before quantisation, using the
-truncating ADC convention of :mod:`robomat.thermistor`. The thermistor reads
+truncating ADC convention of :mod:`robomat.reference.thermistor`. The thermistor reads
 ``T_s = T_amb + c_i (T_i - T_amb)``: a massless sensor between the element and the air,
 whose share ``c_i`` of the element (its thermal coupling, 1 when glued in) is what
 :meth:`BeamPlant.lose_contact` ramps down.
@@ -204,9 +204,10 @@ class _Ntc:
 
 @cache
 def _ntc() -> _Ntc:
-    """The part and divider of :mod:`robomat.thermistor` (``shared/thermistor.json``), whose
-    scalar conventions (truncating ADC, full scale 2^bits, read back at the code centre)
-    the vectorised functions below follow; a test checks them code for code."""
+    """The part and divider of :mod:`robomat.reference.thermistor`
+    (``shared/thermistor.json``), whose scalar conventions (truncating ADC, full scale 2^bits,
+    read back at the code centre) the vectorised functions below follow; a test checks them
+    code for code."""
     part = thermistor.load()
     return _Ntc(part.r25_ohm, part.beta_k, part.t25_c, part.pullup_ohm, part.adc_full_scale)
 
@@ -389,7 +390,8 @@ class BeamPlant:
         return lim * np.tanh(moment * np.exp(-self._ln_modulus(t)) / lim)
 
     def tip_pose(self) -> FloatArray:
-        """Tip pose F_n (4x4) of the current shape, by :func:`robomat.kinematics.tip_pose`."""
+        """Tip pose F_n (4x4) of the current shape, by
+        :func:`robomat.reference.kinematics.tip_pose`."""
         return kin.tip_pose(self._kappa, self.twist_rad, self.params.element_length_m)
 
     def frames(self) -> FloatArray:

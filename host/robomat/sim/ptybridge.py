@@ -94,7 +94,7 @@ class _Bridge:
         for method in ("write", "read_available"):
             if not callable(getattr(endpoint, method, None)):
                 raise InputError(f"endpoint {type(endpoint).__name__} has no {method}() "
-                                 "(see robomat.ptybridge for the endpoint protocol)")
+                                 "(see robomat.sim.ptybridge for the endpoint protocol)")
         self.endpoint = endpoint
         self.clock = clock  # seconds; the real-time base of advance()
         self.speed = float(speed)

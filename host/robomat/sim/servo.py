@@ -2,7 +2,7 @@
 
 :class:`SimulatedBus` opens a pty, sets both ends raw and answers Dynamixel Protocol 1.0
 instruction packets on the master side from a background thread, so
-:class:`robomat.dynamixel.Rx64Bus` (through ``dynamixel_sdk`` and ``serial.Serial``) is
+:class:`robomat.hardware.dynamixel.Rx64Bus` (through ``dynamixel_sdk`` and ``serial.Serial``) is
 tested through real serial I/O with no special code path. ``loop://`` cannot do this:
 it echoes the instruction, which the SDK would take for a status packet.
 
@@ -11,7 +11,7 @@ Each servo is an :class:`Rx64Model`: the RX-64 control table (model number 64 at
 its moving speed. A :class:`TendonSpring` attached to it makes the load rise with tendon
 stretch; the motor stalls where the spring's load equals its torque limit, and a spring
 that pulls harder than the limit backdrives it. The model is independent of the
-transport: :class:`robomat.tendon.SimulatedTendon` steps the same model in-process.
+transport: :class:`robomat.hardware.tendon.SimulatedTendon` steps the same model in-process.
 
 What the simulation does like the servo (ROBOTIS e-manual, RX-64):
 
@@ -574,8 +574,8 @@ class SimulatedBus:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """``python -m robomat.servo_sim --ids 1 2``: serve simulated RX-64s until Ctrl-C."""
-    parser = argparse.ArgumentParser(prog="python -m robomat.servo_sim",
+    """``python -m robomat.sim.servo --ids 1 2``: serve simulated RX-64s until Ctrl-C."""
+    parser = argparse.ArgumentParser(prog="python -m robomat.sim.servo",
                                      description="Simulated RX-64 servos on a pseudo-terminal")
     parser.add_argument("--ids", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--baud", type=int, default=57600)

@@ -3,10 +3,10 @@
 :class:`BeamSim` couples three simulations that each stand in for a piece of hardware:
 
 * the N C nodes on their links (:class:`robomat.sim.chain.Chain`: UART chain or CAN bus),
-* the physical beam (:class:`robomat.plant.BeamPlant`: heat, modulus, curvature, the NTC
+* the physical beam (:class:`robomat.sim.plant.BeamPlant`: heat, modulus, curvature, the NTC
   divider seen by each node's ADC),
-* the two tendons on simulated RX-64 servos (:class:`robomat.tendon.TendonPair`), driven
-  through the same :class:`~robomat.tendon.TendonController` interface as real servos.
+* the two tendons on simulated RX-64 servos (:class:`robomat.hardware.tendon.TendonPair`), driven
+  through the same :class:`~robomat.hardware.tendon.TendonController` interface as real servos.
 
 Every ``couple_s`` of simulated time the plant advances with the duty each node's PWM
 applies and the tension each tendon holds, and each node's ADC gets the plant's noisy

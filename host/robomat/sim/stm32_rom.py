@@ -1,6 +1,6 @@
 """A simulated STM32F042 ROM USART bootloader (ST AN3155), for flashing without hardware.
 
-:class:`Stm32RomBootloader` is a byte-stream endpoint (see :mod:`robomat.ptybridge`): put
+:class:`Stm32RomBootloader` is a byte-stream endpoint (see :mod:`robomat.sim.ptybridge`): put
 it on a pty and ``make flash PORT=/dev/pts/N`` (or ``robomat flash``) talks to it exactly
 as to a board held in its bootloader. Run it by hand::
 
@@ -128,7 +128,7 @@ class _Region:
 
 @dataclass
 class Stm32RomBootloader:
-    """The STM32F042's ROM bootloader behind its USART1 (a :mod:`robomat.ptybridge` endpoint).
+    """The STM32F042's ROM bootloader behind its USART1 (a :mod:`robomat.sim.ptybridge` endpoint).
 
     ``flash`` is the 32 KiB main flash (bytearray, erased = 0xFF); ``events`` lists the
     completed commands; ``app_started_at`` is the GO address once the application runs.
