@@ -13,11 +13,10 @@ from robomat.hardware import calibration as cal_mod
 from robomat.hardware.calibration import (
     DIRECTIONS,
     Calibration,
-    CalibrationOptions,
-    calibrate,
     tables_from_arrays,
     validate_table,
 )
+from robomat.sim.calibration import CalibrationOptions, calibrate
 from robomat.sim.plant import BeamPlant, weight_tension_n
 
 LOAD_N = weight_tension_n(0.5)

@@ -12,6 +12,7 @@ import pytest
 
 from robomat.hardware import calibration as calib
 from robomat.reference import configurations
+from robomat.sim import calibration as sim_calib
 from robomat.sim.plant import BeamPlant
 from robomat.sim.shape import BeamSim, RunFailure, ShapeOptions
 
@@ -24,7 +25,7 @@ FIRST, MIDDLE, LAST = 0, 2, N - 1
 
 @pytest.fixture(scope="module")
 def cal() -> calib.Calibration:
-    return calib.calibrate(BeamPlant(N, seed=0))
+    return sim_calib.calibrate(BeamPlant(N, seed=0))
 
 
 def drill(cal: calib.Calibration, kind: str, node: int, step: str) -> tuple[BeamSim, str]:

@@ -54,14 +54,14 @@ def guarded(monkeypatch: pytest.MonkeyPatch, tmp_path_factory: pytest.TempPathFa
     import robomat.commands.console
     import robomat.commands.ik
     import robomat.commands.servo
-    import robomat.hardware.calibration
+    import robomat.sim.calibration
     import robomat.sim.serve
     import robomat.sim.shape
 
     monkeypatch.setattr(robomat.commands.ik.ik, "solve", tripwire("ik.solve"))
     monkeypatch.setattr(robomat.sim.shape, "BeamSim", tripwire("BeamSim"))
     monkeypatch.setattr(robomat.sim.serve, "serve_pty", tripwire("serve_pty"))
-    monkeypatch.setattr(robomat.hardware.calibration, "calibrate", tripwire("calibrate"))
+    monkeypatch.setattr(robomat.sim.calibration, "calibrate", tripwire("calibrate"))
     monkeypatch.setattr(robomat.commands.console, "Beam", tripwire("opening the beam's port"))
     monkeypatch.setattr(robomat.commands.servo, "Rx64Bus", tripwire("opening the servo port"))
     monkeypatch.setattr(robomat.bench.quality, "measure", tripwire("bench quality"))

@@ -19,6 +19,7 @@ import numpy as np
 from ..errors import RobomatError
 from ..hardware import calibration as calib
 from ..reference import configurations
+from ..sim import calibration as sim_calib
 from ..sim.links import LinkFaults
 from ..sim.plant import BeamPlant
 
@@ -27,7 +28,7 @@ LENGTH_M = 0.05
 
 def calibration_for(n: int, seed: int = 0) -> calib.Calibration:
     """The lab's calibration of the beam built with ``seed`` (made once per beam)."""
-    return calib.calibrate(BeamPlant(n, seed=seed))
+    return sim_calib.calibrate(BeamPlant(n, seed=seed))
 
 
 def lossy_run(n: int, p: float, seed: int, cal: calib.Calibration, bus: str = "uart",

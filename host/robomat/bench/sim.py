@@ -77,7 +77,7 @@ def _ik_trial(n: int, bus: str, config: str, seed: int) -> dict[str, Any]:
 
 
 def _shape_trial(n: int, config: str, seed: int) -> dict[str, Any]:
-    from ..hardware import calibration as calib
+    from ..sim import calibration as calib
     from ..sim.shape import BeamSim
 
     cal = calib.calibrate(BeamPlant(n, seed=seed))   # the lab's job, before the run

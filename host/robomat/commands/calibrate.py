@@ -18,6 +18,7 @@ from .. import validate as v
 from ..errors import InputError
 from ..hardware import calibration
 from ..hardware.tendon import TendonConfig
+from ..sim import calibration as sim_calib
 from ..sim.plant import BeamPlant, weight_tension_n
 
 DEFAULT_OUT = Path("build/calibration.json")
@@ -68,8 +69,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.json:
         print(f"calibrating {args.nodes} simulated elements (seed {args.seed}, "
               f"{args.load_kg} kg load, mode {args.mode}) ...", file=sys.stderr)
-    cal = calibration.calibrate(plant, calibration.CalibrationOptions(load_kg=args.load_kg),
-                                mode=args.mode)
+    cal = sim_calib.calibrate(plant, sim_calib.CalibrationOptions(load_kg=args.load_kg),
+                              mode=args.mode)
     wall_s = time.perf_counter() - started
     path = cal.save(args.out)
     plot = cal.plot(args.plot) if args.plot is not None else None

@@ -39,6 +39,7 @@ from ..hardware import calibration as calib
 from ..hardware.beam import ERROR_NAMES, NEIGHBOUR_RESET, Beam, NodeRefused
 from ..hardware.tendon import TendonPair
 from ..reference import kinematics as kin
+from . import calibration as sim_calib
 from .chain import (
     HOST,
     NODE_FAULTS,
@@ -339,8 +340,8 @@ class BeamSim:
         """Calibrate a twin of the plant (same seed: the same build), as done in the lab
         before the run; the beam itself stays straight and cold."""
         self._say("calibrating a twin of the beam (Figure 11 procedure, 500 g load)")
-        return calib.calibrate(BeamPlant(self.n, seed=self.seed),
-                               calib.CalibrationOptions(load_kg=self.options.load_kg))
+        return sim_calib.calibrate(BeamPlant(self.n, seed=self.seed),
+                                   sim_calib.CalibrationOptions(load_kg=self.options.load_kg))
 
     def upload(self, cal: calib.Calibration) -> dict[str, int]:
         if cal.n != self.n:

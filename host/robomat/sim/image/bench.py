@@ -126,7 +126,7 @@ def ik_equivalence(n: int = 10, names: str = "abcdefghij",
 def shape_change(n: int, config: str = "g", seed: int = 0,
                  engines: tuple[str, ...] = ("host", "image")) -> dict[str, Any]:
     """A whole shape change on each engine from the same calibration and seed."""
-    from ...hardware import calibration as calib
+    from .. import calibration as calib
     from ..plant import BeamPlant
     from ..shape import BeamSim
     from .beam import image_beam_sim
