@@ -10,13 +10,13 @@ from robomat.errors import InputError
 from robomat.hardware.dynamixel import Rx64, Rx64Bus
 from robomat.hardware.tendon import (
     DynamixelTendon,
-    SimulatedTendon,
     TendonConfig,
     TendonError,
     TendonPair,
     TendonTimeout,
 )
 from robomat.sim.servo import Rx64Model, SimulatedBus, TendonSpring
+from robomat.sim.tendon import SimulatedTendon, simulated_pair, tendon_spring
 
 
 def test_load_tension_conversion_uses_spool_and_stall_torque() -> None:
@@ -34,7 +34,7 @@ def test_physical_stiffness_gives_the_wound_length() -> None:
     c = TendonConfig(1)
     assert c.length_per_tick_m == pytest.approx(5.118e-5, rel=1e-3)   # 10 mm spool
     stiffness_n_per_m = 5000.0
-    t = SimulatedTendon(c, c.spring(stiffness_n_per_m))
+    t = SimulatedTendon(c, tendon_spring(c, stiffness_n_per_m))
     state = t.pull_to_tension(50.0)
     wound_m = c.wound_length_m(state.position_ticks)
     assert wound_m == pytest.approx(0.010, abs=0.0016)                 # 50 N / 5000 N/m
@@ -122,7 +122,7 @@ def test_advance_hook_is_the_world_clock() -> None:
         calls.append(dt_s)
         for tendon in tendons:
             tendon.step(dt_s)
-    pair = TendonPair.simulated(advance=world_step)
+    pair = simulated_pair(advance=world_step)
     tendons += [pair.positive, pair.negative]           # type: ignore[list-item]
     pair.negative.pull_to_load(100)
     state = pair.pull(+1, 40.0)                         # releases the negative tendon

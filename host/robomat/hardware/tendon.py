@@ -3,12 +3,14 @@
 The beam has two tendons, one per bending direction (positive and negative curvature of
 the planar beam), each wound on the spool of one RX-64 servo. Everything that sequences
 a shape change talks to :class:`TendonController`; two implementations share one
-control law (:class:`_ServoTendon`):
+control law (:class:`ServoTendon`):
 
-* :class:`DynamixelTendon` drives a real servo through :class:`robomat.hardware.dynamixel.Rx64Bus`
-  (and, in tests, the simulated servo of :mod:`robomat.sim.servo` on a pty);
-* :class:`SimulatedTendon` steps the same :class:`~robomat.sim.servo.Rx64Model`
-  in-process, in simulated time, for the N-node beam simulator.
+* :class:`DynamixelTendon` drives a real servo through
+  :class:`robomat.hardware.dynamixel.Rx64Bus` (and, in tests, the simulated servo of
+  :mod:`robomat.sim.servo` on a pty);
+* :class:`robomat.sim.tendon.SimulatedTendon` steps the same control law on an in-process
+  :class:`~robomat.sim.servo.Rx64Model`, in simulated time, for the N-node beam simulator
+  (production code never imports the simulator).
 
 Pulling to a tension uses the servo's own torque limit as the regulator: the limit is
 set to the target load, the goal to the end of travel in the pull
@@ -35,15 +37,13 @@ from __future__ import annotations
 import math
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable
 from dataclasses import dataclass
 
 from ..errors import InputError, RobomatError
-from ..sim.servo import Rx64Model, TendonLoad, TendonSpring
 from .dynamixel import LOAD_MAX_RAW, POSITION_MAX_TICKS, Rx64, Rx64Bus, decode_signed10
 
 __all__ = ["TendonError", "TendonTimeout", "TendonConfig", "TendonState", "TendonController",
-           "DynamixelTendon", "SimulatedTendon", "TendonPair", "DEFAULT_STALL_TORQUE_NM",
+           "ServoTendon", "DynamixelTendon", "TendonPair", "DEFAULT_STALL_TORQUE_NM",
            "DEFAULT_SPOOL_RADIUS_M"]
 
 DEFAULT_STALL_TORQUE_NM = 5.3
@@ -128,18 +128,6 @@ class TendonConfig:
         return (self.pull_sign * (position_ticks - self.slack_position_ticks)
                 * self.length_per_tick_m)
 
-    def spring(self, stiffness_n_per_m: float) -> TendonSpring:
-        """The servo-side :class:`TendonSpring` of a tendon of ``stiffness_n_per_m``.
-
-        A beam simulator computes the tendon's stiffness from the elements (it falls as
-        they soften) and hands it to the simulated servo in the servo's own units.
-        """
-        if stiffness_n_per_m <= 0:
-            raise InputError(f"tendon stiffness {stiffness_n_per_m} N/m must be > 0")
-        newton_per_tick = stiffness_n_per_m * self.length_per_tick_m
-        return TendonSpring(self.slack_position_ticks,
-                            self.tension_to_load_raw(newton_per_tick), self.pull_sign)
-
 
 @dataclass(frozen=True)
 class TendonState:
@@ -200,7 +188,7 @@ class TendonController(ABC):
         """Torque off: the tendon unwinds the spool and goes slack."""
 
 
-class _ServoTendon(TendonController):
+class ServoTendon(TendonController):
     """The control law over five servo primitives and a clock (real or simulated)."""
 
     def __init__(self, config: TendonConfig) -> None:
@@ -312,7 +300,7 @@ class _ServoTendon(TendonController):
         return self.read()
 
 
-class DynamixelTendon(_ServoTendon):
+class DynamixelTendon(ServoTendon):
     """A tendon on an RX-64 reached through :class:`Rx64Bus` (real time)."""
 
     def __init__(self, bus: Rx64Bus, config: TendonConfig) -> None:
@@ -338,63 +326,6 @@ class DynamixelTendon(_ServoTendon):
 
     def _wait(self, dt_s: float) -> None:
         time.sleep(dt_s)
-
-
-class SimulatedTendon(_ServoTendon):
-    """A tendon on a simulated RX-64 stepped in-process, in simulated time.
-
-    Waiting inside a pull advances the world by calling ``advance(dt_s)``; by default
-    that steps only this tendon's servo. A beam simulator passes its own step function
-    (which must call :meth:`step` of every tendon) so heaters, elements and tendons move
-    together while a pull waits. ``spring`` is what the tendon pulls, seen from the servo
-    (a :class:`TendonSpring`, e.g. from :meth:`TendonConfig.spring`, or any
-    :class:`~robomat.sim.servo.TendonLoad`); the beam simulator may replace
-    ``self.model.spring`` as elements soften.
-    """
-
-    def __init__(self, config: TendonConfig, spring: TendonLoad | None = None,
-                 advance: Callable[[float], None] | None = None,
-                 model: Rx64Model | None = None) -> None:
-        super().__init__(config)
-        if spring is None:
-            spring = TendonSpring(config.slack_position_ticks, 4.0, config.pull_sign)
-        self.model = model if model is not None else Rx64Model(
-            config.servo_id, position_ticks=config.slack_position_ticks, spring=spring)
-        self.time_s = 0.0
-        self._advance = advance
-
-    def step(self, dt_s: float) -> None:
-        """Advance this servo by ``dt_s`` seconds of simulated time."""
-        self.model.step(dt_s)
-        self.time_s += dt_s
-
-    def _write(self, address: int, size: int, value: int) -> None:
-        data = bytes([value & 0xFF]) if size == 1 else bytes([value & 0xFF, value >> 8])
-        error = self.model.write(address, data)
-        if error:
-            from .dynamixel import decode_error
-            raise TendonError(f"simulated servo {self.config.servo_id} refused write of "
-                              f"{value} to address {address}: {'; '.join(decode_error(error))}")
-
-    def _read_raw(self) -> tuple[int, int, int, bool, bool, int]:
-        m = self.model
-        m.read(Rx64.PRESENT_POSITION, 1)  # refreshes the present values
-        return (m.reg(Rx64.PRESENT_POSITION, 2), decode_signed10(m.reg(Rx64.PRESENT_SPEED, 2)),
-                decode_signed10(m.reg(Rx64.PRESENT_LOAD, 2)), bool(m.reg(Rx64.MOVING)),
-                bool(m.reg(Rx64.TORQUE_ENABLE)), m.condition_bits())
-
-    def _now(self) -> float:
-        return self.time_s
-
-    def _wait(self, dt_s: float) -> None:
-        if self._advance is not None:
-            before = self.time_s
-            self._advance(dt_s)
-            if self.time_s <= before:
-                raise TendonError(f"advance({dt_s}) did not step simulated tendon "
-                                  f"{self.config.servo_id}: its clock would never move")
-        else:
-            self.step(dt_s)
 
 
 @dataclass
@@ -424,14 +355,3 @@ class TendonPair:
         """Two :class:`DynamixelTendon` sharing one bus (same config apart from the id)."""
         return cls(DynamixelTendon(bus, TendonConfig(positive_id, **config)),  # type: ignore[arg-type]
                    DynamixelTendon(bus, TendonConfig(negative_id, **config)))  # type: ignore[arg-type]
-
-    @classmethod
-    def simulated(cls, advance: Callable[[float], None] | None = None,
-                  stiffness_load_per_tick: float = 4.0, **config: object) -> TendonPair:
-        """Two :class:`SimulatedTendon` (ids 1 and 2) with linear tendon springs."""
-        tendons = []
-        for servo_id in (1, 2):
-            c = TendonConfig(servo_id, **config)  # type: ignore[arg-type]
-            spring = TendonSpring(c.slack_position_ticks, stiffness_load_per_tick, c.pull_sign)
-            tendons.append(SimulatedTendon(c, spring, advance))
-        return cls(tendons[0], tendons[1])

@@ -5,7 +5,7 @@
 * the N C nodes on their links (:class:`robomat.sim.chain.Chain`: UART chain or CAN bus),
 * the physical beam (:class:`robomat.sim.plant.BeamPlant`: heat, modulus, curvature, the NTC
   divider seen by each node's ADC),
-* the two tendons on simulated RX-64 servos (:class:`robomat.hardware.tendon.TendonPair`), driven
+* the two tendons on simulated RX-64 servos (:func:`robomat.sim.tendon.simulated_pair`), driven
   through the same :class:`~robomat.hardware.tendon.TendonController` interface as real servos.
 
 Every ``couple_s`` of simulated time the plant advances with the duty each node's PWM
@@ -37,7 +37,6 @@ import numpy as np
 from ..errors import InputError, LinkError, NodeFault, RobomatError
 from ..hardware import calibration as calib
 from ..hardware.beam import ERROR_NAMES, NEIGHBOUR_RESET, Beam, NodeRefused
-from ..hardware.tendon import TendonPair
 from ..reference import kinematics as kin
 from . import calibration as sim_calib
 from .chain import (
@@ -49,6 +48,7 @@ from .chain import (
     solve,
 )
 from .plant import BeamPlant, weight_tension_n
+from .tendon import simulated_pair
 
 DIRECTIONS = (("positive", 1, 0), ("negative", -1, 1))   # (phase, sign, table index)
 CALIB_DIRECTIONS = {index: name for name, _, index in DIRECTIONS}
@@ -180,8 +180,8 @@ class BeamSim:
         # A 30 mm spool: 4.9 N is then 28 load units of the RX-64's 1023 (10 mm: 9), so the
         # servo can regulate the calibration load to a few per cent. The tendon control
         # loop polls at the coupling period: its servos advance with the plant.
-        self.tendons = TendonPair.simulated(advance=self.advance, spool_radius_m=0.03,
-                                            tolerance_raw=2, poll_s=self.options.couple_s)
+        self.tendons = simulated_pair(advance=self.advance, spool_radius_m=0.03,
+                                      tolerance_raw=2, poll_s=self.options.couple_s)
         self._next_couple_us = 0
         self._couple_us = int(round(self.options.couple_s * 1e6))
         self.history_t_s: list[float] = []
