@@ -50,7 +50,6 @@ DECLARATIONS = [
 #: Today's known duplicates in files another helper is rewriting: switched after the
 #: issue-12 host merge (each entry then goes, so the scan becomes stricter).
 KNOWN = {
-    ("host/robomat/protocol/__init__.py", "link counters"),  # LINK_COUNTERS of the Python link
     ("host/robomat/hardware/beam.py", "IK defaults"),  # max_sweeps 100, stall_sweeps 8
 }
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from .. import _native
+from .. import _native, facts
 from .. import protocol as P
 from ..errors import InputError
 
@@ -184,7 +184,7 @@ class CLink:
     @property
     def stats(self) -> dict[str, int]:
         s = self._link.stats
-        return {name: int(getattr(s, name)) for name in P.LINK_COUNTERS + ("tx_short",)}
+        return {name: int(getattr(s, name)) for name in facts.LINK_STAT_FIELDS}
 
     @property
     def in_flight(self) -> int:
