@@ -45,13 +45,16 @@ DECLARATIONS = [
     ("calibration chunk size", r"(?:pts|points|table)\[.*?\+\s*(?:min\([^)]*,\s*8\)|8)\]", set()),
     ("IK defaults", r"\"max_sweeps\":\s*100\b|\"stall_sweeps\":\s*8\b"
      r"|(?:max|stall)_iterations is not None else (?:100|8)\b", set()),
+    ("IK defaults", r"<=\s*window\s*<=\s*3\b", set()),
+    # the host once parsed the names out of the header; they are facts.ERR_NAMES now
+    ("error codes", r"rm_err\.h\"\)\.read_text", set()),
+    ("heater fault codes", r"FAULT_NAMES\s*=\s*\{\s*\d", set()),
+    ("shape phases", r"\bPHASE_(?:HOLD|POSITIVE|NEGATIVE|DIRECT)\s*=\s*\d", set()),
 ]
 
 #: Today's known duplicates in files another helper is rewriting: switched after the
 #: issue-12 host merge (each entry then goes, so the scan becomes stricter).
-KNOWN = {
-    ("host/robomat/hardware/beam.py", "IK defaults"),  # max_sweeps 100, stall_sweeps 8
-}
+KNOWN: set[tuple[str, str]] = set()
 
 
 def sources() -> list[Path]:
@@ -85,6 +88,10 @@ def test_the_scan_finds_a_retyped_fact(tmp_path: Path) -> None:
     text = "enum x { RM_ERR_INVAL = -1 };\n#define RM_HEATER_DEFAULT_STALE_US 2000000\n"
     hits = {what for what, pattern, _ in DECLARATIONS if re.search(pattern, text)}
     assert hits == {"error codes", "heater defaults"}
+    host = ('FAULT_NAMES = {1: "over-temperature"}\nPHASE_POSITIVE = 1\n'
+            'if not 1 <= window <= 3:\n')
+    hits = {what for what, pattern, _ in DECLARATIONS if re.search(pattern, host)}
+    assert hits == {"heater fault codes", "shape phases", "IK defaults"}
 
 
 def test_python_facts_agree_with_the_c_build() -> None:

@@ -31,10 +31,9 @@ from typing import Any, Protocol
 
 import serial
 
-from .. import __version__
+from .. import __version__, facts
 from .. import protocol as proto
 from ..errors import InputError, LinkError, NodeFault
-from ..paths import CORE
 
 DEFAULT_BAUD = 115200
 DEFAULT_TIMEOUT_S = 1.0
@@ -44,7 +43,7 @@ IK_STATUS_NAMES = {v: k.lower() for k, v in proto.ENUMS["ik_status"].items()}
 SETPOINT_KINDS = {v: k.lower() for k, v in proto.ENUMS["setpoint_kind"].items()}
 CALIB_DIRECTIONS = {"positive": proto.ENUMS["calib_dir"]["POSITIVE"],
                     "negative": proto.ENUMS["calib_dir"]["NEGATIVE"]}
-CALIB_CHUNK = proto.LAYOUTS["CALIB_POINTS"].items.max  # type: ignore[union-attr]
+CALIB_CHUNK = facts.CALIB_CHUNK_POINTS
 SHAPE_PHASES = {k.lower(): v for k, v in proto.ENUMS["shape_phase"].items()}
 NODE_FAULTS = frozenset(proto.ENUMS["node_fault"].values())
 NEIGHBOUR_LOST = proto.ENUMS["node_fault"]["NEIGHBOUR_LOST"]
@@ -53,16 +52,8 @@ HOST = -1  # "noticed by" of what the host itself noticed about node 0
 ABORT_GRACE_S = 0.1  # node 0 relays the FAULT_REPORT that aborted a solve just after IK_STATUS
 
 
-def _error_names() -> dict[int, str]:
-    """``RM_ERR_*`` names by value, read from the firmware's own ``rm_err.h`` (one source)."""
-    try:
-        text = (CORE / "rm_err.h").read_text()
-    except OSError:
-        return {}
-    return {int(v): k for k, v in re.findall(r"\b(RM_(?:OK|ERR_\w+))\s*=\s*(-?\d+)", text)}
-
-
-ERROR_NAMES = _error_names()
+#: ``RM_ERR_*`` names by value (shared/facts.json, the declaration rm_err.h is generated from).
+ERROR_NAMES = facts.ERR_NAMES
 
 
 def error_name(code: int) -> str:
@@ -245,8 +236,9 @@ def ik_config_fields(length_m: float, window: int = 3, **options: Any) -> dict[s
     o = ik.IKOptions(**options)
     if not 0.0 < length_m < 2.0:
         raise InputError(f"element length {length_m} m outside the firmware's range (0, 2) m")
-    if not 1 <= window <= 3:
-        raise InputError(f"IK window {window} outside the firmware's range 1..3")
+    if not 1 <= window <= facts.IK_WINDOW_MAX:
+        raise InputError(f"IK window {window} outside the firmware's range "
+                         f"1..{facts.IK_WINDOW_MAX}")
     q28 = float(1 << 28)
     tol = 0 if o.position_tolerance_m is None else max(1, round(o.position_tolerance_m
                                                                  * float(1 << 32)))
@@ -254,8 +246,10 @@ def ik_config_fields(length_m: float, window: int = 3, **options: Any) -> dict[s
         raise InputError(f"position tolerance {o.position_tolerance_m} m must be < 1 m")
     return {"length": max(1, proto.to_fixed(length_m, "q2_30")), "window": window,
             "local_iterations": int(o.local_iterations),
-            "max_sweeps": 100 if o.max_iterations is None else int(o.max_iterations),
-            "stall_sweeps": 8 if o.stall_iterations is None else int(o.stall_iterations),
+            "max_sweeps": (facts.IK_DEFAULT_MAX_SWEEPS if o.max_iterations is None
+                           else int(o.max_iterations)),
+            "stall_sweeps": (facts.IK_DEFAULT_STALL_SWEEPS if o.stall_iterations is None
+                             else int(o.stall_iterations)),
             "theta_max": round(o.theta_max * q28), "max_step": round(o.max_step_rad * q28),
             "damping": proto.to_fixed(o.damping, "q8_24"),
             "orientation_tolerance": max(1, round(o.orientation_tolerance_rad * q28)),

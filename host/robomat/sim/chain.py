@@ -56,6 +56,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import facts
 from .. import protocol as P
 from .._native import load
 from ..errors import InputError, LinkError
@@ -68,8 +69,8 @@ __all__ = ["HOST", "NODE_FAULTS", "Chain", "ChainFault", "SimClock", "SolveResul
            "SimTimeout", "solve"]
 
 Q16 = float(1 << 16)
-#: rm_link's counters, from the C struct itself (a list here would drift from rm_link.h).
-LINK_STAT_FIELDS = tuple(name for name, _ in load().ffi.typeof("rm_link_stats_t").fields)
+#: rm_link's counters (shared/facts.json, which rm_link_stats_t is generated from).
+LINK_STAT_FIELDS = facts.LINK_STAT_FIELDS
 _TX_MAX = 512
 #: The transmit FIFO of the host's USB-UART adapter (an FT232R's is 256 bytes): what the
 #: host can have queued toward node 0 beyond the line rate (robomat sim --pty).

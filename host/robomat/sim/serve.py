@@ -20,12 +20,10 @@ import threading
 from collections.abc import Callable
 from typing import Any
 
+from ..facts import ShapePhase
 from .plant import weight_tension_n
 from .ptybridge import PtyBridge, StreamEndpoint
 from .shape import BeamSim, ShapeOptions
-
-PHASE_POSITIVE = 1
-PHASE_NEGATIVE = 2
 
 
 class RigSim(BeamSim):
@@ -42,8 +40,8 @@ class RigSim(BeamSim):
         if chain.now_us >= self._next_couple_us:
             phase = int(chain.nodes[0].phase)
             load = weight_tension_n(self.options.load_kg)
-            self._rig_tension = (load if phase == PHASE_POSITIVE else 0.0,
-                                 load if phase == PHASE_NEGATIVE else 0.0)
+            self._rig_tension = (load if phase == ShapePhase.POSITIVE else 0.0,
+                                 load if phase == ShapePhase.NEGATIVE else 0.0)
         super()._on_tick(chain)
         if self.sensor_fault is not None:
             node, start_s, end_s = self.sensor_fault

@@ -34,9 +34,10 @@ from typing import Any
 
 import numpy as np
 
+from .. import facts
 from ..errors import InputError, LinkError, NodeFault, RobomatError
 from ..hardware import calibration as calib
-from ..hardware.beam import ERROR_NAMES, NEIGHBOUR_RESET, Beam, NodeRefused
+from ..hardware.beam import NEIGHBOUR_RESET, Beam, NodeRefused
 from ..reference import kinematics as kin
 from . import calibration as sim_calib
 from .chain import (
@@ -52,13 +53,19 @@ from .tendon import simulated_pair
 
 DIRECTIONS = (("positive", 1, 0), ("negative", -1, 1))   # (phase, sign, table index)
 CALIB_DIRECTIONS = {index: name for name, _, index in DIRECTIONS}
-#: FAULT_REPORT codes: the heater's (rm_heater.h) and the node's (shared/protocol.json).
-FAULT_NAMES = {1: "over-temperature (MAXTEMP)", 2: "thermistor open", 3: "thermistor shorted",
-               4: "stale temperature reading", 5: "no temperature rise after a setpoint",
-               6: "thermal runaway", 7: "heater refresh deadline missed",
-               8: "neighbour stopped answering", 9: "neighbour reset",
-               10: "heater power implausible for the reading (sensor detached?)",
-               11: "thermistor reading stuck while heating"}
+#: FAULT_REPORT codes, keyed on the heater's and the node's enums (shared/facts.json).
+FAULT_NAMES = {facts.HeaterFault.MAXTEMP: "over-temperature (MAXTEMP)",
+               facts.HeaterFault.SENSOR_OPEN: "thermistor open",
+               facts.HeaterFault.SENSOR_SHORT: "thermistor shorted",
+               facts.HeaterFault.SENSOR_STALE: "stale temperature reading",
+               facts.HeaterFault.WATCH: "no temperature rise after a setpoint",
+               facts.HeaterFault.RUNAWAY: "thermal runaway",
+               facts.HeaterFault.DEADLINE: "heater refresh deadline missed",
+               facts.NodeFault.NEIGHBOUR_LOST: "neighbour stopped answering",
+               facts.NodeFault.NEIGHBOUR_RESET: "neighbour reset",
+               facts.HeaterFault.HEATER_POWER: "heater power implausible for the reading "
+                                               "(sensor detached?)",
+               facts.HeaterFault.SENSOR_STUCK: "thermistor reading stuck while heating"}
 
 
 def describe_fault(fields: dict[str, Any], during: str = "") -> str:
@@ -67,7 +74,7 @@ def describe_fault(fields: dict[str, Any], during: str = "") -> str:
     what = FAULT_NAMES.get(code, f"fault code {code}")
     node = fields.get("node")
     when = f" during {during}" if during else ""
-    if code in (8, 9):
+    if code in (facts.NodeFault.NEIGHBOUR_LOST, facts.NodeFault.NEIGHBOUR_RESET):
         return (f"{node_name(int(fields.get('value', 0)))} {what.replace('neighbour ', '')} "
                 f"(noticed by {node_name(int(node or 0))}{when})")
     return f"node {node}: {what} (value {fields.get('value')}){when}"
@@ -105,7 +112,7 @@ def describe_links(totals: dict[str, int], injected: dict[str, int]) -> str:
 #: Attempts at one calibration table (see BeamSim._upload_table).
 UPLOAD_TRIES = 3
 #: The node's answer to an incomplete upload (read from rm_err.h, not typed again).
-RM_ERR_INVAL = next(code for code, name in ERROR_NAMES.items() if name == "RM_ERR_INVAL")
+RM_ERR_INVAL = int(facts.Err.INVAL)
 
 
 class RunFailure(NodeFault):
