@@ -21,6 +21,7 @@ from robomat import console as console_mod
 from robomat import protocol as proto
 from robomat.cli import main
 from robomat.console import Console, Shell, run_commands
+from robomat.console import shell as console_shell
 from robomat.firmware import solve_distributed
 from robomat.hardware.beam import Beam, host_firmware_version
 from robomat.hardware.calibration import Calibration
@@ -212,7 +213,7 @@ def test_unknown_and_bad_commands_are_one_line(con: Console) -> None:
 
 def test_shell_runs_piped_lines(con: Console, tmp_path: Path, served: tuple[Chain, PtyBridge],
                                 monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(console_mod, "HISTORY_FILE", tmp_path / "history")
+    monkeypatch.setattr(console_shell, "HISTORY_FILE", tmp_path / "history")
     chain, bridge = served
     ok(con, "enum")  # the link is open: a fault report from now on reaches the host
     with bridge.lock:
