@@ -194,7 +194,7 @@ def c_window(beam: Beam, case: WindowCase, opts: ik.IKOptions) -> WindowOutcome:
 
 def effective_damping(damping: float) -> float:
     """The damping the C's first step uses, as a float: lambda rounded to Q8.24, then
-    (lambda / W)^2 formed in Q32 as rm_ik.c's solve_window does (a truncating shift of
+    (lambda / W)^2 formed in Q32 as rm_ik_window.c's solve_window does (a truncating shift of
     the Q48 square, times 1 / W^2 in Q32, rounded). At lambda = 1e-3 this Q32 square has
     5 significant bits: an input of the C's step, given to the float step as it is."""
     d_q24 = max(1, int(round(damping * Q24)))
@@ -312,7 +312,7 @@ def step_bound(beam: Beam, case: WindowCase, opts: ik.IKOptions) -> StepBound:
     # 1.4e-9 relative, 2.4e-9; an entry of L L^T sums r products, so the backward error is
     # 2 r 2.4e-9 of the normalised A, 2 r 4.8e-9 max|A| (< 3 r 2^-29 max|A|); y moves by
     # A^-1 dA y. J^T y rounds each of r products in Q28.
-    # A itself is formed in Q32 (rm_ik.c a_entry_q32: J J^T rounded from Q56), half an LSB
+    # A itself is formed in Q32 (rm_ik_window.c a_entry_q32: J J^T rounded from Q56), half an LSB
     # an entry, W^2 2^-33 in the float's scale: with a small lambda and an error that J
     # cannot reduce (more rows than columns), y is large and this is not negligible.
     d_a = 3.0 * rows * 2.0**-29 * float(np.max(np.abs(a))) + W * W * 2.0**-33
