@@ -37,9 +37,12 @@ C_FORMAT_FILES = $(filter-out firmware/core/rm_err.h firmware/core/rm_facts.h, \
     $(sort $(wildcard firmware/core/*.[ch] firmware/board/host/*.[ch] tests/c/*.[ch] \
     fuzz/*.[ch])))
 
+# lint-imports: the host package's layers and "production never imports a simulator"
+# (the contracts in pyproject.toml, the picture in docs/architecture.md).
 lint: $(STAMP)
 	$(VENV)/bin/ruff check host tests tools
 	$(VENV)/bin/clang-format --dry-run -Werror $(C_FORMAT_FILES)
+	$(VENV)/bin/lint-imports --no-cache
 
 # pytest runs outside make's own variables: the tests that run make themselves would
 # otherwise be sub-makes of this one (their messages "make[1]: ...", our MAKEFLAGS).
