@@ -28,6 +28,10 @@ from ...paths import build_dir
 __all__ = ["Clock", "NativeChip", "Registers", "native_available"]
 
 _SRC = Path(__file__).with_name("uc_clock.c")
+# uc_clock.c's RUN_* results of a run and ERR_* kinds (info[0] with RUN_ERROR)
+RUN_PY_EVENT, RUN_RESET, RUN_ERROR, RUN_HARDFAULT, RUN_LOCKUP = 1, 2, 3, 4, 5
+ERR_PYTHON, ERR_UNIMPLEMENTED, ERR_RETURN_THREAD, ERR_RETURN_PSP, ERR_FRAME = 1, 2, 3, 4, 5
+ERR_VECTOR = 7
 _E7FE = 0xE7FE
 
 

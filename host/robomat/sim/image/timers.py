@@ -7,12 +7,13 @@ from __future__ import annotations
 from typing import TYPE_CHECKING
 
 from . import svd
+from .clock import TIMER_REGS
 from .mmio import Peripheral, UnimplementedRegister
 
 if TYPE_CHECKING:
     from .mcu import Mcu
 
-__all__ = ["Timer", "Iwdg", "Scs"]
+__all__ = ["Timer", "Iwdg", "Scs", "NativeTimer", "NativeIwdg"]
 
 
 class Timer(Peripheral):
@@ -343,3 +344,41 @@ class Scs(Peripheral):
 
     def systick_priority(self) -> int:
         return (self.shpr3 >> 30) & 3
+
+
+class NativeTimer:
+    """TIM2 / TIM3 when uc_clock.c models them: the Python model's SVD layout, the state
+    read from C (what heater_duty and a debugger need)."""
+
+    def __init__(self, mcu: Mcu, model: Timer, k: int) -> None:
+        self.mcu, self.model, self.k = mcu, model, k
+        self.name, self.base, self.width_mask = model.name, model.base, model.width_mask
+        self.bit = model.bit
+
+    @property
+    def regs(self) -> dict[str, int]:
+        get = self.mcu._lib.rm_tim_get
+        return {r: get(self.mcu._ref, self.k, i) for i, r in enumerate(TIMER_REGS)}
+
+    @property
+    def running(self) -> bool:
+        return bool(self.mcu._lib.rm_tim_get(self.mcu._ref, self.k, len(TIMER_REGS)))
+
+    def pwm_duty(self) -> float:
+        return Timer.pwm_duty(self)  # type: ignore[arg-type]
+
+
+class NativeIwdg:
+    """The IWDG when uc_clock.c models it."""
+
+    def __init__(self, mcu: Mcu, model: Iwdg) -> None:
+        self.mcu, self.model = mcu, model
+        self.name, self.base = model.name, model.base
+
+    @property
+    def refreshes(self) -> int:
+        return self.mcu._lib.rm_iwdg_get(self.mcu._ref, 0)
+
+    @property
+    def started(self) -> bool:
+        return bool(self.mcu._lib.rm_iwdg_get(self.mcu._ref, 1))
