@@ -1,4 +1,4 @@
-"""The Figure 11 calibration procedure on the simulated beam (robomat.calibration)."""
+"""The Figure 11 calibration procedure on the simulated beam (robomat.hardware.calibration)."""
 
 from __future__ import annotations
 
@@ -8,17 +8,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from robomat import calibration as cal_mod
-from robomat.calibration import (
+from robomat.errors import InputError
+from robomat.hardware import calibration as cal_mod
+from robomat.hardware.calibration import (
     DIRECTIONS,
     Calibration,
-    CalibrationOptions,
-    calibrate,
     tables_from_arrays,
     validate_table,
 )
-from robomat.errors import InputError
-from robomat.plant import BeamPlant, weight_tension_n
+from robomat.sim.calibration import CalibrationOptions, calibrate
+from robomat.sim.plant import BeamPlant, weight_tension_n
 
 LOAD_N = weight_tension_n(0.5)
 

@@ -1,5 +1,5 @@
-"""Corrupt calibration files: one validator (robomat.calibration.load) refuses each with one
-line naming the field, for `robomat sim --calibration` and the console's `calib upload`
+"""Corrupt calibration files: one validator (robomat.hardware.calibration.load) refuses each with
+one line naming the field, for `robomat sim --calibration` and the console's `calib upload`
 alike (issue 9: the sim path used to crash on files the console refused)."""
 
 from __future__ import annotations
@@ -12,12 +12,12 @@ from typing import Any
 
 import pytest
 
-from robomat.beamlink import Beam
-from robomat.calibration import Calibration, tables_from_arrays
 from robomat.cli import main
 from robomat.console import Console
-from robomat.ptybridge import PtyBridge, StreamEndpoint
+from robomat.hardware.beam import Beam
+from robomat.hardware.calibration import Calibration, tables_from_arrays
 from robomat.sim import Chain
+from robomat.sim.ptybridge import PtyBridge, StreamEndpoint
 
 N = 4
 

@@ -25,11 +25,11 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from robomat import validate as v
-from robomat.beamlink import Beam
 from robomat.cli import main
 from robomat.console import Console, run_commands
-from robomat.ptybridge import PtyBridge, StreamEndpoint
+from robomat.hardware.beam import Beam
 from robomat.sim import Chain
+from robomat.sim.ptybridge import PtyBridge, StreamEndpoint
 
 PORT = "/dev/robomat-no-such-port"
 
@@ -51,17 +51,17 @@ def guarded(monkeypatch: pytest.MonkeyPatch, tmp_path_factory: pytest.TempPathFa
     import robomat.bench.quality
     import robomat.bench.scaling
     import robomat.bench.sim
-    import robomat.calibration
     import robomat.commands.console
     import robomat.commands.ik
     import robomat.commands.servo
+    import robomat.sim.calibration
     import robomat.sim.serve
     import robomat.sim.shape
 
     monkeypatch.setattr(robomat.commands.ik.ik, "solve", tripwire("ik.solve"))
     monkeypatch.setattr(robomat.sim.shape, "BeamSim", tripwire("BeamSim"))
     monkeypatch.setattr(robomat.sim.serve, "serve_pty", tripwire("serve_pty"))
-    monkeypatch.setattr(robomat.calibration, "calibrate", tripwire("calibrate"))
+    monkeypatch.setattr(robomat.sim.calibration, "calibrate", tripwire("calibrate"))
     monkeypatch.setattr(robomat.commands.console, "Beam", tripwire("opening the beam's port"))
     monkeypatch.setattr(robomat.commands.servo, "Rx64Bus", tripwire("opening the servo port"))
     monkeypatch.setattr(robomat.bench.quality, "measure", tripwire("bench quality"))

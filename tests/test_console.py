@@ -16,16 +16,18 @@ from typing import Any
 import pytest
 from simpty import sim_pty
 
-from robomat import _native, configurations
+from robomat import _native
 from robomat import console as console_mod
 from robomat import protocol as proto
-from robomat.beamlink import Beam, host_firmware_version
-from robomat.calibration import Calibration
 from robomat.cli import main
 from robomat.console import Console, Shell, run_commands
+from robomat.console import shell as console_shell
 from robomat.firmware import solve_distributed
-from robomat.ptybridge import PtyBridge, StreamEndpoint
+from robomat.hardware.beam import Beam, host_firmware_version
+from robomat.hardware.calibration import Calibration
+from robomat.reference import configurations
 from robomat.sim import Chain
+from robomat.sim.ptybridge import PtyBridge, StreamEndpoint
 
 OURS = "{}.{}.{}".format(*host_firmware_version())
 PONG = proto.MESSAGE_IDS["PONG"]
@@ -211,7 +213,7 @@ def test_unknown_and_bad_commands_are_one_line(con: Console) -> None:
 
 def test_shell_runs_piped_lines(con: Console, tmp_path: Path, served: tuple[Chain, PtyBridge],
                                 monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.setattr(console_mod, "HISTORY_FILE", tmp_path / "history")
+    monkeypatch.setattr(console_shell, "HISTORY_FILE", tmp_path / "history")
     chain, bridge = served
     ok(con, "enum")  # the link is open: a fault report from now on reaches the host
     with bridge.lock:

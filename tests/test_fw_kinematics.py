@@ -1,5 +1,5 @@
 """Fixed-point kinematics (rm_kin through robomat.firmware.kinematics) against the float
-reference (robomat.kinematics), with the bounds of issue 3 section 4.
+reference (robomat.reference.kinematics), with the bounds of issue 3 section 4.
 
 The C computes with its wire inputs: kappa and tau rounded to Q16.16, the length to Q2.30
 (``quantize_kinematics``). The arithmetic is judged against the float reference at those
@@ -16,9 +16,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from robomat import _native, configurations, ik
-from robomat import kinematics as kin
+from robomat import _native
 from robomat.firmware import kinematics as fk
+from robomat.reference import configurations, ik
+from robomat.reference import kinematics as kin
 
 Q16 = 1 << 16
 Q30 = 1 << 30

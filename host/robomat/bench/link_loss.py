@@ -16,18 +16,19 @@ from typing import Any
 
 import numpy as np
 
-from .. import calibration as calib
-from .. import configurations
 from ..errors import RobomatError
-from ..plant import BeamPlant
+from ..hardware import calibration as calib
+from ..reference import configurations
+from ..sim import calibration as sim_calib
 from ..sim.links import LinkFaults
+from ..sim.plant import BeamPlant
 
 LENGTH_M = 0.05
 
 
 def calibration_for(n: int, seed: int = 0) -> calib.Calibration:
     """The lab's calibration of the beam built with ``seed`` (made once per beam)."""
-    return calib.calibrate(BeamPlant(n, seed=seed))
+    return sim_calib.calibrate(BeamPlant(n, seed=seed))
 
 
 def lossy_run(n: int, p: float, seed: int, cal: calib.Calibration, bus: str = "uart",

@@ -28,7 +28,7 @@ API (the lead's plant / shape-change code builds on this)
 
     host side: ``host_stream`` is the host's end of the UART to node 0 (``write`` puts
     bytes on the wire at ``now_us``, ``read`` / ``in_waiting`` return what node 0 sent).
-    ``beam`` is a :class:`robomat.beamlink.Beam` on it whose clock is the simulated time
+    ``beam`` is a :class:`robomat.hardware.beam.Beam` on it whose clock is the simulated time
     (its waits run the chain), the one host API, the same as for a real beam; it keeps a
     ``journal`` of every message. :func:`solve` composes ``Beam.goal`` with the chain's
     wire counters into a :class:`SolveResult`. With ``host="raw"`` there is no ``beam``:
@@ -56,20 +56,21 @@ from typing import Any
 
 import numpy as np
 
-from .. import ik
+from .. import facts
 from .. import protocol as P
 from .._native import load
-from ..beamlink import HOST, NODE_FAULTS, Beam, ChainFault
 from ..errors import InputError, LinkError
 from ..firmware import timing
+from ..hardware.beam import HOST, NODE_FAULTS, Beam, ChainFault
+from ..reference import ik
 from .links import LinkFaults, Wire, split_frames
 
 __all__ = ["HOST", "NODE_FAULTS", "Chain", "ChainFault", "SimClock", "SolveResult",
            "SimTimeout", "solve"]
 
 Q16 = float(1 << 16)
-#: rm_link's counters, from the C struct itself (a list here would drift from rm_link.h).
-LINK_STAT_FIELDS = tuple(name for name, _ in load().ffi.typeof("rm_link_stats_t").fields)
+#: rm_link's counters (shared/facts.json, which rm_link_stats_t is generated from).
+LINK_STAT_FIELDS = facts.LINK_STAT_FIELDS
 _TX_MAX = 512
 #: The transmit FIFO of the host's USB-UART adapter (an FT232R's is 256 bytes): what the
 #: host can have queued toward node 0 beyond the line rate (robomat sim --pty).
@@ -106,7 +107,7 @@ class SolveResult:
 
 
 class SimClock:
-    """The simulated time as a :class:`robomat.beamlink.Clock`: sleeping runs the chain,
+    """The simulated time as a :class:`robomat.hardware.beam.Clock`: sleeping runs the chain,
     and ends early when bytes reach the host (the client has something to read)."""
 
     def __init__(self, chain: Chain) -> None:
@@ -534,7 +535,7 @@ def solve(chain: Chain, goal: Any, length: float | None = None, window: int = 3,
           planar: bool = False, position_only: bool = False,
           timeout_s: float | None = None, **options: Any) -> SolveResult:
     """Solve the IK on the simulated nodes for a 4x4 goal pose, from their committed
-    values: ``chain.beam``'s IK_CONFIG and :meth:`~robomat.beamlink.Beam.goal` (the one
+    values: ``chain.beam``'s IK_CONFIG and :meth:`~robomat.hardware.beam.Beam.goal` (the one
     request path), with what the chain counted on its wires meanwhile.
 
     ``length`` defaults to ``chain.length_m``; status "aborted" when a node broke the
@@ -551,7 +552,7 @@ def solve(chain: Chain, goal: Any, length: float | None = None, window: int = 3,
     g = np.asarray(goal, dtype=float)
     if g.shape != (4, 4) or not np.all(np.isfinite(g)):
         raise InputError("goal must be a finite 4x4 pose")
-    from ..beamlink import ik_config_fields
+    from ..hardware.beam import ik_config_fields
 
     max_sweeps = ik_config_fields(length, min(window, chain.n), **options)["max_sweeps"]
     quat, pos = ik.pose_to_wire(g)

@@ -3,10 +3,10 @@
 :class:`BeamSim` couples three simulations that each stand in for a piece of hardware:
 
 * the N C nodes on their links (:class:`robomat.sim.chain.Chain`: UART chain or CAN bus),
-* the physical beam (:class:`robomat.plant.BeamPlant`: heat, modulus, curvature, the NTC
+* the physical beam (:class:`robomat.sim.plant.BeamPlant`: heat, modulus, curvature, the NTC
   divider seen by each node's ADC),
-* the two tendons on simulated RX-64 servos (:class:`robomat.tendon.TendonPair`), driven
-  through the same :class:`~robomat.tendon.TendonController` interface as real servos.
+* the two tendons on simulated RX-64 servos (:func:`robomat.sim.tendon.simulated_pair`), driven
+  through the same :class:`~robomat.hardware.tendon.TendonController` interface as real servos.
 
 Every ``couple_s`` of simulated time the plant advances with the duty each node's PWM
 applies and the tension each tendon holds, and each node's ADC gets the plant's noisy
@@ -34,12 +34,12 @@ from typing import Any
 
 import numpy as np
 
-from .. import calibration as calib
-from .. import kinematics as kin
-from ..beamlink import ERROR_NAMES, NEIGHBOUR_RESET, Beam, NodeRefused
+from .. import facts
 from ..errors import InputError, LinkError, NodeFault, RobomatError
-from ..plant import BeamPlant, weight_tension_n
-from ..tendon import TendonPair
+from ..hardware import calibration as calib
+from ..hardware.beam import NEIGHBOUR_RESET, Beam, NodeRefused
+from ..reference import kinematics as kin
+from . import calibration as sim_calib
 from .chain import (
     HOST,
     NODE_FAULTS,
@@ -48,16 +48,24 @@ from .chain import (
     SolveResult,
     solve,
 )
+from .plant import BeamPlant, weight_tension_n
+from .tendon import simulated_pair
 
 DIRECTIONS = (("positive", 1, 0), ("negative", -1, 1))   # (phase, sign, table index)
 CALIB_DIRECTIONS = {index: name for name, _, index in DIRECTIONS}
-#: FAULT_REPORT codes: the heater's (rm_heater.h) and the node's (shared/protocol.json).
-FAULT_NAMES = {1: "over-temperature (MAXTEMP)", 2: "thermistor open", 3: "thermistor shorted",
-               4: "stale temperature reading", 5: "no temperature rise after a setpoint",
-               6: "thermal runaway", 7: "heater refresh deadline missed",
-               8: "neighbour stopped answering", 9: "neighbour reset",
-               10: "heater power implausible for the reading (sensor detached?)",
-               11: "thermistor reading stuck while heating"}
+#: FAULT_REPORT codes, keyed on the heater's and the node's enums (shared/facts.json).
+FAULT_NAMES = {facts.HeaterFault.MAXTEMP: "over-temperature (MAXTEMP)",
+               facts.HeaterFault.SENSOR_OPEN: "thermistor open",
+               facts.HeaterFault.SENSOR_SHORT: "thermistor shorted",
+               facts.HeaterFault.SENSOR_STALE: "stale temperature reading",
+               facts.HeaterFault.WATCH: "no temperature rise after a setpoint",
+               facts.HeaterFault.RUNAWAY: "thermal runaway",
+               facts.HeaterFault.DEADLINE: "heater refresh deadline missed",
+               facts.NodeFault.NEIGHBOUR_LOST: "neighbour stopped answering",
+               facts.NodeFault.NEIGHBOUR_RESET: "neighbour reset",
+               facts.HeaterFault.HEATER_POWER: "heater power implausible for the reading "
+                                               "(sensor detached?)",
+               facts.HeaterFault.SENSOR_STUCK: "thermistor reading stuck while heating"}
 
 
 def describe_fault(fields: dict[str, Any], during: str = "") -> str:
@@ -66,7 +74,7 @@ def describe_fault(fields: dict[str, Any], during: str = "") -> str:
     what = FAULT_NAMES.get(code, f"fault code {code}")
     node = fields.get("node")
     when = f" during {during}" if during else ""
-    if code in (8, 9):
+    if code in (facts.NodeFault.NEIGHBOUR_LOST, facts.NodeFault.NEIGHBOUR_RESET):
         return (f"{node_name(int(fields.get('value', 0)))} {what.replace('neighbour ', '')} "
                 f"(noticed by {node_name(int(node or 0))}{when})")
     return f"node {node}: {what} (value {fields.get('value')}){when}"
@@ -104,7 +112,7 @@ def describe_links(totals: dict[str, int], injected: dict[str, int]) -> str:
 #: Attempts at one calibration table (see BeamSim._upload_table).
 UPLOAD_TRIES = 3
 #: The node's answer to an incomplete upload (read from rm_err.h, not typed again).
-RM_ERR_INVAL = next(code for code, name in ERROR_NAMES.items() if name == "RM_ERR_INVAL")
+RM_ERR_INVAL = int(facts.Err.INVAL)
 
 
 class RunFailure(NodeFault):
@@ -179,8 +187,8 @@ class BeamSim:
         # A 30 mm spool: 4.9 N is then 28 load units of the RX-64's 1023 (10 mm: 9), so the
         # servo can regulate the calibration load to a few per cent. The tendon control
         # loop polls at the coupling period: its servos advance with the plant.
-        self.tendons = TendonPair.simulated(advance=self.advance, spool_radius_m=0.03,
-                                            tolerance_raw=2, poll_s=self.options.couple_s)
+        self.tendons = simulated_pair(advance=self.advance, spool_radius_m=0.03,
+                                      tolerance_raw=2, poll_s=self.options.couple_s)
         self._next_couple_us = 0
         self._couple_us = int(round(self.options.couple_s * 1e6))
         self.history_t_s: list[float] = []
@@ -339,8 +347,8 @@ class BeamSim:
         """Calibrate a twin of the plant (same seed: the same build), as done in the lab
         before the run; the beam itself stays straight and cold."""
         self._say("calibrating a twin of the beam (Figure 11 procedure, 500 g load)")
-        return calib.calibrate(BeamPlant(self.n, seed=self.seed),
-                               calib.CalibrationOptions(load_kg=self.options.load_kg))
+        return sim_calib.calibrate(BeamPlant(self.n, seed=self.seed),
+                                   sim_calib.CalibrationOptions(load_kg=self.options.load_kg))
 
     def upload(self, cal: calib.Calibration) -> dict[str, int]:
         if cal.n != self.n:
