@@ -27,7 +27,9 @@ from ...paths import build_dir
 
 __all__ = ["Clock", "NativeChip", "Registers", "native_available"]
 
-_SRC = Path(__file__).with_name("uc_clock.c")
+# the native wake: uc_clock.c (clock, queue, run loop), uc_nvic.c, uc_periph.c, uc_chip.h
+_SRCS = tuple(Path(__file__).with_name(f"uc_{part}.c") for part in ("clock", "nvic", "periph"))
+_HEADER = Path(__file__).with_name("uc_chip.h")
 # uc_clock.c's RUN_* results of a run and ERR_* kinds (info[0] with RUN_ERROR)
 RUN_PY_EVENT, RUN_RESET, RUN_ERROR, RUN_HARDFAULT, RUN_LOCKUP = 1, 2, 3, 4, 5
 ERR_PYTHON, ERR_UNIMPLEMENTED, ERR_RETURN_THREAD, ERR_RETURN_PSP, ERR_FRAME = 1, 2, 3, 4, 5
@@ -36,7 +38,7 @@ _E7FE = 0xE7FE
 
 
 class _Chip(ctypes.Structure):
-    """The prefix of uc_clock.c's rm_chip_t that Python reads and writes (same order)."""
+    """The prefix of uc_chip.h's rm_chip_t that Python reads and writes (same order)."""
 
     _fields_ = [("cycles", ctypes.c_uint64), ("executed", ctypes.c_uint64),
                 ("stop_cycles", ctypes.c_uint64), ("stopped", ctypes.c_uint32),
@@ -85,7 +87,7 @@ def _native() -> ctypes.CDLL | None:
     if _lib is None:
         _lib = False
         if os.environ.get("ROBOMAT_IMAGE_PY_CLOCK") != "1":
-            src = _SRC.read_bytes()
+            src = b"".join(p.read_bytes() for p in (*_SRCS, _HEADER))
             out = build_dir() / "image" / f"uc_clock-{hashlib.sha256(src).hexdigest()[:12]}.so"
             cc = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
             try:
@@ -93,7 +95,8 @@ def _native() -> ctypes.CDLL | None:
                     out.parent.mkdir(parents=True, exist_ok=True)
                     tmp = out.with_suffix(f".{os.getpid()}.tmp")
                     subprocess.run([cc, "-O2", "-std=c99", "-shared", "-fPIC", "-o",
-                                    str(tmp), str(_SRC)], check=True, capture_output=True)
+                                    str(tmp), *map(str, _SRCS)], check=True,
+                                   capture_output=True)
                     tmp.replace(out)  # atomic: parallel test workers may race here
                 if out.exists():
                     lib = ctypes.CDLL(str(out))
