@@ -160,7 +160,7 @@ fw-qemu-test: $(FW_QEMU_ELFS)
 	done; exit $$status
 
 # ---- Flashing: robomat flash over the ROM UART bootloader, openocd over SWD ----
-# robomat flash (host/robomat/flashing.py) is our own AN3155 client on pyserial: it runs
+# robomat flash (host/robomat/hardware/flashing.py) is our own AN3155 client on pyserial: it runs
 # from .venv, so flashing needs no system package (issue 9; why not stm32flash or
 # stm32loader: docs/board.md). FLASH_GPIO uses stm32flash's -i syntax; FLASH_TIMEOUT is
 # the wait for each bootloader reply in seconds.

@@ -1,4 +1,5 @@
-/* rm_ik.c - the distributed IK node step (mirrors robomat.ik.Node; formats in rm_ik.h). */
+/* rm_ik.c - the distributed IK node step (mirrors robomat.reference.ik.Node; formats in
+ * rm_ik.h). */
 #include "rm_ik_internal.h"
 
 #define DEFAULT_POS_TOL_Q28 268435 /* 1e-3 of the beam length */

@@ -1,9 +1,9 @@
 /*
  * rm_ik.h - one element's share of the distributed inverse kinematics (fixed point).
  *
- * The same algorithm as robomat.ik (class Node, _solve_window, _constrained_step), step for
- * step: a window of m <= 3 elements solves the 2m-DOF damped least-squares problem for the
- * tip with the prefix (pose before the window, from the base side) and the suffix (pose
+ * The same algorithm as robomat.reference.ik (class Node, _solve_window, _constrained_step),
+ * step for step: a window of m <= 3 elements solves the 2m-DOF damped least-squares problem
+ * for the tip with the prefix (pose before the window, from the base side) and the suffix (pose
  * after it, from the tip side) fixed: at most local_iterations Levenberg-Marquardt steps,
  * damping halved on success (not below DAMPING_MIN) and quadrupled on failure (up to
  * WINDOW_DAMPING_MAX), one active-set pass for elements at the bend limit, the step

@@ -1,6 +1,7 @@
 /* rm_ik_window.c - the window solve of one IK node step: the window's Jacobian, the damped
- * least-squares step with its limits, the trial measurement (robomat.ik._solve_window;
- * formats in rm_ik.h). rm_ik.c holds the node's setup, messages and stall rule. */
+ * least-squares step with its limits, the trial measurement (robomat.reference.ik's
+ * Node._solve_window; formats in rm_ik.h). rm_ik.c holds the node's setup, messages and
+ * stall rule. */
 #include "rm_ik_internal.h"
 
 #define FZ_SERIES_LIMIT_Q28 (1 << 27) /* |theta| <= 0.5 rad: series for sinc'(theta) */

@@ -1,6 +1,6 @@
 /*
  * rm_link.c - framing, streaming parser and go-back-N reliability of one UART port.
- * The contract is in rm_link.h; host/robomat/protocol.py mirrors it line for line.
+ * The contract is in rm_link.h; host/robomat/protocol/link.py mirrors it line for line.
  */
 #include "rm_link.h"
 

@@ -15,7 +15,7 @@
  *                node or broadcast (a broadcast is also forwarded), else forwarded toward
  *                dst; replies go to RM_DST_HOST, out of node 0's base port.
  *   IK           IK_GOAL travels to the tip, the tip starts the backward pass, node 0 runs
- *                the forward passes and decides after each backward pass (robomat.ik's
+ *                the forward passes and decides after each backward pass (robomat.reference.ik's
  *                rules), then sends IK_STATUS. The forward pass commits each node's value.
  *   heater       every RM_NODE_CONTROL_TICKS ticks: ADC -> heater safety -> PID; every
  *                tick the PWM refresh. The temperature target comes from the curvature

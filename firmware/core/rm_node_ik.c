@@ -107,7 +107,7 @@ static RM_NOINLINE void send_suffix(rm_node_t *node, uint32_t error_q24, uint8_t
 }
 
 /*
- * Node 0's verdict after a backward pass of sweep >= 1 (robomat.ik._solve_distributed):
+ * Node 0's verdict after a backward pass of sweep >= 1 (robomat.reference.ik._solve_distributed):
  * converged when the tip met the goal; else a stall with no escape left (rm_ik's stall
  * rule, which every node keeps from the errors it sees: no 1e-4 relative progress on the
  * best error for stall_sweeps sweeps, escaped by mirroring the bends at most
