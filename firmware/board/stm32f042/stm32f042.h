@@ -74,6 +74,22 @@ typedef struct rm_reg_block {
 #define FLASH_ACR             RM_REG(FLASH_R_BASE, 0x00u)
 #define FLASH_ACR_LATENCY_1WS 0x1u        /* one wait state: 24 MHz < SYSCLK <= 48 MHz */
 #define FLASH_ACR_PRFTBE      (1u << 4)   /* prefetch buffer enable */
+#define FLASH_KEYR            RM_REG(FLASH_R_BASE, 0x04u)
+#define FLASH_SR              RM_REG(FLASH_R_BASE, 0x0Cu)
+#define FLASH_CR              RM_REG(FLASH_R_BASE, 0x10u)
+#define FLASH_AR              RM_REG(FLASH_R_BASE, 0x14u)
+#define FLASH_KEY1            0x45670123u /* KEYR unlock sequence (RM0091 3.2.2) */
+#define FLASH_KEY2            0xCDEF89ABu
+#define FLASH_SR_BSY          (1u << 0)
+#define FLASH_SR_PGERR        (1u << 2)   /* programming a half-word that is not erased */
+#define FLASH_SR_WRPRTERR     (1u << 4)   /* write to a write-protected page */
+#define FLASH_SR_EOP          (1u << 5)   /* end of operation; rc_w1 */
+#define FLASH_CR_PG           (1u << 0)
+#define FLASH_CR_PER          (1u << 1)
+#define FLASH_CR_STRT         (1u << 6)
+#define FLASH_CR_LOCK         (1u << 7)
+#define FLASH_PAGE_BYTES      1024u
+#define FLASH_SIZE_BYTES      32768u      /* STM32F042x6 */
 
 /* ---- SYSCFG (RM0091 9.1.1) ---- */
 #define SYSCFG_CFGR1          RM_REG(SYSCFG_BASE, 0x00u)
