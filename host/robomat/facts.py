@@ -212,4 +212,11 @@ MESSAGES: dict[str, Message] = {
     "TELEMETRY_REQUEST": Message(25, True, "tip", "on_request"),
     "STATUS_REQUEST": Message(26, False, "tip", "send_summary"),
     "STATUS_SUMMARY": Message(27, False, "base", "send_summary"),
+    "BOOT_ENTER": Message(40, True, "tip", "on_request"),
+    "BOOT_QUERY": Message(41, True, "tip", "bootloader"),
+    "BOOT_INFO": Message(42, True, "base", "host"),
+    "BOOT_BEGIN": Message(43, True, "tip", "bootloader"),
+    "BOOT_DATA": Message(44, True, "tip", "bootloader"),
+    "BOOT_STATUS": Message(45, True, "base", "host"),
+    "BOOT_RUN": Message(46, True, "tip", "bootloader"),
 }
