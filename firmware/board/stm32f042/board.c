@@ -21,6 +21,9 @@ typedef char rm_board_ring_pow2_check[
 #define PIN_BASE_RX 10u
 #define AF1 1u
 
+/* rm_board_sleep_until sleeps only for deadlines further ahead than this. */
+#define SLEEP_MARGIN_US 2
+
 /* Busy-waits are bounded: at most this many reads of the status register. */
 #define WAIT_SPINS 100000u
 
@@ -294,12 +297,16 @@ void rm_board_watchdog_start(void)
 void rm_board_sleep_until(rm_board_t *board, uint32_t wake_us)
 {
     __asm volatile("cpsid i" ::: "memory");
+    /* CC1IF is set when CNT reaches CCR1: a deadline CNT already passed would match only
+     * 2^32 us later, so it is not written at all (not even cancelled: a stale compare
+     * event piles up in the timer). SLEEP_MARGIN_US covers the few instructions between
+     * this check and the CCR1 write. */
     if (board->uart[RM_PORT_BASE].rx_in == board->uart[RM_PORT_BASE].rx_out
-        && board->uart[RM_PORT_TIP].rx_in == board->uart[RM_PORT_TIP].rx_out) {
+        && board->uart[RM_PORT_TIP].rx_in == board->uart[RM_PORT_TIP].rx_out
+        && (int32_t)(wake_us - TIM_CNT(TIM2_BASE)) > SLEEP_MARGIN_US) {
         TIM_CCR1(TIM2_BASE) = wake_us;
         TIM_SR(TIM2_BASE) = ~TIM_SR_CC1IF;
-        /* CC1IF is set when CNT reaches CCR1: a time already passed would never match */
-        if ((int32_t)(TIM_CNT(TIM2_BASE) - wake_us) < 0) __asm volatile("wfi" ::: "memory");
+        __asm volatile("wfi" ::: "memory");
     }
     __asm volatile("cpsie i" ::: "memory");
 }
