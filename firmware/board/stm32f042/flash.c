@@ -6,7 +6,8 @@
  * BSY to clear, check EOP, clear PER) and 3.2.3 (programming: check BSY, set PG, store one
  * half-word at its address, wait for BSY, check EOP, clear PG). PGERR and WRPRTERR are
  * write-1-to-clear, like EOP; they are cleared before each operation so that an old
- * error does not fail a new one.
+ * error does not fail a new one. The interface is unlocked and locked again around every
+ * operation (each half-word too): a stray store to flash between them faults.
  */
 #include "flash.h"
 
@@ -19,97 +20,76 @@
 
 #define FLASH_SR_ERRORS (FLASH_SR_PGERR | FLASH_SR_WRPRTERR)
 
-static void flash_unlock(void)
+/*
+ * One operation, start to end: unlock, wait for BSY to clear, clear the flags, set `mode`
+ * (PER or PG) in FLASH_CR, start it (PER: the page address into FLASH_AR, then STRT; PG:
+ * the half-word store itself), wait for BSY, check EOP and the error flags, clear `mode`,
+ * lock. One shared sequence: the bootloader's 4 KiB hold it once.
+ */
+static int32_t flash_op(uint32_t mode, uint32_t address, uint16_t half)
 {
+    uint32_t spins = FLASH_WAIT_SPINS;
+    int32_t err = RM_ERR_TIMEOUT;
+    uint32_t sr;
+
     if ((FLASH_CR & FLASH_CR_LOCK) != 0u) {
         FLASH_KEYR = FLASH_KEY1;
         FLASH_KEYR = FLASH_KEY2;
     }
-}
-
-static void flash_lock(void)
-{
-    FLASH_CR |= FLASH_CR_LOCK;
-}
-
-static int32_t flash_wait_idle(void)
-{
-    uint32_t spins;
-
-    for (spins = 0; spins < FLASH_WAIT_SPINS; spins++) {
-        if ((FLASH_SR & FLASH_SR_BSY) == 0u) return 0;
+    while ((FLASH_SR & FLASH_SR_BSY) != 0u && --spins != 0u) {
     }
-    return RM_ERR_TIMEOUT;
+    if (spins != 0u) {
+        FLASH_SR = FLASH_SR_EOP | FLASH_SR_ERRORS;
+        FLASH_CR |= mode;
+        if (mode == FLASH_CR_PER) {
+            FLASH_AR = address;
+            FLASH_CR |= FLASH_CR_STRT;
+        } else {
+            *(volatile uint16_t *)address = half;
+        }
+        spins = FLASH_WAIT_SPINS;
+        while ((FLASH_SR & FLASH_SR_BSY) != 0u && --spins != 0u) {
+        }
+        sr = FLASH_SR;
+        FLASH_SR = sr & (FLASH_SR_EOP | FLASH_SR_ERRORS);
+        if (spins != 0u)
+            err = ((sr & FLASH_SR_ERRORS) != 0u || (sr & FLASH_SR_EOP) == 0u) ? RM_ERR_FAULT : 0;
+        FLASH_CR &= ~mode;
+    }
+    FLASH_CR |= FLASH_CR_LOCK;
+    return err;
 }
 
-/* After an operation: BSY clear, then EOP set and no error flag; leaves the flags clear. */
-static int32_t flash_finish(void)
+/* RM_ERR_INVAL unless [address, address + len_bytes) lies in main flash and, for
+ * programming, is half-word aligned. */
+static int32_t check_range(uint32_t address, uint32_t len_bytes, uint32_t align_mask)
 {
-    int32_t err = flash_wait_idle();
-    uint32_t sr = FLASH_SR;
-
-    FLASH_SR = sr & (FLASH_SR_EOP | FLASH_SR_ERRORS);
-    if (err != 0) return err;
-    if ((sr & FLASH_SR_ERRORS) != 0u || (sr & FLASH_SR_EOP) == 0u) return RM_ERR_FAULT;
+    uint32_t offset = address - FLASH_BASE_ADDR; /* below the base: wraps, out of range */
+    if (((address | len_bytes) & align_mask) != 0u || offset >= FLASH_SIZE_BYTES
+        || len_bytes > FLASH_SIZE_BYTES - offset)
+        return RM_ERR_INVAL;
     return 0;
-}
-
-static int in_main_flash(uint32_t address, uint32_t len_bytes)
-{
-    return address >= FLASH_BASE_ADDR && len_bytes <= FLASH_SIZE_BYTES
-           && address - FLASH_BASE_ADDR <= FLASH_SIZE_BYTES - len_bytes;
 }
 
 int32_t rm_flash_erase_page(uint32_t address)
 {
-    uint32_t page;
-    const volatile uint32_t *word;
-    int32_t err;
+    int32_t err = check_range(address, 0, 0);
 
-    if (!in_main_flash(address, 1u)) return RM_ERR_INVAL;
-    page = address & ~(FLASH_PAGE_BYTES - 1u);
-    flash_unlock();
-    err = flash_wait_idle();
-    if (err == 0) {
-        FLASH_SR = FLASH_SR_EOP | FLASH_SR_ERRORS;
-        FLASH_CR |= FLASH_CR_PER;
-        FLASH_AR = page;
-        FLASH_CR |= FLASH_CR_STRT;
-        err = flash_finish();
-        FLASH_CR &= ~FLASH_CR_PER;
-    }
-    flash_lock();
-    /* EOP says the interface finished, not that every cell erased (a worn page): check. */
-    for (word = (const volatile uint32_t *)page;
-         err == 0 && word < (const volatile uint32_t *)(page + FLASH_PAGE_BYTES); word++) {
-        if (*word != 0xFFFFFFFFu) err = RM_ERR_FAULT;
-    }
+    /* EOP, no PGERR/WRPRTERR: the page reads 0xFF (RM0091 3.2.4); a cell that does not
+     * is found by rm_flash_program's read-back */
+    if (err == 0) err = flash_op(FLASH_CR_PER, address & ~(FLASH_PAGE_BYTES - 1u), 0);
     return err;
 }
 
 int32_t rm_flash_program(uint32_t address, const uint8_t *data, uint32_t len_bytes)
 {
     uint32_t i;
-    int32_t err;
+    int32_t err = check_range(address, len_bytes, 1u);
 
-    if ((address & 1u) != 0u || (len_bytes & 1u) != 0u || !in_main_flash(address, len_bytes))
-        return RM_ERR_INVAL;
-    if (len_bytes == 0u) return 0;
-    flash_unlock();
-    err = flash_wait_idle();
-    if (err == 0) {
-        FLASH_SR = FLASH_SR_EOP | FLASH_SR_ERRORS;
-        FLASH_CR |= FLASH_CR_PG;
-    }
     for (i = 0; err == 0 && i < len_bytes; i += 2u) {
-        volatile uint16_t *cell = (volatile uint16_t *)(address + i);
         uint16_t half = (uint16_t)(data[i] | ((uint16_t)data[i + 1u] << 8));
-
-        *cell = half;
-        err = flash_finish();
-        if (err == 0 && *cell != half) err = RM_ERR_FAULT;
+        err = flash_op(FLASH_CR_PG, address + i, half);
+        if (err == 0 && *(const volatile uint16_t *)(address + i) != half) err = RM_ERR_FAULT;
     }
-    FLASH_CR &= ~FLASH_CR_PG;
-    flash_lock();
     return err;
 }

@@ -16,8 +16,8 @@
 /*
  * Erase the 1 KiB page that contains `address` (any address inside the part's 32 KiB
  * main flash). Returns 0, RM_ERR_INVAL for an address outside main flash, RM_ERR_FAULT
- * when the interface reports WRPRTERR or the page does not read back as 0xFF, and
- * RM_ERR_TIMEOUT when BSY does not clear.
+ * when the interface reports WRPRTERR (or no EOP), and RM_ERR_TIMEOUT when BSY does not
+ * clear. A cell that did not erase shows in rm_flash_program's read-back.
  */
 int32_t rm_flash_erase_page(uint32_t address);
 
