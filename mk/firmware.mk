@@ -20,6 +20,10 @@ FW_DIR := $(BUILD)/fw
 FW_OBJ := $(FW_DIR)/obj
 FW_GEN := $(BUILD)/gen
 FW_ELF := $(FW_DIR)/robomat.elf
+# The application alone (at 0x08001000, what `robomat flash --chain` sends) and the whole
+# flash as `make flash` writes it over the ROM bootloader: the chain bootloader, 0xFF up
+# to 0x08001000, the application (mk/boot.mk builds the bootloader).
+FW_APP_BIN := $(FW_DIR)/robomat-app.bin
 FW_BIN := $(FW_DIR)/robomat.bin
 FW_HEX := $(FW_DIR)/robomat.hex
 FW_MAP := $(FW_DIR)/robomat.map
@@ -31,7 +35,9 @@ FW_LDSCRIPT := $(FW_BOARD_DIR)/stm32f042f6.ld
 # stack 1 KiB of the part's 6 KiB (issue 3). docs/board.md has the measured figures and
 # where the bytes go; override one for an experiment: make firmware FW_..._BUDGET=
 FW_FLASH_BUDGET ?= 24576
-FW_RAM_BUDGET ?= 2048
+# 2 KiB plus exactly the SRAM copy of the vector table (0xC0 = 192 B): the M0 has no VTOR,
+# so the application behind the bootloader takes its vectors from SRAM (startup.c).
+FW_RAM_BUDGET ?= 2240
 FW_STACK_BUDGET ?= 1024
 
 FW_CORE_SRCS = $(sort $(wildcard firmware/core/*.c))
@@ -72,9 +78,9 @@ FW_ALL_ELF := $(FW_DIR)/robomat-all.elf
 
 TEST_DEPS += firmware
 
-firmware: fw-toolchain $(FW_BIN) $(FW_HEX) $(FW_ALL_ELF)
-	@$(PY) tools/check_budgets.py --elf $(FW_ELF) --bin $(FW_BIN) --objdir $(FW_OBJ) \
-	    --all-elf $(FW_ALL_ELF) \
+firmware: fw-toolchain $(FW_BIN) $(FW_HEX) $(FW_ALL_ELF) boot-budget
+	@$(PY) tools/check_budgets.py --elf $(FW_ELF) --bin $(FW_APP_BIN) --objdir $(FW_OBJ) \
+	    --all-elf $(FW_ALL_ELF) --flash-base 0x08001000 \
 	    --flash-budget $(FW_FLASH_BUDGET) --ram-budget $(FW_RAM_BUDGET) \
 	    --stack-budget $(FW_STACK_BUDGET) --prefix $(ARM_PREFIX) \
 	    --report $(FW_DIR)/budget.json
@@ -110,8 +116,11 @@ $(FW_DIR)/objects.txt: FORCE_FW_OBJLIST
 	@echo '$(FW_OBJS)' | cmp -s - $@ || echo '$(FW_OBJS)' > $@
 .PHONY: FORCE_FW_OBJLIST
 
-$(FW_ELF): $(FW_OBJS) $(FW_LDSCRIPT) $(FW_DIR)/objects.txt | fw-toolchain
-	$(ARM_CC) $(FW_LDFLAGS) -o $@ $(FW_OBJS) -lgcc
+# Linked with the CRC word unset, then tools/image_crc.py fills it in (boot_abi.h).
+$(FW_ELF): $(FW_OBJS) $(FW_LDSCRIPT) $(FW_DIR)/objects.txt tools/image_crc.py | fw-toolchain
+	$(ARM_CC) $(FW_LDFLAGS) -o $(FW_DIR)/robomat-nocrc.elf $(FW_OBJS) -lgcc
+	@$(PY) tools/image_crc.py --elf $(FW_DIR)/robomat-nocrc.elf --out $@ \
+	    --objcopy $(ARM_OBJCOPY)
 
 # Informational only: if everything does not fit the part, say so and go on.
 $(FW_ALL_ELF): $(FW_OBJS) $(FW_LDSCRIPT) $(FW_DIR)/objects.txt | fw-toolchain
@@ -120,8 +129,15 @@ $(FW_ALL_ELF): $(FW_OBJS) $(FW_LDSCRIPT) $(FW_DIR)/objects.txt | fw-toolchain
 	    && $(ARM_OBJCOPY) -O binary $@ $(@:.elf=.bin) \
 	    || { rm -f $@; echo "note: the core objects together do not link into the part" >&2; }
 
-$(FW_BIN): $(FW_ELF)
+$(FW_APP_BIN): $(FW_ELF)
 	$(ARM_OBJCOPY) -O binary $< $@
+
+# The bootloader padded with erased flash to the application's slot, then the application.
+$(FW_BIN): $(BOOT_BIN) $(FW_APP_BIN)
+	@$(PY) -c "import sys; b = open(sys.argv[1], 'rb').read(); \
+	    assert len(b) <= 4096, 'bootloader over 4 KiB'; \
+	    open(sys.argv[3], 'wb').write(b + b'\xff' * (4096 - len(b)) + open(sys.argv[2], 'rb').read())" \
+	    $(BOOT_BIN) $(FW_APP_BIN) $@
 
 $(FW_HEX): $(FW_ELF)
 	$(ARM_OBJCOPY) -O ihex $< $@

@@ -20,6 +20,7 @@ from robomat import kinematics as kin
 from robomat.paths import build_dir
 from robomat.sim import Chain, solve
 from robomat.sim.image import ImageChain, ensure_firmware
+from robomat.sim.image.elf import with_image_crc
 from robomat.sim.image.mcu import Mcu
 from robomat.sim.image.peripherals import UnimplementedRegister
 
@@ -75,7 +76,7 @@ def test_a_corrupted_window_solve_changes_the_answer_or_faults(firmware, tmp_pat
         bad = bytearray(data)
         bad[off:off + 8] = struct.pack("<4H", *([0xBF00] * 4))
         path = tmp_path / f"corrupt{k}.elf"
-        path.write_bytes(bytes(bad))
+        path.write_bytes(with_image_crc(bytes(bad)))  # or the bootloader would not start it
         chain = ImageChain(3, length_m=LENGTH, firmware=path)
         chain.beam.enumerate()
         try:

@@ -276,9 +276,9 @@ def load_functions(elf: Path, objdir: Path, prefix: str) -> tuple[Any, Any]:
     return symbols, funcs
 
 
-def analyse(elf: Path, image: bytes, objdir: Path, prefix: str) -> dict:
+def analyse(elf: Path, image: bytes, objdir: Path, prefix: str,
+            flash_base: int = 0x08000000) -> dict:
     symbols, funcs = load_functions(elf, objdir, prefix)
-    flash_base = 0x08000000
     vec = vectors(image)
     taken = address_taken(image, funcs, flash_base)
 
@@ -329,14 +329,15 @@ def analyse(elf: Path, image: bytes, objdir: Path, prefix: str) -> dict:
     }
 
 
-def core_analysis(elf: Path, image: bytes, objdir: Path, prefix: str) -> dict:
+def core_analysis(elf: Path, image: bytes, objdir: Path, prefix: str,
+                  flash_base: int = 0x08000000) -> dict:
     """Every core function as a root, in an image linked without --gc-sections.
 
     Informational: the placeholder node does not reach most of the core yet, so the shipped
     image's figures understate what the finished node will cost. This bounds it.
     """
     symbols, funcs = load_functions(elf, objdir, prefix)
-    taken = address_taken(image, funcs, 0x08000000)
+    taken = address_taken(image, funcs, flash_base)
     memo: dict[int, tuple[int, list[int]]] = {}
     deepest, problems = [], []
     for fn in funcs.values():
@@ -434,8 +435,8 @@ def render(report: dict) -> str:
     rows = [("flash (text+data)", s["flash"], b["flash"], 32768),
             ("static RAM (data+bss)", s["ram"], b["ram"], 6144),
             ("worst-case stack", st["worst_bytes"], b["stack"], None)]
-    lines = [f"firmware {report['elf']}: text {s['text']} B, data {s['data']} B, "
-             f"bss {s['bss']} B",
+    lines = [f"{report.get('label', 'firmware')} {report['elf']}: text {s['text']} B, "
+             f"data {s['data']} B, bss {s['bss']} B",
              f"  {'budget':<22}{'used':>8}{'budget':>9}{'part':>8}{'use':>7}  verdict"]
     for name, used, budget, part in rows:
         verdict = "ok" if used <= budget else "OVER BUDGET"
@@ -500,6 +501,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--stack-budget", type=int, default=1024)
     parser.add_argument("--prefix", default="arm-none-eabi-")
     parser.add_argument("--report", type=Path, help="write the figures as JSON here")
+    parser.add_argument("--flash-base", type=lambda v: int(v, 0), default=0x08000000,
+                        help="where the image (and its vector table) starts")
+    parser.add_argument("--label", default="firmware",
+                        help="what the table is of (firmware, bootloader)")
     parser.add_argument("--all-elf", type=Path,
                         help="the same objects linked without --gc-sections (informational)")
     args = parser.parse_args(argv)
@@ -509,13 +514,14 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     problems: list[str] = []
     try:
-        analysis = analyse(args.elf, args.bin.read_bytes(), args.objdir, args.prefix)
+        analysis = analyse(args.elf, args.bin.read_bytes(), args.objdir, args.prefix,
+                           args.flash_base)
     except BudgetError as exc:
         analysis = {"stack": {"worst_bytes": 0, "levels": {}}, "float_helpers": [],
                     "divide_helpers": {}, "other_helpers": {}, "indirect_calls": [],
                     "address_taken": []}
         problems.append(str(exc))
-    report = {"elf": str(args.elf), "size": sizes(args.elf, args.prefix),
+    report = {"label": args.label, "elf": str(args.elf), "size": sizes(args.elf, args.prefix),
               "budgets": {"flash": args.flash_budget, "ram": args.ram_budget,
                           "stack": args.stack_budget},
               "analysis": analysis, "objects": object_sizes(args.objdir, args.prefix),
@@ -525,7 +531,7 @@ def main(argv: list[str] | None = None) -> int:
     all_bin = args.all_elf.with_suffix(".bin") if args.all_elf else None
     if args.all_elf and args.all_elf.exists() and all_bin and all_bin.exists():
         report["core_all"] = core_analysis(args.all_elf, all_bin.read_bytes(), args.objdir,
-                                           args.prefix)
+                                           args.prefix, args.flash_base)
     s = report["size"]
     if s["flash"] > args.flash_budget:
         problems.append(f"flash {s['flash']} B exceeds the budget of {args.flash_budget} B "

@@ -115,6 +115,7 @@ typedef struct rm_node {
     uint8_t ik_pending;     /* IK step left for after the payload's handler (rm_node.c) */
     uint8_t seen[2];        /* per port: a payload arrived since init: there is a neighbour */
     uint8_t lost[2];        /* per port: reported lost; cleared by the next payload */
+    uint8_t boot_wait;      /* BOOT_ENTER: ticks left before the restart (rm_node_boot.c) */
     uint16_t index;         /* RM_NODE_INDEX_NONE before enumeration */
     uint16_t n;             /* nodes in the chain, 0 = unknown */
     uint16_t ik_sweeps;     /* sweeps of the last or running solve */

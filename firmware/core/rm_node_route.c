@@ -1,6 +1,7 @@
 /* rm_node_route.c - what arrives: routed messages (consumed, forwarded or both) and the
  * neighbour messages by kind (docs/node.md, "Routing"). */
 #include "rm_node_internal.h"
+#include "rm_node_boot.h"
 
 #include "rm_version.h"
 
@@ -48,6 +49,9 @@ static void on_request(rm_node_t *node, const uint8_t *p, int unicast)
     case RM_MSG_CALIB_COMMIT:
         code = node_calib_commit(node, p);
         break;
+    case RM_MSG_BOOT_ENTER:
+        node_on_boot_enter(node);
+        return;
     case RM_MSG_CALIB_READ:
         if (p[RM_MSG_CALIB_READ_DIRECTION_AT] >= RM_CALIB_DIR_COUNT) {
             code = RM_ERR_INVAL;

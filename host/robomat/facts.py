@@ -217,6 +217,5 @@ MESSAGES: dict[str, Message] = {
     "BOOT_INFO": Message(42, True, "base", "host"),
     "BOOT_BEGIN": Message(43, True, "tip", "bootloader"),
     "BOOT_DATA": Message(44, True, "tip", "bootloader"),
-    "BOOT_STATUS": Message(45, True, "base", "host"),
-    "BOOT_RUN": Message(46, True, "tip", "bootloader"),
+    "BOOT_RUN": Message(45, True, "tip", "bootloader"),
 }

@@ -14,7 +14,10 @@ pyserial, so flashing works as soon as ``.venv`` exists. Pieces:
   a later ``--chain`` (boards behind a beam's base node) can hand it a bootloader whose
   bytes travel through the chain.
 - :func:`load_image`: the ``.bin`` with its version record checked and its size
-  against the part's flash.
+  against the part's flash. ``make firmware``'s ``robomat.bin`` is the whole flash: the
+  chain bootloader (4 KiB, padded with 0xFF) and the application behind it, so one write
+  at 0x08000000 puts both on the board (``robomat flash --chain`` sends the application
+  alone, ``robomat-app.bin``, through a beam: robomat.chainflash).
 - :func:`parse_gpio` / :func:`run_gpio`: BOOT0/NRST from the adapter's RTS/DTR, in
   stm32flash's ``-i`` syntax (so existing ``FLASH_GPIO`` settings keep working).
 
@@ -74,6 +77,8 @@ DEFAULT_TIMEOUT_S = 1.0
 #: timeout of EXTENDED ERASE's final ACK.
 ERASE_S_PER_PAGE = 0.04
 VERSION_RECORD_OFFSET = 0xC0
+#: The chain bootloader's slot at FLASH_BASE; the application follows (docs/board.md).
+BOOTLOADER_BYTES = 0x1000
 VERSION_RECORD_MAGIC = b"RMFW"
 STOPPED_HINT = "the board stopped answering: check the cable and the supply, then flash again"
 COMMAND_NACK_HINT = ("reset the board into its bootloader and flash again (if it repeats, "
@@ -145,12 +150,15 @@ def load_image(path: Path) -> Image:
     if len(data) > FLASH_BYTES:
         raise InputError(f"image {path} is {len(data)} B, larger than the STM32F042's "
                          f"{FLASH_BYTES} B of flash; check FW_FLASH_BUDGET in mk/firmware.mk")
-    end = VERSION_RECORD_OFFSET + 12
-    if data[VERSION_RECORD_OFFSET:VERSION_RECORD_OFFSET + 4] != VERSION_RECORD_MAGIC \
-            or len(data) < end:
+    # the application's record: behind the chain bootloader in make firmware's robomat.bin
+    # (the whole flash), at the start of an image linked at 0x08000000
+    for offset in (BOOTLOADER_BYTES + VERSION_RECORD_OFFSET, VERSION_RECORD_OFFSET):
+        if data[offset:offset + 4] == VERSION_RECORD_MAGIC and len(data) >= offset + 12:
+            break
+    else:
         raise InputError(f"image {path} has no robomat version record at "
                          f"0x{VERSION_RECORD_OFFSET:x} (not built by make firmware?)")
-    _, version, build_id = struct.unpack_from("<3I", data, VERSION_RECORD_OFFSET)
+    _, version, build_id = struct.unpack_from("<3I", data, offset)
     return Image(path, data, f"robomat {version >> 16}.{(version >> 8) & 0xFF}."
                              f"{version & 0xFF} build 0x{build_id:08x}")
 

@@ -5,12 +5,16 @@
  * the UART interrupts received and calls rm_node_tick every RM_NODE_TICK_US. A completed
  * tick is the loop's proof of life: it re-arms the heater deadline (board.c, SysTick) and
  * refreshes the independent watchdog, so a hung loop first loses its heater (100 ms) and
- * then resets the chip (about 0.5 s).
+ * then resets the chip (about 0.5 s). The first ticks also confirm the image to the chain
+ * bootloader, and BOOT_ENTER ends the loop with a restart into it (boot_abi.h).
  */
 #include <stdint.h>
 
 #include "board.h"
+#include "boot_abi.h"
+#include "reboot.h"
 #include "rm_node.h"
+#include "rm_node_boot.h"
 
 /* Bytes handed to rm_node_rx per call: small, so the chunk lives on the stack cheaply. */
 #define RX_CHUNK_BYTES 8u
@@ -55,6 +59,9 @@ int main(void)
             next_tick_us += RM_NODE_TICK_US;
             if ((int32_t)(now_us - next_tick_us) >= 0) next_tick_us = now_us + RM_NODE_TICK_US;
             rm_board_loop_alive(board);  /* heater deadline and watchdog */
+            /* the chain bootloader started this image on trial: it works */
+            if (node.ticks == RM_BOOT_CONFIRM_TICKS) rm_board_boot_confirm();
+            if (rm_node_boot_due(&node)) rm_board_reboot_to_bootloader();
         } else {
             /* Nothing to do until a byte or the next tick: a spinning M0 at 48 MHz draws
              * several mA, a beam of 100 elements shares one supply. */

@@ -4,12 +4,20 @@
  * The Cortex-M0 loads SP from word 0 and jumps to word 1, so the reset handler runs in
  * plain C: copy .data, zero .bss (one word loop; the board is built with -ffreestanding and
  * -fno-tree-loop-distribute-patterns, so GCC keeps it a loop instead of calling a memcpy
- * we do not link), run SYSCLK at 48 MHz from the internal 8 MHz RC and the PLL, map
- * flash at address 0 and call main().
+ * we do not link), copy the vector table to SRAM and map SRAM at address 0, run SYSCLK at
+ * 48 MHz from the internal 8 MHz RC and the PLL, and call main().
+ *
+ * The image sits at 0x08001000, behind the chain bootloader (stm32f042f6.ld). The M0 has
+ * no VTOR: it always takes exception vectors from address 0, which aliases the boot
+ * memory, the bootloader's vectors at 0x08000000 after a reset. So the application copies
+ * its own table to the bottom of SRAM and sets SYSCFG_CFGR1.MEM_MODE = 11 (RM0091 9.1.1:
+ * SRAM at 0x00000000) before it enables any interrupt.
  */
 #include <stdint.h>
 
 #include "board.h"
+#include "boot_abi.h"
+#include "clock.h"
 #include "stm32f042.h"
 
 /* Linker-script symbols (stm32f042f6.ld). */
@@ -18,6 +26,7 @@ extern uint32_t _sdata;
 extern uint32_t _edata;
 extern uint32_t _ebss;
 extern uint32_t _estack;
+extern const uint32_t __rm_image_end;
 
 int main(void);
 void Reset_Handler(void);
@@ -59,6 +68,13 @@ const rm_vector_table_t rm_vector_table = {
 };
 #undef D
 
+/* The copy at 0x20000000 that MEM_MODE = 11 aliases at address 0 (stm32f042f6.ld). */
+__attribute__((section(".ram_vectors"), used)) rm_vector_table_t rm_ram_vectors;
+
+/* Where the image ends, for the bootloader's CRC check (boot_abi.h). */
+__attribute__((section(".rm_image"), used))
+const rm_image_record_t rm_image_record = {RM_IMAGE_MAGIC, &__rm_image_end};
+
 /*
  * Any unexpected exception (HardFault included): heater off first, then wait for the
  * independent watchdog to reset the chip (or forever, if it was not started yet: the
@@ -71,36 +87,6 @@ void Default_Handler(void)
     }
 }
 
-/*
- * SYSCLK = HSI (8 MHz RC) / 2 * 12 = 48 MHz through the PLL. Not HSI48: that oscillator
- * is meant to be trimmed from USB start-of-frame packets (CRS) and is less accurate
- * untrimmed, while two neighbours' UARTs each run from their own RC oscillator.
- */
-static void clock_setup(void)
-{
-    /* One wait state and the prefetch buffer before SYSCLK exceeds 24 MHz (RM0091 3.5.1). */
-    FLASH_ACR = FLASH_ACR_PRFTBE | FLASH_ACR_LATENCY_1WS;
-    /* The PLL can only be configured while off; after the ROM bootloader's Go it may run
-     * as SYSCLK, so fall back to the HSI first (a no-op after a plain reset). */
-    RCC_CFGR &= ~RCC_CFGR_SW_MASK;
-    while ((RCC_CFGR & RCC_CFGR_SWS_MASK) != 0u) {
-    }
-    RCC_CR &= ~RCC_CR_PLLON;
-    while ((RCC_CR & RCC_CR_PLLRDY) != 0u) {
-    }
-    RCC_CFGR = (RCC_CFGR & ~(RCC_CFGR_PLLSRC_MASK | RCC_CFGR_PLLMUL_MASK | RCC_CFGR_HPRE_MASK
-                             | RCC_CFGR_PPRE_MASK))
-               | RCC_CFGR_PLLMUL12;
-    RCC_CR |= RCC_CR_PLLON;
-    /* No timeout: a part whose PLL never locks on its own RC is broken, and nothing has
-     * been switched on yet (the heater gate is an input with its pull-down). */
-    while ((RCC_CR & RCC_CR_PLLRDY) == 0u) {
-    }
-    RCC_CFGR = (RCC_CFGR & ~RCC_CFGR_SW_MASK) | RCC_CFGR_SW_PLL;
-    while ((RCC_CFGR & RCC_CFGR_SWS_MASK) != RCC_CFGR_SWS_PLL) {
-    }
-}
-
 void Reset_Handler(void)
 {
     const uint32_t *src = &_sidata;
@@ -110,12 +96,18 @@ void Reset_Handler(void)
      * copies the first part and zeroes the rest. */
     for (dst = &_sdata; dst < &_ebss; dst++) *dst = (dst < &_edata) ? *src++ : 0u;
 
-    /* After the ROM bootloader's Go command (stm32flash -g) system memory may still be
-     * mapped at 0 and the M0 has no VTOR: map flash, or interrupts would vector into ROM. */
+    /* Address 0 aliases the bootloader's vectors (or, after the ROM bootloader's Go,
+     * system memory): take this image's from SRAM instead (see the top of the file). */
+    {
+        const uint32_t *from = (const uint32_t *)&rm_vector_table;
+        uint32_t *to = (uint32_t *)&rm_ram_vectors;
+        uint32_t i;
+        for (i = 0; i < sizeof(rm_vector_table) / 4u; i++) to[i] = from[i];
+    }
     RCC_APB2ENR |= RCC_APB2ENR_SYSCFGEN;
-    SYSCFG_CFGR1 &= ~SYSCFG_CFGR1_MEM_MODE_MASK;
+    SYSCFG_CFGR1 |= SYSCFG_CFGR1_MEM_MODE_SRAM;
 
-    clock_setup();
+    rm_clock_setup();
     (void)main();
     Default_Handler();
 }

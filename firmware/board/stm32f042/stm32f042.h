@@ -94,6 +94,8 @@ typedef struct rm_reg_block {
 /* ---- SYSCFG (RM0091 9.1.1) ---- */
 #define SYSCFG_CFGR1          RM_REG(SYSCFG_BASE, 0x00u)
 #define SYSCFG_CFGR1_MEM_MODE_MASK 0x3u   /* 00: main flash mapped at 0x00000000 */
+#define SYSCFG_CFGR1_MEM_MODE_SRAM 0x3u   /* 11: SRAM mapped at 0x00000000 */
+
 
 /* ---- GPIOA (RM0091 8.4) ---- */
 #define GPIOA_MODER           RM_REG(GPIOA_BASE, 0x00u)
@@ -188,6 +190,8 @@ typedef struct rm_reg_block {
 #define SYST_CSR_TICKINT      (1u << 1)
 #define SYST_CSR_CLKSOURCE    (1u << 2)   /* 1: processor clock */
 #define NVIC_ISER             RM_REG(SCS_BASE, 0x100u)
+#define SCB_AIRCR             RM_REG(SCS_BASE + 0xD00u, 0x0Cu)
+#define SCB_AIRCR_SYSRESETREQ 0x05FA0004u /* VECTKEY | SYSRESETREQ (ARMv6-M B3.2.6) */
 
 /* IRQ numbers of the STM32F04x vector table (RM0091 table 37). */
 #define IRQ_TIM2              15u

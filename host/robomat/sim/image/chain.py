@@ -45,14 +45,25 @@ from .elf import Image, Member, load_image
 from .mcu import Mcu
 
 _NO_EVENT = (1 << 64) - 1
+#: Upper bound of the chain bootloader's CRC check of a 24 KiB application at reset
+#: (rm_crc16 bitwise: about 30 cycles a byte at 48 MHz, 15 ms; measured 17,476 B in 9 ms).
+BOOT_CHECK_S = 0.02
 
-__all__ = ["ImageChain", "default_firmware", "cached_image"]
+__all__ = ["ImageChain", "default_bootloader", "default_firmware", "cached_image"]
 
 Q16 = float(1 << 16)
 
 
 def default_firmware() -> Path:
     return build_dir() / "fw" / "robomat.elf"
+
+
+def default_bootloader(firmware: Path | str | None = None) -> Path:
+    """The chain bootloader: ``boot.elf`` beside ``firmware`` if there is one, else the one
+    ``make firmware`` builds (a test's modified application copy runs behind it)."""
+    if firmware is not None and (Path(firmware).parent / "boot.elf").exists():
+        return Path(firmware).parent / "boot.elf"
+    return build_dir() / "fw" / "boot.elf"
 
 
 @functools.lru_cache(maxsize=4)
@@ -132,8 +143,11 @@ class _StructView:
 
 
 class ImageChain(Chain):
-    """See the module docstring; the constructor takes Chain's arguments and ``firmware``
-    (an ELF path, default ``build/fw/robomat.elf``)."""
+    """See the module docstring; the constructor takes Chain's arguments, ``firmware`` (an
+    ELF path, default ``build/fw/robomat.elf``) and ``bootloader`` (default ``boot.elf``
+    beside it): every chip's flash holds both, as ``make flash`` writes them, and starts
+    in the bootloader, which starts the application. ``flash``: each chip's whole flash
+    instead (after a power cut: ``[m.flash_contents() for m in old.mcus]``)."""
 
     engine = "image"
 
@@ -142,7 +156,8 @@ class ImageChain(Chain):
                  link_faults: LinkFaults | dict[str, LinkFaults] | None = None,
                  temp_c: float = 22.0, host: str = "beam",
                  length_m: float | None = None, firmware: Path | str | None = None,
-                 boot: bool = True) -> None:
+                 boot: bool = True, bootloader: Path | str | None = None,
+                 flash: list[bytes] | None = None) -> None:
         if host not in ("beam", "raw"):
             raise InputError(f"host must be 'beam' or 'raw', got {host!r}")
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
@@ -154,8 +169,13 @@ class ImageChain(Chain):
         self.n = int(n)
         self.seed = int(seed)
         self.tick_us = int(tick_us)
-        self.image = cached_image(firmware)
-        self.build_id = self.image.build_id
+        app = cached_image(firmware)
+        self.bootloader = cached_image(bootloader if bootloader is not None
+                                       else default_bootloader(app.path))
+        self.image = app.with_bootloader(self.bootloader)
+        self.build_id = app.build_id
+        if flash is not None and len(flash) != self.n:
+            raise InputError(f"flash: need {self.n} flash contents, got {len(flash)}")
         self.now_us = 0
         self._seq = 0
         self._arrivals: list[tuple[int, int, int]] = []
@@ -173,7 +193,7 @@ class ImageChain(Chain):
         self.mcus: list[Mcu] = []
         self.first_frame_us: list[int | None] = [None] * self.n
         for i in range(self.n):
-            mcu = Mcu(self.image, f"node {i}")
+            mcu = Mcu(self.image, f"node {i}", None if flash is None else flash[i])
             mcu.adc.counts = self._room_adc
             for port, usart in ((0, mcu.usart1), (1, mcu.usart2)):
                 framer = _Framer(functools.partial(self._emit, i, port))
@@ -183,9 +203,10 @@ class ImageChain(Chain):
         self.running = np.ones(self.n, dtype=np.uint8)
         self._init_host()
         if boot:
-            # every chip through its startup and first tick: bytes sent to a USART that is
-            # not enabled yet would be lost (the link would recover, later)
-            self.run(2 * self.tick_us / 1e6)
+            # every chip through the bootloader's image check, its startup and first tick:
+            # bytes sent to a USART that is not enabled yet would be lost (the link would
+            # recover, later)
+            self.run(2 * self.tick_us / 1e6 + BOOT_CHECK_S)
 
     # ------------------------------------------------------------------ bytes out
     def _emit(self, i: int, port: int, data: bytes, start_cycle: int) -> None:

@@ -16,7 +16,10 @@ from typing import Any
 
 from elftools.elf.elffile import ELFFile
 
-__all__ = ["Image", "Member", "load_image"]
+__all__ = ["APP_BASE", "FLASH_BASE", "Image", "Member", "load_image", "with_image_crc"]
+
+FLASH_BASE = 0x08000000
+APP_BASE = 0x08001000  # behind the chain bootloader's 4 KiB (docs/board.md, "Flash map")
 
 
 @dataclass(frozen=True)
@@ -52,14 +55,52 @@ class Image:
 
     @functools.cached_property
     def build_id(self) -> int:
-        """RM_FW_BUILD_ID from the version record at 0x080000C0 (magic, version, build id)."""
-        rec = self.flash_bytes(0x08000000, 0xD0)[0xC0:0xD0]
-        return int.from_bytes(rec[8:12], "little")
+        """RM_FW_BUILD_ID from the application's version record (magic, version, build id)
+        at 0x080010C0, behind the chain bootloader (0x080000C0 in an image without one)."""
+        flash = self.flash_bytes(FLASH_BASE, APP_BASE - FLASH_BASE + 0x100)
+        for base in (APP_BASE, FLASH_BASE):
+            rec = flash[base - FLASH_BASE + 0xC0:base - FLASH_BASE + 0xD0]
+            if rec[:4] == b"RMFW":
+                return int.from_bytes(rec[8:12], "little")
+        return 0
+
+    def with_bootloader(self, boot: Image) -> Image:
+        """This application and the chain bootloader ``boot`` in one flash, as ``make
+        flash`` writes them: the application's symbols and DWARF (the chain reads its node
+        state), the bootloader's symbols under ``boot.``."""
+        symbols = dict(self.symbols)
+        symbols.update({f"boot.{k}": v for k, v in boot.symbols.items()})
+        return Image(self.path, boot.segments + self.segments, symbols, boot.entry,
+                     self._dwarf)
 
     def layout(self, type_name: str) -> dict[tuple[Any, ...], Member]:
         """Every scalar field of a typedef'd struct, by path: ``("kappa_q16",)``,
         ``("link", 1, "stats", "tx_frames")``; arrays of structs are indexed."""
         return _layout(self, type_name)
+
+
+def with_image_crc(elf_bytes: bytes) -> bytes:
+    """An application ELF (bytes) with its ``.rm_crc`` word recomputed over its loadable
+    bytes, as tools/image_crc.py does after the link: a test that patches the image's code
+    keeps the chain bootloader starting it."""
+    import io
+
+    from ...protocol import crc16
+
+    f = ELFFile(io.BytesIO(elf_bytes))
+    sec = f.get_section_by_name(".rm_crc")
+    end = sec["sh_addr"]
+    segs = [(g["p_paddr"], g.data()) for g in f.iter_segments()
+            if g["p_type"] == "PT_LOAD" and g["p_filesz"] > 0]
+    image = bytearray(b"\xff" * (end - APP_BASE))
+    for addr, data in segs:
+        if APP_BASE <= addr < end:
+            chunk = data[:end - addr]
+            image[addr - APP_BASE:addr - APP_BASE + len(chunk)] = chunk
+    out = bytearray(elf_bytes)
+    off = sec["sh_offset"]
+    out[off:off + 4] = crc16(bytes(image)).to_bytes(4, "little")
+    return bytes(out)
 
 
 def load_image(path: Path | str) -> Image:

@@ -88,7 +88,7 @@ class Mcu:
     SRAM_BASE = 0x20000000
     SRAM_BYTES = 6 * 1024
 
-    def __init__(self, image: Image, name: str = "mcu") -> None:
+    def __init__(self, image: Image, name: str = "mcu", flash: bytes | None = None) -> None:
         self.image = image
         self.name = name
         self._events: list[tuple[int, int, Callable[[], None]]] = []  # the Python queue
@@ -108,7 +108,9 @@ class Mcu:
         self._sram_mem = ctypes.create_string_buffer(self.SRAM_BYTES)
         uc.mem_map_ptr(self.FLASH_BASE, self.FLASH_BYTES, UC_PROT_ALL,
                        ctypes.addressof(self._flash_mem))
-        uc.mem_write(self.FLASH_BASE, image.flash_bytes(self.FLASH_BASE, self.FLASH_BYTES))
+        # ``flash``: the chip's whole flash as it was at a power cut (default: the image)
+        uc.mem_write(self.FLASH_BASE, flash if flash is not None
+                     else image.flash_bytes(self.FLASH_BASE, self.FLASH_BYTES))
         uc.mem_map_ptr(self.SRAM_BASE, self.SRAM_BYTES, UC_PROT_ALL,
                        ctypes.addressof(self._sram_mem))
         self.models = per.MODELS(self)
@@ -420,6 +422,10 @@ class Mcu:
                  address < self.SRAM_BASE else "not readable")
         return per.ImageError(f"{self.name}: exception {exc}: its vector at {address:#010x} "
                               f"is {where}")
+
+    def flash_contents(self) -> bytes:
+        """The whole 32 KiB of main flash as it is now (what survives a power cut)."""
+        return self.flash_read(self.FLASH_BASE, self.FLASH_BYTES)
 
     def flash_read(self, address: int, size: int) -> bytes:
         return bytes(self.uc.mem_read(address, size))
