@@ -63,7 +63,8 @@ static int has_neighbour(const rm_boot_t *boot, uint8_t port)
     return boot->link[port].stats.rx_frames != 0u;
 }
 
-/* rm_boot_can_take made sure the link has room. */
+/* Toward the tip rm_boot_can_take made sure the link has room; toward the base a full
+ * link drops the payload (see rm_boot_can_take). */
 static void put(rm_boot_t *boot, uint8_t port, const uint8_t *p, uint16_t len)
 {
     if (has_neighbour(boot, port)) (void)rm_link_send(&boot->link[port], p, len, now_of(boot));
@@ -187,18 +188,19 @@ static void on_payload(rm_boot_t *boot, uint8_t port, const uint8_t *p, uint16_t
     }
 }
 
-/* Room for what a payload of `port` may cause: the largest payload passed on to the other
- * port, and a reply to the base. Checked before every byte, since the link acknowledges a
- * frame as it delivers it and the payload must then go somewhere. */
-static int room(const rm_boot_t *boot, uint8_t port)
-{
-    /* two unacknowledged payloads of at most 59 B leave room for a third in the 128 B */
-    return !has_neighbour(boot, port) || rm_link_in_flight(&boot->link[port]) < 2u;
-}
-
+/*
+ * Flow control, toward the tip only: the base port is read while the tip link has room for
+ * the largest payload (the link acknowledges a frame as it delivers it, so the payload
+ * must then go somewhere); two unacknowledged payloads of at most 59 B leave room for a
+ * third in its 128 B. The tip port is always read, so the acknowledgements that free the
+ * tip link always get in (reading neither port while both links were full deadlocked).
+ * What travels to the host (BOOT_INFO) is dropped when the base link is full: the host
+ * asks again (BOOT_QUERY).
+ */
 int32_t rm_boot_can_take(const rm_boot_t *boot, uint8_t port)
 {
-    return room(boot, (uint8_t)(port ^ 1u)) && room(boot, RM_PORT_BASE);
+    return port == RM_PORT_TIP || !has_neighbour(boot, RM_PORT_TIP)
+           || rm_link_in_flight(&boot->link[RM_PORT_TIP]) < 2u;
 }
 
 uint16_t rm_boot_rx(rm_boot_t *boot, uint8_t port, const uint8_t *data, uint16_t len)

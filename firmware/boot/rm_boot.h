@@ -92,8 +92,8 @@ int32_t rm_boot_app_valid(const rm_boot_config_t *cfg);
 int32_t rm_boot_init(rm_boot_t *boot, const rm_hal_t *hal, const rm_boot_config_t *cfg,
                      uint8_t flags);
 
-/* Whether rm_boot_rx may take bytes of `port` now: the other port's link (where they
- * would be passed on) and the base port's (this node's replies) have room for a payload. */
+/* Whether rm_boot_rx may take bytes of `port` now: always from the tip; from the base while
+ * the tip link has room for a payload passed on (rm_boot.c says why). */
 int32_t rm_boot_can_take(const rm_boot_t *boot, uint8_t port);
 
 /* Bytes received on `port`; returns how many were consumed (it stops after a payload that

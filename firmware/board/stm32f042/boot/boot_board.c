@@ -14,6 +14,8 @@ typedef struct boot_uart {
     volatile uint16_t rx_out; /* written by the main loop */
     volatile uint16_t tx_in;  /* written by the main loop */
     volatile uint16_t tx_out; /* written by the ISR */
+    volatile uint8_t tx_on;   /* TXEIE is set: CR1 is not read back for it (each access
+                               * is a register read, and in the image engine a callback) */
     uint8_t rx[RING_BYTES];
     uint8_t tx[RING_BYTES];
 } boot_uart_t;
@@ -36,22 +38,25 @@ static void uart_isr(boot_uart_t *u)
             u->rx_in = (uint16_t)(in + 1u);
         }
     }
-    if ((isr & USART_ISR_TXE) && (USART_CR1(base) & USART_CR1_TXEIE)) {
+    if (isr & USART_ISR_TXE) {
         uint16_t out = u->tx_out;
         if (out != u->tx_in) {
             USART_TDR(base) = u->tx[out & RING_MASK];
             u->tx_out = (uint16_t)(out + 1u);
-        } else {
+        } else if (u->tx_on) {
             USART_CR1(base) &= ~USART_CR1_TXEIE;
+            u->tx_on = 0;
         }
     }
 }
 
-/* Both USART vectors: one handler serves both ports (a port with nothing pending passes
- * through uart_isr's tests). */
-void rm_boot_uart_irq(void)
+void USART1_IRQHandler(void)
 {
     uart_isr(&uarts[RM_PORT_BASE]);
+}
+
+void USART2_IRQHandler(void)
+{
     uart_isr(&uarts[RM_PORT_TIP]);
 }
 
@@ -72,7 +77,10 @@ static int32_t uart_write(void *context, uint8_t port, const uint8_t *data, uint
     if (len > (uint16_t)(RING_BYTES - (uint16_t)(in - u->tx_out))) return 0;
     for (i = 0; i < len; i++) u->tx[(uint16_t)(in + i) & RING_MASK] = data[i];
     u->tx_in = (uint16_t)(in + len);
-    USART_CR1(u->base) |= USART_CR1_TXEIE;
+    if (!u->tx_on) {
+        u->tx_on = 1;
+        USART_CR1(u->base) |= USART_CR1_TXEIE;
+    }
     return len;
 }
 

@@ -18,7 +18,8 @@ int32_t rm_boot_board_getc(uint8_t port);
  * `ports` (bit 0 base, bit 1 tip): bytes the protocol cannot take yet do not keep it awake. */
 void rm_boot_board_sleep(uint8_t ports);
 
-void rm_boot_uart_irq(void); /* USART1 and USART2 */
+void USART1_IRQHandler(void);
+void USART2_IRQHandler(void);
 void SysTick_Handler(void);
 
 #endif

@@ -69,8 +69,8 @@ __attribute__((section(".isr_vector"), used)) const rm_vector_table_t rm_boot_ve
      D,
      D,
      D,
-     rm_boot_uart_irq,
-     rm_boot_uart_irq},
+     USART1_IRQHandler,
+     USART2_IRQHandler},
 };
 #undef D
 
