@@ -4,3 +4,9 @@
 .PHONY: test-long
 test-long: $(STAMP)
 	HYPOTHESIS_PROFILE=long $(PY) -m pytest -q tests/test_fw_ik_props.py tests/test_fw_kinematics.py tests/test_fw_math.py
+# The chain update with a power cut at every page of one node's update (tests/test_boot_chain.py;
+# make test runs two of the cut points).
+test-long: test-long-boot
+.PHONY: test-long-boot
+test-long-boot: $(STAMP) firmware
+	ROBOMAT_BOOT_CUTS=all $(PY) -m pytest -q -n $(PYTEST_WORKERS) tests/test_boot_chain.py

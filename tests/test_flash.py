@@ -100,6 +100,16 @@ def test_make_flash_writes_exactly_the_image_verifies_it_and_starts_it(rom, firm
         f"flash {port}: {len(firmware_bin)} B written at 0x08000000 and verified, pages "
         f"0-{pages - 1} erased, started at 0x08000000 (chip 0x445, bootloader 3.1)")
     assert result.stderr == ""  # not a terminal: no progress
+    # both images, as make firmware built them: the chain bootloader, erased flash up to the
+    # application's slot, the application; and that flash boots into the application
+    boot = (FW_BIN.parent / "boot.bin").read_bytes()
+    app = (FW_BIN.parent / "robomat-app.bin").read_bytes()
+    assert bytes(model.flash[:0x1000]) == boot + b"\xff" * (0x1000 - len(boot))
+    assert bytes(model.flash[0x1000:0x1000 + len(app)]) == app
+    from robomat.sim.image import ImageChain
+    chain = ImageChain(1, flash=[bytes(model.flash)])
+    assert chain.beam.enumerate() == 1
+    assert chain.mcus[0].read_u32(0x200017FC) == 0x464E4F43  # "CONF": the app confirmed
 
 
 # (model arguments, the line expected). Only the silent cases wait out FLASH_TIMEOUT, so

@@ -211,6 +211,7 @@ class ChainFlasher:
         self.force = force
         self.states: dict[int, NodeState] = {}
         self.sent_bytes = 0
+        self.stream_us = 0  # BOOT_BEGIN to the last result, on the beam's clock
 
     # -- messages
     def _send(self, name: str, timeout_s: float = 5.0, **fields: Any) -> None:
@@ -298,8 +299,11 @@ class ChainFlasher:
             if st.protocol != img.protocol:
                 raise ChainRefused(f"image {img.path} speaks protocol {img.protocol}, node {i}'s "
                                    f"bootloader protocol {st.protocol}: not flashed")
+        # up to date: a valid application of this version and build id that did not fail
+        # its last start (a crashing one with the same record is written again)
         return [i for i in want if self.force or not (
-            self.states[i].valid and self.states[i].app_build_id == img.build_id
+            self.states[i].valid and not self.states[i].flags & FLAG_UNCONFIRMED
+            and self.states[i].app_build_id == img.build_id
             and self.states[i].app_version == img.version)]
 
     def stream(self, targets: list[int]) -> None:
@@ -353,7 +357,9 @@ class ChainFlasher:
             raise
         before = dict(self.states)
         if targets:
+            t0 = self.beam.clock.now_us()
             self.stream(targets)
+            self.stream_us = self.beam.clock.now_us() - t0
         results = {i: self.states[i] for i in targets}
         self.run_applications()
         self._sleep(ENTER_WAIT_S)

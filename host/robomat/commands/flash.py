@@ -15,8 +15,21 @@ line on stderr naming the board and what happened, and the exit status is 1. Bad
 any port is opened. ``make flash`` / ``make flash-beam`` run this command;
 ``python -m robomat.sim.stm32_rom`` serves a simulated bootloader to try it on.
 
-PORT is a device path or any pyserial URL. (Each PORT is one board; a later ``--chain``
-option will flash the boards behind a beam's base node, one report per board as here.)
+PORT is a device path or any pyserial URL; each PORT is one board. ``make flash``'s image
+``build/fw/robomat.bin`` is the whole flash: the chain bootloader and the application.
+
+``--chain``: update a whole assembled beam through its base node's port alone (the chain
+bootloader on every element, docs/board.md "Update protocol")::
+
+    robomat flash /dev/ttyUSB0 --chain                 # every node, build/fw/robomat-app.bin
+    robomat flash /dev/ttyUSB0 --chain --nodes 0,3-5   # only those (the rest keep theirs)
+    robomat flash /dev/ttyUSB0 --chain --json
+
+A progress bar per node and overall on stderr, the per-node versions and build ids at the
+end; an image for another board or protocol is refused with one line (exit status 2)
+before anything is written. Nodes that already hold the image are skipped (``--force``
+writes them too), so after a power cut running the same command again completes the
+update. Exit status 1 if a node failed.
 """
 
 from __future__ import annotations
@@ -28,6 +41,7 @@ import sys
 import termios
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 import serial
 
@@ -51,6 +65,7 @@ from ..flashing import (
 )
 
 DEFAULT_IMAGE = Path("build/fw/robomat.bin")
+DEFAULT_CHAIN_IMAGE = Path("build/fw/robomat-app.bin")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -59,8 +74,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                                    formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("ports", nargs="+", metavar="PORT",
                         help="serial device, pty or pyserial URL of a board's base-side UART")
-    parser.add_argument("--image", type=Path, default=DEFAULT_IMAGE,
-                        help=f"raw binary to write at 0x{FLASH_BASE:08x} (default {DEFAULT_IMAGE})")
+    parser.add_argument("--image", type=Path, default=None,
+                        help=f"raw binary to write at 0x{FLASH_BASE:08x} (default "
+                             f"{DEFAULT_IMAGE}; with --chain the application alone, "
+                             f"default {DEFAULT_CHAIN_IMAGE})")
+    parser.add_argument("--chain", action="store_true",
+                        help="update every node of a beam through the base node's PORT")
+    parser.add_argument("--nodes", metavar="LIST",
+                        help="with --chain: the nodes to update, e.g. 0,3-5 (default all)")
+    parser.add_argument("--force", action="store_true",
+                        help="with --chain: also write nodes that already hold the image")
     parser.add_argument("--baud", type=int, default=DEFAULT_BAUD,
                         help=f"baud rate, {BAUD_MIN}..{BAUD_MAX} (the ROM autobauds; default "
                              f"{DEFAULT_BAUD})")
@@ -134,7 +157,63 @@ def _summary(report: FlashReport) -> str:
             f"0x{report.chip_id:03x}, bootloader {report.bootloader_version})")
 
 
+def _open_beam(port: str, baud: int) -> Any:
+    """The base node's port as a Beam (a seam for the tests: a simulated chain's)."""
+    from ..beamlink import Beam
+
+    return Beam(port, baudrate=baud)
+
+
+def run_chain(args: argparse.Namespace) -> int:
+    from ..chainflash import ChainFlasher, ProgressBar, load_app_image, parse_nodes
+
+    if len(args.ports) != 1:
+        raise InputError(f"--chain takes the base node's port alone, got {len(args.ports)}")
+    nodes = parse_nodes(args.nodes) if args.nodes else None
+    image = load_app_image(args.image or DEFAULT_CHAIN_IMAGE)
+    port = args.ports[0]
+    if args.dry_run:
+        plan = (f"flash --chain {port}: would put every node into its bootloader, check "
+                f"board 0x{image.board:08x} and protocol {image.protocol}, stream {image.path} "
+                f"({len(image.data)} B, robomat {image.version_text} build "
+                f"0x{image.build_id:08x}) to "
+                f"{'nodes ' + args.nodes if args.nodes else 'every node'}, restart them")
+        print(json.dumps({"dry_run": True, "plan": [plan]}) if args.json else plan)
+        return 0
+    if not args.json:
+        print(f"flash --chain {port}: {image.path}: robomat {image.version_text} build "
+              f"0x{image.build_id:08x}, {len(image.data)} B", flush=True)
+    beam = _open_beam(port, args.baud)
+    try:
+        report = ChainFlasher(beam, image, nodes, progress=ProgressBar(sys.stderr),
+                              force=args.force).flash()
+    finally:
+        beam.close()
+    if args.json:
+        print(json.dumps(report.to_dict()))
+    else:
+        for row in report.nodes:
+            state = ("updated" if row.updated else "up to date" if row.skipped
+                     else "not selected" if not row.selected else "FAILED")
+            running = (f"runs {row.version} build 0x{row.build_id}" if row.version
+                       else "in its bootloader")
+            print(f"node {row.node:>3}: {state}, {running}"
+                  + (f" ({row.error})" if row.error else ""))
+        done = sum(r.updated for r in report.nodes)
+        print(f"flash --chain: {done} node(s) updated, "
+              f"{sum(r.skipped for r in report.nodes)} up to date, "
+              f"{sum(r.error is not None for r in report.nodes)} failed in "
+              f"{report.elapsed_s:.1f} s")
+    return 0 if report.ok else 1
+
+
 def run(args: argparse.Namespace) -> int:
+    if args.chain:
+        return run_chain(args)
+    if args.nodes or args.force:
+        raise InputError("--nodes and --force need --chain")
+    if args.image is None:
+        args.image = DEFAULT_IMAGE
     if not BAUD_MIN <= args.baud <= BAUD_MAX:
         raise InputError(f"--baud {args.baud}: the ROM bootloader autobauds "
                          f"{BAUD_MIN}..{BAUD_MAX}")
