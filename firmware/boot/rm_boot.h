@@ -12,9 +12,9 @@
  * it: the update of n nodes takes one image time plus n hop latencies, not n image times.
  *
  * Programming: every page is erased and programmed as it completes, page 0 (the vector
- * table and the image record) first, and after the last one the whole image's CRC-32 is
- * CRC (rm_image_crc) is checked against BOOT_BEGIN's. At reset the bootloader starts only an image whose own CRC
- * (its last word, over all the bytes before it; rm_image_crc) checks out, which a mix of
+ * table and the image record) first, and after the last one the whole image's CRC
+ * (rm_image_crc) is checked against BOOT_BEGIN's. At reset the bootloader starts only an
+ * image whose own CRC (its last word, over all the bytes before it; rm_image_crc) checks out, which a mix of
  * new and old pages fails (but by a 2^-16 chance). A power cut at any moment leaves the old
  * application (before BOOT_BEGIN), no valid one (the bootloader stays: run the update
  * again) or the new one.
@@ -82,7 +82,7 @@ uint32_t rm_image_crc(uint32_t address, uint32_t len);
 
 /*
  * Whether the application slot holds a valid image: the version record's magic at + 0xC0,
- * the image record's at + 0xD0, whose end pointer lies inside the slot, and the CRC-32 of
+ * the image record's at + 0xD0, whose end pointer lies inside the slot, and the rm_image_crc of
  * everything before that word equal to it.
  */
 int32_t rm_boot_app_valid(const rm_boot_config_t *cfg);

@@ -17,8 +17,9 @@
 /*
  * The application's image record at RM_APP_BASE + 0xD0, right after its version record
  * (RM_FW_INFO_MAGIC "RMFW" at + 0xC0: magic, version, build id, board). `end` is the
- * address of the image's last word, the CRC-32 (IEEE 802.3, reflected, as zlib.crc32) of
- * every byte from RM_APP_BASE up to it, written after the link by tools/image_crc.py.
+ * address of the image's last word: the CRC (rm_image_crc in firmware/boot: the link's
+ * CRC-16 in the low half) of every byte from RM_APP_BASE up to it, written after the link
+ * by tools/image_crc.py.
  */
 #define RM_APP_INFO_OFFSET 0xC0u
 #define RM_APP_RECORD_OFFSET 0xD0u

@@ -18,7 +18,7 @@
  * the same address in boot.ld): neither image's startup clears them, so a word written
  * there before a reset tells the bootloader why it runs (firmware/boot/boot_mailbox.h).
  *
- * After the link, tools/image_crc.py writes the CRC-32 of the image into .rm_crc, the
+ * After the link, tools/image_crc.py writes the CRC (rm_image_crc) of the image into .rm_crc, the
  * last word of the image; the bootloader starts the application only if the record's
  * magic and that CRC check out. The budgets (flash 24 KiB, static RAM 2 KiB plus the
  * vector copy, stack 1 KiB) are checked after the link, which prints the table first.
@@ -95,7 +95,7 @@ SECTIONS
         _edata = .;
     } > RAM AT > APP
 
-    /* The image's CRC-32, last word of the image (tools/image_crc.py fills it in). */
+    /* The image's CRC (rm_image_crc, low half), last word of the image (tools/image_crc.py fills it in). */
     .rm_crc :
     {
         . = ALIGN(4);
