@@ -68,7 +68,7 @@ def test_image_is_within_every_budget(build):
     # 24 KiB flash (issue 12's flash map), issue 3's 2 KiB static RAM and 1 KiB stack
     assert 0 < r["size"]["flash"] <= 24576
     assert r["size"]["flash"] == r["size"]["text"] + r["size"]["data"]
-    assert 0 < r["size"]["ram"] <= 2048
+    assert 0 < r["size"]["ram"] <= 2048 + 0xC0  # and the SRAM copy of the vector table
     assert 0 < r["analysis"]["stack"]["worst_bytes"] <= 1024
     assert r["analysis"]["float_helpers"] == []
     out = (build / "stdout.txt").read_text()
@@ -104,10 +104,12 @@ def test_stack_analysis_follows_main_and_the_hal_pointers(build):
 
 @needs_arm
 def test_binary_layout_vectors_and_version_record(build):
-    image = (build / "fw" / "robomat.bin").read_bytes()
+    """The application at 0x08001000 behind the chain bootloader (docs/board.md, flash
+    map): its vectors, its version record at 0x080010C0; robomat.bin is the whole flash."""
+    image = (build / "fw" / "robomat-app.bin").read_bytes()
     assert len(image) == report(build)["size"]["flash"]
     words = struct.unpack_from("<48I", image, 0)
-    assert words[0] == 0x20000000 + 6 * 1024  # initial SP: top of the 6 KiB SRAM
+    assert words[0] == 0x20000000 + 6 * 1024 - 8  # initial SP: below the boot mailbox
     assert words[1] == symbol(build, "Reset_Handler") | 1
     assert words[16 + 27] == symbol(build, "USART1_IRQHandler") | 1
     assert words[16 + 28] == symbol(build, "USART2_IRQHandler") | 1
@@ -120,7 +122,10 @@ def test_binary_layout_vectors_and_version_record(build):
     assert version == (major << 16) | (minor << 8) | patch
     assert build_id == expect_id == gen_version.build_id()
     assert image[0xCC:0xD0] == b"F042"
-    assert symbol(build, "rm_fw_info") == 0x080000C0
+    assert symbol(build, "rm_fw_info") == 0x080010C0
+    whole = (build / "fw" / "robomat.bin").read_bytes()
+    boot = (build / "fw" / "boot.bin").read_bytes()
+    assert whole == boot + b"\xff" * (0x1000 - len(boot)) + image
     # The flasher reads the same record before it flashes.
     info = flash_beam.image_info(build / "fw" / "robomat.bin")
     assert info == f"robomat {major}.{minor}.{patch} build 0x{expect_id:08x}"

@@ -14,8 +14,8 @@
  * Programming: every page is erased and programmed as it completes, page 0 (the vector
  * table and the image record) first, and after the last one the whole image's CRC
  * (rm_image_crc) is checked against BOOT_BEGIN's. At reset the bootloader starts only an
- * image whose own CRC (its last word, over all the bytes before it; rm_image_crc) checks out, which a mix of
- * new and old pages fails (but by a 2^-16 chance). A power cut at any moment leaves the old
+ * image whose own CRC (its last word, over all the bytes before it) checks out, which a
+ * mix of new and old pages fails (but by a 2^-16 chance). A power cut at any moment leaves the old
  * application (before BOOT_BEGIN), no valid one (the bootloader stays: run the update
  * again) or the new one.
  *

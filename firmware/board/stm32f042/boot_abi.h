@@ -51,6 +51,11 @@ typedef struct rm_boot_mailbox {
 #define RM_BOOT_MB_TRIAL 0x4C495254u /* "TRIL" */
 /* The application ran its first good ticks: a later reset restarts it. */
 #define RM_BOOT_MB_CONFIRMED 0x464E4F43u /* "CONF" */
+/* The system reset both images request (ARMv6-M B3.2.6: SCB AIRCR, VECTKEY 0x05FA with
+ * SYSRESETREQ); a core register, so not in ST's SVD nor in stm32f042.h. */
+#define RM_SCB_AIRCR (*(volatile uint32_t *)0xE000ED0Cu)
+#define RM_AIRCR_SYSRESETREQ 0x05FA0004u
+
 /* Ticks (RM_NODE_TICK_US each) the application completes before it confirms. */
 #define RM_BOOT_CONFIRM_TICKS 3u
 

@@ -19,6 +19,10 @@
 #define FLASH_WAIT_SPINS 4000000u
 
 #define FLASH_SR_ERRORS (FLASH_SR_PGERR | FLASH_SR_WRPRTERR)
+#define FLASH_KEY1 0x45670123u /* FLASH_KEYR unlock sequence (RM0091 3.2.2) */
+#define FLASH_KEY2 0xCDEF89ABu
+#define FLASH_PAGE_BYTES 1024u
+#define FLASH_SIZE_BYTES 32768u /* STM32F042x6 */
 
 /*
  * One operation, start to end: unlock, wait for BSY to clear, clear the flags, set `mode`

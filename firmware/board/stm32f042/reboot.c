@@ -17,7 +17,7 @@ void rm_board_reboot_to_bootloader(void)
     RM_BOOT_MAILBOX->state = RM_BOOT_MB_STAY;
     RM_BOOT_MAILBOX->magic = RM_BOOT_MB_MAGIC;
     __asm volatile("dsb" ::: "memory");
-    SCB_AIRCR = SCB_AIRCR_SYSRESETREQ;
+    RM_SCB_AIRCR = RM_AIRCR_SYSRESETREQ;
     for (;;) {
     }
 }

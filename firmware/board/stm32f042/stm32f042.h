@@ -78,8 +78,6 @@ typedef struct rm_reg_block {
 #define FLASH_SR              RM_REG(FLASH_R_BASE, 0x0Cu)
 #define FLASH_CR              RM_REG(FLASH_R_BASE, 0x10u)
 #define FLASH_AR              RM_REG(FLASH_R_BASE, 0x14u)
-#define FLASH_KEY1            0x45670123u /* KEYR unlock sequence (RM0091 3.2.2) */
-#define FLASH_KEY2            0xCDEF89ABu
 #define FLASH_SR_BSY          (1u << 0)
 #define FLASH_SR_PGERR        (1u << 2)   /* programming a half-word that is not erased */
 #define FLASH_SR_WRPRTERR     (1u << 4)   /* write to a write-protected page */
@@ -88,8 +86,6 @@ typedef struct rm_reg_block {
 #define FLASH_CR_PER          (1u << 1)
 #define FLASH_CR_STRT         (1u << 6)
 #define FLASH_CR_LOCK         (1u << 7)
-#define FLASH_PAGE_BYTES      1024u
-#define FLASH_SIZE_BYTES      32768u      /* STM32F042x6 */
 
 /* ---- SYSCFG (RM0091 9.1.1) ---- */
 #define SYSCFG_CFGR1          RM_REG(SYSCFG_BASE, 0x00u)
@@ -190,8 +186,6 @@ typedef struct rm_reg_block {
 #define SYST_CSR_TICKINT      (1u << 1)
 #define SYST_CSR_CLKSOURCE    (1u << 2)   /* 1: processor clock */
 #define NVIC_ISER             RM_REG(SCS_BASE, 0x100u)
-#define SCB_AIRCR             RM_REG(SCS_BASE + 0xD00u, 0x0Cu)
-#define SCB_AIRCR_SYSRESETREQ 0x05FA0004u /* VECTKEY | SYSRESETREQ (ARMv6-M B3.2.6) */
 
 /* IRQ numbers of the STM32F04x vector table (RM0091 table 37). */
 #define IRQ_TIM2              15u

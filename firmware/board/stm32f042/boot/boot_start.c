@@ -87,7 +87,7 @@ static void run_app(void)
 {
     RM_BOOT_MAILBOX->magic = 0;
     __asm volatile("dsb" ::: "memory");
-    SCB_AIRCR = SCB_AIRCR_SYSRESETREQ;
+    RM_SCB_AIRCR = RM_AIRCR_SYSRESETREQ;
     for (;;) {
     }
 }
