@@ -71,4 +71,5 @@ endif
 endif
 
 flash-chain: $(STAMP) $(if $(DRY_RUN),,firmware)
-	@$(ROBOMAT) flash --chain --image $(FW_APP_BIN) $(if $(NODES),--nodes $(NODES)) $(PORT)
+	@$(ROBOMAT) flash --chain --image $(FW_APP_BIN) $(if $(NODES),--nodes $(NODES)) \
+	    --baud $(FLASH_BAUD) $(if $(DRY_RUN),--dry-run) $(PORT)

@@ -55,7 +55,11 @@ def run(args: argparse.Namespace) -> int:
               f"{rows[-1]['stream_s']:.2f} s) for {len(image.data)} B, "
               f"{rows[-1]['updated']}/{n} updated, {rows[-1]['wall_s']:.0f} s wall",
               flush=True)
-    (out / "flash.json").write_text(json.dumps({"image": str(image.path),
+    try:
+        shown = str(image.path.resolve().relative_to(Path.cwd().resolve()))
+    except ValueError:
+        shown = str(image.path)
+    (out / "flash.json").write_text(json.dumps({"image": shown,
                                                 "build_id": f"{image.build_id:08x}",
                                                 "trials": rows}, indent=1) + "\n")
     return 0
