@@ -335,6 +335,12 @@ class ChainFlasher:
             if self._drain():
                 self._report_progress()
             self.beam.clock.sleep(0.01)
+        # a final report dropped on a full link: BOOT_QUERY answers with the last result
+        for _ in range(3):
+            if all(self.states[i].result != RESULT_RUNNING for i in targets):
+                break
+            self._send("BOOT_QUERY")
+            self._quiet()
         self._report_progress()
 
     def _report_progress(self) -> None:
