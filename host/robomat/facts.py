@@ -212,4 +212,10 @@ MESSAGES: dict[str, Message] = {
     "TELEMETRY_REQUEST": Message(25, True, "tip", "on_request"),
     "STATUS_REQUEST": Message(26, False, "tip", "send_summary"),
     "STATUS_SUMMARY": Message(27, False, "base", "send_summary"),
+    "BOOT_ENTER": Message(40, True, "tip", "on_request"),
+    "BOOT_QUERY": Message(41, True, "tip", "bootloader"),
+    "BOOT_INFO": Message(42, True, "base", "host"),
+    "BOOT_BEGIN": Message(43, True, "tip", "bootloader"),
+    "BOOT_DATA": Message(44, True, "tip", "bootloader"),
+    "BOOT_RUN": Message(45, True, "tip", "bootloader"),
 }
