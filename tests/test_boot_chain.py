@@ -16,7 +16,8 @@ import struct
 import pytest
 
 from robomat import protocol as proto
-from robomat.chainflash import (
+from robomat.errors import InputError
+from robomat.hardware.chainflash import (
     FLAG_APP_VALID,
     FLAG_UNCONFIRMED,
     AppImage,
@@ -25,7 +26,6 @@ from robomat.chainflash import (
     load_app_image,
     parse_nodes,
 )
-from robomat.errors import InputError
 from robomat.paths import build_dir
 from robomat.sim.image import ImageChain, ensure_firmware
 from robomat.sim.image.elf import load_image

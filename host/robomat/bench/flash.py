@@ -1,6 +1,6 @@
 """``robomat bench flash``: how long a chain update of an emulated beam takes (issue 15).
 
-Runs ``robomat flash --chain``'s client (:class:`robomat.chainflash.ChainFlasher`) on the
+Runs ``robomat flash --chain``'s client (:class:`robomat.hardware.chainflash.ChainFlasher`) on the
 image engine (every node the real bootloader and application images at 115200 baud) for
 each beam length of ``--nodes`` (default 10 and 100), and records the simulated time of
 the whole update (gather, stream, run, versions) and of the stream alone, the wall time
@@ -30,7 +30,7 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..chainflash import ChainFlasher, load_app_image
+    from ..hardware.chainflash import ChainFlasher, load_app_image
     from ..paths import build_dir
     from ..sim.image import ImageChain
 

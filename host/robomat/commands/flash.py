@@ -159,13 +159,13 @@ def _summary(report: FlashReport) -> str:
 
 def _open_beam(port: str, baud: int) -> Any:
     """The base node's port as a Beam (a seam for the tests: a simulated chain's)."""
-    from ..beamlink import Beam
+    from ..hardware.beam import Beam
 
     return Beam(port, baudrate=baud)
 
 
 def run_chain(args: argparse.Namespace) -> int:
-    from ..chainflash import ChainFlasher, ProgressBar, load_app_image, parse_nodes
+    from ..hardware.chainflash import ChainFlasher, ProgressBar, load_app_image, parse_nodes
 
     if len(args.ports) != 1:
         raise InputError(f"--chain takes the base node's port alone, got {len(args.ports)}")

@@ -17,7 +17,7 @@ pyserial, so flashing works as soon as ``.venv`` exists. Pieces:
   against the part's flash. ``make firmware``'s ``robomat.bin`` is the whole flash: the
   chain bootloader (4 KiB, padded with 0xFF) and the application behind it, so one write
   at 0x08000000 puts both on the board (``robomat flash --chain`` sends the application
-  alone, ``robomat-app.bin``, through a beam: robomat.chainflash).
+  alone, ``robomat-app.bin``, through a beam: robomat.hardware.chainflash).
 - :func:`parse_gpio` / :func:`run_gpio`: BOOT0/NRST from the adapter's RTS/DTR, in
   stm32flash's ``-i`` syntax (so existing ``FLASH_GPIO`` settings keep working).
 

@@ -33,9 +33,9 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-from . import protocol as proto
-from .beamlink import Beam, NodeVersion
-from .errors import InputError, LinkError
+from .. import protocol as proto
+from ..errors import InputError, LinkError
+from .beam import Beam, NodeVersion
 
 APP_BASE = 0x08001000
 APP_SLOT_BYTES = 24 * 1024
@@ -409,7 +409,7 @@ class ChainFlasher:
 
 
 def _err_name(code: int) -> str:
-    from .beamlink import error_name
+    from .replies import error_name
 
     return error_name(code)
 
