@@ -102,6 +102,10 @@ def facts_h(facts: dict, proto: dict) -> str:
             out += _c_item(f"#define RM_IK_DEFAULT_{v['name']} {v['value']}", v["doc"])
     for v in facts["ik_limits"]["values"]:
         out += _c_item(f"#define RM_IK_{v['name']} {v['value']}", v["doc"])
+    cs = facts["calib_store"]
+    out += ["", *_c_comment(cs["doc"])]
+    for v in cs["values"]:
+        out += _c_item(f"#define RM_STORE_{v['name']} {v['value']}u", v["doc"])
     ts = facts["telemetry_state"]
     out += ["", *_c_comment(ts["doc"] + ".")]
     for f in ts["fields"]:
@@ -166,6 +170,9 @@ def facts_py(facts: dict, proto: dict) -> str:
         out.append(f"IK_DEFAULT_{v['name']} = {v['value']!r}  # {v['doc']}")
     for v in facts["ik_limits"]["values"]:
         out.append(f"IK_{v['name']} = {v['value']!r}  # {v['doc']}")
+    cs = facts["calib_store"]
+    out += ["", *_py_comment("# ", cs["doc"])]
+    out += [f"STORE_{v['name']} = {v['value']}  # {v['doc']}" for v in cs["values"]]
     ts = facts["telemetry_state"]
     out += ["", *_py_comment("# ", ts["doc"] + ".")]
     for f in ts["fields"]:

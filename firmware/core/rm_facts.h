@@ -58,6 +58,28 @@ enum rm_heater_fault {
 #define RM_IK_DEFAULT_ORIENTATION_TOLERANCE_RAD_Q28 268435 /* 0.001: tip orientation tolerance */
 #define RM_IK_WINDOW_MAX 3 /* window size m at most (the node's default window) */
 
+/* The persisted calibration record (rm_store.h, docs/node.md "Persisted calibration"): one record
+ * per 1 KiB flash page, two pages used alternately; little-endian, every field half-word aligned
+ * (the STM32 programs half-words). A record is valid when its magic and its CRC-16/CCITT-FALSE
+ * over bytes 0 .. CRC_AT (magic included, unused point slots as erased 0xFF) match; the magic is
+ * programmed last, so a record cut short by a power loss is never valid. */
+#define RM_STORE_PAGES 2u /* pages used alternately */
+#define RM_STORE_PAGE_BYTES 1024u /* one flash page (the F042's erase unit) */
+#define RM_STORE_MAGIC 826494290u /* 0x31434D52, "RMC1" in memory: a valid record's first word */
+/* u32 sequence number: the newer valid page wins (by wrapping difference) */
+#define RM_STORE_SEQ_AT 4u
+/* u32 table id, chosen by the host (robomat: CRC-32 of the calibration's tables) */
+#define RM_STORE_ID_AT 8u
+/* u32 date, chosen by the host (robomat: Unix seconds UTC of the calibration) */
+#define RM_STORE_DATE_AT 12u
+/* u8 points of the positive table, then u8 of the negative one (0 = none) */
+#define RM_STORE_COUNT_AT 16u
+/* 12 slots per direction, positive first: temp i16 Q8 C, kappa i16 Q5.10 */
+#define RM_STORE_POINTS_AT 18u
+#define RM_STORE_POINT_BYTES 4u /* bytes of one point slot */
+#define RM_STORE_CRC_AT 114u /* u16 CRC of bytes 0 .. CRC_AT */
+#define RM_STORE_RECORD_BYTES 116u /* bytes of a record; the rest of the page stays erased */
+
 /* TELEMETRY.state: the node's state (rm_node_state_t), its shape phase and whether the heater
  * reached its target, packed into one byte. */
 #define RM_TELEMETRY_STATE_STATE_SHIFT 0 /* rm_node_state_t */

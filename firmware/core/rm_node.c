@@ -2,6 +2,8 @@
  * init, the receive loop and the tick; the node's concerns live in rm_node_*.c. */
 #include "rm_node_internal.h"
 
+#include "rm_store.h"
+
 /* The cffi block spells these sizes as numbers. */
 RM_NODE_CHECK(ik, sizeof(rm_ik_node_t) <= sizeof(((rm_node_t *)0)->ik_storage));
 RM_NODE_CHECK(queue,
@@ -25,7 +27,7 @@ RM_NODE_CHECK(reply_node,
               RM_MSG_PONG_NODE_AT == NODE_AT && RM_MSG_ERROR_NODE_AT == NODE_AT
                   && RM_MSG_VERSION_REPORT_NODE_AT == NODE_AT && RM_MSG_IK_STATUS_NODE_AT == NODE_AT
                   && RM_MSG_TELEMETRY_NODE_AT == NODE_AT && RM_MSG_FAULT_REPORT_NODE_AT == NODE_AT
-                  && RM_MSG_CALIB_DATA_NODE_AT == NODE_AT);
+                  && RM_MSG_CALIB_DATA_NODE_AT == NODE_AT && RM_MSG_CALIB_INFO_NODE_AT == NODE_AT);
 /* node_send_small: the neighbour messages of one u16 field at byte 1 */
 RM_NODE_CHECK(small, RM_MSG_HEARTBEAT_SIZE == 3 && RM_MSG_ENUM_ASSIGN_SIZE == 3
                          && RM_MSG_ENUM_COUNT_SIZE == 3);
@@ -65,6 +67,10 @@ int32_t rm_node_init(rm_node_t *node, const rm_hal_t *hal)
     err = rm_pid_init(&node->pid, &pcfg);
     if (err) return err;
     rm_calib_init(&node->calib);
+    /* The persisted tables, if any (docs/node.md, "Persisted calibration"). Tolerated: no
+     * store, no valid record or a record this firmware rejects all leave the node as a
+     * fresh one, waiting for an upload; CALIB_INFO tells the host which it is. */
+    (void)rm_store_load(hal, &node->calib);
     return RM_OK;
 }
 

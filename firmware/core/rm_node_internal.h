@@ -7,7 +7,7 @@
  *   rm_node_route.c   routed messages and neighbour messages by kind
  *   rm_node_chain.c   enumeration, heartbeats, liveness, neighbour events
  *   rm_node_ik.c      the IK passes, IK_CONFIG, the solve's watchdog
- *   rm_node_calib.c   calibration upload and read-back
+ *   rm_node_calib.c   calibration upload and read-back, the persisted record
  *   rm_node_status.c  TELEMETRY and STATUS_SUMMARY
  *   rm_node_heat.c    heater control, SETPOINT, FAULT_CLEAR
  */
@@ -97,10 +97,12 @@ void node_ik_config(rm_node_t *node, const uint8_t *p);
 void node_ik_watchdog(rm_node_t *node, uint32_t now_us);
 
 /* rm_node_calib.c */
-void node_send_calib_data(rm_node_t *node, uint8_t dir, uint8_t start, uint8_t count);
+void node_send_calib_data(rm_node_t *node, uint8_t dir, uint8_t start, uint8_t count, int stored);
 void node_calib_begin(rm_node_t *node, const uint8_t *p);
 void node_calib_points(rm_node_t *node, const uint8_t *p);
 int32_t node_calib_commit(rm_node_t *node, const uint8_t *p);
+int32_t node_calib_store(rm_node_t *node, const uint8_t *p);
+void node_send_calib_info(rm_node_t *node);
 
 /* rm_node_status.c */
 void node_send_telemetry(rm_node_t *node);

@@ -4,6 +4,12 @@
 
 #include "rm_version.h"
 
+RM_NODE_CHECK(calib_reads,
+              RM_MSG_CALIB_STORED_READ_SIZE == RM_MSG_CALIB_READ_SIZE
+                  && RM_MSG_CALIB_STORED_READ_DIRECTION_AT == RM_MSG_CALIB_READ_DIRECTION_AT
+                  && RM_MSG_CALIB_STORED_READ_START_AT == RM_MSG_CALIB_READ_START_AT
+                  && RM_MSG_CALIB_STORED_READ_COUNT_AT == RM_MSG_CALIB_READ_COUNT_AT);
+
 /* A routed request `p` (checked) addressed to this node (unicast) or to all. */
 static void on_request(rm_node_t *node, const uint8_t *p, int unicast)
 {
@@ -49,18 +55,25 @@ static void on_request(rm_node_t *node, const uint8_t *p, int unicast)
         code = node_calib_commit(node, p);
         break;
     case RM_MSG_CALIB_READ:
+    case RM_MSG_CALIB_STORED_READ: /* the same layout (RM_NODE_CHECK calib_reads) */
         if (p[RM_MSG_CALIB_READ_DIRECTION_AT] >= RM_CALIB_DIR_COUNT) {
             code = RM_ERR_INVAL;
             break;
         }
         node_send_calib_data(node, p[RM_MSG_CALIB_READ_DIRECTION_AT], p[RM_MSG_CALIB_READ_START_AT],
-                             p[RM_MSG_CALIB_READ_COUNT_AT]);
+                             p[RM_MSG_CALIB_READ_COUNT_AT], p[0] == RM_MSG_CALIB_STORED_READ);
+        return;
+    case RM_MSG_CALIB_STORE:
+        code = node_calib_store(node, p);
+        break;
+    case RM_MSG_CALIB_INFO_REQUEST:
+        node_send_calib_info(node);
         return;
     default:
         return; /* replies addressed to a node, or unknown: nothing to do */
     }
-    /* SETPOINT, FAULT_CLEAR, CALIB_COMMIT and a bad CALIB_READ answer a unicast request
-     * with ERROR(code) */
+    /* SETPOINT, FAULT_CLEAR, CALIB_COMMIT, CALIB_STORE and a bad CALIB_READ answer a
+     * unicast request with ERROR(code) */
     if (unicast) node_reply_error(node, p[0], code);
 }
 

@@ -138,6 +138,23 @@ IK_DEFAULT_DAMPING = 0.05  # initial damping lambda
 IK_DEFAULT_ORIENTATION_TOLERANCE_RAD = 0.001  # tip orientation tolerance
 IK_WINDOW_MAX = 3  # window size m at most (the node's default window)
 
+# The persisted calibration record (rm_store.h, docs/node.md "Persisted calibration"): one
+# record per 1 KiB flash page, two pages used alternately; little-endian, every field half-word
+# aligned (the STM32 programs half-words). A record is valid when its magic and its
+# CRC-16/CCITT-FALSE over bytes 0 .. CRC_AT (magic included, unused point slots as erased 0xFF)
+# match; the magic is programmed last, so a record cut short by a power loss is never valid.
+STORE_PAGES = 2  # pages used alternately
+STORE_PAGE_BYTES = 1024  # one flash page (the F042's erase unit)
+STORE_MAGIC = 826494290  # 0x31434D52, "RMC1" in memory: a valid record's first word
+STORE_SEQ_AT = 4  # u32 sequence number: the newer valid page wins (by wrapping difference)
+STORE_ID_AT = 8  # u32 table id, chosen by the host (robomat: CRC-32 of the calibration's tables)
+STORE_DATE_AT = 12  # u32 date, chosen by the host (robomat: Unix seconds UTC of the calibration)
+STORE_COUNT_AT = 16  # u8 points of the positive table, then u8 of the negative one (0 = none)
+STORE_POINTS_AT = 18  # 12 slots per direction, positive first: temp i16 Q8 C, kappa i16 Q5.10
+STORE_POINT_BYTES = 4  # bytes of one point slot
+STORE_CRC_AT = 114  # u16 CRC of bytes 0 .. CRC_AT
+STORE_RECORD_BYTES = 116  # bytes of a record; the rest of the page stays erased
+
 # TELEMETRY.state: the node's state (rm_node_state_t), its shape phase and whether the heater
 # reached its target, packed into one byte.
 TELEMETRY_STATE_STATE_SHIFT = 0  # rm_node_state_t
@@ -212,4 +229,8 @@ MESSAGES: dict[str, Message] = {
     "TELEMETRY_REQUEST": Message(25, True, "tip", "on_request"),
     "STATUS_REQUEST": Message(26, False, "tip", "send_summary"),
     "STATUS_SUMMARY": Message(27, False, "base", "send_summary"),
+    "CALIB_STORE": Message(40, True, "tip", "on_request"),
+    "CALIB_INFO_REQUEST": Message(41, True, "tip", "on_request"),
+    "CALIB_INFO": Message(42, True, "base", "host"),
+    "CALIB_STORED_READ": Message(43, True, "tip", "on_request"),
 }

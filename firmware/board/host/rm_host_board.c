@@ -1,6 +1,8 @@
 /* rm_host_board.c - rm_hal_t over buffers, for the simulator (see rm_host_board.h). */
 #include "rm_host_board.h"
 
+#include <string.h>
+
 #include "rm_err.h"
 
 /* The cffi block spells the sizes as literals: fail the build if they drift apart. */
@@ -8,6 +10,12 @@ typedef char
     rm_host_ring_size_check[(sizeof(((rm_host_ring_t *)0)->data) == RM_HOST_TX_BYTES) ? 1 : -1];
 typedef char rm_host_port_count_check
     [(sizeof(((rm_host_board_t *)0)->tx) / sizeof(rm_host_ring_t) == RM_PORT_COUNT) ? 1 : -1];
+
+typedef char
+    rm_host_flash_size_check[(sizeof(((rm_host_board_t *)0)->flash_inv) == RM_HOST_FLASH_BYTES
+                              && RM_HOST_FLASH_BYTES == RM_STORE_PAGES * RM_STORE_PAGE_BYTES)
+                                 ? 1
+                                 : -1];
 
 #define RM_HOST_ADC_MAX 4095u
 
@@ -19,6 +27,7 @@ static int32_t host_uart_write(void *context, uint8_t port, const uint8_t *data,
     uint16_t tail;
 
     if (board == 0 || port >= RM_PORT_COUNT || (data == 0 && len != 0)) return RM_ERR_INVAL;
+    if (board->powered_off) return len; /* the wire is dead: the bytes go nowhere */
     ring = &board->tx[port];
     /* All or nothing when the write could fit at all: a link frame cut short on the wire
      * is garbage the receiver must resynchronise past, while a refused one is simply
@@ -59,6 +68,75 @@ static uint32_t host_now_us(void *context)
     return board->now_us;
 }
 
+/* One flash operation: 1 if it may happen in full, 0 if the power is cut in it (it is torn
+ * by the caller) or already gone (nothing happens). */
+static int flash_op(rm_host_board_t *board, int *torn)
+{
+    *torn = 0;
+    if (board->powered_off) return 0;
+    board->flash_ops++;
+    if (board->flash_cut_at != 0u && board->flash_ops == board->flash_cut_at) {
+        board->powered_off = 1;
+        *torn = 1;
+        return 0;
+    }
+    return 1;
+}
+
+static int32_t host_store_erase(void *context, uint8_t page)
+{
+    rm_host_board_t *board = context;
+    uint8_t *at;
+    int torn;
+    uint16_t n = RM_STORE_PAGE_BYTES;
+    if (page >= RM_STORE_PAGES) return RM_ERR_INVAL;
+    at = &board->flash_inv[(uint16_t)(page * RM_STORE_PAGE_BYTES)];
+    if (!flash_op(board, &torn)) {
+        if (!torn) return RM_ERR_TIMEOUT;
+        n = RM_STORE_PAGE_BYTES / 2u; /* the cut stops the erase half-way */
+    }
+    memset(at, 0, n);
+    return board->powered_off ? RM_ERR_TIMEOUT : RM_OK;
+}
+
+static int32_t host_store_program(void *context, uint8_t page, uint16_t offset, const uint8_t *data,
+                                  uint16_t len)
+{
+    rm_host_board_t *board = context;
+    uint8_t *at;
+    uint16_t i;
+    if (page >= RM_STORE_PAGES || data == 0 || (offset | len) & 1u
+        || (uint32_t)offset + len > RM_STORE_PAGE_BYTES) {
+        return RM_ERR_INVAL;
+    }
+    at = &board->flash_inv[(uint16_t)(page * RM_STORE_PAGE_BYTES + offset)];
+    for (i = 0; i < len; i += 2u) {
+        int torn;
+        int whole = flash_op(board, &torn);
+        if (!whole && !torn) return RM_ERR_TIMEOUT;
+        /* flash only turns bits 1 -> 0: a half-word that is not erased is the F042's PGERR */
+        if (at[i] != 0u || at[i + 1u] != 0u) return RM_ERR_RANGE;
+        at[i] = (uint8_t)~data[i];
+        if (torn) return RM_ERR_TIMEOUT; /* the cut: only the low byte made it */
+        at[i + 1u] = (uint8_t)~data[i + 1u];
+    }
+    return RM_OK;
+}
+
+static int32_t host_store_read(void *context, uint8_t page, uint16_t offset, uint8_t *data,
+                               uint16_t len)
+{
+    const rm_host_board_t *board = context;
+    const uint8_t *at;
+    uint16_t i;
+    if (page >= RM_STORE_PAGES || data == 0 || (uint32_t)offset + len > RM_STORE_PAGE_BYTES) {
+        return RM_ERR_INVAL;
+    }
+    at = &board->flash_inv[(uint16_t)(page * RM_STORE_PAGE_BYTES + offset)];
+    for (i = 0; i < len; i++) data[i] = (uint8_t)~at[i];
+    return RM_OK;
+}
+
 void rm_host_board_init(rm_host_board_t *board)
 {
     unsigned port;
@@ -72,11 +150,17 @@ void rm_host_board_init(rm_host_board_t *board)
     board->pwm_duty_q15 = 0;
     board->pwm_set_calls = 0;
     board->now_us = 0;
+    board->flash_ops = 0;
+    board->flash_cut_at = 0;
+    board->powered_off = 0;
     board->hal.context = board;
     board->hal.uart_write = host_uart_write;
     board->hal.adc_read = host_adc_read;
     board->hal.pwm_set = host_pwm_set;
     board->hal.now_us = host_now_us;
+    board->hal.store_erase = host_store_erase;
+    board->hal.store_program = host_store_program;
+    board->hal.store_read = host_store_read;
 }
 
 const rm_hal_t *rm_host_board_hal(const rm_host_board_t *board)
@@ -123,4 +207,19 @@ void rm_host_board_set_now(rm_host_board_t *board, uint32_t now_us)
 void rm_host_board_advance(rm_host_board_t *board, uint32_t dt_us)
 {
     board->now_us += dt_us; /* unsigned: wraps at 2^32 by definition */
+}
+
+int32_t rm_host_board_flash_dump(const rm_host_board_t *board, uint8_t *out, uint16_t len)
+{
+    if (out == 0 || len > RM_HOST_FLASH_BYTES) return RM_ERR_INVAL;
+    for (uint16_t i = 0; i < len; i++) out[i] = (uint8_t)~board->flash_inv[i];
+    return RM_OK;
+}
+
+int32_t rm_host_board_flash_load(rm_host_board_t *board, const uint8_t *data, uint16_t len)
+{
+    if ((data == 0 && len != 0u) || len > RM_HOST_FLASH_BYTES) return RM_ERR_INVAL;
+    memset(board->flash_inv, 0, sizeof(board->flash_inv));
+    for (uint16_t i = 0; i < len; i++) board->flash_inv[i] = (uint8_t)~data[i];
+    return RM_OK;
 }

@@ -142,6 +142,7 @@ static uint32_t board_now_us(void *context)
 /* The HAL is a constant: its context is the one board. */
 static const rm_hal_t board_hal = {
     &board_state, board_uart_write, board_adc_read, board_pwm_set, board_now_us,
+    0, 0, 0, /* the store: with the flash driver (issue 15 part A) */
 };
 
 /* Prescaler, auto-reload, an update event to load them, then CR1 (which starts the
