@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 from simpty import sim_pty
 
-from robomat import _native, configurations
+from robomat import _native, calibstore, configurations
 from robomat import console as console_mod
 from robomat import protocol as proto
 from robomat.beamlink import Beam, host_firmware_version
@@ -159,17 +159,23 @@ def test_set_and_clear_fault(con: Console, served: tuple[Chain, PtyBridge]) -> N
 def test_calib_download_upload_round_trip(con: Console, tmp_path: Path) -> None:
     first = tmp_path / "beam.json"
     empty = con.execute(f"calib download {first}")
-    assert not empty.ok and "node 0 has no positive table yet" in (empty.error or "")
+    assert not empty.ok and "node 0 holds no stored calibration" in (empty.error or "")
+    assert all(n["calibration"] == {"valid": False} for n in ok(con, "status").data["nodes"])
     # tables in values exact in the nodes' formats (Q8.8 C, Q10 1/m)
     cal = Calibration([[(25.0, 0.5), (40.0, 5.0), (55.0, 10.0)]] * 4,
                       [[(25.0, -0.5), (45.0, -8.0)]] * 4)
     cal.positive[3] = [(21.0, 0.25), (40.5, 1.25), (50.0, 6.5), (64.0, 18.0)]
     cal.save(first)
-    ok(con, f"calib upload {first}")
+    up = ok(con, f"calib upload {first}")
+    assert up.data["id"] == f"{calibstore.table_id(cal):08x}"
+    stored = [n["calibration"] for n in ok(con, "status").data["nodes"]]
+    assert [(s["valid"], s["id"], s["seq"], s["points"]["positive"]) for s in stored] == \
+        [(True, up.data["id"], 1, 3)] * 3 + [(True, up.data["id"], 1, 4)]
     second = tmp_path / "again.json"
     ok(con, f"calib download {second}")
     again = Calibration.load(second)
     assert again.positive == cal.positive and again.negative == cal.negative
+    assert [s["id"] for s in again.metadata["stored"]] == [up.data["id"]] * 4
     missing = con.execute(f"calib upload {tmp_path / 'none.json'}")
     assert not missing.ok and "No such file" in (missing.error or "")
     (tmp_path / "odd.json").write_text('{"format": "robomat-calibration", "version": 1}')
@@ -396,7 +402,7 @@ def test_end_to_end_against_the_c_nodes() -> None:
         _wait(lambda: c.execute("clear-fault 2").ok, beam)
         assert ok(c, "status").data["nodes"][2]["faults"] == 0
         empty = c.execute("calib download /nonexistent/never-written.json")
-        assert not empty.ok and "node 0 has no positive table yet" in (empty.error or "")
+        assert not empty.ok and "node 0 holds no stored calibration" in (empty.error or "")
         summary = ok(c, "summary").data
         assert summary["nodes"] == 5 and summary["faulted"] == 0
         assert summary["temp_min"] == pytest.approx(22.0, abs=0.5)

@@ -19,6 +19,7 @@ was awaited from which node; a port that disappears is a ``LinkError`` too (neve
 
 from __future__ import annotations
 
+import datetime
 import math
 import re
 import socket
@@ -159,6 +160,40 @@ class NodeVersion:
 
     def to_dict(self) -> dict[str, Any]:
         return {**asdict(self), "version": self.version, "build_id": f"{self.build_id:08x}"}
+
+
+@dataclass(frozen=True)
+class CalibInfo:
+    """Which calibration record a node's flash holds (CALIB_INFO): ``valid`` False when
+    none (a fresh node, or only pages cut short or corrupt); ``id`` and ``date`` (Unix
+    seconds UTC) are what the host wrote with it (robomat: robomat.calibstore)."""
+
+    node: int
+    valid: bool
+    page: int
+    seq: int
+    id: int
+    date: int
+    positive: int
+    negative: int
+
+    @property
+    def date_utc(self) -> str:
+        return datetime.datetime.fromtimestamp(self.date, datetime.UTC).isoformat(
+            timespec="seconds")
+
+    @classmethod
+    def from_message(cls, msg: proto.Message) -> CalibInfo:
+        f = msg.fields
+        return cls(f["node"], bool(f["valid"]), f["page"], f["seq"], f["id"], f["date"],
+                   f["positive"], f["negative"])
+
+    def to_dict(self) -> dict[str, Any]:
+        if not self.valid:
+            return {"valid": False}
+        return {"valid": True, "page": self.page, "seq": self.seq, "id": f"{self.id:08x}",
+                "date": self.date_utc, "points": {"positive": self.positive,
+                                                  "negative": self.negative}}
 
 
 @dataclass(frozen=True)
@@ -798,18 +833,44 @@ class Beam:
         self.send("CALIB_COMMIT", dst=node, direction=d, points=len(wire))
         self._expect_ok(node, "CALIB_COMMIT", timeout_s, also=("CALIB_BEGIN", "CALIB_POINTS"))
 
-    def calib_download(self, node: int, direction: str,
-                       timeout_s: float | None = None) -> list[tuple[float, float]]:
-        """The active table of ``node`` for ``direction`` as ``(temp_c, kappa_per_m)``."""
+    def calib_store(self, node: int, table_id: int, date: int,
+                    timeout_s: float | None = None) -> None:
+        """Persist ``node``'s active tables with ``table_id`` and ``date`` (Unix seconds) in
+        its flash (CALIB_STORE); NodeFault if it refuses (no table, a page that did not
+        verify), LinkError if it never answers."""
+        self._check_node(node)
+        for name, value in (("table_id", table_id), ("date", date)):
+            if not 0 <= value <= 0xFFFFFFFF:
+                raise InputError(f"{name} {value} must fit in 32 bits")
+        self._drop(lambda m: m.name == "ERROR" and m["node"] == node)
+        self.send("CALIB_STORE", dst=node, id=table_id, date=date)
+        self._expect_ok(node, "CALIB_STORE", timeout_s)
+
+    def calib_info(self, node: int, timeout_s: float | None = None) -> CalibInfo:
+        """Which record ``node``'s flash holds (CALIB_INFO)."""
+        self._check_node(node)
+        self._drop(lambda m: m.name == "CALIB_INFO" and m["node"] == node)
+        self.send("CALIB_INFO_REQUEST", dst=node)
+        return CalibInfo.from_message(self.wait_for(
+            lambda m: m.name == "CALIB_INFO" and m["node"] == node,
+            f"CALIB_INFO from node {node}", timeout_s))
+
+    def calib_download(self, node: int, direction: str, timeout_s: float | None = None, *,
+                       stored: bool = False) -> list[tuple[float, float]]:
+        """The active table of ``node`` for ``direction`` as ``(temp_c, kappa_per_m)``, or
+        with ``stored`` the one of its newest flash record (CALIB_STORED_READ; empty
+        without a record)."""
         self._check_node(node)
         if direction not in CALIB_DIRECTIONS:
             raise InputError(f"direction {direction!r} must be one of {sorted(CALIB_DIRECTIONS)}")
         d = CALIB_DIRECTIONS[direction]
+        self._drop(lambda m: m.name == "CALIB_DATA" and m["node"] == node)  # a late chunk
         points: list[tuple[float, float]] = []
         total: int | None = None
         while total is None or len(points) < total:
             start = len(points)
-            self.send("CALIB_READ", dst=node, direction=d, start=start, count=CALIB_CHUNK)
+            self.send("CALIB_STORED_READ" if stored else "CALIB_READ", dst=node, direction=d,
+                      start=start, count=CALIB_CHUNK)
             msg = self.wait_for(
                 lambda m, s=start: (m.name == "CALIB_DATA" and m["node"] == node
                                     and m["direction"] == d and m["start"] == s),
@@ -825,6 +886,7 @@ class Beam:
 
 __all__ = [
     "Beam",
+    "CalibInfo",
     "ChainFault",
     "Clock",
     "NodeRefused",

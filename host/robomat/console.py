@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any
 
-from . import configurations, facts
+from . import calibstore, configurations, facts
 from . import protocol as proto
 from . import validate as v
 from .beamlink import Beam, IkStatus, NodeVersion, Telemetry, host_firmware_version
@@ -39,6 +39,7 @@ from .calibration import DIRECTIONS, Calibration
 from .errors import InputError, LinkError, RobomatError
 
 DEFAULT_LENGTH_M = 0.05
+STORE_PROTOCOL = 3  # the first protocol with the calibration store (CALIB_STORE, CALIB_INFO)
 HISTORY_FILE = Path(os.environ.get("ROBOMAT_HISTORY", Path.home() / ".robomat_history"))
 CSV_FIELDS = ("time_s", "node", "temp_c", "kind", "setpoint", "temp_target_c", "duty",
               "kappa_target", "faults", "state")
@@ -187,15 +188,19 @@ class Console:
 
     def cmd_status(self, args: Sequence[str], r: Result) -> None:
         """status: every node's index, firmware version and build id, temperature,
-        setpoint, curvature target and faults (outdated firmware is marked !)."""
+        setpoint, curvature target, faults (outdated firmware is marked !) and the
+        calibration its flash holds (id and date, or none)."""
         if args:
             raise InputError(f"status takes no arguments, got {' '.join(args)}")
         versions = self.beam.versions()
         tel = self.beam.telemetry()
+        # CALIB_INFO came with protocol 3: an older node would never answer it
+        stored = {node: self.beam.calib_info(node) for node, ver in versions.items()
+                  if ver.protocol >= STORE_PROTOCOL}
         expected = ".".join(map(str, self.expected))
         rows, lines = [], []
         head = (f"{'node':>4}  {'firmware':<10} {'build':<8} {'proto':>5}  {'temp C':>7}  "
-                f"{'setpoint':<14} {'kappa 1/m':>9}  faults")
+                f"{'setpoint':<14} {'kappa 1/m':>9}  {'faults':<8} stored calibration")
         lines.append(head)
         for node in sorted(set(versions) | set(tel)):
             v, t = versions.get(node), tel.get(node)
@@ -206,6 +211,9 @@ class Console:
             if t is not None:
                 row.update(t.to_dict())
                 row["fault_bits"] = _fault_bits(t.faults)
+            info = stored.get(node)
+            if info is not None:
+                row["calibration"] = info.to_dict()
             rows.append(row)
             fw = (v.version + (" !" if old else "")) if v else "?"
             build = f"{v.build_id:08x}" if v else "?"
@@ -223,7 +231,14 @@ class Console:
             faults = ("bits " + ",".join(map(str, _fault_bits(t.faults)))) if t and t.faults \
                 else ("-" if t else "?")
             text = f"{node:>4}  {fw:<10} {build:<8} {prot:>5}  {temp}  {setp:<14} {kappa}  "
-            text += self._paint(faults, _BOLD, _RED) if t and t.faults else faults
+            text += self._paint(f"{faults:<8}", _BOLD, _RED) if t and t.faults \
+                else f"{faults:<8}"
+            if info is None:
+                text += " ?"
+            elif info.valid:
+                text += f" id {info.id:08x} of {info.date_utc} (seq {info.seq})"
+            else:
+                text += " none (upload one: calib upload FILE)"
             lines.append(self._paint(text, _BOLD, _YELLOW) if old else text)
         for row in rows:
             if row["old_firmware"]:
@@ -448,7 +463,9 @@ class Console:
 
     def cmd_calib(self, args: Sequence[str], r: Result) -> None:
         """calib upload FILE | calib download FILE: every node's tables (robomat-calibration
-        JSON, as written by `robomat calibrate`)."""
+        JSON, as written by `robomat calibrate`). An upload stores them in each node's flash
+        with the file's id and date (kept across power-off, loaded at every boot); a
+        download reads the stored tables back."""
         if len(args) != 2 or args[0] not in ("upload", "download"):
             raise InputError("usage: calib upload FILE | calib download FILE")
         if args[0] == "upload":
@@ -462,29 +479,39 @@ class Console:
             if cal.n != count:
                 raise InputError(f"{path} has tables for {cal.n} elements but the beam has "
                                  f"{count} nodes")
+            table_id = calibstore.table_id(cal)
+            date = calibstore.calibration_date(cal)
             for node in range(count):
                 for direction in DIRECTIONS:
                     self.beam.calib_upload(node, direction, cal.table(node, direction))
-                self._say(f"  node {node}: tables accepted")
-            r.text = f"uploaded {path}: {count} nodes x {len(DIRECTIONS)} tables, accepted"
+                self.beam.calib_store(node, table_id, date)
+                self._say(f"  node {node}: tables accepted and stored")
+            r.text = (f"uploaded {path}: {count} nodes x {len(DIRECTIONS)} tables, accepted "
+                      f"and stored as id {table_id:08x}")
+            r.data = {"id": f"{table_id:08x}", "date": date}
         else:
             tables: dict[str, list[Any]] = {d: [] for d in DIRECTIONS}
+            ids = []
             for node in range(count):
+                info = self.beam.calib_info(node)
+                if not info.valid:
+                    raise InputError(f"node {node} holds no stored calibration (a fresh node, "
+                                     "or its last store was cut short): upload one first "
+                                     "with `calib upload FILE`")
+                ids.append(info.to_dict())
                 for direction in DIRECTIONS:
-                    points = self.beam.calib_download(node, direction)
-                    if not points:
-                        raise InputError(f"node {node} has no {direction} table yet (a fresh "
-                                         "node): upload one first with `calib upload FILE`")
-                    tables[direction].append(points)
+                    tables[direction].append(
+                        self.beam.calib_download(node, direction, stored=True))
             meta = {"source": str(self.beam.url),
-                    "downloaded": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")}
+                    "downloaded": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
+                    "stored": ids}
             try:
                 cal = Calibration(tables["positive"], tables["negative"], meta)
             except InputError as exc:
                 raise InputError(f"the beam's tables are not valid: {exc}") from None
             cal.save(path)
             r.text = f"downloaded {count} nodes x {len(DIRECTIONS)} tables to {path}"
-        r.data = {"action": args[0], "file": str(path), "nodes": count}
+        r.data = {**(r.data or {}), "action": args[0], "file": str(path), "nodes": count}
 
     # -- telemetry log --------------------------------------------------------------------
     def _stop_log(self) -> None:
