@@ -14,19 +14,23 @@ writes that layout in Python, for what the host does with it without a node:
 
 from __future__ import annotations
 
+import argparse
 import datetime as _dt
 import json
 import struct
 import zlib
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from . import facts
 from . import protocol as proto
 from .calibration import DIRECTIONS, Calibration
+from .errors import InputError
+from .validate import check_output_dir
 
-__all__ = ["StoredRecord", "calibration_date", "decode_page", "encode_record", "newest",
-           "table_id", "FLASH_BYTES"]
+__all__ = ["StoredRecord", "calibration_date", "decode_page", "encode_record",
+           "flash_dir_arg", "newest", "table_id", "FLASH_BYTES"]
 
 FLASH_BYTES = facts.STORE_PAGES * facts.STORE_PAGE_BYTES
 _SLOTS = 12  # RM_CALIB_MAX_POINTS: slots per direction
@@ -50,6 +54,15 @@ class StoredRecord:
 
     def date_utc(self) -> str:
         return _dt.datetime.fromtimestamp(self.date, _dt.UTC).isoformat(timespec="seconds")
+
+
+def flash_dir_arg(text: str) -> Path:
+    """argparse type of ``--flash-dir`` (robomat sim, robomat calibrate): a folder we may
+    create files in."""
+    try:
+        return check_output_dir("", text)
+    except InputError as exc:
+        raise argparse.ArgumentTypeError(str(exc).lstrip()) from None
 
 
 def table_id(cal: Calibration) -> int:

@@ -14,7 +14,7 @@ import sys
 import time
 from pathlib import Path
 
-from .. import calibration
+from .. import calibration, calibstore
 from .. import validate as v
 from ..errors import InputError
 from ..plant import BeamPlant, weight_tension_n
@@ -51,13 +51,21 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plot", type=v.image_file(),
                    help="write the Figure 11-style plot here (.png, .pdf, .svg)")
     p.add_argument("--upload", action="store_true",
-                   help="upload the tables to simulated nodes over the link and verify them")
+                   help="upload the tables to simulated nodes over the link, store them in "
+                        "each node's flash, power the beam off and on and verify the tables "
+                        "the nodes loaded")
+    p.add_argument("--flash-dir", type=calibstore.flash_dir_arg, default=None, metavar="DIR",
+                   help="with --upload: keep the nodes' flash here, one file per node "
+                        "(robomat sim --flash-dir DIR then boots with these tables)")
     p.add_argument("--json", action="store_true", help="print a JSON summary")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     v.check_output_file("--out", args.out)  # the default is not converted by argparse
+    if args.flash_dir is not None and not args.upload:
+        raise InputError("--flash-dir keeps the flash of the nodes --upload writes: add "
+                         "--upload")
     if args.upload and args.nodes > MAX_UPLOAD_NODES:
         raise InputError(f"--nodes {args.nodes} with --upload must be in "
                            f"1..{MAX_UPLOAD_NODES} (the upload runs the simulated chain: 25 s "
@@ -77,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     if args.upload:
         from ..sim import shape
 
-        uploaded = shape.upload_and_verify(cal, seed=args.seed)
+        uploaded = shape.upload_and_verify(cal, seed=args.seed, flash_dir=args.flash_dir)
     summary = {
         "nodes": args.nodes,
         "file": str(path),
@@ -100,5 +108,10 @@ def run(args: argparse.Namespace) -> int:
             print(f"plot written to {plot}")
         if uploaded is not None:
             print(f"uploaded to {uploaded['nodes']} nodes: {uploaded['accepted']} tables "
-                  f"accepted, {uploaded['rejected']} rejected")
-    return 0 if uploaded is None or uploaded["rejected"] == 0 else 1
+                  f"accepted, {uploaded['rejected']} rejected; stored by "
+                  f"{uploaded['stored']} nodes, {uploaded['mismatched']} tables differ "
+                  f"after a power cycle")
+            if args.flash_dir is not None:
+                print(f"the nodes' flash is in {args.flash_dir}")
+    return 0 if uploaded is None or (uploaded["rejected"] == 0 and uploaded["mismatched"] == 0
+                                     and uploaded["stored"] == uploaded["nodes"]) else 1

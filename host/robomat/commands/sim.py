@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from .. import calibration as calib
-from .. import configurations
+from .. import calibstore, configurations
 from .. import kinematics as kin
 from .. import validate as v
 from ..errors import InputError, RobomatError
@@ -40,7 +40,8 @@ MIN_SPEED, MAX_SPEED = 0.01, 1000.0
 PTY_ONLY = ("sensor_fault", "speed")
 NOT_WITH_PTY = {"config": "--config", "goal": "--goal", "rotvec": "--rotvec",
                 "calibration": "--calibration", "save_calibration": "--save-calibration",
-                "ik_only": "--ik-only", "hold_s": "--hold-s", "json": "--json", "plot": "--plot"}
+                "ik_only": "--ik-only", "hold_s": "--hold-s", "json": "--json", "plot": "--plot",
+                "flash_dir": "--flash-dir"}
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -68,6 +69,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="load calibration tables from this file instead of calibrating")
     p.add_argument("--save-calibration", type=v.output_file(),
                    help="save the calibration made for this run to this file")
+    p.add_argument("--flash-dir", type=calibstore.flash_dir_arg, default=None, metavar="DIR",
+                   help="keep the nodes' calibration flash in DIR across runs, one file per "
+                        "node: nodes that hold a stored calibration boot with it and the run "
+                        "uses it instead of calibrating (unless --calibration is given); the "
+                        "tables this run uploads are stored there")
     p.add_argument("--ik-only", action="store_true",
                    help="stop after the IK (no physical shape change)")
     p.add_argument("--hold-s", type=v.float_in(0.0, MAX_HOLD_S, unit="s"), default=None,
@@ -211,6 +217,10 @@ def run(args: argparse.Namespace) -> int:
     sim = BeamSim(args.nodes, seed=args.seed, bus=args.bus, options=options,
                   progress=stderr_progress,
                   chain_kwargs={"link_faults": faults} if faults else None)
+    if args.flash_dir is not None:
+        from ..sim import flashdir
+
+        flashdir.load(sim.chain, args.flash_dir)
     if stop:
         sim.chain.stop(stop[0], at_s=stop[1])
     if reset:
@@ -221,13 +231,18 @@ def run(args: argparse.Namespace) -> int:
     try:
         sim.enumerate()
         if not args.ik_only:
-            cal = loaded if loaded is not None else sim.calibrate()
+            # the nodes' own tables, loaded at their boot, unless a file is given
+            cal = sim.stored_calibration() if loaded is None else None
+            out["calibration"] = "stored" if cal is not None else (
+                "file" if loaded is not None else "calibrated")
+            if cal is None:
+                cal = loaded if loaded is not None else sim.calibrate()
+                upload = sim.upload(cal)
+                if upload["rejected"]:
+                    raise RobomatError(f"{upload['rejected']} calibration tables were "
+                                       f"rejected by the nodes")
             if args.save_calibration:
                 cal.save(args.save_calibration)
-            upload = sim.upload(cal)
-            if upload["rejected"]:
-                raise RobomatError(f"{upload['rejected']} calibration tables were rejected "
-                                   f"by the nodes")
         # The physical beam is planar; with --ik-only any goal is solved in 3-D.
         planar = not args.ik_only or goal_kappa_planar(goal)
         ik_result = sim.solve(goal, planar=planar)
@@ -257,6 +272,10 @@ def run(args: argparse.Namespace) -> int:
         report = None
     finally:
         out["heaters_off"] = sim.heaters_off()
+        if args.flash_dir is not None:
+            from ..sim import flashdir
+
+            flashdir.save(sim.chain, args.flash_dir)
     wall = time.perf_counter() - wall0
     out["sim_time_s"] = sim.chain.now_s
     out["wall_time_s"] = wall

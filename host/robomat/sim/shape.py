@@ -30,11 +30,13 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from .. import calibration as calib
+from .. import calibstore
 from .. import kinematics as kin
 from ..beamlink import ERROR_NAMES, NEIGHBOUR_RESET, Beam, NodeRefused
 from ..errors import InputError, LinkError, NodeFault, RobomatError
@@ -105,6 +107,8 @@ def describe_links(totals: dict[str, int], injected: dict[str, int]) -> str:
 UPLOAD_TRIES = 3
 #: The node's answer to an incomplete upload (read from rm_err.h, not typed again).
 RM_ERR_INVAL = next(code for code, name in ERROR_NAMES.items() if name == "RM_ERR_INVAL")
+RM_ERR_UNSUPPORTED = next(code for code, name in ERROR_NAMES.items()
+                          if name == "RM_ERR_UNSUPPORTED")
 
 
 class RunFailure(NodeFault):
@@ -342,20 +346,64 @@ class BeamSim:
         return calib.calibrate(BeamPlant(self.n, seed=self.seed),
                                calib.CalibrationOptions(load_kg=self.options.load_kg))
 
-    def upload(self, cal: calib.Calibration) -> dict[str, int]:
+    def upload(self, cal: calib.Calibration, store: bool = True) -> dict[str, int]:
+        """Upload every table; with ``store`` each node whose two tables were accepted
+        then persists them in its flash with the calibration's id and date (a node
+        without a store, RM_ERR_UNSUPPORTED, keeps them in RAM only and is counted)."""
         if cal.n != self.n:
             raise InputError(f"calibration has {cal.n} elements, the beam has {self.n}")
-        accepted = rejected = 0
+        accepted = rejected = stored = 0
         self.upload_retries = 0
+        table_id, date = calibstore.table_id(cal), calibstore.calibration_date(cal)
         with self.during("the calibration upload"):
             for i in range(self.n):
+                ok = 0
                 for direction, _, table_index in DIRECTIONS:
                     if self._upload_table(i, table_index, cal.table(i, direction)) == 0:
                         accepted += 1
+                        ok += 1
                     else:
                         rejected += 1
-        self._say(f"uploaded calibration tables: {accepted} accepted, {rejected} rejected")
-        return {"nodes": self.n, "accepted": accepted, "rejected": rejected}
+                if store and ok == len(DIRECTIONS):
+                    stored += self._store(i, table_id, date)
+        self._say(f"uploaded calibration tables: {accepted} accepted, {rejected} rejected"
+                  + (f"; {stored} of {self.n} nodes stored them (id {table_id:08x})"
+                     if store else ""))
+        return {"nodes": self.n, "accepted": accepted, "rejected": rejected,
+                "stored": stored}
+
+    def _store(self, i: int, table_id: int, date: int) -> int:
+        """CALIB_STORE on node i: 1 if stored, 0 if it has no store (RM_ERR_UNSUPPORTED);
+        retried like a table when the answer is lost."""
+        for attempt in range(UPLOAD_TRIES):
+            try:
+                self.beam.calib_store(i, table_id, date)
+                return 1
+            except ChainFault:
+                raise
+            except NodeRefused as exc:
+                if exc.code == RM_ERR_UNSUPPORTED:
+                    return 0
+                raise
+            except LinkError:
+                if attempt == UPLOAD_TRIES - 1:
+                    raise
+                self.upload_retries += 1
+        return 0  # not reached: the last attempt returns or raises
+
+    def stored_calibration(self) -> calib.Calibration | None:
+        """The tables every node holds in its flash (and loaded at boot), or None unless
+        every node holds a valid record."""
+        with self.during("reading the stored calibration"):
+            infos = [self.beam.calib_info(i) for i in range(self.n)]
+            if not all(info.valid and info.positive and info.negative for info in infos):
+                return None
+            tables = {name: [self.beam.calib_download(i, name, stored=True)
+                             for i in range(self.n)] for name, _, _ in DIRECTIONS}
+        ids = sorted({f"{info.id:08x}" for info in infos})
+        self._say(f"every node holds a stored calibration (id {', '.join(ids)}): using it")
+        return calib.Calibration(tables["positive"], tables["negative"],
+                                 {"stored": [info.to_dict() for info in infos]})
 
     def _upload_table(self, i: int, table_index: int, points: Any) -> int:
         """One table, end to end: a node whose send queue is full drops a payload it cannot
@@ -483,11 +531,21 @@ class BeamSim:
         return True
 
 
-def upload_and_verify(cal: calib.Calibration, seed: int = 0) -> dict[str, int]:
-    """Upload a calibration to a fresh simulated chain and read every table back."""
+def upload_and_verify(cal: calib.Calibration, seed: int = 0,
+                      flash_dir: Path | None = None) -> dict[str, int]:
+    """Upload a calibration to a fresh simulated chain, store it in every node's flash,
+    power the whole beam off and on (every node restarts and loads its record) and read
+    every active table back; ``flash_dir`` keeps the nodes' flash (robomat sim
+    --flash-dir)."""
+    from . import flashdir
+
     sim = BeamSim(cal.n, seed=seed)
     sim.enumerate()
     out = sim.upload(cal)
+    for i in range(cal.n):
+        sim.chain.reset(i)
+    sim.chain.run(0.1)
+    sim.enumerate()
     mismatched = 0
     for i in range(cal.n):
         for direction, _, table_index in DIRECTIONS:
@@ -498,6 +556,8 @@ def upload_and_verify(cal: calib.Calibration, seed: int = 0) -> dict[str, int]:
                     for a, b in zip(back, sent, strict=False)):
                 mismatched += 1
     out["mismatched"] = mismatched
+    if flash_dir is not None:
+        flashdir.save(sim.chain, flash_dir)
     return out
 
 
