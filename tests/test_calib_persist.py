@@ -15,8 +15,7 @@ from robomat import calibstore, facts
 from robomat.calibration import Calibration
 from robomat.cli import main
 from robomat.errors import LinkError, NodeFault
-from robomat.sim import Chain
-from robomat.sim import flashdir
+from robomat.sim import Chain, flashdir
 from robomat.sim.shape import BeamSim
 
 # values exact in the nodes' formats (Q8.8 C, Q10 1/m): what goes up comes back equal
