@@ -229,8 +229,8 @@ MESSAGES: dict[str, Message] = {
     "TELEMETRY_REQUEST": Message(25, True, "tip", "on_request"),
     "STATUS_REQUEST": Message(26, False, "tip", "send_summary"),
     "STATUS_SUMMARY": Message(27, False, "base", "send_summary"),
-    "CALIB_STORE": Message(40, True, "tip", "on_request"),
-    "CALIB_INFO_REQUEST": Message(41, True, "tip", "on_request"),
-    "CALIB_INFO": Message(42, True, "base", "host"),
-    "CALIB_STORED_READ": Message(43, True, "tip", "on_request"),
+    "CALIB_STORE": Message(48, True, "tip", "on_request"),
+    "CALIB_INFO_REQUEST": Message(49, True, "tip", "on_request"),
+    "CALIB_INFO": Message(50, True, "base", "host"),
+    "CALIB_STORED_READ": Message(51, True, "tip", "on_request"),
 }
