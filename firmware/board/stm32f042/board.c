@@ -1,7 +1,9 @@
 /* board.c - rm_hal_t for the STM32F042F6P6 element (see board.h and README.md). */
 #include "board.h"
 
+#include "flash.h"
 #include "rm_err.h"
+#include "rm_facts.h"
 #include "stm32f042.h"
 
 /* The one board of this chip; see board.h for why it is file-scope. */
@@ -142,10 +144,58 @@ static uint32_t board_now_us(void *context)
     return TIM_CNT(TIM2_BASE);
 }
 
+/* The calibration store (rm_hal.h): the two 1 KiB pages the linker script reserves
+ * (__rm_calib_page0, __rm_calib_page1 = page0 + 1 KiB), through flash.c. */
+extern const uint8_t __rm_calib_page0[];
+
+static int32_t store_check(uint8_t page, uint16_t offset, uint16_t len)
+{
+    if (page >= RM_STORE_PAGES || (uint32_t)offset + len > RM_STORE_PAGE_BYTES) {
+        return RM_ERR_INVAL;
+    }
+    return RM_OK;
+}
+
+static uint32_t store_address(uint8_t page, uint16_t offset)
+{
+    return (uint32_t)__rm_calib_page0 + (uint32_t)page * RM_STORE_PAGE_BYTES + offset;
+}
+
+static int32_t board_store_erase(void *context, uint8_t page)
+{
+    (void)context;
+    if (page >= RM_STORE_PAGES) return RM_ERR_INVAL;
+    return rm_flash_erase_page(store_address(page, 0));
+}
+
+static int32_t board_store_program(void *context, uint8_t page, uint16_t offset,
+                                   const uint8_t *data, uint16_t len)
+{
+    int32_t err = store_check(page, offset, len);
+    (void)context;
+    if (err) return err;
+    return rm_flash_program(store_address(page, offset), data, len);
+}
+
+/* The pages are memory-mapped: a read is a copy (volatile: the flash changes under the
+ * compiler's feet when flash.c programs it). */
+static int32_t board_store_read(void *context, uint8_t page, uint16_t offset, uint8_t *data,
+                                uint16_t len)
+{
+    const volatile uint8_t *at;
+    uint16_t i;
+    int32_t err = store_check(page, offset, len);
+    (void)context;
+    if (err) return err;
+    at = (const volatile uint8_t *)store_address(page, offset);
+    for (i = 0; i < len; i++) data[i] = at[i];
+    return RM_OK;
+}
+
 /* The HAL is a constant: its context is the one board. */
 static const rm_hal_t board_hal = {
     &board_state, board_uart_write, board_adc_read, board_pwm_set, board_now_us,
-    0, 0, 0, /* the store: with the flash driver (issue 15 part A) */
+    board_store_erase, board_store_program, board_store_read,
 };
 
 /* Prescaler, auto-reload, an update event to load them, then CR1 (which starts the
