@@ -5,4 +5,4 @@
 .PHONY: test-long-store
 test-long: test-long-store
 test-long-store: $(STAMP)
-	ROBOMAT_FULL_SWEEP=1 $(PY) -m pytest -q -n 0 tests/test_calib_persist.py -k power_cut
+	ROBOMAT_FULL_SWEEP=1 $(PY) -m pytest -q -n 0 tests/test_calib_persist.py tests/test_store_image.py -k power_cut

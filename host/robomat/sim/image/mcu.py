@@ -647,6 +647,13 @@ class Mcu:
         if self.native:
             self._sync_lines()
 
+    def power_off(self) -> None:
+        """The supply is gone (a test's power cut, FlashInterface): the chip stops at this
+        instruction and stays halted until a reset (pin_reset: the power back)."""
+        self.halted = True
+        self._clk.stopped = 1
+        self.uc.emu_stop()
+
     def pin_reset(self) -> None:
         """NRST pulled low and released."""
         self._reset_request = "PINRSTF"

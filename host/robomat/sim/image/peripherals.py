@@ -173,7 +173,13 @@ class Rcc(Peripheral):
 
 class FlashInterface(Peripheral):
     """ACR; KEYR unlock sequence; page erase (PER, AR, STRT) and half-word programming (PG)
-    of the main flash, with EOP / PGERR / WRPRTERR as in RM0091 3.2."""
+    of the main flash, with EOP / PGERR / WRPRTERR as in RM0091 3.2.
+
+    Power cuts (tests): ``ops`` counts the page erases and half-words since the chip's
+    last reset; with ``cut_at = k`` the k-th of them is torn - an erase clears only the
+    first half of the page, a half-word keeps only its low byte (the high one stays
+    erased) - and the power is gone: the chip halts at once (it sends nothing more) until
+    the next reset, which is the power coming back (``cut_at`` is cleared by it)."""
 
     SVD_NAME = "Flash"
     IMPLEMENTED = frozenset({"ACR", "KEYR", "SR", "CR", "AR", "OBR", "WRPR"})
@@ -181,8 +187,25 @@ class FlashInterface(Peripheral):
     PAGE_BYTES = 1024
 
     def reset(self) -> None:
+        torn = getattr(self, "_torn", None)
+        if torn is not None:
+            # the core's store completed after the write hook: put back what the cut left
+            self.mcu.flash_write(torn[0], torn[1])
         super().reset()
         self._key_step = 0
+        self.ops = 0
+        self.cut_at = 0
+        self.powered_off = False
+        self._torn: tuple[int, bytes] | None = None
+
+    def _operation(self) -> bool:
+        """Count one erase or half-word: False when the power fails in it."""
+        self.ops += 1
+        return not (self.cut_at and self.ops == self.cut_at)
+
+    def _power_cut(self) -> None:
+        self.powered_off = True
+        self.mcu.power_off()
 
     def write_ACR(self, value: int) -> None:
         # PRFTBS (read-only) follows PRFTBE
@@ -215,8 +238,13 @@ class FlashInterface(Peripheral):
         if value & self.bit("CR", "STRT") and value & self.bit("CR", "PER"):
             page = (self.regs["AR"] - self.mcu.FLASH_BASE) // self.PAGE_BYTES
             if 0 <= page < self.mcu.FLASH_BYTES // self.PAGE_BYTES:
+                whole = self._operation()
                 self.mcu.flash_write(self.mcu.FLASH_BASE + page * self.PAGE_BYTES,
-                                     b"\xff" * self.PAGE_BYTES)
+                                     b"\xff" * (self.PAGE_BYTES if whole
+                                                else self.PAGE_BYTES // 2))
+                if not whole:
+                    self._power_cut()
+                    return
                 self.regs["SR"] |= self.bit("SR", "EOP")
             self.regs["CR"] &= ~self.bit("CR", "STRT")
 
@@ -232,6 +260,11 @@ class FlashInterface(Peripheral):
         old = int.from_bytes(self.mcu.flash_read(address, 2), "little")
         if old != 0xFFFF and value != 0:
             self.regs["SR"] |= self.bit("SR", "PGERR")
+            return
+        if not self._operation():
+            self._torn = (address, bytes([value & 0xFF, old >> 8]))
+            self.mcu.flash_write(address, self._torn[1])
+            self._power_cut()
             return
         self.mcu.flash_write(address, (value & 0xFFFF).to_bytes(2, "little"))
         self.regs["SR"] |= self.bit("SR", "EOP")
