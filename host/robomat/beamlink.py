@@ -19,7 +19,6 @@ was awaited from which node; a port that disappears is a ``LinkError`` too (neve
 
 from __future__ import annotations
 
-import datetime
 import math
 import re
 import socket
@@ -34,6 +33,7 @@ import serial
 
 from . import __version__
 from . import protocol as proto
+from .calibstore import CalibInfo
 from .errors import InputError, LinkError, NodeFault
 from .paths import CORE
 
@@ -160,40 +160,6 @@ class NodeVersion:
 
     def to_dict(self) -> dict[str, Any]:
         return {**asdict(self), "version": self.version, "build_id": f"{self.build_id:08x}"}
-
-
-@dataclass(frozen=True)
-class CalibInfo:
-    """Which calibration record a node's flash holds (CALIB_INFO): ``valid`` False when
-    none (a fresh node, or only pages cut short or corrupt); ``id`` and ``date`` (Unix
-    seconds UTC) are what the host wrote with it (robomat: robomat.calibstore)."""
-
-    node: int
-    valid: bool
-    page: int
-    seq: int
-    id: int
-    date: int
-    positive: int
-    negative: int
-
-    @property
-    def date_utc(self) -> str:
-        return datetime.datetime.fromtimestamp(self.date, datetime.UTC).isoformat(
-            timespec="seconds")
-
-    @classmethod
-    def from_message(cls, msg: proto.Message) -> CalibInfo:
-        f = msg.fields
-        return cls(f["node"], bool(f["valid"]), f["page"], f["seq"], f["id"], f["date"],
-                   f["positive"], f["negative"])
-
-    def to_dict(self) -> dict[str, Any]:
-        if not self.valid:
-            return {"valid": False}
-        return {"valid": True, "page": self.page, "seq": self.seq, "id": f"{self.id:08x}",
-                "date": self.date_utc, "points": {"positive": self.positive,
-                                                  "negative": self.negative}}
 
 
 @dataclass(frozen=True)

@@ -7,6 +7,7 @@ writes that layout in Python, for what the host does with it without a node:
 * :func:`table_id` and :func:`calibration_date` are the id and date ``calib upload`` and
   ``robomat calibrate --upload`` write with the tables (the same file gives the same id on
   every node, so ``status`` shows which calibration a beam holds);
+* :class:`CalibInfo` is a node's answer about its record (CALIB_INFO, ``Beam.calib_info``);
 * :func:`newest` decodes a node's whole store (``robomat sim --flash-dir`` keeps one file
   per simulated node: the bytes of its two pages), :func:`encode_record` builds one page's
   record (tests craft pages with it; the firmware writes the same bytes, a test checks).
@@ -29,7 +30,7 @@ from .calibration import DIRECTIONS, Calibration
 from .errors import InputError
 from .validate import check_output_dir
 
-__all__ = ["StoredRecord", "calibration_date", "decode_page", "encode_record",
+__all__ = ["CalibInfo", "StoredRecord", "calibration_date", "decode_page", "encode_record",
            "flash_dir_arg", "newest", "table_id", "FLASH_BYTES"]
 
 FLASH_BYTES = facts.STORE_PAGES * facts.STORE_PAGE_BYTES
@@ -54,6 +55,40 @@ class StoredRecord:
 
     def date_utc(self) -> str:
         return _dt.datetime.fromtimestamp(self.date, _dt.UTC).isoformat(timespec="seconds")
+
+
+@dataclass(frozen=True)
+class CalibInfo:
+    """Which calibration record a node's flash holds (CALIB_INFO): ``valid`` False when
+    none (a fresh node, or only pages cut short or corrupt); ``id`` and ``date`` (Unix
+    seconds UTC) are what the host wrote with it (robomat: robomat.calibstore)."""
+
+    node: int
+    valid: bool
+    page: int
+    seq: int
+    id: int
+    date: int
+    positive: int
+    negative: int
+
+    @property
+    def date_utc(self) -> str:
+        return _dt.datetime.fromtimestamp(self.date, _dt.UTC).isoformat(
+            timespec="seconds")
+
+    @classmethod
+    def from_message(cls, msg: proto.Message) -> CalibInfo:
+        f = msg.fields
+        return cls(f["node"], bool(f["valid"]), f["page"], f["seq"], f["id"], f["date"],
+                   f["positive"], f["negative"])
+
+    def to_dict(self) -> dict[str, Any]:
+        if not self.valid:
+            return {"valid": False}
+        return {"valid": True, "page": self.page, "seq": self.seq, "id": f"{self.id:08x}",
+                "date": self.date_utc, "points": {"positive": self.positive,
+                                                  "negative": self.negative}}
 
 
 def flash_dir_arg(text: str) -> Path:
