@@ -26,7 +26,8 @@ typedef char
 
 static int has_store(const rm_hal_t *hal)
 {
-    return hal->store_erase != 0 && hal->store_program != 0 && hal->store_read != 0;
+    const rm_hal_store_t *s = hal->store;
+    return s != 0 && s->erase != 0 && s->program != 0 && s->read != 0;
 }
 
 /* `crc` continued over bytes [from, RM_STORE_CRC_AT) of the page as it reads now. */
@@ -37,7 +38,7 @@ static int32_t crc_from(const rm_hal_t *hal, uint8_t page, uint16_t from, uint16
         uint16_t n = (uint16_t)(RM_STORE_CRC_AT - from);
         int32_t err;
         if (n > RM_STORE_CHUNK_BYTES) n = RM_STORE_CHUNK_BYTES;
-        err = hal->store_read(hal->context, page, from, buf, n);
+        err = hal->store->read(hal->context, page, from, buf, n);
         if (err) return err;
         *crc = rm_crc16(*crc, buf, n);
         from = (uint16_t)(from + n);
@@ -57,13 +58,13 @@ static RM_NOINLINE int32_t page_valid(const rm_hal_t *hal, uint8_t page, rm_stor
     uint8_t h[RM_STORE_POINTS_AT];
     uint8_t stored[2];
     uint16_t crc;
-    int32_t err = hal->store_read(hal->context, page, 0, h, sizeof(h));
+    int32_t err = hal->store->read(hal->context, page, 0, h, sizeof(h));
     if (err) return err;
     if (rm_get_le32(h) != RM_STORE_MAGIC || !count_ok(h[RM_STORE_COUNT_AT])
         || !count_ok(h[RM_STORE_COUNT_AT + 1u])) {
         return 0;
     }
-    err = hal->store_read(hal->context, page, RM_STORE_CRC_AT, stored, sizeof(stored));
+    err = hal->store->read(hal->context, page, RM_STORE_CRC_AT, stored, sizeof(stored));
     if (err) return err;
     crc = rm_crc16(0xFFFFu, h, sizeof(h));
     err = crc_from(hal, page, sizeof(h), &crc);
@@ -103,7 +104,7 @@ int32_t rm_store_point(const rm_hal_t *hal, uint8_t page, uint8_t dir, uint8_t i
     int32_t err;
     if (!has_store(hal)) return RM_ERR_UNSUPPORTED;
     if (dir >= RM_CALIB_DIR_COUNT || index >= RM_CALIB_MAX_POINTS) return RM_ERR_INVAL;
-    err = hal->store_read(hal->context, page, SLOT_AT(dir, index), slot, sizeof(slot));
+    err = hal->store->read(hal->context, page, SLOT_AT(dir, index), slot, sizeof(slot));
     if (err) return err;
     *temp_c_q8 = (int16_t)rm_get_le16(slot);
     *kappa_q10 = (int16_t)rm_get_le16(&slot[2]);
@@ -133,10 +134,10 @@ int32_t rm_store_write(const rm_hal_t *hal, const rm_calib_t *calib, uint32_t id
         h[RM_STORE_COUNT_AT + dir] = n >= 2u ? n : 0u;
     }
     crc = rm_crc16(0xFFFFu, h, sizeof(h));
-    err = hal->store_erase(hal->context, page);
+    err = hal->store->erase(hal->context, page);
     if (err) return err;
-    err = hal->store_program(hal->context, page, RM_STORE_SEQ_AT, &h[RM_STORE_SEQ_AT],
-                             (uint16_t)(sizeof(h) - RM_STORE_SEQ_AT));
+    err = hal->store->program(hal->context, page, RM_STORE_SEQ_AT, &h[RM_STORE_SEQ_AT],
+                              (uint16_t)(sizeof(h) - RM_STORE_SEQ_AT));
     if (err) return err;
     for (dir = 0; dir < RM_CALIB_DIR_COUNT; dir++) {
         const rm_calib_curve_t *c = &calib->dir[dir];
@@ -144,7 +145,7 @@ int32_t rm_store_write(const rm_hal_t *hal, const rm_calib_t *calib, uint32_t id
             if (i < h[RM_STORE_COUNT_AT + dir]) {
                 rm_put_le16(slot, (uint16_t)c->temp_c_q8[i]);
                 rm_put_le16(&slot[2], (uint16_t)c->kappa_q10[i]);
-                err = hal->store_program(hal->context, page, SLOT_AT(dir, i), slot, sizeof(slot));
+                err = hal->store->program(hal->context, page, SLOT_AT(dir, i), slot, sizeof(slot));
                 if (err) return err;
             } else {
                 memset(slot, 0xFF, sizeof(slot)); /* left erased */
@@ -158,9 +159,9 @@ int32_t rm_store_write(const rm_hal_t *hal, const rm_calib_t *calib, uint32_t id
     if (err) return err;
     if (check != crc) return RM_ERR_CRC;
     rm_put_le16(slot, crc);
-    err = hal->store_program(hal->context, page, RM_STORE_CRC_AT, slot, 2);
+    err = hal->store->program(hal->context, page, RM_STORE_CRC_AT, slot, 2);
     if (err) return err;
-    err = hal->store_program(hal->context, page, 0, h, RM_STORE_SEQ_AT); /* the commit */
+    err = hal->store->program(hal->context, page, 0, h, RM_STORE_SEQ_AT); /* the commit */
     if (err) return err;
     err = rm_store_find(hal, &info);
     if (err < 0) return err;

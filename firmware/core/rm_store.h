@@ -1,6 +1,6 @@
 /*
  * rm_store.h - the persisted calibration: both tables of an element, with an id and a date,
- * in the HAL's two store pages (rm_hal.h: store_erase / store_program / store_read).
+ * in the HAL's two store pages (rm_hal.h: rm_hal_store_t's erase / program / read).
  *
  * One record per page, the layout in shared/facts.json "calib_store" (RM_STORE_*_AT):
  *

@@ -137,6 +137,9 @@ static int32_t host_store_read(void *context, uint8_t page, uint16_t offset, uin
     return RM_OK;
 }
 
+/* The same functions for every board (the board is the context): a constant. */
+static const rm_hal_store_t host_store = {host_store_erase, host_store_program, host_store_read};
+
 void rm_host_board_init(rm_host_board_t *board)
 {
     unsigned port;
@@ -158,9 +161,7 @@ void rm_host_board_init(rm_host_board_t *board)
     board->hal.adc_read = host_adc_read;
     board->hal.pwm_set = host_pwm_set;
     board->hal.now_us = host_now_us;
-    board->hal.store_erase = host_store_erase;
-    board->hal.store_program = host_store_program;
-    board->hal.store_read = host_store_read;
+    board->hal.store = &host_store;
 }
 
 const rm_hal_t *rm_host_board_hal(const rm_host_board_t *board)

@@ -14,7 +14,7 @@
  * wire; only a write longer than the whole ring is accepted in part. The MCU board does
  * the same.
  *
- * The store pages (rm_hal.h's store_*): RM_HOST_FLASH_BYTES of emulated flash per board,
+ * The store pages (rm_hal.h's rm_hal_store_t): RM_HOST_FLASH_BYTES of emulated flash per board,
  * RM_STORE_PAGES pages of RM_STORE_PAGE_BYTES, with the F042's rules (erase to 0xFF by
  * page, program aligned half-words onto erased ones only). It is non-volatile: init leaves
  * it alone, so a node restarted on the same board (the simulator's reset, a power cycle)

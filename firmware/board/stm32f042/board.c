@@ -192,10 +192,13 @@ static int32_t board_store_read(void *context, uint8_t page, uint16_t offset, ui
     return RM_OK;
 }
 
+static const rm_hal_store_t board_store = {
+    board_store_erase, board_store_program, board_store_read,
+};
+
 /* The HAL is a constant: its context is the one board. */
 static const rm_hal_t board_hal = {
-    &board_state, board_uart_write, board_adc_read, board_pwm_set, board_now_us,
-    board_store_erase, board_store_program, board_store_read,
+    &board_state, board_uart_write, board_adc_read, board_pwm_set, board_now_us, &board_store,
 };
 
 /* Prescaler, auto-reload, an update event to load them, then CR1 (which starts the

@@ -82,7 +82,8 @@ static uint32_t now_us(void *context)
     return TIM_CNT(TIM2_BASE);
 }
 
-static const rm_hal_t hal = {0, uart_write, 0, 0, now_us};
+/* the link needs the UART and the clock only (no ADC, PWM or calibration store) */
+static const rm_hal_t hal = {0, uart_write, 0, 0, now_us, 0};
 
 static void uart_setup(boot_uart_t *u, uint32_t base)
 {
