@@ -17,8 +17,9 @@
 /*
  * The application's image record at RM_APP_BASE + 0xD0, right after its version record
  * (RM_FW_INFO_MAGIC "RMFW" at + 0xC0: magic, version, build id, board). `end` is the
- * address of the image's last word, the CRC-32 (IEEE 802.3, reflected, as zlib.crc32) of
- * every byte from RM_APP_BASE up to it, written after the link by tools/image_crc.py.
+ * address of the image's last word: the CRC (rm_image_crc in firmware/boot: the link's
+ * CRC-16 in the low half) of every byte from RM_APP_BASE up to it, written after the link
+ * by tools/image_crc.py.
  */
 #define RM_APP_INFO_OFFSET 0xC0u
 #define RM_APP_RECORD_OFFSET 0xD0u
@@ -50,6 +51,11 @@ typedef struct rm_boot_mailbox {
 #define RM_BOOT_MB_TRIAL 0x4C495254u /* "TRIL" */
 /* The application ran its first good ticks: a later reset restarts it. */
 #define RM_BOOT_MB_CONFIRMED 0x464E4F43u /* "CONF" */
+/* The system reset both images request (ARMv6-M B3.2.6: SCB AIRCR, VECTKEY 0x05FA with
+ * SYSRESETREQ); a core register, so not in ST's SVD nor in stm32f042.h. */
+#define RM_SCB_AIRCR (*(volatile uint32_t *)0xE000ED0Cu)
+#define RM_AIRCR_SYSRESETREQ 0x05FA0004u
+
 /* Ticks (RM_NODE_TICK_US each) the application completes before it confirms. */
 #define RM_BOOT_CONFIRM_TICKS 3u
 

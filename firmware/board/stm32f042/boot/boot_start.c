@@ -69,8 +69,8 @@ __attribute__((section(".isr_vector"), used)) const rm_vector_table_t rm_boot_ve
      D,
      D,
      D,
-     rm_boot_uart_irq,
-     rm_boot_uart_irq},
+     USART1_IRQHandler,
+     USART2_IRQHandler},
 };
 #undef D
 
@@ -87,7 +87,7 @@ static void run_app(void)
 {
     RM_BOOT_MAILBOX->magic = 0;
     __asm volatile("dsb" ::: "memory");
-    SCB_AIRCR = SCB_AIRCR_SYSRESETREQ;
+    RM_SCB_AIRCR = RM_AIRCR_SYSRESETREQ;
     for (;;) {
     }
 }
