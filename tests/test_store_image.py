@@ -107,3 +107,31 @@ def test_a_power_cut_in_a_store_keeps_the_previous_table(firmware, cut):
     assert (info.id, info.seq, info.page) == (0xB2, 2, 1)
     power_cycle(chain, 1)
     assert active(chain, 1) == TABLE_B
+
+
+def test_a_chain_update_keeps_the_stored_tables(firmware):
+    """robomat flash --chain rewrites the application slot only: after the update the new
+    application boots with the table stored before it."""
+    import struct
+
+    from robomat import protocol as proto
+    from robomat.chainflash import AppImage, ChainFlasher, load_app_image
+    from robomat.paths import build_dir
+
+    app = load_app_image(build_dir() / "fw" / "robomat-app.bin")
+    data = bytearray(app.data)  # the same code under another build id: a new image
+    struct.pack_into("<I", data, 0xC8, 0x5EED0015)
+    struct.pack_into("<I", data, len(data) - 4, proto.crc16(bytes(data[:-4])))
+    new = AppImage(app.path, bytes(data), app.version, 0x5EED0015, app.board, app.protocol)
+    chain = ImageChain(2, firmware=firmware)
+    chain.beam.enumerate()
+    upload(chain, 1, TABLE_A)
+    chain.beam.calib_store(1, 0xA1, 1234)
+    before = flashdir.read_pages(chain, 1)
+    report = ChainFlasher(chain.beam, new).flash()
+    assert report.ok and [r.updated for r in report.nodes] == [True, True]
+    assert flashdir.read_pages(chain, 1) == before
+    chain.run(0.2)
+    chain.beam.enumerate()
+    assert chain.beam.calib_info(1).id == 0xA1
+    assert active(chain, 1) == TABLE_A  # loaded by the new application at its boot
