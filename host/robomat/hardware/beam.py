@@ -29,6 +29,7 @@ from typing import Any
 from .. import __version__, facts
 from .. import protocol as proto
 from ..errors import InputError, LinkError
+from .calibstore import CalibInfo
 from .port import DEFAULT_BAUD, WALL_CLOCK, Clock, PortStream, WallClock, open_port
 from .replies import (
     ERROR_NAMES,
@@ -530,18 +531,44 @@ class Beam:
         self.send("CALIB_COMMIT", dst=node, direction=d, points=len(wire))
         self._expect_ok(node, "CALIB_COMMIT", timeout_s, also=("CALIB_BEGIN", "CALIB_POINTS"))
 
-    def calib_download(self, node: int, direction: str,
-                       timeout_s: float | None = None) -> list[tuple[float, float]]:
-        """The active table of ``node`` for ``direction`` as ``(temp_c, kappa_per_m)``."""
+    def calib_store(self, node: int, table_id: int, date: int,
+                    timeout_s: float | None = None) -> None:
+        """Persist ``node``'s active tables with ``table_id`` and ``date`` (Unix seconds) in
+        its flash (CALIB_STORE); NodeFault if it refuses (no table, a page that did not
+        verify), LinkError if it never answers."""
+        self._check_node(node)
+        for name, value in (("table_id", table_id), ("date", date)):
+            if not 0 <= value <= 0xFFFFFFFF:
+                raise InputError(f"{name} {value} must fit in 32 bits")
+        self._drop(lambda m: m.name == "ERROR" and m["node"] == node)
+        self.send("CALIB_STORE", dst=node, id=table_id, date=date)
+        self._expect_ok(node, "CALIB_STORE", timeout_s)
+
+    def calib_info(self, node: int, timeout_s: float | None = None) -> CalibInfo:
+        """Which record ``node``'s flash holds (CALIB_INFO)."""
+        self._check_node(node)
+        self._drop(lambda m: m.name == "CALIB_INFO" and m["node"] == node)
+        self.send("CALIB_INFO_REQUEST", dst=node)
+        return CalibInfo.from_message(self.wait_for(
+            lambda m: m.name == "CALIB_INFO" and m["node"] == node,
+            f"CALIB_INFO from node {node}", timeout_s))
+
+    def calib_download(self, node: int, direction: str, timeout_s: float | None = None, *,
+                       stored: bool = False) -> list[tuple[float, float]]:
+        """The active table of ``node`` for ``direction`` as ``(temp_c, kappa_per_m)``, or
+        with ``stored`` the one of its newest flash record (CALIB_STORED_READ; empty
+        without a record)."""
         self._check_node(node)
         if direction not in CALIB_DIRECTIONS:
             raise InputError(f"direction {direction!r} must be one of {sorted(CALIB_DIRECTIONS)}")
         d = CALIB_DIRECTIONS[direction]
+        self._drop(lambda m: m.name == "CALIB_DATA" and m["node"] == node)  # a late chunk
         points: list[tuple[float, float]] = []
         total: int | None = None
         while total is None or len(points) < total:
             start = len(points)
-            self.send("CALIB_READ", dst=node, direction=d, start=start, count=CALIB_CHUNK)
+            self.send("CALIB_STORED_READ" if stored else "CALIB_READ", dst=node, direction=d,
+                      start=start, count=CALIB_CHUNK)
             msg = self.wait_for(
                 lambda m, s=start: (m.name == "CALIB_DATA" and m["node"] == node
                                     and m["direction"] == d and m["start"] == s),
@@ -557,7 +584,7 @@ class Beam:
 
 __all__ = [
     # defined here
-    "Beam", "host_firmware_version", "CALIB_CHUNK", "CALIB_DIRECTIONS", "SHAPE_PHASES",
+    "Beam", "CalibInfo", "host_firmware_version", "CALIB_CHUNK", "CALIB_DIRECTIONS", "SHAPE_PHASES",
     # re-exported: the stream and clock (port.py), replies and faults (replies.py)
     "DEFAULT_BAUD", "Clock", "WallClock", "open_port",
     "ERROR_NAMES", "HOST", "NEIGHBOUR_LOST", "NEIGHBOUR_RESET", "NODE_FAULTS", "ChainFault",

@@ -2,7 +2,7 @@
 
 ``robomat flash PORT --chain`` and ``make flash-chain PORT=...`` use this module; the
 protocol is in ``docs/board.md`` ("Update protocol") and ``firmware/boot/rm_boot.h``. One
-:class:`ChainFlasher` on a :class:`robomat.beamlink.Beam` (a real port, or a simulated
+:class:`ChainFlasher` on a :class:`robomat.hardware.beam.Beam` (a real port, or a simulated
 chain's host stream) does the whole job:
 
 1. **Gather**: BOOT_ENTER to every node (applications restart into their bootloaders once
