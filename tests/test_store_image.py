@@ -115,7 +115,7 @@ def test_a_chain_update_keeps_the_stored_tables(firmware):
     import struct
 
     from robomat import protocol as proto
-    from robomat.chainflash import AppImage, ChainFlasher, load_app_image
+    from robomat.hardware.chainflash import AppImage, ChainFlasher, load_app_image
     from robomat.paths import build_dir
 
     app = load_app_image(build_dir() / "fw" / "robomat-app.bin")
