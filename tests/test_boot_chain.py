@@ -60,25 +60,26 @@ def in_bootloader(chain: ImageChain, i: int) -> bool:
     return chain.mcus[i].uc.reg_read(A.UC_ARM_REG_PC) < APP_BASE
 
 
-def test_update_three_nodes_reads_every_image_back_bit_for_bit(app):
-    chain = ImageChain(3)
+def test_update_five_nodes_reads_every_image_back_bit_for_bit(app):
+    n = 5
+    chain = ImageChain(n)
     boot = bytes(chain.mcus[0].flash_read(0x08000000, 0x1000))
     new = variant(app, 0x1234ABCD)
     seen: list[dict[int, int]] = []
     report = ChainFlasher(chain.beam, new, progress=lambda p, *_: seen.append(dict(p))).flash()
-    assert report.ok and [r.updated for r in report.nodes] == [True, True, True]
-    for i in range(3):
+    assert report.ok and [r.updated for r in report.nodes] == [True] * n
+    for i in range(n):
         assert slot(chain, i, len(new.data)) == new.data
         assert chain.mcus[i].flash_read(0x08000000, 0x1000) == boot  # bootloader untouched
         assert chain.mcus[i].read_u32(MAILBOX_STATE) == CONFIRMED   # the new image runs
     # the progress went page by page for every node, up to the whole image
-    assert seen[-1] == {0: new.pages, 1: new.pages, 2: new.pages}
-    assert any(0 < p[2] < new.pages for p in seen)
+    assert seen[-1] == dict.fromkeys(range(n), new.pages)
+    assert any(0 < p[n - 1] < new.pages for p in seen)
     # the running applications answered with their versions
-    assert [r.version for r in report.nodes] == [new.version_text] * 3
+    assert [r.version for r in report.nodes] == [new.version_text] * n
     # again: every node already holds it, nothing is written
     again = ChainFlasher(chain.beam, new).flash()
-    assert again.ok and [r.skipped for r in again.nodes] == [True, True, True]
+    assert again.ok and [r.skipped for r in again.nodes] == [True] * n
 
 
 CUTS = [1, 9] if os.environ.get("ROBOMAT_BOOT_CUTS") != "all" else list(range(0, 18))
