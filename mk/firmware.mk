@@ -139,8 +139,9 @@ $(FW_BIN): $(BOOT_BIN) $(FW_APP_BIN)
 	    open(sys.argv[3], 'wb').write(b + b'\xff' * (4096 - len(b)) + open(sys.argv[2], 'rb').read())" \
 	    $(BOOT_BIN) $(FW_APP_BIN) $@
 
-$(FW_HEX): $(FW_ELF)
-	$(ARM_OBJCOPY) -O ihex $< $@
+# The same whole-flash image as Intel HEX (addresses included), for programmers that take one.
+$(FW_HEX): $(FW_BIN)
+	$(ARM_OBJCOPY) -I binary -O ihex --change-addresses 0x08000000 $< $@
 
 -include $(FW_OBJS:.o=.d)
 
@@ -210,5 +211,5 @@ flash-beam: $(STAMP) $(if $(DRY_RUN),,firmware)
 	@$(ROBOMAT) flash $(FLASH_ARGS) $(PORTS)
 
 flash-swd: $(STAMP) $(if $(DRY_RUN),,firmware)
-	@$(PY) tools/flash_beam.py --tool openocd --image $(FW_ELF) $(if $(DRY_RUN),--dry-run) \
+	@$(PY) tools/flash_beam.py --tool openocd --image $(FW_BIN) $(if $(DRY_RUN),--dry-run) \
 	    $(SERIAL)

@@ -216,12 +216,12 @@ def test_dry_run_beam_lists_every_board_in_order_with_gpio_and_baud():
                "'-dtr&rts,dtr:-dtr&-rts,dtr', check chip 0x445, erase " in line
 
 
-def test_dry_run_swd_uses_openocd_with_the_elf():
+def test_dry_run_swd_writes_the_whole_flash_image_with_openocd():
     result = make("flash-swd", "DRY_RUN=1", "SERIAL=066DFF485457")
     assert result.returncode == 0, result.stderr
     assert result.stdout.splitlines() == [
         "openocd -f interface/stlink.cfg -c 'adapter serial 066DFF485457' "
-        "-f target/stm32f0x.cfg -c 'program build/fw/robomat.elf verify reset exit'"]
+        "-f target/stm32f0x.cfg -c 'program build/fw/robomat.bin 0x08000000 verify reset exit'"]
 
 
 def test_missing_or_plural_port_is_a_clear_error():

@@ -5,14 +5,14 @@ Usage (``make flash-swd`` calls the second form; ``make flash`` / ``make flash-b
 ``robomat flash`` directly)::
 
     tools/flash_beam.py [robomat flash options] PORT [PORT ...]
-    tools/flash_beam.py --tool openocd --image build/fw/robomat.elf [--dry-run] [SERIAL ...]
+    tools/flash_beam.py --tool openocd --image build/fw/robomat.bin [--dry-run] [SERIAL ...]
 
 The first form is ``robomat flash`` itself (host/robomat/commands/flash.py, our AN3155
 client), kept here so that existing scripts keep working. openocd programs over SWD
 through an ST-Link instead; each SERIAL selects one adapter, and it runs per adapter::
 
     openocd -f interface/stlink.cfg [-c 'adapter serial S'] -f target/stm32f0x.cfg \\
-        -c 'program build/fw/robomat.elf verify reset exit'
+        -c 'program build/fw/robomat.bin 0x08000000 verify reset exit'
 
 Every adapter is attempted even if an earlier one failed; the summary names each failure
 and the exit status is 1 if any failed. ``--dry-run`` prints the exact commands, one per
@@ -29,6 +29,8 @@ import sys
 import time
 from pathlib import Path
 
+FLASH_BASE = 0x08000000  # docs/board.md's flash map: the chain bootloader's slot first
+
 
 def image_info(path: Path) -> str:
     """'robomat 0.1.0 build 0x1234abcd' from a .bin's version record (ValueError if it has
@@ -43,14 +45,17 @@ def openocd_command(image: str, serial: str | None) -> list[str]:
     cmd = ["openocd", "-f", "interface/stlink.cfg"]
     if serial:
         cmd += ["-c", f"adapter serial {serial}"]
-    return cmd + ["-f", "target/stm32f0x.cfg", "-c", f"program {image} verify reset exit"]
+    # a raw .bin carries no address: the whole flash image (chain bootloader, then the
+    # application at 0x08001000) starts at the flash base
+    where = f" {FLASH_BASE:#010x}" if image.endswith(".bin") else ""
+    return cmd + ["-f", "target/stm32f0x.cfg", "-c", f"program {image}{where} verify reset exit"]
 
 
 def openocd_main(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(prog="flash_beam.py --tool openocd",
                                      description="flash over SWD (openocd + ST-Link)")
     parser.add_argument("serials", nargs="*", metavar="SERIAL", help="ST-Link serial numbers")
-    parser.add_argument("--image", default="build/fw/robomat.elf")
+    parser.add_argument("--image", default="build/fw/robomat.bin")
     parser.add_argument("--dry-run", action="store_true", help="print the commands only")
     args = parser.parse_args(argv)
     targets: list[str | None] = list(args.serials) or [None]
