@@ -30,12 +30,12 @@ sim: $(STAMP)
 	@mkdir -p $(BUILD)
 	$(ROBOMAT) sim --nodes 10 --config g --plot $(BUILD)/sim.png
 
-# The C style (.clang-format) in check mode. Not yet checked: the generated headers
-# (rm_err.h, rm_facts.h: tools/shared_facts.py lays them out) and the STM32 board port,
-# which the image engine's work is changing now (formatted once that has landed).
+# The C style (.clang-format) in check mode on every hand-written C file of the firmware, its
+# tests and the fuzzer; the generated headers (rm_err.h, rm_facts.h) are laid out by
+# tools/shared_facts.py.
 C_FORMAT_FILES = $(filter-out firmware/core/rm_err.h firmware/core/rm_facts.h, \
-    $(sort $(wildcard firmware/core/*.[ch] firmware/board/host/*.[ch] tests/c/*.[ch] \
-    fuzz/*.[ch])))
+    $(sort $(wildcard firmware/core/*.[ch] firmware/boot/*.[ch] firmware/board/*/*.[ch] \
+    firmware/board/*/*/*.[ch] tests/c/*.[ch] fuzz/*.[ch])))
 
 # lint-imports: the host package's layers and "production never imports a simulator"
 # (the contracts in pyproject.toml, the picture in docs/architecture.md).

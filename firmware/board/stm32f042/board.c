@@ -11,8 +11,8 @@ static rm_board_t board_state;
 
 #define RX_MASK ((uint16_t)(RM_BOARD_RX_BYTES - 1u))
 #define TX_MASK ((uint16_t)(RM_BOARD_TX_BYTES - 1u))
-typedef char rm_board_ring_pow2_check[
-    ((RM_BOARD_RX_BYTES & RX_MASK) == 0 && (RM_BOARD_TX_BYTES & TX_MASK) == 0) ? 1 : -1];
+typedef char rm_board_ring_pow2_check
+    [((RM_BOARD_RX_BYTES & RX_MASK) == 0 && (RM_BOARD_TX_BYTES & TX_MASK) == 0) ? 1 : -1];
 
 /* Pins (README.md): PA0 ADC_IN0, PA2/PA3 USART2 AF1, PA6 TIM3_CH1 AF1, PA9/PA10 USART1 AF1. */
 #define PIN_NTC 0u
@@ -131,7 +131,7 @@ static void board_pwm_set(void *context, q1_15_t duty_q15)
     if (board->heater_forced_off || duty_q15 <= 0) {
         ccr = 0;
     } else if (duty_q15 >= Q1_15_MAX) {
-        ccr = RM_BOARD_PWM_TOP + 1u;  /* CCR1 > ARR: output high the whole period */
+        ccr = RM_BOARD_PWM_TOP + 1u; /* CCR1 > ARR: output high the whole period */
     } else {
         ccr = (uint32_t)duty_q15;
     }
@@ -193,7 +193,9 @@ static int32_t board_store_read(void *context, uint8_t page, uint16_t offset, ui
 }
 
 static const rm_hal_store_t board_store = {
-    board_store_erase, board_store_program, board_store_read,
+    board_store_erase,
+    board_store_program,
+    board_store_read,
 };
 
 /* The HAL is a constant: its context is the one board. */
@@ -225,16 +227,18 @@ static void uart_setup(rm_board_uart_t *uart, uint32_t base)
  * AFRH (8..15). */
 #define F2(pin, v) ((uint32_t)(v) << (2u * (pin)))
 #define F4(pin, v) ((uint32_t)(v) << (4u * ((pin) & 7u)))
-#define PINS_MODER_MASK (F2(PIN_NTC, 3) | F2(PIN_TIP_TX, 3) | F2(PIN_TIP_RX, 3) \
-                         | F2(PIN_HEATER, 3) | F2(PIN_BASE_TX, 3) | F2(PIN_BASE_RX, 3))
-#define PINS_MODER (F2(PIN_NTC, GPIO_MODE_ANALOG) | F2(PIN_TIP_TX, GPIO_MODE_AF) \
-                    | F2(PIN_TIP_RX, GPIO_MODE_AF) | F2(PIN_HEATER, GPIO_MODE_AF) \
-                    | F2(PIN_BASE_TX, GPIO_MODE_AF) | F2(PIN_BASE_RX, GPIO_MODE_AF))
+#define PINS_MODER_MASK                                                                            \
+    (F2(PIN_NTC, 3) | F2(PIN_TIP_TX, 3) | F2(PIN_TIP_RX, 3) | F2(PIN_HEATER, 3)                    \
+     | F2(PIN_BASE_TX, 3) | F2(PIN_BASE_RX, 3))
+#define PINS_MODER                                                                                 \
+    (F2(PIN_NTC, GPIO_MODE_ANALOG) | F2(PIN_TIP_TX, GPIO_MODE_AF) | F2(PIN_TIP_RX, GPIO_MODE_AF)   \
+     | F2(PIN_HEATER, GPIO_MODE_AF) | F2(PIN_BASE_TX, GPIO_MODE_AF)                                \
+     | F2(PIN_BASE_RX, GPIO_MODE_AF))
 /* RX pulled up: an unplugged neighbour reads as idle; the gate pulled down (the other pins'
  * pulls are left as they are). */
 #define PINS_PUPDR_MASK (F2(PIN_TIP_RX, 3) | F2(PIN_HEATER, 3) | F2(PIN_BASE_RX, 3))
-#define PINS_PUPDR (F2(PIN_TIP_RX, GPIO_PUPD_UP) | F2(PIN_HEATER, GPIO_PUPD_DOWN) \
-                    | F2(PIN_BASE_RX, GPIO_PUPD_UP))
+#define PINS_PUPDR                                                                                 \
+    (F2(PIN_TIP_RX, GPIO_PUPD_UP) | F2(PIN_HEATER, GPIO_PUPD_DOWN) | F2(PIN_BASE_RX, GPIO_PUPD_UP))
 #define PINS_AFRL_MASK (F4(PIN_TIP_TX, 0xF) | F4(PIN_TIP_RX, 0xF) | F4(PIN_HEATER, 0xF))
 #define PINS_AFRL (F4(PIN_TIP_TX, AF1) | F4(PIN_TIP_RX, AF1) | F4(PIN_HEATER, AF1))
 #define PINS_AFRH_MASK (F4(PIN_BASE_TX, 0xF) | F4(PIN_BASE_RX, 0xF))
@@ -268,7 +272,7 @@ rm_board_t *rm_board_init(void)
     timer_start(TIM2_BASE, RM_BOARD_SYSCLK_HZ / 1000000u - 1u, 0xFFFFFFFFu, TIM_CR1_CEN);
     TIM_DIER(TIM2_BASE) = TIM_DIER_CC1IE;
 
-    uart_setup(&board->uart[RM_PORT_BASE], USART1_BASE);  /* the ROM bootloader's port */
+    uart_setup(&board->uart[RM_PORT_BASE], USART1_BASE); /* the ROM bootloader's port */
     uart_setup(&board->uart[RM_PORT_TIP], USART2_BASE);
     GPIOA_PUPDR = (GPIOA_PUPDR & ~PINS_PUPDR_MASK) | PINS_PUPDR;
     GPIOA_AFRL = (GPIOA_AFRL & ~PINS_AFRL_MASK) | PINS_AFRL;
@@ -297,7 +301,7 @@ rm_board_t *rm_board_init(void)
 
     /* SysTick and the UART interrupts last, after the board state they use. */
     board->loop_alive_us = TIM_CNT(TIM2_BASE);
-    SYST_RVR = RM_BOARD_SYSCLK_HZ / RM_BOARD_SYSTICK_HZ - 1u;  /* 479999 < 2^24 */
+    SYST_RVR = RM_BOARD_SYSCLK_HZ / RM_BOARD_SYSTICK_HZ - 1u; /* 479999 < 2^24 */
     SYST_CVR = 0;
     SYST_CSR = SYST_CSR_ENABLE | SYST_CSR_TICKINT | SYST_CSR_CLKSOURCE;
     NVIC_ISER = (1u << IRQ_USART1) | (1u << IRQ_USART2) | (1u << IRQ_TIM2);
@@ -338,7 +342,7 @@ void rm_board_watchdog_start(void)
 {
     uint32_t spins;
 
-    IWDG_KR = IWDG_KEY_START;  /* also starts the LSI */
+    IWDG_KR = IWDG_KEY_START; /* also starts the LSI */
     IWDG_KR = IWDG_KEY_UNLOCK;
     IWDG_PR = RM_BOARD_IWDG_PRESCALER_CODE;
     IWDG_RLR = RM_BOARD_IWDG_RELOAD;
@@ -368,8 +372,8 @@ void rm_board_sleep_until(rm_board_t *board, uint32_t wake_us)
 void rm_board_heater_kill(void)
 {
     TIM_CCR1(TIM3_BASE) = 0;
-    GPIOA_BSRR = 1u << (PIN_HEATER + 16u);  /* BRx: output latch low */
+    GPIOA_BSRR = 1u << (PIN_HEATER + 16u); /* BRx: output latch low */
     /* gpio_mode's write spelled out: the fault handlers' stack stays at one frame */
-    GPIOA_MODER = (GPIOA_MODER & ~(3u << (2u * PIN_HEATER)))
-                  | (GPIO_MODE_OUTPUT << (2u * PIN_HEATER));
+    GPIOA_MODER =
+        (GPIOA_MODER & ~(3u << (2u * PIN_HEATER))) | (GPIO_MODE_OUTPUT << (2u * PIN_HEATER));
 }

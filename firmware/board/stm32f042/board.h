@@ -17,18 +17,18 @@
 #include "rm_fix.h"
 #include "rm_hal.h"
 
-#define RM_BOARD_SYSCLK_HZ 48000000u  /* HSI/2 x 12 PLL, no crystal; HCLK = PCLK */
-#define RM_BOARD_UART_BAUD 115200u     /* BRR 417: +0.08 % */
+#define RM_BOARD_SYSCLK_HZ 48000000u /* HSI/2 x 12 PLL, no crystal; HCLK = PCLK */
+#define RM_BOARD_UART_BAUD 115200u   /* BRR 417: +0.08 % */
 /* Ring sizes, powers of two; overridable (-D) if the node's RAM needs the room. RX must
  * cover the longest rm_node_tick at 11.5 bytes per ms (115200 baud): 64 B = 5.5 ms. */
 #ifndef RM_BOARD_RX_BYTES
-#define RM_BOARD_RX_BYTES 64u          /* one 64-byte link frame */
+#define RM_BOARD_RX_BYTES 64u /* one 64-byte link frame */
 #endif
 #ifndef RM_BOARD_TX_BYTES
-#define RM_BOARD_TX_BYTES 128u         /* a frame plus acks per port */
+#define RM_BOARD_TX_BYTES 128u /* a frame plus acks per port */
 #endif
-#define RM_BOARD_PWM_TOP 32767u        /* TIM3 ARR: CCR1 = duty_q15, 1.465 kHz at 48 MHz */
-#define RM_BOARD_SYSTICK_HZ 100u       /* heater-deadline check period: 10 ms */
+#define RM_BOARD_PWM_TOP 32767u  /* TIM3 ARR: CCR1 = duty_q15, 1.465 kHz at 48 MHz */
+#define RM_BOARD_SYSTICK_HZ 100u /* heater-deadline check period: 10 ms */
 /*
  * The main loop proves it is alive after every completed rm_node_tick. If it has not for
  * this long, SysTick forces the heater PWM to 0 and pwm_set keeps it there until the loop
@@ -43,13 +43,13 @@
 /* Small fields first (Thumb-1 loads reach halfwords within 62 bytes of the pointer), the
  * rings last. */
 typedef struct rm_board_uart {
-    uint32_t base;                      /* USART1_BASE or USART2_BASE */
-    volatile uint16_t rx_in;            /* written by the ISR */
-    volatile uint16_t rx_out;           /* written by the main loop */
-    volatile uint16_t tx_in;            /* written by the main loop */
-    volatile uint16_t tx_out;           /* written by the ISR */
-    volatile uint16_t rx_dropped;       /* bytes lost because the RX ring was full */
-    volatile uint16_t rx_errors;        /* overrun, framing, noise, parity events */
+    uint32_t base;                /* USART1_BASE or USART2_BASE */
+    volatile uint16_t rx_in;      /* written by the ISR */
+    volatile uint16_t rx_out;     /* written by the main loop */
+    volatile uint16_t tx_in;      /* written by the main loop */
+    volatile uint16_t tx_out;     /* written by the ISR */
+    volatile uint16_t rx_dropped; /* bytes lost because the RX ring was full */
+    volatile uint16_t rx_errors;  /* overrun, framing, noise, parity events */
     uint8_t rx[RM_BOARD_RX_BYTES];
     uint8_t tx[RM_BOARD_TX_BYTES];
 } rm_board_uart_t;
@@ -57,11 +57,11 @@ typedef struct rm_board_uart {
 /* Starts as .bss zeros (rm_board_init runs once, after reset); the HAL, whose context is
  * this board, is a constant in flash (rm_board_hal). */
 typedef struct rm_board {
-    volatile uint32_t loop_alive_us;      /* TIM2 time of the last completed tick */
-    volatile uint16_t heater_trips;       /* times the deadline forced the heater off */
-    volatile uint8_t heater_forced_off;   /* set by SysTick, cleared by rm_board_loop_alive */
-    uint8_t reset_by_watchdog;            /* the last reset came from the IWDG */
-    rm_board_uart_t uart[RM_PORT_COUNT];  /* [RM_PORT_BASE] = USART1, [RM_PORT_TIP] = USART2 */
+    volatile uint32_t loop_alive_us;     /* TIM2 time of the last completed tick */
+    volatile uint16_t heater_trips;      /* times the deadline forced the heater off */
+    volatile uint8_t heater_forced_off;  /* set by SysTick, cleared by rm_board_loop_alive */
+    uint8_t reset_by_watchdog;           /* the last reset came from the IWDG */
+    rm_board_uart_t uart[RM_PORT_COUNT]; /* [RM_PORT_BASE] = USART1, [RM_PORT_TIP] = USART2 */
 } rm_board_t;
 
 /* Configure every peripheral (clocks are already up, see startup.c); heater off. */

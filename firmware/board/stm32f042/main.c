@@ -58,7 +58,7 @@ int main(void)
             /* A tick that ran long: skip the missed ones rather than burst to catch up. */
             next_tick_us += RM_NODE_TICK_US;
             if ((int32_t)(now_us - next_tick_us) >= 0) next_tick_us = now_us + RM_NODE_TICK_US;
-            rm_board_loop_alive(board);  /* heater deadline and watchdog */
+            rm_board_loop_alive(board); /* heater deadline and watchdog */
             /* the chain bootloader started this image on trial: it works */
             if (node.ticks == RM_BOOT_CONFIRM_TICKS) rm_board_boot_confirm();
             if (rm_node_boot_due(&node)) rm_board_reboot_to_bootloader();

@@ -42,28 +42,58 @@ typedef struct rm_vector_table {
 } rm_vector_table_t;
 
 #define D Default_Handler
-__attribute__((section(".isr_vector"), used))
-const rm_vector_table_t rm_vector_table = {
+__attribute__((section(".isr_vector"), used)) const rm_vector_table_t rm_vector_table = {
     &_estack,
     {
         Reset_Handler,
-        D,                /* NMI */
-        D,                /* HardFault */
-        0, 0, 0, 0, 0, 0, 0,  /* reserved on ARMv6-M */
-        D,                /* SVCall */
-        0, 0,             /* reserved */
-        D,                /* PendSV */
+        D, /* NMI */
+        D, /* HardFault */
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0, /* reserved on ARMv6-M */
+        D, /* SVCall */
+        0,
+        0, /* reserved */
+        D, /* PendSV */
         SysTick_Handler,
     },
     {
-        D, D, D, D, D, D, D, D,  /* 0..7: WWDG, PVD_VDDIO2, RTC, FLASH, RCC_CRS, EXTI x3 */
-        D, D, D, D, D, D, D,     /* 8..14: TSC, DMA x3, ADC_COMP, TIM1 x2 */
-        TIM2_IRQHandler,         /* 15: the main loop's wake-up (board.c) */
-        D, D, D, D, D, D, D, D,  /* 16..23: TIM3, -, -, TIM14, -, TIM16, TIM17, I2C1 */
-        D, D, D,                 /* 24..26: -, SPI1, SPI2 */
-        USART1_IRQHandler,       /* 27 */
-        USART2_IRQHandler,       /* 28 */
-        D, D, D,                 /* 29..31: -, CEC_CAN, USB */
+        D,
+        D,
+        D,
+        D,
+        D,
+        D,
+        D,
+        D, /* 0..7: WWDG, PVD_VDDIO2, RTC, FLASH, RCC_CRS, EXTI x3 */
+        D,
+        D,
+        D,
+        D,
+        D,
+        D,
+        D,               /* 8..14: TSC, DMA x3, ADC_COMP, TIM1 x2 */
+        TIM2_IRQHandler, /* 15: the main loop's wake-up (board.c) */
+        D,
+        D,
+        D,
+        D,
+        D,
+        D,
+        D,
+        D, /* 16..23: TIM3, -, -, TIM14, -, TIM16, TIM17, I2C1 */
+        D,
+        D,
+        D,                 /* 24..26: -, SPI1, SPI2 */
+        USART1_IRQHandler, /* 27 */
+        USART2_IRQHandler, /* 28 */
+        D,
+        D,
+        D, /* 29..31: -, CEC_CAN, USB */
     },
 };
 #undef D

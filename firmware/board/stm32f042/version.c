@@ -9,13 +9,11 @@
 #include "rm_version.h"
 
 typedef struct rm_fw_info {
-    uint32_t magic;     /* RM_FW_INFO_MAGIC: "RMFW" in memory order */
-    uint32_t version;   /* RM_FW_VERSION: MAJOR << 16 | MINOR << 8 | PATCH */
-    uint32_t build_id;  /* RM_FW_BUILD_ID: content hash of the firmware sources */
-    uint32_t board;     /* "F042": which board port built it */
+    uint32_t magic;    /* RM_FW_INFO_MAGIC: "RMFW" in memory order */
+    uint32_t version;  /* RM_FW_VERSION: MAJOR << 16 | MINOR << 8 | PATCH */
+    uint32_t build_id; /* RM_FW_BUILD_ID: content hash of the firmware sources */
+    uint32_t board;    /* "F042": which board port built it */
 } rm_fw_info_t;
 
 __attribute__((section(".rm_version"), used))
-const rm_fw_info_t rm_fw_info = {
-    RM_FW_INFO_MAGIC, RM_FW_VERSION, RM_FW_BUILD_ID, 0x32343046u
-};
+const rm_fw_info_t rm_fw_info = {RM_FW_INFO_MAGIC, RM_FW_VERSION, RM_FW_BUILD_ID, 0x32343046u};
