@@ -121,7 +121,8 @@ class SimClock:
         # nothing reaches the host between events, and a delivery ends the sleep at once.
         chain = self.chain
         seen = chain.host_deliveries
-        chain.run(max(dt_s, chain.tick_us / 1e6), until=lambda: chain.host_deliveries != seen)
+        chain.sleep_for_host(max(dt_s, chain.tick_us / 1e6),
+                             lambda: chain.host_deliveries != seen)
 
 
 class _HostStream:
@@ -142,7 +143,7 @@ class _HostStream:
         (HOST_TX_FIFO_BYTES) less what it is still shifting out at the baud rate."""
         chain = self._chain
         wire = chain._wires[chain._host_wire]
-        queued = max(0.0, wire.free_at - chain.now_us) / wire.byte_us
+        queued = max(0.0, chain._free_at(chain._host_wire) - chain.now_us) / wire.byte_us
         return max(0, HOST_TX_FIFO_BYTES - int(queued + 0.999))
 
     def read(self, size: int = 1) -> bytes:
@@ -155,14 +156,27 @@ class _HostStream:
         return len(self._rx)
 
 
+_NO_EVENT = (1 << 64) - 1
+
+
 class Chain:
     """See the module docstring."""
+
+    #: The C engine (rm_host_sim.c) once the chain runs, None while the Python model runs.
+    _sim: Any = None
+    _engine_chosen = False
+    native = True
+    #: on_tick runs after the ticks at or after this time only: an on_tick that needs only
+    #: some ticks (a plant coupled every 0.1 s) sets it, and the C engine runs the ticks
+    #: between without returning to Python.
+    on_tick_wake_us = 0
 
     def __init__(self, n: int, seed: int = 0, baud: int = 115200, latency_us: int = 50,
                  tick_us: int = 10_000,
                  link_faults: LinkFaults | dict[str, LinkFaults] | None = None,
                  temp_c: float = 22.0, host: str = "beam",
-                 length_m: float | None = None) -> None:
+                 length_m: float | None = None, native: bool = True) -> None:
+        self.native = bool(native)
         if host not in ("beam", "raw"):
             raise InputError(f"host must be 'beam' or 'raw', got {host!r}")
         self.host_mode = host
@@ -274,10 +288,18 @@ class Chain:
 
     def digest(self) -> str:
         """SHA-256 of every chunk delivered so far (time, wire, bytes): the run's identity."""
+        if self._sim is not None:
+            out = self.ffi.new("uint8_t[32]")
+            self.lib.rm_host_sim_digest(self._sim, out)
+            return bytes(out).hex()
         return self._digest.hexdigest()
 
     # ------------------------------------------------------------------ the wires
     def _wire_send(self, wid: int, data: bytes) -> None:
+        if self._sim is not None:
+            if self.lib.rm_host_sim_send(self._sim, wid, self.now_us, data, len(data)) != 0:
+                raise MemoryError("the simulator's wire queue")
+            return
         t = self._wires[wid].send(self.now_us, data)
         if t is not None:
             self._seq += 1
@@ -307,7 +329,16 @@ class Chain:
                 c[2] += 1
                 c[3] += len(frame)
 
+    def _free_at(self, wid: int) -> float:
+        if self._sim is not None:
+            return float(self.lib.rm_host_sim_free_at(self._sim, wid))
+        return self._wires[wid].free_at
+
     def _count_column(self, k: int) -> np.ndarray:
+        if self._sim is not None:
+            out = np.zeros(4 * self.n, dtype=np.uint64)
+            self.lib.rm_host_sim_counts(self._sim, self.ffi.from_buffer("uint64_t[]", out))
+            return out.reshape(self.n, 4)[:, k].astype(np.int64)
         return np.array([c[k] for c in self._counts], dtype=np.int64)
 
     @property
@@ -362,10 +393,13 @@ class Chain:
                                         now & 0xFFFFFFFF, self._pending)
         for j in range(k):
             self._drain(self._pending[j])
-        self._pump_host()
-        if self.on_tick is not None:
-            self.on_tick(self)
+        self._after_tick()
         self._next_tick = now + self.tick_us
+
+    def _after_tick(self) -> None:
+        self._pump_host()
+        if self.on_tick is not None and self.now_us >= self.on_tick_wake_us:
+            self.on_tick(self)
 
     def _do_action(self, kind: str, i: int) -> None:
         if kind == "stop":
@@ -373,13 +407,115 @@ class Chain:
         elif kind == "reset":
             for wid, (node, _) in enumerate(self._dest):
                 if node == i:
-                    self._wires[wid].clear()
+                    if self._sim is not None:
+                        self.lib.rm_host_sim_clear(self._sim, wid)
+                    else:
+                        self._wires[wid].clear()
             self.lib.rm_host_board_init(self.boards + i)
             self.lib.rm_host_board_set_adc(self.boards + i, self._room_adc)
             self._init_node(i)
 
+    # ------------------------------------------------------------------ the C engine
+    def _engine(self) -> Any:
+        """The C engine, chosen when the chain first runs: only the plain UART model
+        without injected faults runs in C (fault draws come from Python's random, the CAN
+        bus and the image engine have their own wires); it takes over what is in flight."""
+        if self._engine_chosen:
+            return self._sim
+        self._engine_chosen = True
+        if not (self.native and type(self) is Chain
+                and all(type(w) is Wire and w.faults is None for w in self._wires)):
+            return None
+        ffi, lib = self.ffi, self.lib
+        ik_ids = ffi.new("uint8_t[3]", sorted(_IK_IDS))
+        sim = lib.rm_host_sim_new(self.nodes, self.boards, self.running, self.n,
+                                  len(self._wires), self.tick_us, P.DATA, ik_ids)
+        if sim == ffi.NULL:
+            raise MemoryError("rm_host_sim_new")
+        sim = ffi.gc(sim, lib.rm_host_sim_free)
+        src = {wid: key for key, wid in self._out.items()}
+        for wid, wire in enumerate(self._wires):
+            node, port = self._dest[wid]
+            s_node, s_port = src.get(wid, (-1, 0))
+            lib.rm_host_sim_wire(sim, wid, wire.byte_us, wire.latency_us, node, port,
+                                 s_node, s_port)
+            lib.rm_host_sim_wire_state(sim, wid, wire.free_at, wire.last_arrival, wire.bytes,
+                                       wire.chunks)
+            for arrival, data in wire.queue:
+                if lib.rm_host_sim_enqueue(sim, wid, arrival, data, len(data)) != 0:
+                    raise MemoryError("rm_host_sim_enqueue")
+            wire.queue.clear()
+        for t, _, wid in sorted(self._arrivals):
+            if lib.rm_host_sim_push_arrival(sim, t, wid) != 0:
+                raise MemoryError("rm_host_sim_push_arrival")
+        self._arrivals = []
+        lib.rm_host_sim_set_now(sim, self.now_us)
+        lib.rm_host_sim_set_next_tick(sim, self._next_tick)
+        self._sim = sim
+        return sim
+
+    def _wake_us(self) -> int:
+        """The first tick after which Python must run: on_tick's, and the host client's
+        (its poll does nothing before its retransmission deadline unless bytes wait)."""
+        wake = _NO_EVENT
+        if self.on_tick is not None:
+            wake = max(0, int(self.on_tick_wake_us))
+        beam = self.beam
+        if beam is not None:
+            link = beam.link
+            if self.host_stream.in_waiting or not (link.synced or link.syn_sent):
+                return 0
+            if link.deadline_us is not None:
+                wake = min(wake, max(0, int(link.deadline_us)))
+        return wake
+
+    def _native_run(self, end_us: int, single: bool,
+                    until: Callable[[], bool] | None = None) -> bool:
+        """Run the C engine to ``end_us`` (or one step); True when ``until()`` held at the
+        end of a step."""
+        sim, lib = self._sim, self.lib
+        step = 1 if single else 0
+        while True:
+            action = self._actions[0][0] if self._actions else _NO_EVENT
+            rc = lib.rm_host_sim_run(sim, end_us, action, self._wake_us(), step)
+            self.now_us = lib.rm_host_sim_now(sim)
+            if rc == lib.RM_SIM_HOST:
+                wid = lib.rm_host_sim_host_wire(sim)
+                size = self.ffi.new("uint32_t *")
+                ptr = lib.rm_host_sim_take(sim, wid, self.now_us, size)
+                if size[0]:
+                    self.host_stream._rx += self.ffi.buffer(ptr, size[0])[:]
+                    self.host_deliveries += 1
+                    self._pump_host()
+                    if until is not None:
+                        step = 1  # until() is looked at where the step ends, as in step()
+                continue
+            if rc == lib.RM_SIM_ACTION:
+                while self._actions and self._actions[0][0] <= self.now_us:
+                    _, _, kind, i = heapq.heappop(self._actions)
+                    self._do_action(kind, i)
+                continue
+            if rc == lib.RM_SIM_TICK:
+                self._after_tick()
+            elif rc == lib.RM_SIM_NOMEM:
+                raise MemoryError("the simulator's event queue")
+            self._next_tick = lib.rm_host_sim_next_tick(sim)
+            self.unconnected_bytes = lib.rm_host_sim_unconnected(sim)
+            if rc == lib.RM_SIM_END:
+                return False
+            if until is not None and until():
+                return True
+            if single:
+                if not lib.rm_host_sim_in_step(sim):
+                    return False
+            elif step and not lib.rm_host_sim_in_step(sim):
+                step = 0
+
     def step(self) -> None:
         """Advance to the next event (an arrival, an action or a tick) and run it."""
+        if self._engine() is not None:
+            self._native_run(_NO_EVENT - 1, single=True)
+            return
         t = self._next_tick
         if self._arrivals and self._arrivals[0][0] < t:
             t = self._arrivals[0][0]
@@ -396,9 +532,27 @@ class Chain:
         if self._next_tick <= now:
             self._tick()
 
-    def run(self, dt_s: float, until: Callable[[], bool] | None = None) -> None:
-        """Run for ``dt_s`` simulated seconds (less, as soon as ``until()`` holds)."""
+    def run(self, dt_s: float, until: Callable[[], bool] | None = None,
+            until_host: bool = False) -> None:
+        """Run for ``dt_s`` simulated seconds (less, as soon as ``until()`` holds, looked
+        at after every step; ``until_host``: only a delivery to the host can change it)."""
         end = self.now_us + int(round(dt_s * 1e6))
+        if self._engine() is not None:
+            if until is None or until_host:
+                if self._native_run(end, single=False, until=until):
+                    return
+            else:
+                while True:
+                    t = min(self._next_tick, self.lib.rm_host_sim_next_arrival(self._sim),
+                            self._actions[0][0] if self._actions else _NO_EVENT)
+                    if t > end:
+                        break
+                    self.step()
+                    if until():
+                        return
+            self.now_us = max(self.now_us, end)
+            self.lib.rm_host_sim_set_now(self._sim, self.now_us)
+            return
         while True:
             t = min([self._next_tick] + [a[0] for a in self._arrivals[:1]]
                     + [a[0] for a in self._actions[:1]])
@@ -408,6 +562,14 @@ class Chain:
             if until is not None and until():
                 return
         self.now_us = max(self.now_us, end)
+
+    def sleep_for_host(self, dt_s: float, until: Callable[[], bool]) -> None:
+        """:meth:`run` with an ``until`` that only a delivery to the host can change (the
+        C engine then returns to Python at those deliveries only)."""
+        if type(self) is Chain:
+            self.run(dt_s, until=until, until_host=True)
+        else:
+            self.run(dt_s, until=until)
 
     def run_until(self, pred: Callable[[], bool], timeout_s: float, what: str = "") -> None:
         """Step until ``pred()`` holds; :class:`SimTimeout` after ``timeout_s`` sim seconds."""
@@ -514,8 +676,15 @@ class Chain:
 
     def wire_stats(self) -> dict[str, dict[str, Any]]:
         """Per wire: bytes written, chunks, and the faults injected."""
-        return {w.name: {"bytes": w.bytes, "chunks": w.chunks, **w.injected}
-                for w in self._wires}
+        if self._sim is None:
+            return {w.name: {"bytes": w.bytes, "chunks": w.chunks, **w.injected}
+                    for w in self._wires}
+        out = self.ffi.new("uint64_t[2]")
+        stats = {}
+        for wid, w in enumerate(self._wires):
+            self.lib.rm_host_sim_wire_counts(self._sim, wid, out)
+            stats[w.name] = {"bytes": int(out[0]), "chunks": int(out[1]), **w.injected}
+        return stats
 
     def injected_totals(self) -> dict[str, int]:
         tot: dict[str, int] = {}

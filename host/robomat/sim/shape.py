@@ -306,6 +306,7 @@ class BeamSim:
         if chain.now_us < self._next_couple_us:
             return
         self._next_couple_us += self._couple_us
+        chain.on_tick_wake_us = self._next_couple_us  # the ticks between need no Python
         dt = self.options.couple_s
         for tendon in (self.tendons.positive, self.tendons.negative):
             tendon.step(dt)  # type: ignore[attr-defined]
