@@ -34,6 +34,10 @@ HELP = "speed of the N-node firmware simulation (shape change, IK over UART and 
 LENGTH_M = 0.05
 SIZES = {"uart": (10, 30, 100, 300, 1000), "can": (10, 30, 100, 300)}
 QUICK_SIZES = {"uart": (10, 30), "can": (10,)}
+#: Whole shape changes (issue 13: >= 1,000x real time at 100 elements, >= 100x at 1,000,
+#: in CPU time).
+SHAPE_SIZES = (100, 1000)
+SHAPE_TARGETS = {100: 1000, 1000: 100}
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -81,7 +85,7 @@ def _shape_trial(n: int, config: str, seed: int) -> dict[str, Any]:
     from ..sim.shape import BeamSim
 
     cal = calib.calibrate(BeamPlant(n, seed=seed))   # the lab's job, before the run
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     sim = BeamSim(n, seed=seed)
     sim.enumerate()
     sim.upload(cal)
@@ -89,9 +93,12 @@ def _shape_trial(n: int, config: str, seed: int) -> dict[str, Any]:
     result = sim.solve(goal)
     report = sim.change_shape(goal, result)
     wall = time.perf_counter() - wall0
+    # CPU time: wall time on this shared 2-core machine says more about the neighbours.
+    cpu = time.process_time() - cpu0
     return {"n": n, "config": config, "ik_status": result.status, "sweeps": result.sweeps,
             "sim_time_s": sim.chain.now_s, "wall_time_s": wall,
-            "real_time_factor": sim.chain.now_s / wall,
+            "real_time_factor": sim.chain.now_s / wall, "cpu_time_s": cpu,
+            "real_time_factor_cpu": sim.chain.now_s / cpu,
             "physical_position_error_m": report.position_error_m,
             "physical_orientation_error_rad": report.orientation_error_rad,
             "energy_j": report.energy_j, "phases_ok": all(p.ok for p in report.phases),
@@ -100,16 +107,20 @@ def _shape_trial(n: int, config: str, seed: int) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     sizes = QUICK_SIZES if args.quick else SIZES
-    shape_n = args.shape_nodes or (8 if args.quick else 100)
-    total = sum(len(v) for v in sizes.values()) + 1
+    shape_ns = ((args.shape_nodes,) if args.shape_nodes
+                else (8,) if args.quick else SHAPE_SIZES)
+    total = sum(len(v) for v in sizes.values()) + len(shape_ns)
     progress = common.Progress(total, "bench sim")
     ik_rows = []
     for bus, ns in sizes.items():
         for n in ns:
             ik_rows.append(_ik_trial(n, bus, args.config, args.seed))
             progress.step(f"IK over {bus}, n = {n}")
-    shape = _shape_trial(shape_n, args.config, args.seed)
-    progress.step(f"shape change, n = {shape_n}")
+    shapes = []
+    for n in shape_ns:
+        shapes.append(_shape_trial(n, args.config, args.seed))
+        progress.step(f"shape change, n = {n}")
+    shape = shapes[0]
 
     print(common.format_table(
         ["bus", "n", "status", "sweeps", "IK sim [s]", "IK wall [s]", "wall/sim",
@@ -119,15 +130,20 @@ def run(args: argparse.Namespace) -> int:
           f"{r['messages_per_node_per_sweep']:.2f}", f"{r['bytes_per_node_per_sweep']:.1f}"]
          for r in ik_rows]))
     print()
-    print(f"shape change of a {shape['n']}-element beam (configuration {shape['config']}): "
-          f"{shape['sim_time_s']:.0f} s simulated in {shape['wall_time_s']:.1f} s wall = "
-          f"{shape['real_time_factor']:.0f}x real time (target >= 20x); physical tip error "
-          f"{shape['physical_position_error_m'] * 1e3:.1f} mm, "
-          f"{shape['energy_j']:.0f} J, heaters off: {shape['heaters_off']}")
+    for r in shapes:
+        target = SHAPE_TARGETS.get(r["n"])
+        print(f"shape change of a {r['n']}-element beam (configuration {r['config']}): "
+              f"{r['sim_time_s']:.0f} s simulated in {r['cpu_time_s']:.1f} s CPU = "
+              f"{r['real_time_factor_cpu']:.0f}x real time"
+              + (f" (target >= {target}x)" if target else "")
+              + f" ({r['wall_time_s']:.1f} s wall); physical tip error "
+              f"{r['physical_position_error_m'] * 1e3:.1f} mm, "
+              f"{r['energy_j']:.0f} J, heaters off: {r['heaters_off']}")
     args.out.mkdir(parents=True, exist_ok=True)
     common.write_json(args.out / "sim.json", {"ik": ik_rows, "shape_change": shape,
+                                              "shape_changes": shapes,
                                               "environment": common.environment()})
-    _plot(args.out / "sim.png", ik_rows, shape)
+    _plot(args.out / "sim.png", ik_rows, shapes)
     if not getattr(args, "no_loss", False):
         loss = _loss_sweep(args)
         common.write_json(args.out / "sim_loss.json",
@@ -255,7 +271,7 @@ def _image(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
-def _plot(path: Any, rows: list[dict[str, Any]], shape: dict[str, Any]) -> None:
+def _plot(path: Any, rows: list[dict[str, Any]], shapes: list[dict[str, Any]]) -> None:
     plt = common.pyplot()
     fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
     for bus, marker in (("uart", "o"), ("can", "s")):
@@ -274,8 +290,8 @@ def _plot(path: Any, rows: list[dict[str, Any]], shape: dict[str, Any]) -> None:
     b.set_xlabel("nodes n")
     b.set_ylabel("IK frames per node per sweep")
     b.set_ylim(bottom=0)
-    b.set_title(f"constant in n; shape change of {shape['n']} elements: "
-                f"{shape['real_time_factor']:.0f}x real time", fontsize=9)
+    speeds = ", ".join(f"{r['real_time_factor_cpu']:.0f}x at n = {r['n']}" for r in shapes)
+    b.set_title(f"constant in n; shape change (CPU time): {speeds}", fontsize=9)
     b.legend(fontsize=8)
     fig.tight_layout()
     savefig(fig, path, dpi=100)
