@@ -216,6 +216,8 @@ class Chain:
             self._init_node(i)
         self._adc_view = self._view(self.boards, "rm_host_board_t", np.uint16, "adc_counts")
         self._pwm_view = self._view(self.boards, "rm_host_board_t", np.int16, "pwm_duty_q15")
+        self._running_view = np.frombuffer(self.ffi.buffer(self.running, self.n),
+                                           dtype=np.uint8)
         self._temp_view = self._view(self.nodes, "rm_node_t", np.int16, "heater", "temp_c_q8")
         self._init_host()
 
@@ -621,16 +623,15 @@ class Chain:
 
     def set_adc_all(self, counts: Iterable[int] | np.ndarray) -> None:
         """Every node's ADC counts at once (clamped to the 12-bit range)."""
-        c = np.clip(np.asarray(counts, dtype=np.int64), 0, 4095)
+        c = np.asarray(counts, dtype=np.int64)
         if c.shape != (self.n,):
             raise InputError(f"need {self.n} ADC values, got shape {c.shape}")
-        self._adc_view[:] = c
+        self._adc_view[:] = np.minimum(np.maximum(c, 0), 4095)
 
     def duties(self) -> np.ndarray:
         """Heater PWM duty of every node as a fraction (0 for a stopped node: its board's
         heater deadline switches the MOSFET off)."""
-        running = np.frombuffer(self.ffi.buffer(self.running, self.n), dtype=np.uint8)
-        return np.where(running != 0, self._pwm_view / 32768.0, 0.0)
+        return np.where(self._running_view != 0, self._pwm_view / 32768.0, 0.0)
 
     def temps_c(self) -> np.ndarray:
         """Each node's temperature from its last control sample [C]."""

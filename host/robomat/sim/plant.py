@@ -451,7 +451,8 @@ class BeamPlant:
         analog = adc_ratio_from_temperature(sensed) * full
         if self.params.adc_noise_counts > 0.0:
             analog = analog + self._adc_rng.normal(0.0, self.params.adc_noise_counts, self.n)
-        counts = np.clip(np.floor(analog), 0, full - 1).astype(np.int64)
+        # minimum/maximum: np.clip's Python wrapper costs more than the 100 values do
+        counts = np.minimum(np.maximum(np.floor(analog), 0.0), full - 1).astype(np.int64)
         for i, at_s in self._freeze_at_s.items():
             if self.time_s >= at_s:
                 counts[i] = self._frozen_code.setdefault(i, int(counts[i]))
