@@ -24,30 +24,52 @@ static const uint32_t K256[64] = {
     0x748f82eeu, 0x78a5636fu, 0x84c87814u, 0x8cc70208u, 0x90befffau, 0xa4506cebu, 0xbef9a3f7u,
     0xc67178f2u};
 
-static uint32_t ror(uint32_t x, unsigned r) { return (x >> r) | (x << (32u - r)); }
+static uint32_t ror(uint32_t x, unsigned r)
+{
+    return (x >> r) | (x << (32u - r));
+}
 
 static void sha_block(sha256_t *s, const uint8_t *p)
 {
     uint32_t w[64], a, b, c, d, e, f, g, h;
     for (int i = 0; i < 16; i++) {
-        w[i] = (uint32_t)p[4 * i] << 24 | (uint32_t)p[4 * i + 1] << 16
-             | (uint32_t)p[4 * i + 2] << 8 | (uint32_t)p[4 * i + 3];
+        w[i] = (uint32_t)p[4 * i] << 24 | (uint32_t)p[4 * i + 1] << 16 | (uint32_t)p[4 * i + 2] << 8
+               | (uint32_t)p[4 * i + 3];
     }
     for (int i = 16; i < 64; i++) {
         uint32_t s0 = ror(w[i - 15], 7) ^ ror(w[i - 15], 18) ^ (w[i - 15] >> 3);
         uint32_t s1 = ror(w[i - 2], 17) ^ ror(w[i - 2], 19) ^ (w[i - 2] >> 10);
         w[i] = w[i - 16] + s0 + w[i - 7] + s1;
     }
-    a = s->h[0]; b = s->h[1]; c = s->h[2]; d = s->h[3];
-    e = s->h[4]; f = s->h[5]; g = s->h[6]; h = s->h[7];
+    a = s->h[0];
+    b = s->h[1];
+    c = s->h[2];
+    d = s->h[3];
+    e = s->h[4];
+    f = s->h[5];
+    g = s->h[6];
+    h = s->h[7];
     for (int i = 0; i < 64; i++) {
-        uint32_t t1 = h + (ror(e, 6) ^ ror(e, 11) ^ ror(e, 25)) + ((e & f) ^ (~e & g)) + K256[i]
-                    + w[i];
+        uint32_t t1 =
+            h + (ror(e, 6) ^ ror(e, 11) ^ ror(e, 25)) + ((e & f) ^ (~e & g)) + K256[i] + w[i];
         uint32_t t2 = (ror(a, 2) ^ ror(a, 13) ^ ror(a, 22)) + ((a & b) ^ (a & c) ^ (b & c));
-        h = g; g = f; f = e; e = d + t1; d = c; c = b; b = a; a = t1 + t2;
+        h = g;
+        g = f;
+        f = e;
+        e = d + t1;
+        d = c;
+        c = b;
+        b = a;
+        a = t1 + t2;
     }
-    s->h[0] += a; s->h[1] += b; s->h[2] += c; s->h[3] += d;
-    s->h[4] += e; s->h[5] += f; s->h[6] += g; s->h[7] += h;
+    s->h[0] += a;
+    s->h[1] += b;
+    s->h[2] += c;
+    s->h[3] += d;
+    s->h[4] += e;
+    s->h[5] += f;
+    s->h[6] += g;
+    s->h[7] += h;
 }
 
 static void sha_init(sha256_t *s)
@@ -106,9 +128,9 @@ typedef struct {
     int32_t dest_node;
     uint8_t dest_port;
     uint64_t bytes, chunks;
-    uint8_t *buf;            /* the bytes in flight: buf[start..end) */
+    uint8_t *buf; /* the bytes in flight: buf[start..end) */
     uint32_t start, end, cap;
-    chunk_t *q;              /* their chunks: q[qhead..qtail) */
+    chunk_t *q; /* their chunks: q[qhead..qtail) */
     uint32_t qhead, qtail, qcap;
 } wire_t;
 
@@ -127,9 +149,9 @@ struct rm_host_sim {
     int in_step;
     uint32_t host_wid;
     wire_t *wires;
-    int32_t *out;            /* out[2 i + port]: wire node i sends on, -1: unconnected */
+    int32_t *out; /* out[2 i + port]: wire node i sends on, -1: unconnected */
     uint32_t *pending;
-    uint64_t *counts;        /* 4 per node */
+    uint64_t *counts; /* 4 per node */
     uint64_t unconnected;
     arrival_t *heap;
     uint32_t heap_len, heap_cap;
@@ -137,9 +159,9 @@ struct rm_host_sim {
     uint8_t txbuf[RM_HOST_TX_BYTES];
 };
 
-rm_host_sim_t *rm_host_sim_new(rm_node_t *nodes, rm_host_board_t *boards,
-                               const uint8_t *running, uint32_t n, uint32_t n_wires,
-                               uint32_t tick_us, uint8_t data_kind, const uint8_t *ik_ids)
+rm_host_sim_t *rm_host_sim_new(rm_node_t *nodes, rm_host_board_t *boards, const uint8_t *running,
+                               uint32_t n, uint32_t n_wires, uint32_t tick_us, uint8_t data_kind,
+                               const uint8_t *ik_ids)
 {
     rm_host_sim_t *sim = calloc(1, sizeof *sim);
     if (sim == 0) return 0;
@@ -236,9 +258,10 @@ static arrival_t heap_pop(rm_host_sim_t *sim)
     for (;;) {
         uint32_t c = 2u * i + 1u;
         if (c >= len) break;
-        if (c + 1u < len && (sim->heap[c + 1u].t < sim->heap[c].t
-                             || (sim->heap[c + 1u].t == sim->heap[c].t
-                                 && sim->heap[c + 1u].seq < sim->heap[c].seq))) {
+        if (c + 1u < len
+            && (sim->heap[c + 1u].t < sim->heap[c].t
+                || (sim->heap[c + 1u].t == sim->heap[c].t
+                    && sim->heap[c + 1u].seq < sim->heap[c].seq))) {
             c++;
         }
         if (last.t < sim->heap[c].t || (last.t == sim->heap[c].t && last.seq < sim->heap[c].seq)) {
@@ -295,8 +318,8 @@ static int wire_append(wire_t *w, uint64_t arrival_us, const uint8_t *data, uint
     return 0;
 }
 
-int rm_host_sim_enqueue(rm_host_sim_t *sim, uint32_t wid, uint64_t arrival_us,
-                        const uint8_t *data, uint32_t len)
+int rm_host_sim_enqueue(rm_host_sim_t *sim, uint32_t wid, uint64_t arrival_us, const uint8_t *data,
+                        uint32_t len)
 {
     return wire_append(&sim->wires[wid], arrival_us, data, len);
 }
@@ -330,8 +353,7 @@ static uint32_t utoa(uint64_t v, uint8_t *out)
     return k;
 }
 
-const uint8_t *rm_host_sim_take(rm_host_sim_t *sim, uint32_t wid, uint64_t now_us,
-                                uint32_t *len)
+const uint8_t *rm_host_sim_take(rm_host_sim_t *sim, uint32_t wid, uint64_t now_us, uint32_t *len)
 {
     wire_t *w = &sim->wires[wid];
     uint32_t total = 0;
@@ -343,7 +365,7 @@ const uint8_t *rm_host_sim_take(rm_host_sim_t *sim, uint32_t wid, uint64_t now_u
     if (total == 0) return 0;
     const uint8_t *data = w->buf + w->start;
     w->start += total;
-    if (w->qhead == w->qtail) {   /* empty: reuse from the front (data stays valid) */
+    if (w->qhead == w->qtail) { /* empty: reuse from the front (data stays valid) */
         w->qhead = w->qtail = 0;
         w->start = w->end = 0;
     }
@@ -366,12 +388,12 @@ void rm_host_sim_clear(rm_host_sim_t *sim, uint32_t wid)
 
 static void count_frames(rm_host_sim_t *sim, uint32_t i, const uint8_t *data, uint32_t len)
 {
-    uint64_t *c = &sim->counts[4u * i];   /* bytes, frames, IK frames, IK bytes */
+    uint64_t *c = &sim->counts[4u * i]; /* bytes, frames, IK frames, IK bytes */
     uint32_t pos = 0;
     c[0] += len;
     while (pos < len) {
         uint32_t flen = data[pos];
-        if (flen < 5u || pos + flen > len) flen = len - pos;   /* a malformed tail: one piece */
+        if (flen < 5u || pos + flen > len) flen = len - pos; /* a malformed tail: one piece */
         c[1]++;
         if (flen > 5u && (data[pos + 1u] & 0xF0u) == sim->data_kind
             && (data[pos + 2u] == sim->ik_ids[0] || data[pos + 2u] == sim->ik_ids[1]
@@ -452,15 +474,30 @@ int rm_host_sim_run(rm_host_sim_t *sim, uint64_t end_us, uint64_t action_us, uin
     }
 }
 
-uint32_t rm_host_sim_host_wire(const rm_host_sim_t *sim) { return sim->host_wid; }
-uint64_t rm_host_sim_now(const rm_host_sim_t *sim) { return sim->now_us; }
-void rm_host_sim_set_now(rm_host_sim_t *sim, uint64_t now_us) { sim->now_us = now_us; }
-uint64_t rm_host_sim_next_tick(const rm_host_sim_t *sim) { return sim->next_tick_us; }
+uint32_t rm_host_sim_host_wire(const rm_host_sim_t *sim)
+{
+    return sim->host_wid;
+}
+uint64_t rm_host_sim_now(const rm_host_sim_t *sim)
+{
+    return sim->now_us;
+}
+void rm_host_sim_set_now(rm_host_sim_t *sim, uint64_t now_us)
+{
+    sim->now_us = now_us;
+}
+uint64_t rm_host_sim_next_tick(const rm_host_sim_t *sim)
+{
+    return sim->next_tick_us;
+}
 void rm_host_sim_set_next_tick(rm_host_sim_t *sim, uint64_t next_tick_us)
 {
     sim->next_tick_us = next_tick_us;
 }
-int rm_host_sim_in_step(const rm_host_sim_t *sim) { return sim->in_step; }
+int rm_host_sim_in_step(const rm_host_sim_t *sim)
+{
+    return sim->in_step;
+}
 
 uint64_t rm_host_sim_next_arrival(const rm_host_sim_t *sim)
 {
@@ -483,7 +520,10 @@ void rm_host_sim_counts(const rm_host_sim_t *sim, uint64_t *out)
     memcpy(out, sim->counts, sizeof *out * 4u * sim->n);
 }
 
-uint64_t rm_host_sim_unconnected(const rm_host_sim_t *sim) { return sim->unconnected; }
+uint64_t rm_host_sim_unconnected(const rm_host_sim_t *sim)
+{
+    return sim->unconnected;
+}
 
 void rm_host_sim_digest(const rm_host_sim_t *sim, uint8_t *out32)
 {

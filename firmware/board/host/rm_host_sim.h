@@ -27,11 +27,11 @@ typedef struct rm_host_sim rm_host_sim_t;
 
 /* What rm_host_sim_run stopped for. */
 enum {
-    RM_SIM_END = 0,      /* the next event lies after end_us */
-    RM_SIM_HOST = 1,     /* a chunk on a host-bound wire is due: rm_host_sim_take it */
-    RM_SIM_ACTION = 2,   /* now_us reached action_us: run the actions, then run again */
-    RM_SIM_TICK = 3,     /* a tick at or after wake_us ran: the host's part of the tick */
-    RM_SIM_STEP = 4,     /* single_step: one whole step ran */
+    RM_SIM_END = 0,    /* the next event lies after end_us */
+    RM_SIM_HOST = 1,   /* a chunk on a host-bound wire is due: rm_host_sim_take it */
+    RM_SIM_ACTION = 2, /* now_us reached action_us: run the actions, then run again */
+    RM_SIM_TICK = 3,   /* a tick at or after wake_us ran: the host's part of the tick */
+    RM_SIM_STEP = 4,   /* single_step: one whole step ran */
     RM_SIM_NOMEM = -1
 };
 
@@ -41,9 +41,9 @@ enum {
  * frame's second byte) and ik_ids the three IK message ids, for the per-node counters.
  * NULL when out of memory.
  */
-rm_host_sim_t *rm_host_sim_new(rm_node_t *nodes, rm_host_board_t *boards,
-                               const uint8_t *running, uint32_t n, uint32_t n_wires,
-                               uint32_t tick_us, uint8_t data_kind, const uint8_t *ik_ids);
+rm_host_sim_t *rm_host_sim_new(rm_node_t *nodes, rm_host_board_t *boards, const uint8_t *running,
+                               uint32_t n, uint32_t n_wires, uint32_t tick_us, uint8_t data_kind,
+                               const uint8_t *ik_ids);
 void rm_host_sim_free(rm_host_sim_t *sim);
 /*
  * Wire wid: byte_us per 8N1 character, latency_us after the last stop bit; its receiver
@@ -56,8 +56,8 @@ int rm_host_sim_wire(rm_host_sim_t *sim, uint32_t wid, double byte_us, uint32_t 
 void rm_host_sim_wire_state(rm_host_sim_t *sim, uint32_t wid, double free_at_us,
                             uint64_t last_arrival_us, uint64_t bytes, uint64_t chunks);
 /* Append a chunk in flight (arrival time given) and its arrival event; 0 or NOMEM. */
-int rm_host_sim_enqueue(rm_host_sim_t *sim, uint32_t wid, uint64_t arrival_us,
-                        const uint8_t *data, uint32_t len);
+int rm_host_sim_enqueue(rm_host_sim_t *sim, uint32_t wid, uint64_t arrival_us, const uint8_t *data,
+                        uint32_t len);
 int rm_host_sim_push_arrival(rm_host_sim_t *sim, uint64_t arrival_us, uint32_t wid);
 /* Put bytes on wire wid at now_us (Wire.send without faults); 0 or NOMEM. */
 int rm_host_sim_send(rm_host_sim_t *sim, uint32_t wid, uint64_t now_us, const uint8_t *data,
@@ -72,8 +72,7 @@ int rm_host_sim_run(rm_host_sim_t *sim, uint64_t end_us, uint64_t action_us, uin
 /* The host-bound wire RM_SIM_HOST stopped at. */
 uint32_t rm_host_sim_host_wire(const rm_host_sim_t *sim);
 /* Every chunk of wid arrived by now_us (Wire.take), into the digest; *len its size. */
-const uint8_t *rm_host_sim_take(rm_host_sim_t *sim, uint32_t wid, uint64_t now_us,
-                                uint32_t *len);
+const uint8_t *rm_host_sim_take(rm_host_sim_t *sim, uint32_t wid, uint64_t now_us, uint32_t *len);
 /* Forget wid's bytes in flight (its receiver restarted). */
 void rm_host_sim_clear(rm_host_sim_t *sim, uint32_t wid);
 uint64_t rm_host_sim_now(const rm_host_sim_t *sim);

@@ -8,23 +8,34 @@ The tip's tip port is connected to nothing (its bytes are counted and dropped).
 
 Time and the scheduler
     Simulated time ``now_us`` is an integer. All nodes tick together every ``tick_us``
-    (one C call, ``rm_host_chain_tick``); between ticks the scheduler jumps from one wire
-    arrival to the next (``links.Wire``: baud rate, latency, order kept), delivers each
-    chunk to the receiver's ``rm_node_rx`` (or to the host) with the receiver's clock set
-    to the arrival time, then moves what the receiver wrote into its outgoing wires. Idle
-    time costs one C call per tick. Nothing depends on the wall clock or on dict order:
-    the same arguments and seed give the same run, byte for byte (:meth:`Chain.digest`).
+    (``rm_host_chain_tick``); between ticks the scheduler jumps from one wire arrival to
+    the next (``links.Wire``: baud rate, latency, order kept), delivers each chunk to the
+    receiver's ``rm_node_rx`` (or to the host) with the receiver's clock set to the
+    arrival time, then moves what the receiver wrote into its outgoing wires. Nothing
+    depends on the wall clock or on dict order: the same arguments and seed give the same
+    run, byte for byte (:meth:`Chain.digest`).
+
+Two engines, one model
+    The C engine (``firmware/board/host/rm_host_sim.c``) runs that loop for every node and
+    wire until the next event Python must see: a chunk for the host, a scheduled stop or
+    reset, a tick at or after ``on_tick_wake_us`` (the plant's coupling) or the host
+    client's retransmission deadline, or the end of ``run``. The Python loop below stays
+    for what only Python models: injected link faults (their draws are Python's
+    ``random.Random``), the CAN bus (``sim.can``) and the image engine's subclass, and for
+    ``native=False``. Both give the same digest and counters for the same run
+    (tests/test_chain_engine.py); the engine is chosen when the chain first runs.
 
 API (the lead's plant / shape-change code builds on this)
     ``Chain(n, seed=0, baud=115200, latency_us=50, tick_us=10_000, link_faults=None,
-    temp_c=22.0, host="beam", length_m=None)``; ``temp_c`` sets every ADC to that
+    temp_c=22.0, host="beam", length_m=None, native=True)``; ``temp_c`` sets every ADC to that
     temperature at start (ADC 0 would read as a shorted sensor); ``link_faults`` is a
     :class:`LinkFaults` for every wire or a dict {wire name: LinkFaults}; wire names are
     ``"host>0"``, ``"0>host"``, ``"i>i+1"``, ``"i+1>i"``.
 
     running: ``step()`` (to the next event), ``run(dt_s)``, ``run_until(pred, timeout_s)``,
-    ``now_s``; ``on_tick``: a callable(chain) run after every node tick (couple a plant
-    here: read ``duties()``, write ``set_adc_all(counts)``).
+    ``now_s``; ``on_tick``: a callable(chain) run after every node tick at or after
+    ``on_tick_wake_us`` (couple a plant here: read ``duties()``, write
+    ``set_adc_all(counts)``, and set ``on_tick_wake_us`` to the next coupling time).
 
     host side: ``host_stream`` is the host's end of the UART to node 0 (``write`` puts
     bytes on the wire at ``now_us``, ``read`` / ``in_waiting`` return what node 0 sent).
@@ -63,6 +74,7 @@ from ..errors import InputError, LinkError
 from ..firmware import timing
 from ..hardware.beam import HOST, NODE_FAULTS, Beam, ChainFault
 from ..reference import ik
+from .engine import NO_EVENT, NativeEngine
 from .links import LinkFaults, Wire, split_frames
 
 __all__ = ["HOST", "NODE_FAULTS", "Chain", "ChainFault", "SimClock", "SolveResult",
@@ -156,20 +168,8 @@ class _HostStream:
         return len(self._rx)
 
 
-_NO_EVENT = (1 << 64) - 1
-
-
-class Chain:
+class Chain(NativeEngine):
     """See the module docstring."""
-
-    #: The C engine (rm_host_sim.c) once the chain runs, None while the Python model runs.
-    _sim: Any = None
-    _engine_chosen = False
-    native = True
-    #: on_tick runs after the ticks at or after this time only: an on_tick that needs only
-    #: some ticks (a plant coupled every 0.1 s) sets it, and the C engine runs the ticks
-    #: between without returning to Python.
-    on_tick_wake_us = 0
 
     def __init__(self, n: int, seed: int = 0, baud: int = 115200, latency_us: int = 50,
                  tick_us: int = 10_000,
@@ -417,106 +417,14 @@ class Chain:
             self.lib.rm_host_board_set_adc(self.boards + i, self._room_adc)
             self._init_node(i)
 
-    # ------------------------------------------------------------------ the C engine
-    def _engine(self) -> Any:
-        """The C engine, chosen when the chain first runs: only the plain UART model
-        without injected faults runs in C (fault draws come from Python's random, the CAN
-        bus and the image engine have their own wires); it takes over what is in flight."""
-        if self._engine_chosen:
-            return self._sim
-        self._engine_chosen = True
-        if not (self.native and type(self) is Chain
-                and all(type(w) is Wire and w.faults is None for w in self._wires)):
-            return None
-        ffi, lib = self.ffi, self.lib
-        ik_ids = ffi.new("uint8_t[3]", sorted(_IK_IDS))
-        sim = lib.rm_host_sim_new(self.nodes, self.boards, self.running, self.n,
-                                  len(self._wires), self.tick_us, P.DATA, ik_ids)
-        if sim == ffi.NULL:
-            raise MemoryError("rm_host_sim_new")
-        sim = ffi.gc(sim, lib.rm_host_sim_free)
-        src = {wid: key for key, wid in self._out.items()}
-        for wid, wire in enumerate(self._wires):
-            node, port = self._dest[wid]
-            s_node, s_port = src.get(wid, (-1, 0))
-            lib.rm_host_sim_wire(sim, wid, wire.byte_us, wire.latency_us, node, port,
-                                 s_node, s_port)
-            lib.rm_host_sim_wire_state(sim, wid, wire.free_at, wire.last_arrival, wire.bytes,
-                                       wire.chunks)
-            for arrival, data in wire.queue:
-                if lib.rm_host_sim_enqueue(sim, wid, arrival, data, len(data)) != 0:
-                    raise MemoryError("rm_host_sim_enqueue")
-            wire.queue.clear()
-        for t, _, wid in sorted(self._arrivals):
-            if lib.rm_host_sim_push_arrival(sim, t, wid) != 0:
-                raise MemoryError("rm_host_sim_push_arrival")
-        self._arrivals = []
-        lib.rm_host_sim_set_now(sim, self.now_us)
-        lib.rm_host_sim_set_next_tick(sim, self._next_tick)
-        self._sim = sim
-        return sim
-
-    def _wake_us(self) -> int:
-        """The first tick after which Python must run: on_tick's, and the host client's
-        (its poll does nothing before its retransmission deadline unless bytes wait)."""
-        wake = _NO_EVENT
-        if self.on_tick is not None:
-            wake = max(0, int(self.on_tick_wake_us))
-        beam = self.beam
-        if beam is not None:
-            link = beam.link
-            if self.host_stream.in_waiting or not (link.synced or link.syn_sent):
-                return 0
-            if link.deadline_us is not None:
-                wake = min(wake, max(0, int(link.deadline_us)))
-        return wake
-
-    def _native_run(self, end_us: int, single: bool,
-                    until: Callable[[], bool] | None = None) -> bool:
-        """Run the C engine to ``end_us`` (or one step); True when ``until()`` held at the
-        end of a step."""
-        sim, lib = self._sim, self.lib
-        step = 1 if single else 0
-        while True:
-            action = self._actions[0][0] if self._actions else _NO_EVENT
-            rc = lib.rm_host_sim_run(sim, end_us, action, self._wake_us(), step)
-            self.now_us = lib.rm_host_sim_now(sim)
-            if rc == lib.RM_SIM_HOST:
-                wid = lib.rm_host_sim_host_wire(sim)
-                size = self.ffi.new("uint32_t *")
-                ptr = lib.rm_host_sim_take(sim, wid, self.now_us, size)
-                if size[0]:
-                    self.host_stream._rx += self.ffi.buffer(ptr, size[0])[:]
-                    self.host_deliveries += 1
-                    self._pump_host()
-                    if until is not None:
-                        step = 1  # until() is looked at where the step ends, as in step()
-                continue
-            if rc == lib.RM_SIM_ACTION:
-                while self._actions and self._actions[0][0] <= self.now_us:
-                    _, _, kind, i = heapq.heappop(self._actions)
-                    self._do_action(kind, i)
-                continue
-            if rc == lib.RM_SIM_TICK:
-                self._after_tick()
-            elif rc == lib.RM_SIM_NOMEM:
-                raise MemoryError("the simulator's event queue")
-            self._next_tick = lib.rm_host_sim_next_tick(sim)
-            self.unconnected_bytes = lib.rm_host_sim_unconnected(sim)
-            if rc == lib.RM_SIM_END:
-                return False
-            if until is not None and until():
-                return True
-            if single:
-                if not lib.rm_host_sim_in_step(sim):
-                    return False
-            elif step and not lib.rm_host_sim_in_step(sim):
-                step = 0
+    def _native_eligible(self) -> bool:
+        return (self.native and type(self) is Chain
+                and all(type(w) is Wire and w.faults is None for w in self._wires))
 
     def step(self) -> None:
         """Advance to the next event (an arrival, an action or a tick) and run it."""
         if self._engine() is not None:
-            self._native_run(_NO_EVENT - 1, single=True)
+            self._native_run(NO_EVENT - 1, single=True)
             return
         t = self._next_tick
         if self._arrivals and self._arrivals[0][0] < t:
@@ -546,7 +454,7 @@ class Chain:
             else:
                 while True:
                     t = min(self._next_tick, self.lib.rm_host_sim_next_arrival(self._sim),
-                            self._actions[0][0] if self._actions else _NO_EVENT)
+                            self._actions[0][0] if self._actions else NO_EVENT)
                     if t > end:
                         break
                     self.step()
