@@ -149,8 +149,7 @@ struct rm_host_sim {
     int in_step;
     uint32_t host_wid;
     wire_t *wires;
-    int32_t *out; /* out[2 i + port]: wire node i sends on, -1: unconnected */
-    uint32_t *pending;
+    int32_t *out;     /* out[2 i + port]: wire node i sends on, -1: unconnected */
     uint64_t *counts; /* 4 per node */
     uint64_t unconnected;
     arrival_t *heap;
@@ -175,9 +174,8 @@ rm_host_sim_t *rm_host_sim_new(rm_node_t *nodes, rm_host_board_t *boards, const 
     memcpy(sim->ik_ids, ik_ids, 3);
     sim->wires = calloc(n_wires ? n_wires : 1u, sizeof *sim->wires);
     sim->out = malloc(sizeof *sim->out * 2u * (n ? n : 1u));
-    sim->pending = calloc(n ? n : 1u, sizeof *sim->pending);
     sim->counts = calloc(4u * (n ? n : 1u), sizeof *sim->counts);
-    if (sim->wires == 0 || sim->out == 0 || sim->pending == 0 || sim->counts == 0) {
+    if (sim->wires == 0 || sim->out == 0 || sim->counts == 0) {
         rm_host_sim_free(sim);
         return 0;
     }
@@ -197,7 +195,6 @@ void rm_host_sim_free(rm_host_sim_t *sim)
     }
     free(sim->wires);
     free(sim->out);
-    free(sim->pending);
     free(sim->counts);
     free(sim->heap);
     free(sim);
@@ -462,10 +459,18 @@ int rm_host_sim_run(rm_host_sim_t *sim, uint64_t end_us, uint64_t action_us, uin
         }
         sim->in_step = 0;
         if (sim->next_tick_us <= sim->now_us) {
-            uint32_t k = rm_host_chain_tick(sim->nodes, sim->boards, sim->running, sim->n,
-                                            (uint32_t)sim->now_us, sim->pending);
-            for (uint32_t j = 0; j < k; j++) {
-                if (drain(sim, sim->pending[j]) != 0) return RM_SIM_NOMEM;
+            /* rm_host_chain_tick and the drains after it, in one pass: node i's drain
+             * touches only its board and its wires, so draining it before node i+1 ticks
+             * puts the same bytes on the same wires in the same order */
+            for (uint32_t i = 0; i < sim->n; i++) {
+                rm_host_board_t *board = &sim->boards[i];
+                if (sim->running[i]) {
+                    board->now_us = (uint32_t)sim->now_us;
+                    rm_node_tick(&sim->nodes[i]);
+                }
+                if ((board->tx[0].count | board->tx[1].count) != 0u && drain(sim, i) != 0) {
+                    return RM_SIM_NOMEM;
+                }
             }
             sim->next_tick_us = sim->now_us + sim->tick_us;
             if (sim->now_us >= wake_us) return RM_SIM_TICK;

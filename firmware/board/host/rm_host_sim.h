@@ -19,7 +19,6 @@
 #include <stdint.h>
 
 #include "rm_host_board.h"
-#include "rm_host_chain.h"
 #include "rm_node.h"
 
 /* cffi:begin */
