@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from robomat.errors import InputError
 from robomat.reference import configurations
 from robomat.sim import Chain, LinkFaults, solve
 from robomat.sim import can as simcan
@@ -69,6 +70,8 @@ def test_engine_choice():
         assert on_can._sim is None
     finally:
         bus.shutdown()
+    with pytest.raises(InputError, match="before the chain runs"):
+        simcan.install(plain)
 
 
 def test_host_bytes_written_before_the_first_run_are_carried_over():

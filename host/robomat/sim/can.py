@@ -30,6 +30,7 @@ from typing import Any
 
 import can
 
+from ..errors import InputError
 from .links import LinkFaults, Wire
 
 __all__ = ["CanBus", "CanWire", "can_id", "frame_bits", "install"]
@@ -139,7 +140,11 @@ class CanWire(Wire):
 
 def install(chain: Any, bitrate: int = DEFAULT_BITRATE, latency_us: int = 0) -> CanBus:
     """Put every wire of a freshly made :class:`~robomat.sim.chain.Chain` on one CAN bus
-    (same names, same fault settings); call it before any traffic."""
+    (same names, same fault settings); call it before any traffic (before the chain
+    first runs: a chain already running on the C engine's UART wires keeps them)."""
+    if getattr(chain, "_sim", None) is not None:
+        raise InputError("install the CAN bus before the chain runs (it already runs on "
+                         "the UART wires of the C engine)")
     bus = CanBus(bitrate)
     chain._wires[:] = [CanWire(w.name, bus, latency_us, chain.seed, w.faults)
                        for w in chain._wires]
