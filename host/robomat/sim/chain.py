@@ -8,23 +8,34 @@ The tip's tip port is connected to nothing (its bytes are counted and dropped).
 
 Time and the scheduler
     Simulated time ``now_us`` is an integer. All nodes tick together every ``tick_us``
-    (one C call, ``rm_host_chain_tick``); between ticks the scheduler jumps from one wire
-    arrival to the next (``links.Wire``: baud rate, latency, order kept), delivers each
-    chunk to the receiver's ``rm_node_rx`` (or to the host) with the receiver's clock set
-    to the arrival time, then moves what the receiver wrote into its outgoing wires. Idle
-    time costs one C call per tick. Nothing depends on the wall clock or on dict order:
-    the same arguments and seed give the same run, byte for byte (:meth:`Chain.digest`).
+    (``rm_host_chain_tick``); between ticks the scheduler jumps from one wire arrival to
+    the next (``links.Wire``: baud rate, latency, order kept), delivers each chunk to the
+    receiver's ``rm_node_rx`` (or to the host) with the receiver's clock set to the
+    arrival time, then moves what the receiver wrote into its outgoing wires. Nothing
+    depends on the wall clock or on dict order: the same arguments and seed give the same
+    run, byte for byte (:meth:`Chain.digest`).
+
+Two engines, one model
+    The C engine (``firmware/board/host/rm_host_sim.c``) runs that loop for every node and
+    wire until the next event Python must see: a chunk for the host, a scheduled stop or
+    reset, a tick at or after ``on_tick_wake_us`` (the plant's coupling) or the host
+    client's retransmission deadline, or the end of ``run``. The Python loop below stays
+    for what only Python models: injected link faults (their draws are Python's
+    ``random.Random``), the CAN bus (``sim.can``) and the image engine's subclass, and for
+    ``native=False``. Both give the same digest and counters for the same run
+    (tests/test_chain_engine.py); the engine is chosen when the chain first runs.
 
 API (the lead's plant / shape-change code builds on this)
     ``Chain(n, seed=0, baud=115200, latency_us=50, tick_us=10_000, link_faults=None,
-    temp_c=22.0, host="beam", length_m=None)``; ``temp_c`` sets every ADC to that
+    temp_c=22.0, host="beam", length_m=None, native=True)``; ``temp_c`` sets every ADC to that
     temperature at start (ADC 0 would read as a shorted sensor); ``link_faults`` is a
     :class:`LinkFaults` for every wire or a dict {wire name: LinkFaults}; wire names are
     ``"host>0"``, ``"0>host"``, ``"i>i+1"``, ``"i+1>i"``.
 
     running: ``step()`` (to the next event), ``run(dt_s)``, ``run_until(pred, timeout_s)``,
-    ``now_s``; ``on_tick``: a callable(chain) run after every node tick (couple a plant
-    here: read ``duties()``, write ``set_adc_all(counts)``).
+    ``now_s``; ``on_tick``: a callable(chain) run after every node tick at or after
+    ``on_tick_wake_us`` (couple a plant here: read ``duties()``, write
+    ``set_adc_all(counts)``, and set ``on_tick_wake_us`` to the next coupling time).
 
     host side: ``host_stream`` is the host's end of the UART to node 0 (``write`` puts
     bytes on the wire at ``now_us``, ``read`` / ``in_waiting`` return what node 0 sent).
@@ -63,6 +74,7 @@ from ..errors import InputError, LinkError
 from ..firmware import timing
 from ..hardware.beam import HOST, NODE_FAULTS, Beam, ChainFault
 from ..reference import ik
+from .engine import NO_EVENT, NativeEngine
 from .links import LinkFaults, Wire, split_frames
 
 __all__ = ["HOST", "NODE_FAULTS", "Chain", "ChainFault", "SimClock", "SolveResult",
@@ -121,7 +133,8 @@ class SimClock:
         # nothing reaches the host between events, and a delivery ends the sleep at once.
         chain = self.chain
         seen = chain.host_deliveries
-        chain.run(max(dt_s, chain.tick_us / 1e6), until=lambda: chain.host_deliveries != seen)
+        chain.sleep_for_host(max(dt_s, chain.tick_us / 1e6),
+                             lambda: chain.host_deliveries != seen)
 
 
 class _HostStream:
@@ -142,7 +155,7 @@ class _HostStream:
         (HOST_TX_FIFO_BYTES) less what it is still shifting out at the baud rate."""
         chain = self._chain
         wire = chain._wires[chain._host_wire]
-        queued = max(0.0, wire.free_at - chain.now_us) / wire.byte_us
+        queued = max(0.0, chain._free_at(chain._host_wire) - chain.now_us) / wire.byte_us
         return max(0, HOST_TX_FIFO_BYTES - int(queued + 0.999))
 
     def read(self, size: int = 1) -> bytes:
@@ -155,14 +168,15 @@ class _HostStream:
         return len(self._rx)
 
 
-class Chain:
+class Chain(NativeEngine):
     """See the module docstring."""
 
     def __init__(self, n: int, seed: int = 0, baud: int = 115200, latency_us: int = 50,
                  tick_us: int = 10_000,
                  link_faults: LinkFaults | dict[str, LinkFaults] | None = None,
                  temp_c: float = 22.0, host: str = "beam",
-                 length_m: float | None = None) -> None:
+                 length_m: float | None = None, native: bool = True) -> None:
+        self.native = bool(native)
         if host not in ("beam", "raw"):
             raise InputError(f"host must be 'beam' or 'raw', got {host!r}")
         self.host_mode = host
@@ -202,6 +216,8 @@ class Chain:
             self._init_node(i)
         self._adc_view = self._view(self.boards, "rm_host_board_t", np.uint16, "adc_counts")
         self._pwm_view = self._view(self.boards, "rm_host_board_t", np.int16, "pwm_duty_q15")
+        self._running_view = np.frombuffer(self.ffi.buffer(self.running, self.n),
+                                           dtype=np.uint8)
         self._temp_view = self._view(self.nodes, "rm_node_t", np.int16, "heater", "temp_c_q8")
         self._init_host()
 
@@ -274,10 +290,18 @@ class Chain:
 
     def digest(self) -> str:
         """SHA-256 of every chunk delivered so far (time, wire, bytes): the run's identity."""
+        if self._sim is not None:
+            out = self.ffi.new("uint8_t[32]")
+            self.lib.rm_host_sim_digest(self._sim, out)
+            return bytes(out).hex()
         return self._digest.hexdigest()
 
     # ------------------------------------------------------------------ the wires
     def _wire_send(self, wid: int, data: bytes) -> None:
+        if self._sim is not None:
+            if self.lib.rm_host_sim_send(self._sim, wid, self.now_us, data, len(data)) != 0:
+                raise MemoryError("the simulator's wire queue")
+            return
         t = self._wires[wid].send(self.now_us, data)
         if t is not None:
             self._seq += 1
@@ -307,7 +331,16 @@ class Chain:
                 c[2] += 1
                 c[3] += len(frame)
 
+    def _free_at(self, wid: int) -> float:
+        if self._sim is not None:
+            return float(self.lib.rm_host_sim_free_at(self._sim, wid))
+        return self._wires[wid].free_at
+
     def _count_column(self, k: int) -> np.ndarray:
+        if self._sim is not None:
+            out = np.zeros(4 * self.n, dtype=np.uint64)
+            self.lib.rm_host_sim_counts(self._sim, self.ffi.from_buffer("uint64_t[]", out))
+            return out.reshape(self.n, 4)[:, k].astype(np.int64)
         return np.array([c[k] for c in self._counts], dtype=np.int64)
 
     @property
@@ -362,10 +395,13 @@ class Chain:
                                         now & 0xFFFFFFFF, self._pending)
         for j in range(k):
             self._drain(self._pending[j])
-        self._pump_host()
-        if self.on_tick is not None:
-            self.on_tick(self)
+        self._after_tick()
         self._next_tick = now + self.tick_us
+
+    def _after_tick(self) -> None:
+        self._pump_host()
+        if self.on_tick is not None and self.now_us >= self.on_tick_wake_us:
+            self.on_tick(self)
 
     def _do_action(self, kind: str, i: int) -> None:
         if kind == "stop":
@@ -373,13 +409,23 @@ class Chain:
         elif kind == "reset":
             for wid, (node, _) in enumerate(self._dest):
                 if node == i:
-                    self._wires[wid].clear()
+                    if self._sim is not None:
+                        self.lib.rm_host_sim_clear(self._sim, wid)
+                    else:
+                        self._wires[wid].clear()
             self.lib.rm_host_board_init(self.boards + i)
             self.lib.rm_host_board_set_adc(self.boards + i, self._room_adc)
             self._init_node(i)
 
+    def _native_eligible(self) -> bool:
+        return (self.native and type(self) is Chain
+                and all(type(w) is Wire and w.faults is None for w in self._wires))
+
     def step(self) -> None:
         """Advance to the next event (an arrival, an action or a tick) and run it."""
+        if self._engine() is not None:
+            self._native_run(NO_EVENT - 1, single=True)
+            return
         t = self._next_tick
         if self._arrivals and self._arrivals[0][0] < t:
             t = self._arrivals[0][0]
@@ -396,9 +442,27 @@ class Chain:
         if self._next_tick <= now:
             self._tick()
 
-    def run(self, dt_s: float, until: Callable[[], bool] | None = None) -> None:
-        """Run for ``dt_s`` simulated seconds (less, as soon as ``until()`` holds)."""
+    def run(self, dt_s: float, until: Callable[[], bool] | None = None,
+            until_host: bool = False) -> None:
+        """Run for ``dt_s`` simulated seconds (less, as soon as ``until()`` holds, looked
+        at after every step; ``until_host``: only a delivery to the host can change it)."""
         end = self.now_us + int(round(dt_s * 1e6))
+        if self._engine() is not None:
+            if until is None or until_host:
+                if self._native_run(end, single=False, until=until):
+                    return
+            else:
+                while True:
+                    t = min(self._next_tick, self.lib.rm_host_sim_next_arrival(self._sim),
+                            self._actions[0][0] if self._actions else NO_EVENT)
+                    if t > end:
+                        break
+                    self.step()
+                    if until():
+                        return
+            self.now_us = max(self.now_us, end)
+            self.lib.rm_host_sim_set_now(self._sim, self.now_us)
+            return
         while True:
             t = min([self._next_tick] + [a[0] for a in self._arrivals[:1]]
                     + [a[0] for a in self._actions[:1]])
@@ -408,6 +472,14 @@ class Chain:
             if until is not None and until():
                 return
         self.now_us = max(self.now_us, end)
+
+    def sleep_for_host(self, dt_s: float, until: Callable[[], bool]) -> None:
+        """:meth:`run` with an ``until`` that only a delivery to the host can change (the
+        C engine then returns to Python at those deliveries only)."""
+        if type(self) is Chain:
+            self.run(dt_s, until=until, until_host=True)
+        else:
+            self.run(dt_s, until=until)
 
     def run_until(self, pred: Callable[[], bool], timeout_s: float, what: str = "") -> None:
         """Step until ``pred()`` holds; :class:`SimTimeout` after ``timeout_s`` sim seconds."""
@@ -459,16 +531,15 @@ class Chain:
 
     def set_adc_all(self, counts: Iterable[int] | np.ndarray) -> None:
         """Every node's ADC counts at once (clamped to the 12-bit range)."""
-        c = np.clip(np.asarray(counts, dtype=np.int64), 0, 4095)
+        c = np.asarray(counts, dtype=np.int64)
         if c.shape != (self.n,):
             raise InputError(f"need {self.n} ADC values, got shape {c.shape}")
-        self._adc_view[:] = c
+        self._adc_view[:] = np.minimum(np.maximum(c, 0), 4095)
 
     def duties(self) -> np.ndarray:
         """Heater PWM duty of every node as a fraction (0 for a stopped node: its board's
         heater deadline switches the MOSFET off)."""
-        running = np.frombuffer(self.ffi.buffer(self.running, self.n), dtype=np.uint8)
-        return np.where(running != 0, self._pwm_view / 32768.0, 0.0)
+        return np.where(self._running_view != 0, self._pwm_view / 32768.0, 0.0)
 
     def temps_c(self) -> np.ndarray:
         """Each node's temperature from its last control sample [C]."""
@@ -514,8 +585,15 @@ class Chain:
 
     def wire_stats(self) -> dict[str, dict[str, Any]]:
         """Per wire: bytes written, chunks, and the faults injected."""
-        return {w.name: {"bytes": w.bytes, "chunks": w.chunks, **w.injected}
-                for w in self._wires}
+        if self._sim is None:
+            return {w.name: {"bytes": w.bytes, "chunks": w.chunks, **w.injected}
+                    for w in self._wires}
+        out = self.ffi.new("uint64_t[2]")
+        stats = {}
+        for wid, w in enumerate(self._wires):
+            self.lib.rm_host_sim_wire_counts(self._sim, wid, out)
+            stats[w.name] = {"bytes": int(out[0]), "chunks": int(out[1]), **w.injected}
+        return stats
 
     def injected_totals(self) -> dict[str, int]:
         tot: dict[str, int] = {}
