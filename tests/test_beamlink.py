@@ -1,6 +1,6 @@
-"""The host's link to a beam: Link over loop:// and socket://, retransmission through a lossy
-port, the Beam client against the simulated C nodes (raw host end: the test's own Beam on
-simulated time), and the pty/TCP bridges."""
+"""The host's link to a beam: HostLink (rm_link.c) over loop:// and socket://, retransmission
+through a lossy port, the Beam client against the simulated C nodes (raw host end: the test's
+own Beam on simulated time), and the pty/TCP bridges."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import serial
 from robomat import _native
 from robomat import protocol as proto
 from robomat.errors import InputError, LinkError, NodeFault
-from robomat.firmware import solve_distributed
+from robomat.firmware import HostLink, solve_distributed
 from robomat.hardware.beam import Beam, NodeVersion, error_name, host_firmware_version, open_port
 from robomat.sim import Chain, LinkFaults
 from robomat.sim.chain import SimClock
@@ -23,8 +23,8 @@ from robomat.sim.ptybridge import PtyBridge, StreamEndpoint, TcpBridge
 
 
 class LossyPort:
-    """A pyserial port that drops the first ``count`` DATA frames on the way out (Link
-    writes exactly one frame per call)."""
+    """A pyserial port that drops the first ``count`` DATA frames on the way out (one write
+    may carry several frames: they are split, and the rest passes)."""
 
     def __init__(self, port: Any, count: int) -> None:
         self.port = port
@@ -39,10 +39,12 @@ class LossyPort:
         return self.port.read(size)
 
     def write(self, data: bytes) -> int:
-        if len(self.dropped) < self.count and data[1] & 0xF0 == proto.DATA:
-            self.dropped.append(bytes(data))
-            return len(data)
-        return self.port.write(data)
+        for raw in proto.FrameParser().feed(data):
+            if len(self.dropped) < self.count and raw[1] & 0xF0 == proto.DATA:
+                self.dropped.append(raw)
+            else:
+                self.port.write(raw)
+        return len(data)
 
 
 class Tap:
@@ -80,12 +82,23 @@ def served(chain: Chain) -> StreamEndpoint:
 # --------------------------------------------------------------------------- link layer
 
 
+def wait(link: HostLink, timeout_s: float) -> bytes:
+    """Poll, until a payload has arrived (the timeout only guards against a hang)."""
+    end = time.monotonic() + timeout_s
+    while True:
+        link.poll()
+        if (payload := link.recv()) is not None:
+            return payload
+        assert time.monotonic() < end, f"nothing received in {timeout_s} s: {link.stats}"
+        time.sleep(0.0005)
+
+
 def test_loop_frame_comes_back_parsed() -> None:
     port = open_port("loop://")
-    link = proto.Link(port)
-    link.send_message("PING", dst=3, token=0xDEADBEEF)
+    link = HostLink(port)
+    link.send(proto.encode_message("PING", dst=3, token=0xDEADBEEF))
     # loop:// echoes: our SYN is acked by ourselves, then the DATA frame arrives back
-    payload = link.wait(timeout_s=2.0)
+    payload = wait(link, timeout_s=2.0)
     msg = proto.decode_message(payload)
     assert msg.name == "PING"
     assert msg.fields == {"dst": 3, "hops": 0, "token": 0xDEADBEEF}
@@ -96,11 +109,11 @@ def test_loop_frame_comes_back_parsed() -> None:
 
 def test_loop_retransmits_a_dropped_frame() -> None:
     lossy = LossyPort(open_port("loop://"), count=1)
-    link = proto.Link(lossy)
+    link = HostLink(lossy)
     payloads = [proto.encode_message("PING", dst=k, token=k) for k in range(3)]
     for p in payloads:
         link.send(p)
-    got = [link.wait(timeout_s=3.0) for _ in payloads]
+    got = [wait(link, timeout_s=3.0) for _ in payloads]
     assert got == payloads  # in order, exactly once, despite the loss
     assert len(lossy.dropped) == 1
     assert proto.decode_message(proto.Frame.from_raw(lossy.dropped[0]).payload)["token"] == 0

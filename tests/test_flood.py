@@ -2,8 +2,9 @@
 a host writing faster than the line carries, Beam resynchronises and answers again, and
 what was dropped is counted and shown by the console's `status`.
 
-No wall-clock assertions: the parser's work is counted in bytes examined (linear in the
-flood), the pty bridge's intake in bytes per simulated second (the line rate)."""
+No wall-clock assertions: the Python parser's work is counted in bytes examined (linear in
+the flood), the host link's in bytes handed to rm_link_rx, the pty bridge's intake in bytes
+per simulated second (the line rate)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import random
 
 from robomat import protocol as P
 from robomat.console import Console
+from robomat.firmware.hostlink import HostLink
 from robomat.hardware.beam import Beam
 from robomat.sim import Chain
 from robomat.sim.chain import HOST_TX_FIFO_BYTES
@@ -33,6 +35,35 @@ def test_the_parser_skips_a_flood_in_linear_work_and_finds_the_frame_behind_it()
     assert parser.noise_bytes >= 0.99 * FLOOD_BYTES
     # every byte once, plus the re-scans of failed frames (at most 63 bytes each)
     assert parser.scanned_bytes <= 1.2 * FLOOD_BYTES
+
+
+class _Silent:
+    def __init__(self) -> None:
+        self.written = bytearray()
+
+    def read(self, size: int = 1) -> bytes:
+        return b""
+
+    def write(self, data: bytes) -> int:
+        self.written += data
+        return len(data)
+
+
+def test_the_host_link_finds_the_frame_behind_a_flood_and_counts_the_flood_as_noise() -> None:
+    # fed directly (poll's guard would drop most of it): the C parser resynchronises
+    link = HostLink(_Silent(), clock_us=lambda: 0)
+    syn = P.encode_frame(b"", 5, P.SYN)
+    data = P.encode_frame(b"\x01\x02\x03", 5)
+    flood = garbage(FLOOD_BYTES)
+    link.feed(flood + bytes([P.SYNC]) + syn + data)
+    assert link.recv() == b"\x01\x02\x03" and link.recv() is None
+    assert link.rx_bytes == FLOOD_BYTES + 1 + len(syn) + len(data)
+    # the flood and the sync after it are noise, but for the few garbage runs that happen
+    # to pass length, sync and CRC
+    assert FLOOD_BYTES - 64 * 4 <= link.noise_bytes <= FLOOD_BYTES + 1
+    st = link.stats
+    assert st["length_errors"] + st["sync_errors"] + st["crc_errors"] >= FLOOD_BYTES // 400
+    assert st["rx_frames"] >= 2
 
 
 class _Flooding:
@@ -76,7 +107,12 @@ def test_a_flood_toward_the_host_is_dropped_unread_and_status_shows_it() -> None
         assert beam.enumerate(timeout_s=20.0) == 3
         line = beam.line_stats()
         assert line["flood_bytes_dropped"] >= FLOOD_BYTES - P.RX_BACKLOG_KEEP
-        assert beam.link.parser.scanned_bytes < 2 * P.RX_BACKLOG_MAX  # not the flood
+        # the link parsed the newest RX_BACKLOG_KEEP bytes of the flood and the replies,
+        # never the flood itself
+        assert beam.link.rx_bytes < 2 * P.RX_BACKLOG_MAX
+        # the kept flood tail is noise, and so is at most the reply its last bytes swallowed
+        assert P.RX_BACKLOG_KEEP - P.FRAME_MAX <= line["noise_bytes"]
+        assert line["noise_bytes"] <= P.RX_BACKLOG_KEEP + P.FRAME_MAX
         result = Console(beam, live=False).execute("status")
         assert result.ok, result.error
         assert result.data["line"]["flood_bytes_dropped"] == line["flood_bytes_dropped"]

@@ -1,6 +1,6 @@
 """Python face of the fixed-point C firmware core, run through cffi.
 
-Each submodule (kinematics, thermal, codec, timing) lists its public names in ``__all__``;
+Each submodule (kinematics, thermal, codec, hostlink, timing) lists its public names in ``__all__``;
 this package re-exports them by name, so ``from robomat.firmware import tip_pose`` works
 and grep finds where each comes from. The shared library is built on first use (see
 :mod:`robomat._native`).
@@ -19,6 +19,7 @@ from .codec import (
     c_is_routed,
     c_message_size,
 )
+from .hostlink import HostLink
 from .kinematics import (
     FIRMWARE_WINDOW_MAX,
     element_transform,
@@ -48,7 +49,8 @@ from .timing import (
 
 __all__ = [
     "CFrameParser", "CLink", "c_crc16", "c_decode_frames", "c_decode_message", "c_encode_frame",
-    "c_encode_message", "c_is_routed", "c_message_size", "element_transform", "tip_pose",
+    "c_encode_message", "c_is_routed", "c_message_size", "HostLink", "element_transform",
+    "tip_pose",
     "solve_distributed", "solve_distributed_stepwise", "quantize_kinematics",
     "FIRMWARE_WINDOW_MAX", "CalibrationError", "CalibrationTable", "CalibStatus", "HeaterFault",
     "HeaterSafety", "Pid", "PidGains", "ntc_adc_limits", "ntc_temperature_c", "rto_schedule_us",

@@ -1,4 +1,5 @@
-"""The host's link to a beam: :class:`Beam` over any pyserial port, on :class:`protocol.Link`.
+"""The host's link to a beam: :class:`Beam` over any pyserial port, on the firmware's own
+``rm_link.c`` (:class:`robomat.firmware.hostlink.HostLink`).
 
 Every port is opened through :func:`serial.serial_for_url`, so one code path serves a USB
 serial adapter (``/dev/ttyUSB0``), a pseudo-terminal of ``robomat sim --pty``
@@ -29,6 +30,7 @@ from typing import Any
 from .. import __version__, facts
 from .. import protocol as proto
 from ..errors import InputError, LinkError
+from ..firmware.hostlink import HostLink
 from .calibstore import CalibInfo
 from .port import DEFAULT_BAUD, WALL_CLOCK, Clock, PortStream, WallClock, open_port
 from .replies import (
@@ -116,7 +118,7 @@ class Beam:
         self.timeout_s = timeout_s
         self.clock = clock
         self._port = PortStream(raw, str(self.url))
-        self.link = proto.Link(self._port, clock_us=clock.now_us)
+        self.link = HostLink(self._port, clock_us=clock.now_us)
         self.lock = threading.RLock()
         self.count: int | None = None
         self.inbox: deque[proto.Message] = deque(maxlen=INBOX_MAX)
@@ -266,10 +268,10 @@ class Beam:
             self.clock.sleep(0.0005)
 
     def line_stats(self) -> dict[str, int]:
-        """What the line delivered besides good frames: noise bytes the parser skipped,
+        """What the line delivered besides good frames: bytes outside good frames (noise),
         flood backlog dropped unread, corrupt frames, replies that did not decode."""
         st = self.link.stats
-        return {"noise_bytes": self.link.parser.noise_bytes,
+        return {"noise_bytes": self.link.noise_bytes,
                 "flood_bytes_dropped": self.link.rx_dropped_bytes,
                 "corrupt_frames": st["crc_errors"] + st["length_errors"] + st["sync_errors"],
                 "garbled_replies": self.garbled, "frames": st["rx_frames"]}
