@@ -390,9 +390,10 @@ def gen_markdown() -> str:
         "firmware/core/rm_link.h for the exact rules and their one known blind spot, a stale "
         "ACK right after a restart).",
         "",
-        "Both ends follow the same rules: `firmware/core/rm_link.c` on the nodes, "
-        "`robomat.protocol.Link` (its Python twin) on the host; a test feeds both the same "
-        "input and compares every byte they write.",
+        "Both ends run the same code: `firmware/core/rm_link.c` on the nodes and, through "
+        "cffi, on the host (`robomat.firmware.HostLink`); its Python twin "
+        "`robomat.protocol.Link` is the tests' oracle: a test feeds both the same input and "
+        "compares every byte they write.",
         "",
         "## Messages",
         "",

@@ -3,7 +3,7 @@
 The nodes are the C of ``firmware/core/rm_node.c`` (through cffi, ``robomat._native``), each
 with an ``rm_host_board_t`` as its hardware. Node i's tip port is wired to node i+1's base
 port; node 0's base port is wired to the host, which speaks the protocol through
-:class:`robomat.protocol.Link` exactly as it would to a real board over a serial port.
+:class:`robomat.firmware.HostLink` exactly as it would to a real board over a serial port.
 The tip's tip port is connected to nothing (its bytes are counted and dropped).
 
 Time and the scheduler
