@@ -224,7 +224,9 @@ class Beam:
             self._first_tx_us = self.clock.now_us()
         while True:
             with self.lock:
-                if self.link.can_send():
+                # room for this payload (a bad length goes straight to send, which says so)
+                if self.link.can_send(len(payload)) \
+                        or not 1 <= len(payload) <= proto.PAYLOAD_MAX:
                     self.link.send(payload)
                     self.link.poll()
                     return
