@@ -74,6 +74,27 @@ TABLE_SIZE = 50
 #: Addresses the host may not write (read-only in the control table).
 _READ_ONLY = frozenset(range(0, 3)) | frozenset(range(20, 24)) | frozenset(range(36, 47))
 
+# The registers the per-coupling step and poll touch, as plain ints: indexing the table
+# with the IntEnum costs an __index__ call each time.
+_PRESENT_POSITION = int(Rx64.PRESENT_POSITION)
+_PRESENT_SPEED = int(Rx64.PRESENT_SPEED)
+_PRESENT_LOAD = int(Rx64.PRESENT_LOAD)
+_PRESENT_VOLTAGE = int(Rx64.PRESENT_VOLTAGE)
+_PRESENT_TEMPERATURE = int(Rx64.PRESENT_TEMPERATURE)
+_CW_COMPLIANCE_MARGIN = int(Rx64.CW_COMPLIANCE_MARGIN)
+_CCW_COMPLIANCE_MARGIN = int(Rx64.CCW_COMPLIANCE_MARGIN)
+_GOAL_POSITION = int(Rx64.GOAL_POSITION)
+_TORQUE_ENABLE = int(Rx64.TORQUE_ENABLE)
+_MOVING = int(Rx64.MOVING)
+_TORQUE_LIMIT = int(Rx64.TORQUE_LIMIT)
+_MAX_TORQUE = int(Rx64.MAX_TORQUE)
+_MOVING_SPEED = int(Rx64.MOVING_SPEED)
+_ALARM_SHUTDOWN = int(Rx64.ALARM_SHUTDOWN)
+_LOWEST_LIMIT_VOLTAGE = int(Rx64.LOWEST_LIMIT_VOLTAGE)
+_HIGHEST_LIMIT_VOLTAGE = int(Rx64.HIGHEST_LIMIT_VOLTAGE)
+_HIGHEST_LIMIT_TEMP = int(Rx64.HIGHEST_LIMIT_TEMP)
+
+
 
 class TendonLoad(Protocol):
     """What the motor model needs from whatever the tendon pulls (duck-typed).
@@ -205,10 +226,10 @@ class Rx64Model:
         """The alarm part of the error byte, from the model's present condition."""
         bits = 0
         volts_dv = round(self.voltage_v * 10)
-        if not self.table[Rx64.LOWEST_LIMIT_VOLTAGE] <= volts_dv <= \
-                self.table[Rx64.HIGHEST_LIMIT_VOLTAGE]:
+        t = self.table
+        if not t[_LOWEST_LIMIT_VOLTAGE] <= volts_dv <= t[_HIGHEST_LIMIT_VOLTAGE]:
             bits |= ErrorBit.VOLTAGE
-        if self.temperature_c > self.table[Rx64.HIGHEST_LIMIT_TEMP]:
+        if self.temperature_c > t[_HIGHEST_LIMIT_TEMP]:
             bits |= ErrorBit.OVERHEATING
         if self._overload:
             bits |= ErrorBit.OVERLOAD
@@ -280,37 +301,40 @@ class Rx64Model:
         if dt_s <= 0:
             return
         t = self.table
-        torque_on = bool(t[Rx64.TORQUE_ENABLE])
-        limit = min(_get16(t, Rx64.TORQUE_LIMIT), _get16(t, Rx64.MAX_TORQUE)) if torque_on else 0
-        speed_raw = _get16(t, Rx64.MOVING_SPEED)
+        torque_on = bool(t[_TORQUE_ENABLE])
+        max_torque = t[_MAX_TORQUE] | (t[_MAX_TORQUE + 1] << 8)
+        limit = min(t[_TORQUE_LIMIT] | (t[_TORQUE_LIMIT + 1] << 8), max_torque) \
+            if torque_on else 0
+        speed_raw = t[_MOVING_SPEED] | (t[_MOVING_SPEED + 1] << 8)
         v_max = NO_LOAD_SPEED_RPM * TICKS_PER_S_PER_RPM
         v = v_max if speed_raw == 0 else min(v_max, speed_raw * SPEED_RPM_PER_RAW
                                              * TICKS_PER_S_PER_RPM)
         start = self.position_ticks
         pos = start
         spring = self.spring
-        self.stalled = False
+        stalled = False
         if spring is not None and spring.load_raw(pos) > limit + 1e-6:
             # The tendon pulls harder than the motor may push: it backdrives the spool
             # (at the no-load speed) to where the two balance (the slack point if off).
             hold = spring.position_at_load(limit)
             pos -= spring.pull_sign * min(abs(pos - hold), v_max * dt_s)
         elif torque_on:
-            goal = _get16(t, Rx64.GOAL_POSITION)
+            goal = t[_GOAL_POSITION] | (t[_GOAL_POSITION + 1] << 8)
             delta = max(-v * dt_s, min(v * dt_s, goal - pos))
             cand = pos + delta
             if spring is not None and spring.load_raw(cand) > limit + 1e-6:
                 cand = spring.position_at_load(limit)
-                self.stalled = True
+                stalled = True
             pos = cand
+        self.stalled = stalled
         self.position_ticks = max(0.0, min(float(POSITION_MAX_TICKS), pos))
         self.speed_ticks_s = (self.position_ticks - start) / dt_s
-        if self.stalled and limit >= _get16(t, Rx64.MAX_TORQUE) and limit > 0:
+        if stalled and limit >= max_torque and limit > 0:
             self._overload = True
-        shutdown = t[Rx64.ALARM_SHUTDOWN] & self.condition_bits()
-        if shutdown and t[Rx64.TORQUE_ENABLE]:
-            t[Rx64.TORQUE_ENABLE] = 0
-            _put16(t, Rx64.TORQUE_LIMIT, 0)
+        shutdown = t[_ALARM_SHUTDOWN] & self.condition_bits()
+        if shutdown and t[_TORQUE_ENABLE]:
+            t[_TORQUE_ENABLE] = 0
+            _put16(t, _TORQUE_LIMIT, 0)
         self._update_present()
 
     def load_raw(self) -> float:
@@ -324,20 +348,50 @@ class Rx64Model:
             load = self.friction_load_raw if self.speed_ticks_s > 0 else -self.friction_load_raw
         return load
 
-    def _update_present(self) -> None:
+    def _update_present(self) -> tuple[int, int, int, int]:
+        """Write the present values into the table; return them as (position ticks,
+        signed speed, signed load, moving), the numbers the registers then decode to.
+
+        Called twice per coupling step of a beam simulation (its step, then its read):
+        written out without helper calls, with the arithmetic of ``encode_signed10`` and
+        ``_put16``.
+        """
         t = self.table
-        _put16(t, Rx64.PRESENT_POSITION, round(self.position_ticks))
-        speed_raw = self.speed_ticks_s / (SPEED_RPM_PER_RAW * TICKS_PER_S_PER_RPM)
-        _put16(t, Rx64.PRESENT_SPEED, encode_signed10(speed_raw))
-        _put16(t, Rx64.PRESENT_LOAD, encode_signed10(self.load_raw()))
-        t[Rx64.PRESENT_VOLTAGE] = max(0, min(255, round(self.voltage_v * 10)))
-        t[Rx64.PRESENT_TEMPERATURE] = max(0, min(255, self.temperature_c))
+        position = round(self.position_ticks)
+        t[_PRESENT_POSITION] = position & 0xFF
+        t[_PRESENT_POSITION + 1] = (position >> 8) & 0xFF
+        speed_ticks_s = self.speed_ticks_s
+        speed_raw = speed_ticks_s / (SPEED_RPM_PER_RAW * TICKS_PER_S_PER_RPM)
+        speed = min(0x3FF, round(abs(speed_raw)))
+        word = speed | (0x400 if speed_raw < 0 and speed else 0)
+        t[_PRESENT_SPEED] = word & 0xFF
+        t[_PRESENT_SPEED + 1] = word >> 8
+        load_raw = self.load_raw()
+        load = min(0x3FF, round(abs(load_raw)))
+        word = load | (0x400 if load_raw < 0 and load else 0)
+        t[_PRESENT_LOAD] = word & 0xFF
+        t[_PRESENT_LOAD + 1] = word >> 8
+        t[_PRESENT_VOLTAGE] = max(0, min(255, round(self.voltage_v * 10)))
+        t[_PRESENT_TEMPERATURE] = max(0, min(255, self.temperature_c))
         # MOVING means "goal position command in progress": a stall short of the goal keeps
         # it at 1 although the shaft stands still (only the present speed shows the stall).
-        margin = max(t[Rx64.CW_COMPLIANCE_MARGIN], t[Rx64.CCW_COMPLIANCE_MARGIN], 1)
-        short = abs(_get16(t, Rx64.GOAL_POSITION) - self.position_ticks) > margin
-        turning = abs(self.speed_ticks_s) > 1e-9
-        t[Rx64.MOVING] = 1 if turning or (t[Rx64.TORQUE_ENABLE] and short) else 0
+        margin = max(t[_CW_COMPLIANCE_MARGIN], t[_CCW_COMPLIANCE_MARGIN], 1)
+        goal = t[_GOAL_POSITION] | (t[_GOAL_POSITION + 1] << 8)
+        short = abs(goal - self.position_ticks) > margin
+        turning = abs(speed_ticks_s) > 1e-9
+        moving = 1 if turning or (t[_TORQUE_ENABLE] and short) else 0
+        t[_MOVING] = moving
+        return (position, -speed if speed_raw < 0 else speed,
+                -load if load_raw < 0 else load, moving)
+
+    def present(self) -> tuple[int, int, int, bool, bool, int]:
+        """READ_DATA of the present values without the byte round trip: (position ticks,
+        signed speed and load raw CCW > 0, moving, torque on, alarm bits), the numbers a
+        read of PRESENT_POSITION..MOVING decodes to (and the table is refreshed as by
+        :meth:`read`). The fast path of a beam simulation's per-coupling poll."""
+        position, speed, load, moving = self._update_present()
+        return (position, speed, load, bool(moving), bool(self.table[_TORQUE_ENABLE]),
+                self.condition_bits())
 
 
 def _checksum(body: bytes) -> int:

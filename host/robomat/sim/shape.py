@@ -325,8 +325,10 @@ class BeamSim:
 
     def _tension(self) -> tuple[float, float]:
         """(positive, negative) tendon tension [N] the plant feels now."""
-        return (max(0.0, self.tendons.positive.read().tension_n),
-                max(0.0, self.tendons.negative.read().tension_n))
+        # tension_n(): read().tension_n without the TendonState (SimulatedTendon's fast
+        # path, checked against the register path in tests/test_tendon.py).
+        return (max(0.0, self.tendons.positive.tension_n()),  # type: ignore[attr-defined]
+                max(0.0, self.tendons.negative.tension_n()))  # type: ignore[attr-defined]
 
     def advance(self, dt_s: float) -> None:
         """Run everything for dt_s of simulated time (tendon pulls wait through this)."""

@@ -66,11 +66,23 @@ class SimulatedTendon(ServoTendon):
                               f"{value} to address {address}: {'; '.join(decode_error(error))}")
 
     def _read_raw(self) -> tuple[int, int, int, bool, bool, int]:
+        # The same numbers as READ_DATA of PRESENT_POSITION..MOVING and their decoding
+        # (``read_registers`` is that path; a test checks they agree), without the bytes.
+        return self.model.present()
+
+    def read_registers(self) -> tuple[int, int, int, bool, bool, int]:
+        """:meth:`_read_raw` through the control table's bytes, as a bus client reads."""
         m = self.model
         m.read(Rx64.PRESENT_POSITION, 1)  # refreshes the present values
         return (m.reg(Rx64.PRESENT_POSITION, 2), decode_signed10(m.reg(Rx64.PRESENT_SPEED, 2)),
                 decode_signed10(m.reg(Rx64.PRESENT_LOAD, 2)), bool(m.reg(Rx64.MOVING)),
                 bool(m.reg(Rx64.TORQUE_ENABLE)), m.condition_bits())
+
+    def tension_n(self) -> float:
+        """``read().tension_n`` without building the :class:`TendonState` (a beam
+        simulator asks for it at every coupling step)."""
+        load = self.model.present()[2]
+        return self.config.load_to_tension_n(max(0, self.config.pull_sign * load))
 
     def _now(self) -> float:
         return self.time_s
