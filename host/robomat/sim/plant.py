@@ -267,6 +267,7 @@ class Manufacturing:
 class _Cache:
     dt_s: float = -1.0
     thermal_decay: FloatArray = field(default_factory=lambda: np.zeros(0))
+    ambient_w: FloatArray | None = None  # G_ambient T_ambient, the same every step
 
 
 class BeamPlant:
@@ -485,13 +486,20 @@ class BeamPlant:
         # Thermal: exponential step with the neighbours frozen (convex: stable for any dt).
         temp = self._temp_c
         nb = self._nb
-        nb.fill(0.0)
-        nb[1:] += temp[:-1]
+        # nb[i] = (0 + T[i-1]) + T[i+1] as before; 0 + x is x for every temperature.
+        nb[0] = 0.0
+        nb[1:] = temp[:-1]
         nb[:-1] += temp[1:]
         nb[0] += p.ambient_c  # the base mount
-        steady = (power + self._g_ambient * p.ambient_c
-                  + p.rib_conductance_w_per_k * nb) / self._g_total
-        temp = steady + (temp - steady) * cache.thermal_decay
+        if cache.ambient_w is None:
+            cache.ambient_w = self._g_ambient * p.ambient_c
+        # The same operations in the same order as (power + G_a T_a + g_r nb) / G and
+        # steady + (T - steady) d, into fewer fresh arrays.
+        steady = np.multiply(nb, p.rib_conductance_w_per_k, out=nb)
+        steady = np.add(power + cache.ambient_w, steady, out=steady)
+        steady = np.divide(steady, self._g_total, out=np.empty_like(steady))
+        delta = np.subtract(temp, steady)
+        temp = np.add(steady, np.multiply(delta, cache.thermal_decay, out=delta), out=delta)
         self._temp_c = temp
         # Mechanics. The crystalline PCL (modulus above the hot plateau, e_p) freezes in the
         # current shape as it grows, so cooling under load keeps the curvature; melting it
