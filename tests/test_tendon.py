@@ -168,3 +168,40 @@ def test_dynamixel_tendon_matches_the_simulated_one() -> None:
         assert sim.servo(1).reg(Rx64.TORQUE_ENABLE) == 0
         held = DynamixelTendon(bus, TendonConfig(2, poll_s=0.002)).pull_to_position(540)
         assert held.position_ticks == 540 and held.load_raw == 112
+
+
+@pytest.mark.parametrize("pull_sign", [1, -1])
+def test_fast_poll_equals_the_register_read(pull_sign: int) -> None:
+    # SimulatedTendon's per-coupling poll (Rx64Model.present, tension_n) skips the control
+    # table's bytes; through a pull, a hold, a release and an overload it must give what a
+    # READ_DATA of the present registers decodes to.
+    c = TendonConfig(1, spool_radius_m=0.03, pull_sign=pull_sign)
+    t = SimulatedTendon(c, tendon_spring(c, 3000.0))
+    seen = []
+
+    def poll() -> None:
+        fast, slow = t.model.present(), t.read_registers()
+        assert fast == slow
+        assert t.tension_n() == t.read().tension_n
+        seen.append(slow)
+
+    t._start(400, c.pull_end_ticks)
+    for _ in range(40):
+        t.step(0.01)
+        poll()
+    t.hold()
+    t.step(0.01)
+    poll()
+    t.release()
+    for _ in range(40):
+        t.step(0.01)
+        poll()
+    t.model.voltage_v = 30.0  # the voltage alarm in the condition bits
+    t.step(0.01)
+    poll()
+    speeds = {s[1] for s in seen}
+    loads = {s[2] for s in seen}
+    assert min(speeds) < 0 < max(speeds)           # wound and unwound
+    assert any(abs(v) > 20 for v in loads)         # the tendon's load, beyond friction
+    assert {s[3] for s in seen} == {True, False}   # moving and settled
+    assert seen[-1][5] != 0                        # the alarm reaches the fast path too
