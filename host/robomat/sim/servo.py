@@ -57,7 +57,6 @@ from ..hardware.dynamixel import (
     Rx64,
     baud_from_register,
     baud_register_value,
-    encode_signed10,
 )
 
 __all__ = ["TendonLoad", "TendonSpring", "Rx64Model", "SimulatedBus", "NO_LOAD_SPEED_RPM",
