@@ -205,3 +205,23 @@ def test_fast_poll_equals_the_register_read(pull_sign: int) -> None:
     assert any(abs(v) > 20 for v in loads)         # the tendon's load, beyond friction
     assert {s[3] for s in seen} == {True, False}   # moving and settled
     assert seen[-1][5] != 0                        # the alarm reaches the fast path too
+
+
+def test_step_tension_equals_step_then_read() -> None:
+    # BeamSim's coupling uses step_tension_n; a twin stepped and read the ordinary way
+    # must carry the same tension, bit for bit, through a pull and a release.
+    c = TendonConfig(2, spool_radius_m=0.03, pull_sign=-1)
+    fast, slow = (SimulatedTendon(c, tendon_spring(c, 3000.0)) for _ in range(2))
+    for t in (fast, slow):
+        t._start(300, c.pull_end_ticks)
+    tensions = []
+    for k in range(80):
+        if k == 50:
+            fast.release()
+            slow.release()
+        slow.step(0.01)
+        tensions.append(fast.step_tension_n(0.01))
+        assert tensions[-1] == slow.read().tension_n
+        assert fast.time_s == slow.time_s
+    assert max(tensions) > 5.0 and tensions[-1] < max(tensions)
+    assert fast.step_tension_n(0.0) == slow.read().tension_n   # no step: a plain poll

@@ -295,10 +295,11 @@ class Rx64Model:
 
     # -- motor --------------------------------------------------------------------------
 
-    def step(self, dt_s: float) -> None:
-        """Advance the motor by ``dt_s`` seconds of simulated time."""
+    def step(self, dt_s: float) -> tuple[int, int, int, int] | None:
+        """Advance the motor by ``dt_s`` seconds of simulated time; return the present
+        values it leaves in the table (as :meth:`_update_present`), None for no step."""
         if dt_s <= 0:
-            return
+            return None
         t = self.table
         torque_on = bool(t[_TORQUE_ENABLE])
         max_torque = t[_MAX_TORQUE] | (t[_MAX_TORQUE + 1] << 8)
@@ -334,7 +335,7 @@ class Rx64Model:
         if shutdown and t[_TORQUE_ENABLE]:
             t[_TORQUE_ENABLE] = 0
             _put16(t, _TORQUE_LIMIT, 0)
-        self._update_present()
+        return self._update_present()
 
     def load_raw(self) -> float:
         """Signed load the motor is producing (CCW > 0), raw units."""

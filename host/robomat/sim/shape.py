@@ -311,9 +311,10 @@ class BeamSim:
         self._next_couple_us += self._couple_us
         chain.on_tick_wake_us = self._next_couple_us  # the ticks between need no Python
         dt = self.options.couple_s
-        for tendon in (self.tendons.positive, self.tendons.negative):
-            tendon.step(dt)  # type: ignore[attr-defined]
-        pos, neg = self._tension()
+        # Each servo's step and then its poll, as step() of both then read() of both (the
+        # two models are independent); tests/test_tendon.py checks the fast path's numbers.
+        pos = max(0.0, self.tendons.positive.step_tension_n(dt))  # type: ignore[attr-defined]
+        neg = max(0.0, self.tendons.negative.step_tension_n(dt))  # type: ignore[attr-defined]
         self._tensions = (pos, neg)
         self.plant.step(dt, chain.duties(), pos, neg)
         chain.set_adc_all(self.plant.adc_counts())
@@ -322,13 +323,6 @@ class BeamSim:
             self.history_t_s.append(self.plant.time_s)
             self.history_temp_c.append(self.plant.temperatures_c.copy())
             self.history_tension_n.append(self._tensions)
-
-    def _tension(self) -> tuple[float, float]:
-        """(positive, negative) tendon tension [N] the plant feels now."""
-        # tension_n(): read().tension_n without the TendonState (SimulatedTendon's fast
-        # path, checked against the register path in tests/test_tendon.py).
-        return (max(0.0, self.tendons.positive.tension_n()),  # type: ignore[attr-defined]
-                max(0.0, self.tendons.negative.tension_n()))  # type: ignore[attr-defined]
 
     def advance(self, dt_s: float) -> None:
         """Run everything for dt_s of simulated time (tendon pulls wait through this)."""

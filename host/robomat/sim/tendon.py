@@ -58,6 +58,15 @@ class SimulatedTendon(ServoTendon):
         self.model.step(dt_s)
         self.time_s += dt_s
 
+    def step_tension_n(self, dt_s: float) -> float:
+        """:meth:`step`, then ``read().tension_n``, from the present values the step has
+        just written (a beam simulator's per-coupling step and poll: the refresh a read
+        would do again gives the same numbers, nothing having changed in between)."""
+        present = self.model.step(dt_s)
+        self.time_s += dt_s
+        load = self.model.present()[2] if present is None else present[2]
+        return self.config.load_to_tension_n(max(0, self.config.pull_sign * load))
+
     def _write(self, address: int, size: int, value: int) -> None:
         data = bytes([value & 0xFF]) if size == 1 else bytes([value & 0xFF, value >> 8])
         error = self.model.write(address, data)
