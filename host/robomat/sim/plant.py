@@ -504,8 +504,8 @@ class BeamPlant:
         # Mechanics. The crystalline PCL (modulus above the hot plateau, e_p) freezes in the
         # current shape as it grows, so cooling under load keeps the curvature; melting it
         # leaves the frozen shape of the rest; the hot plateau (e_c) has a straight memory.
-        self._temp_eff_c = np.minimum(np.maximum(self._temp_eff_c, temp),
-                                      temp + p.crystallisation_lag_k)
+        eff = np.maximum(self._temp_eff_c, temp)
+        self._temp_eff_c = np.minimum(eff, temp + p.crystallisation_lag_k, out=eff)
         ln_e = self._ln_modulus(self._temp_eff_c)
         e_total = np.exp(ln_e)
         e_p = np.maximum(e_total - self._e_c, 0.0)
@@ -529,10 +529,18 @@ class BeamPlant:
 
     def _ln_modulus(self, temp_c: FloatArray) -> FloatArray:
         # The sigmoid 1 / (1 + exp(x)) as 0.5 - 0.5 tanh(x / 2): one call fewer per step.
-        s = 0.5 - 0.5 * np.tanh((temp_c - self._mid_c) * (0.5 * self._inv_width))
+        # Each operation into one fresh array (same operations, same order; x * y is y * x
+        # and x + y is y + x in IEEE arithmetic): fewer temporaries at every step.
+        s = np.subtract(temp_c, self._mid_c)
+        s *= 0.5 * self._inv_width
+        np.tanh(s, out=s)
+        s *= 0.5
+        np.subtract(0.5, s, out=s)
+        s *= self._ln_e_span
+        s += self._ln_e_lo
         # Above the melting point the PCL is liquid: the modulus stays at the melt value
         # (casing and foam), and no crystalline PCL is left to remember a shape.
-        return np.maximum(self._ln_e_lo + self._ln_e_span * s, self._ln_e_ref)
+        return np.maximum(s, self._ln_e_ref, out=s)
 
     def _moment_term(self, tension_net_n: float) -> FloatArray | float:
         """M_i / (I f_i,dir) [Pa/m]: the tendon moment as a curvature times a modulus."""
