@@ -216,8 +216,18 @@ def adc_ratio_from_temperature(temp_c: ArrayLike) -> FloatArray:
     """Unquantised divider ratio V_node / V_ref at ``temp_c`` (Beta model), vectorised."""
     p = _ntc()
     t = np.asarray(temp_c, dtype=float)
-    r_ntc = p.r25_ohm * np.exp(p.beta_k * (1.0 / (t + KELVIN) - 1.0 / (p.t25_c + KELVIN)))
-    return r_ntc / (r_ntc + p.pullup_ohm)
+    if t.ndim == 0:
+        r_ntc = p.r25_ohm * np.exp(p.beta_k * (1.0 / (t + KELVIN) - 1.0 / (p.t25_c + KELVIN)))
+        return r_ntc / (r_ntc + p.pullup_ohm)
+    # The same operations in the same order, in place in one fresh array (the plant reads
+    # its 100 or 1,000 thermistors at every coupling step).
+    x = np.add(t, KELVIN)
+    np.divide(1.0, x, out=x)
+    x -= 1.0 / (p.t25_c + KELVIN)
+    x *= p.beta_k
+    np.exp(x, out=x)
+    x *= p.r25_ohm
+    return x / (x + p.pullup_ohm)
 
 
 def temperature_from_adc(counts: ArrayLike) -> FloatArray:
@@ -449,11 +459,15 @@ class BeamPlant:
         """One noisy 12-bit reading of each element's NTC divider (codes 0..4095)."""
         full = _ntc().full_scale
         sensed = self._temp_c if not self._contact_loss else self.sensor_temperatures_c
-        analog = adc_ratio_from_temperature(sensed) * full
+        analog = adc_ratio_from_temperature(sensed)
+        analog *= full
         if self.params.adc_noise_counts > 0.0:
-            analog = analog + self._adc_rng.normal(0.0, self.params.adc_noise_counts, self.n)
-        # minimum/maximum: np.clip's Python wrapper costs more than the 100 values do
-        counts = np.minimum(np.maximum(np.floor(analog), 0.0), full - 1).astype(np.int64)
+            analog += self._adc_rng.normal(0.0, self.params.adc_noise_counts, self.n)
+        # minimum/maximum: np.clip's Python wrapper costs more than the 100 values do; in
+        # place, as the operations above (the same ones, in the same order)
+        np.floor(analog, out=analog)
+        np.maximum(analog, 0.0, out=analog)
+        counts = np.minimum(analog, full - 1, out=analog).astype(np.int64)
         for i, at_s in self._freeze_at_s.items():
             if self.time_s >= at_s:
                 counts[i] = self._frozen_code.setdefault(i, int(counts[i]))
