@@ -168,3 +168,60 @@ def test_dynamixel_tendon_matches_the_simulated_one() -> None:
         assert sim.servo(1).reg(Rx64.TORQUE_ENABLE) == 0
         held = DynamixelTendon(bus, TendonConfig(2, poll_s=0.002)).pull_to_position(540)
         assert held.position_ticks == 540 and held.load_raw == 112
+
+
+@pytest.mark.parametrize("pull_sign", [1, -1])
+def test_fast_poll_equals_the_register_read(pull_sign: int) -> None:
+    # SimulatedTendon's per-coupling poll (Rx64Model.present, tension_n) skips the control
+    # table's bytes; through a pull, a hold, a release and an overload it must give what a
+    # READ_DATA of the present registers decodes to.
+    c = TendonConfig(1, spool_radius_m=0.03, pull_sign=pull_sign)
+    t = SimulatedTendon(c, tendon_spring(c, 3000.0))
+    seen = []
+
+    def poll() -> None:
+        fast, slow = t.model.present(), t.read_registers()
+        assert fast == slow
+        assert t.tension_n() == t.read().tension_n
+        seen.append(slow)
+
+    t._start(400, c.pull_end_ticks)
+    for _ in range(40):
+        t.step(0.01)
+        poll()
+    t.hold()
+    t.step(0.01)
+    poll()
+    t.release()
+    for _ in range(40):
+        t.step(0.01)
+        poll()
+    t.model.voltage_v = 30.0  # the voltage alarm in the condition bits
+    t.step(0.01)
+    poll()
+    speeds = {s[1] for s in seen}
+    loads = {s[2] for s in seen}
+    assert min(speeds) < 0 < max(speeds)           # wound and unwound
+    assert any(abs(v) > 20 for v in loads)         # the tendon's load, beyond friction
+    assert {s[3] for s in seen} == {True, False}   # moving and settled
+    assert seen[-1][5] != 0                        # the alarm reaches the fast path too
+
+
+def test_step_tension_equals_step_then_read() -> None:
+    # BeamSim's coupling uses step_tension_n; a twin stepped and read the ordinary way
+    # must carry the same tension, bit for bit, through a pull and a release.
+    c = TendonConfig(2, spool_radius_m=0.03, pull_sign=-1)
+    fast, slow = (SimulatedTendon(c, tendon_spring(c, 3000.0)) for _ in range(2))
+    for t in (fast, slow):
+        t._start(300, c.pull_end_ticks)
+    tensions = []
+    for k in range(80):
+        if k == 50:
+            fast.release()
+            slow.release()
+        slow.step(0.01)
+        tensions.append(fast.step_tension_n(0.01))
+        assert tensions[-1] == slow.read().tension_n
+        assert fast.time_s == slow.time_s
+    assert max(tensions) > 5.0 and tensions[-1] < max(tensions)
+    assert fast.step_tension_n(0.0) == slow.read().tension_n   # no step: a plain poll

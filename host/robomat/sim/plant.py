@@ -216,8 +216,18 @@ def adc_ratio_from_temperature(temp_c: ArrayLike) -> FloatArray:
     """Unquantised divider ratio V_node / V_ref at ``temp_c`` (Beta model), vectorised."""
     p = _ntc()
     t = np.asarray(temp_c, dtype=float)
-    r_ntc = p.r25_ohm * np.exp(p.beta_k * (1.0 / (t + KELVIN) - 1.0 / (p.t25_c + KELVIN)))
-    return r_ntc / (r_ntc + p.pullup_ohm)
+    if t.ndim == 0:
+        r_ntc = p.r25_ohm * np.exp(p.beta_k * (1.0 / (t + KELVIN) - 1.0 / (p.t25_c + KELVIN)))
+        return r_ntc / (r_ntc + p.pullup_ohm)
+    # The same operations in the same order, in place in one fresh array (the plant reads
+    # its 100 or 1,000 thermistors at every coupling step).
+    x = np.add(t, KELVIN)
+    np.divide(1.0, x, out=x)
+    x -= 1.0 / (p.t25_c + KELVIN)
+    x *= p.beta_k
+    np.exp(x, out=x)
+    x *= p.r25_ohm
+    return x / (x + p.pullup_ohm)
 
 
 def temperature_from_adc(counts: ArrayLike) -> FloatArray:
@@ -267,6 +277,7 @@ class Manufacturing:
 class _Cache:
     dt_s: float = -1.0
     thermal_decay: FloatArray = field(default_factory=lambda: np.zeros(0))
+    ambient_w: FloatArray | None = None  # G_ambient T_ambient, the same every step
 
 
 class BeamPlant:
@@ -448,11 +459,15 @@ class BeamPlant:
         """One noisy 12-bit reading of each element's NTC divider (codes 0..4095)."""
         full = _ntc().full_scale
         sensed = self._temp_c if not self._contact_loss else self.sensor_temperatures_c
-        analog = adc_ratio_from_temperature(sensed) * full
+        analog = adc_ratio_from_temperature(sensed)
+        analog *= full
         if self.params.adc_noise_counts > 0.0:
-            analog = analog + self._adc_rng.normal(0.0, self.params.adc_noise_counts, self.n)
-        # minimum/maximum: np.clip's Python wrapper costs more than the 100 values do
-        counts = np.minimum(np.maximum(np.floor(analog), 0.0), full - 1).astype(np.int64)
+            analog += self._adc_rng.normal(0.0, self.params.adc_noise_counts, self.n)
+        # minimum/maximum: np.clip's Python wrapper costs more than the 100 values do; in
+        # place, as the operations above (the same ones, in the same order)
+        np.floor(analog, out=analog)
+        np.maximum(analog, 0.0, out=analog)
+        counts = np.minimum(analog, full - 1, out=analog).astype(np.int64)
         for i, at_s in self._freeze_at_s.items():
             if self.time_s >= at_s:
                 counts[i] = self._frozen_code.setdefault(i, int(counts[i]))
@@ -485,19 +500,26 @@ class BeamPlant:
         # Thermal: exponential step with the neighbours frozen (convex: stable for any dt).
         temp = self._temp_c
         nb = self._nb
-        nb.fill(0.0)
-        nb[1:] += temp[:-1]
+        # nb[i] = (0 + T[i-1]) + T[i+1] as before; 0 + x is x for every temperature.
+        nb[0] = 0.0
+        nb[1:] = temp[:-1]
         nb[:-1] += temp[1:]
         nb[0] += p.ambient_c  # the base mount
-        steady = (power + self._g_ambient * p.ambient_c
-                  + p.rib_conductance_w_per_k * nb) / self._g_total
-        temp = steady + (temp - steady) * cache.thermal_decay
+        if cache.ambient_w is None:
+            cache.ambient_w = self._g_ambient * p.ambient_c
+        # The same operations in the same order as (power + G_a T_a + g_r nb) / G and
+        # steady + (T - steady) d, into fewer fresh arrays.
+        steady = np.multiply(nb, p.rib_conductance_w_per_k, out=nb)
+        steady = np.add(power + cache.ambient_w, steady, out=steady)
+        steady = np.divide(steady, self._g_total, out=np.empty_like(steady))
+        delta = np.subtract(temp, steady)
+        temp = np.add(steady, np.multiply(delta, cache.thermal_decay, out=delta), out=delta)
         self._temp_c = temp
         # Mechanics. The crystalline PCL (modulus above the hot plateau, e_p) freezes in the
         # current shape as it grows, so cooling under load keeps the curvature; melting it
         # leaves the frozen shape of the rest; the hot plateau (e_c) has a straight memory.
-        self._temp_eff_c = np.minimum(np.maximum(self._temp_eff_c, temp),
-                                      temp + p.crystallisation_lag_k)
+        eff = np.maximum(self._temp_eff_c, temp)
+        self._temp_eff_c = np.minimum(eff, temp + p.crystallisation_lag_k, out=eff)
         ln_e = self._ln_modulus(self._temp_eff_c)
         e_total = np.exp(ln_e)
         e_p = np.maximum(e_total - self._e_c, 0.0)
@@ -521,10 +543,18 @@ class BeamPlant:
 
     def _ln_modulus(self, temp_c: FloatArray) -> FloatArray:
         # The sigmoid 1 / (1 + exp(x)) as 0.5 - 0.5 tanh(x / 2): one call fewer per step.
-        s = 0.5 - 0.5 * np.tanh((temp_c - self._mid_c) * (0.5 * self._inv_width))
+        # Each operation into one fresh array (same operations, same order; x * y is y * x
+        # and x + y is y + x in IEEE arithmetic): fewer temporaries at every step.
+        s = np.subtract(temp_c, self._mid_c)
+        s *= 0.5 * self._inv_width
+        np.tanh(s, out=s)
+        s *= 0.5
+        np.subtract(0.5, s, out=s)
+        s *= self._ln_e_span
+        s += self._ln_e_lo
         # Above the melting point the PCL is liquid: the modulus stays at the melt value
         # (casing and foam), and no crystalline PCL is left to remember a shape.
-        return np.maximum(self._ln_e_lo + self._ln_e_span * s, self._ln_e_ref)
+        return np.maximum(s, self._ln_e_ref, out=s)
 
     def _moment_term(self, tension_net_n: float) -> FloatArray | float:
         """M_i / (I f_i,dir) [Pa/m]: the tendon moment as a curvature times a modulus."""
