@@ -182,6 +182,23 @@ def test_the_retransmission_timer_runs_across_the_32_bit_clock_wrap() -> None:
     assert [f.kind for f in wire.frames()] == [P.SYN]
 
 
+def test_handshake_state_and_deadline_read_the_c_link() -> None:
+    """What the simulator's C engine reads to know when the host must next run."""
+    clock = [(1 << 32) + 5_000]  # a simulated clock past 2^32 us (a long run)
+    wire = Wire()
+    link = HostLink(wire, clock_us=lambda: clock[0])
+    assert not link.synced and not link.syn_sent and link.deadline_us is None
+    link.poll()  # opens with SYN and arms the timer
+    assert link.syn_sent and not link.synced
+    assert link.deadline_us == clock[0] + P.RTO_INIT_US  # on the clock's own scale
+    syn = wire.frames()[0]
+    link.feed(P.encode_frame(b"", syn.seq, P.ACK))  # the peer acks the SYN
+    assert link.synced and link.deadline_us is None  # nothing unacked: no timer
+    clock[0] += 1_000
+    link.send(b"\x01")
+    assert link.deadline_us is not None and 0 < link.deadline_us - clock[0] <= P.RTO_INIT_US
+
+
 # ------------------------------------------------------------------ production's link
 
 

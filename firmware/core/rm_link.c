@@ -12,15 +12,6 @@
 #define RM_FRAME_READY 0x02u   /* buf[0..pos) holds a valid frame handed out */
 #define RM_FRAME_ERROR 0x04u   /* an error was counted (the link clears it before a feed) */
 
-#define RM_LINK_SYNCED 0x01u   /* the peer acked our SYN: DATA may flow */
-#define RM_LINK_NAK_SENT 0x02u /* NAKed the current gap already */
-#define RM_LINK_HAVE_RTT 0x04u
-#define RM_LINK_TIMER 0x08u      /* deadline_us is armed */
-#define RM_LINK_DELIVER 0x10u    /* parser frame holds an undelivered in-order payload */
-#define RM_LINK_ACK_DUE 0x20u    /* last ACK/NAK did not fit in the UART: resend on poll */
-#define RM_LINK_SYN_SENT 0x40u   /* our SYN is out (retransmitted by the timer until acked) */
-#define RM_LINK_RX_STARTED 0x80u /* a SYN arrived since init: we know the peer's numbering */
-
 /* RM_ALWAYS_INLINE here: a public entry the firmware calls only from this file has its body
  * inline in that caller, and --gc-sections drops the unused extern copy (kept for the host
  * and the tests). */

@@ -89,6 +89,16 @@
 #define RM_LINK_KIND_SYN 64
 #define RM_LINK_KIND_SYNREQ 80
 
+/* rm_link_t.flags bits (the host's link reads SYNCED, SYN_SENT and TIMER through cffi) */
+#define RM_LINK_SYNCED 0x01u   /* the peer acked our SYN: DATA may flow */
+#define RM_LINK_NAK_SENT 0x02u /* NAKed the current gap already */
+#define RM_LINK_HAVE_RTT 0x04u
+#define RM_LINK_TIMER 0x08u      /* deadline_us is armed */
+#define RM_LINK_DELIVER 0x10u    /* parser frame holds an undelivered in-order payload */
+#define RM_LINK_ACK_DUE 0x20u    /* last ACK/NAK did not fit in the UART: resend on poll */
+#define RM_LINK_SYN_SENT 0x40u   /* our SYN is out (retransmitted by the timer until acked) */
+#define RM_LINK_RX_STARTED 0x80u /* a SYN arrived since init: we know the peer's numbering */
+
 /* rm_link_stats_t, the counters of one port, is a shared fact (rm_facts.h). All wrap modulo
  * 2^16 (2^32 for frames); only differences matter. */
 

@@ -97,6 +97,28 @@ class HostLink:
     def rto_us(self) -> int:
         return self._c.rto_us
 
+    @property
+    def synced(self) -> bool:
+        """The peer acked our SYN: DATA flows."""
+        return bool(self._c.raw.flags & self._lib.RM_LINK_SYNCED)
+
+    @property
+    def syn_sent(self) -> bool:
+        """Our SYN is out (the timer retransmits it until it is acked)."""
+        return bool(self._c.raw.flags & self._lib.RM_LINK_SYN_SENT)
+
+    @property
+    def deadline_us(self) -> int | None:
+        """When the oldest unacked frame (or the SYN) times out, on ``clock_us``'s scale,
+        or None when no timer is armed. The C deadline is 32-bit, so it is placed within
+        2^31 us of now (the simulator's clock runs past 2^32 us in a long run)."""
+        raw = self._c.raw
+        if not raw.flags & self._lib.RM_LINK_TIMER:
+            return None
+        now = self.clock_us()
+        ahead = (int(raw.deadline_us) - now) & 0xFFFFFFFF
+        return now + (ahead - (1 << 32) if ahead >= 1 << 31 else ahead)
+
     def can_send(self, length: int = 1) -> bool:
         """Whether :meth:`send` takes a ``length``-byte payload now (window and ring)."""
         if not 0 <= length <= 0xFFFF:  # rm_link_can_send's length is a uint16_t
