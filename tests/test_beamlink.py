@@ -158,8 +158,11 @@ def test_spy_url_writes_a_hex_dump(tmp_path: Any) -> None:
         with Beam(f"spy://{bridge.port}?file={dump}", timeout_s=3.0) as beam:
             assert beam.enumerate() == 2
     text = dump.read_text()
-    # the ENUM_ASSIGN(0) frame as written: len 8, DATA seq 0, id 4, index 0
-    assert "08 10 04 00 00" in text
+    # the ENUM_ASSIGN(0) frame among the bytes written: len 8, DATA seq 0, id 4, index 0
+    # (pyserial's spy prints 16 bytes a line after a 22-character prefix; a frame may
+    # straddle its middle gap or a line when the link writes an ACK and it together)
+    tx = bytes.fromhex(" ".join(line[22:71] for line in text.splitlines() if " TX " in line))
+    assert bytes([0x08, 0x10, 0x04, 0x00, 0x00]) in tx, text
     assert "TX" in text and "RX" in text
 
 
