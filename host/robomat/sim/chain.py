@@ -432,6 +432,11 @@ class Chain(NativeEngine):
         if self._actions and self._actions[0][0] < t:
             t = self._actions[0][0]
         self.now_us = max(t, self.now_us)
+        self._run_due()
+
+    def _run_due(self) -> None:
+        """Everything due at ``now_us``, in the one order every engine keeps: scheduled
+        stops and resets, then wire arrivals, then the nodes' tick."""
         now = self.now_us
         while self._actions and self._actions[0][0] <= now:
             _, _, kind, i = heapq.heappop(self._actions)

@@ -299,15 +299,7 @@ class ImageChain(Chain):
         if t > self.now_us:
             self._advance(t)
             self.now_us = t
-        now = self.now_us
-        while self._actions and self._actions[0][0] <= now:
-            _, _, kind, i = heapq.heappop(self._actions)
-            self._do_action(kind, i)
-        while self._arrivals and self._arrivals[0][0] <= now:
-            _, _, wid = heapq.heappop(self._arrivals)
-            self._deliver(wid, now)
-        if self._next_tick <= now:
-            self._tick()
+        self._run_due()
 
     def run(self, dt_s: float, until: Callable[[], bool] | None = None) -> None:
         end = self.now_us + int(round(dt_s * 1e6))
