@@ -10,7 +10,11 @@ sets ``max_examples`` itself keeps its number under ``ci`` and gets ten times it
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import sys
+from pathlib import Path
+from types import ModuleType
 
 from hypothesis import HealthCheck, settings
 
@@ -25,3 +29,14 @@ settings.load_profile(PROFILE)
 def examples(ci_count: int) -> int:
     """The number of examples a test draws: ``ci_count`` under ``ci``, 10x under ``long``."""
     return ci_count * 10 if PROFILE == "long" else ci_count
+
+
+def load_tool(name: str) -> ModuleType:
+    """tools/<name>.py as a module (the tools are scripts, not part of the package)."""
+    path = Path(__file__).resolve().parents[1] / "tools" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    return module

@@ -4,12 +4,11 @@ other source file types one of the facts again."""
 
 from __future__ import annotations
 
-import importlib.util
 import re
-import sys
 from pathlib import Path
 
 import pytest
+from conftest import load_tool
 
 from robomat import facts
 from robomat.firmware import thermal
@@ -17,16 +16,7 @@ from robomat.firmware import thermal
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _load_tool(name: str):
-    spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / f"{name}.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules[name] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-shared_facts = _load_tool("shared_facts")
+shared_facts = load_tool("shared_facts")
 
 #: Where each kind of fact may be written: a regex over source text, and the files (relative
 #: to the repository) that may match it, which are the generated ones.
