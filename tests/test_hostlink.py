@@ -49,46 +49,18 @@ class Wire:
         return out
 
 
-class HostEnd:
-    """HostLink with test_link_reliable's end interface (one wire chunk per frame)."""
+class HostEnd(PyEnd):
+    """HostLink with test_link_reliable's end interface (one wire chunk per frame): the
+    Python end's methods, since HostLink offers the Python link's surface."""
 
     def __init__(self) -> None:
         self.wire = Wire()
         self.link = HostLink(self.wire, clock_us=lambda: 0)
 
-    def send(self, payload: bytes, now: int) -> int:
-        try:
-            self.link.send(payload, now)
-        except LinkError:
-            return RM_ERR_FULL
-        return 0
-
-    def feed(self, data: bytes, now: int) -> list[bytes]:
-        self.link.feed(data, now)
-        out = []
-        while (p := self.link.recv()) is not None:
-            out.append(p)
-        return out
-
-    def poll(self, now: int) -> None:
-        self.link.poll(now)
-
     def take(self) -> list[bytes]:
         data = bytes(self.wire.written)
         self.wire.written.clear()
         return P.FrameParser().feed(data) if data else []
-
-    @property
-    def stats(self) -> dict[str, int]:
-        return self.link.stats
-
-    @property
-    def rto_us(self) -> int:
-        return self.link.rto_us
-
-    @property
-    def in_flight(self) -> int:
-        return self.link.in_flight
 
 
 @pytest.mark.parametrize("seed", [4, 5])
