@@ -383,14 +383,21 @@ void rm_host_sim_clear(rm_host_sim_t *sim, uint32_t wid)
     w->start = w->end = 0;
 }
 
+/* The length of the frame at data[pos] (its length byte), or the rest for a malformed tail
+ * (links.split_frames). */
+static uint32_t frame_len(const uint8_t *data, uint32_t pos, uint32_t len)
+{
+    uint32_t flen = data[pos];
+    return (flen < 5u || pos + flen > len) ? len - pos : flen;
+}
+
 static void count_frames(rm_host_sim_t *sim, uint32_t i, const uint8_t *data, uint32_t len)
 {
     uint64_t *c = &sim->counts[4u * i]; /* bytes, frames, IK frames, IK bytes */
     uint32_t pos = 0;
     c[0] += len;
     while (pos < len) {
-        uint32_t flen = data[pos];
-        if (flen < 5u || pos + flen > len) flen = len - pos; /* a malformed tail: one piece */
+        uint32_t flen = frame_len(data, pos, len);
         c[1]++;
         if (flen > 5u && (data[pos + 1u] & 0xF0u) == sim->data_kind
             && (data[pos + 2u] == sim->ik_ids[0] || data[pos + 2u] == sim->ik_ids[1]
@@ -411,8 +418,16 @@ static int drain(rm_host_sim_t *sim, uint32_t i)
         int32_t wid = sim->out[2u * i + port];
         if (wid < 0) {
             sim->unconnected += k;
-        } else if (rm_host_sim_send(sim, (uint32_t)wid, sim->now_us, sim->txbuf, k) != 0) {
-            return RM_SIM_NOMEM;
+            continue;
+        }
+        /* Frame by frame (Chain._drain): the receiver acts on a frame when its last byte is
+         * in, not when the last of the frames written with it is. */
+        for (uint32_t pos = 0; pos < k;) {
+            uint32_t flen = frame_len(sim->txbuf, pos, k);
+            if (rm_host_sim_send(sim, (uint32_t)wid, sim->now_us, sim->txbuf + pos, flen) != 0) {
+                return RM_SIM_NOMEM;
+            }
+            pos += flen;
         }
     }
     return 0;

@@ -319,8 +319,12 @@ class Chain(NativeEngine):
             wid = self._out.get((i, port))
             if wid is None:
                 self.unconnected_bytes += k
-            else:
-                self._wire_send(wid, data)
+                continue
+            # Frame by frame: the next node acts on a frame when its last byte is in, not
+            # when the last of the frames written with it is (an IK_GOAL forwarded with the
+            # first IK_PREFIX behind it would otherwise wait for the prefix at every hop).
+            for frame in split_frames(data):
+                self._wire_send(wid, frame)
 
     def _count_frames(self, i: int, data: bytes) -> None:
         c = self._counts[i]  # [bytes, frames, IK frames, IK bytes]
@@ -648,8 +652,11 @@ def solve(chain: Chain, goal: Any, length: float | None = None, window: int = 3,
               chain._node_field("ik_messages"))
     start = len(beam.journal)
     limit = chain.solve_limit_s(max_sweeps) if timeout_s is None else timeout_s
+    # The host of a simulated beam knows what its nodes hold, as a host that has just
+    # powered its beam up (or set it straight) does.
+    straight = not (np.any(chain.kappa()) or np.any(chain.tau()))
     status = beam.goal(quat, pos, planar=planar, position_only=position_only,
-                       timeout_s=limit)
+                       straight_start=straight, timeout_s=limit)
     return SolveResult(
         kappa=chain.kappa(), tau=chain.tau(), status=status.status,
         sweeps=status.sweeps, error=status.error, sim_time_s=(chain.now_us - t0) / 1e6,

@@ -3,10 +3,13 @@
 A :class:`Wire` is one direction of one UART: a byte stream at ``baud`` (8N1: 10 bits a
 byte) with a fixed ``latency_us``. Bytes written at time t start on the wire when the
 previous ones are out, ``max(t, free_at)``, take ``byte_us`` each, and the chunk arrives
-``latency_us`` after its last stop bit. Chunks are what the sender wrote in one go (the
-firmware writes whole frames: ``uart_write`` is all or nothing), and the receiver gets a
-chunk at the arrival time of its last byte: the link layer cannot act on a frame before
-its sync byte anyway, so delivering per chunk instead of per byte changes no decision.
+``latency_us`` after its last stop bit. A chunk is one frame of what the sender wrote
+(the firmware writes whole frames: ``uart_write`` is all or nothing; the chain cuts what a
+node wrote in one go at frame boundaries), and the receiver gets a chunk at the arrival
+time of its last byte: the link layer cannot act on a frame before its sync byte anyway,
+so delivering per frame instead of per byte changes no decision. (Per write it would: an
+IK_GOAL forwarded together with the IK_PREFIX behind it would reach the next node only
+with the prefix's last byte.)
 Everything is integer microseconds; order is always kept (a UART cannot reorder).
 
 Faults (:class:`LinkFaults`, all probabilities, default 0) act per frame (the chunk is
