@@ -60,7 +60,8 @@ def test_scaling_quick_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str],
             # One window solve per window-owning node per sweep, at most.
             assert t["local_solves_per_node_per_sweep"] == pytest.approx(
                 (t["n"] - 2) / t["n"])
-            assert t["messages"] == (t["n"] - 1) * (2 + 2 * t["iterations"])
+            # from straight: the goal, then two passes a sweep
+            assert t["messages"] == (t["n"] - 1) * (1 + 2 * t["iterations"])
         else:
             assert t["local_solves_per_node_per_sweep"] is None
             assert t["time_per_iteration_s"] == pytest.approx(t["elapsed_s"] / t["iterations"])

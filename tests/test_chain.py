@@ -101,11 +101,10 @@ def test_unreachable_goal_stalls_on_the_same_sweep(position_only):
 
 
 def per_sweep(res, node: int, sweeps: int) -> tuple[float, float]:
-    """IK frames and bytes of one node per sweep, less the one-off goal and first suffix."""
-    goal = P.frame_size("IK_GOAL")
-    first_suffix = P.frame_size("IK_SUFFIX", 2)
-    msgs = (res.messages_per_node[node] - 2) / sweeps
-    nbytes = (res.bytes_per_node[node] - goal - first_suffix) / sweeps
+    """IK frames and bytes of one node per sweep, less the one-off goal (a straight start
+    has no first backward pass)."""
+    msgs = (res.messages_per_node[node] - 1) / sweeps
+    nbytes = (res.bytes_per_node[node] - P.frame_size("IK_GOAL")) / sweeps
     return msgs, nbytes
 
 
@@ -126,6 +125,29 @@ def test_messages_and_bytes_per_node_per_sweep_do_not_depend_on_n():
         np.testing.assert_array_equal(res.payload_messages_per_node, res.messages_per_node)
     expected = (2.0, float(P.frame_size("IK_PREFIX", 2) + P.frame_size("IK_SUFFIX", 2)))
     assert rows[10] == rows[200] == {expected}
+
+
+def test_a_straight_start_solves_behind_the_goal():
+    """From straight the nodes know the first backward pass's suffixes (IK_GOAL's
+    straight-start flag), so node 0's first IK_PREFIX follows the goal down the chain: the
+    solve takes the sweeps' frames per hop and nothing more (the goal, a smaller frame,
+    keeps ahead), and a bent start still pays the first backward pass."""
+    n = 30
+    goal = configurations.get("c").goal(n, LENGTH)
+    straight = solve(solved_chain(n), goal, LENGTH, window=3)
+    bent = solved_chain(n)
+    bent.set_state(np.full(n, 1 / 65536), np.zeros(n))  # one LSB of curvature
+    measured = solve(bent, goal, LENGTH, window=3)
+    assert straight.converged and measured.converged
+    assert straight.messages_per_node[1] == 1 + 2 * straight.sweeps
+    assert measured.messages_per_node[1] == 2 + 2 * measured.sweeps
+    byte_s = 10 / 115200
+    pass_pair_s = (n - 1) * (P.frame_size("IK_PREFIX", 2) + P.frame_size("IK_SUFFIX", 2)) * byte_s
+    # per hop: the frame times, the 50 us wire latency and the nodes' turnaround
+    sweeps_s = pass_pair_s * straight.sweeps
+    assert sweeps_s < straight.sim_time_s < 1.06 * sweeps_s
+    suffix_pass_s = (n - 1) * P.frame_size("IK_SUFFIX", 2) * byte_s
+    assert measured.sim_time_s > pass_pair_s * measured.sweeps + suffix_pass_s
 
 
 # ------------------------------------------------------------------ faults

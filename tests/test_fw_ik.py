@@ -71,13 +71,34 @@ def test_counts_follow_the_float_method():
     goal = configurations.get("c").goal(n, LENGTH)
     ref = ik.solve(goal, n, LENGTH)
     got = fk.solve_distributed(goal, n, LENGTH)
-    assert got.messages == (n - 1) * (2 + 2 * got.iterations)
+    # a straight start: the goal, then the sweeps (no first backward pass)
+    assert got.messages == (n - 1) * (1 + 2 * got.iterations)
     assert got.local_solves == got.iterations * (n - 3 + 1)
     if got.iterations == ref.iterations:
         assert (got.messages, got.bytes, got.local_solves) == (
             ref.messages, ref.bytes, ref.local_solves)
     assert len(got.history) == got.iterations + 1
     assert got.history[-1] == pytest.approx(ref.history[-1], rel=0.5)
+
+
+def test_a_straight_start_is_the_first_backward_pass_bit_for_bit():
+    """From straight every node sets the suffix and values ahead the first backward pass
+    would carry (rm_ik's straight_suffix): the solve is the same to the last bit. kappa0 =
+    1e-9 rounds to 0 in Q16.16, so the chain starts straight but does not claim it, and
+    measures with the first backward pass."""
+    for name, n in (("c", 10), ("g", 57), ("d", 3), ("a", 2)):
+        goal = configurations.get(name).goal(n, LENGTH)
+        w = min(3, n)
+        claimed = fk.solve_distributed(goal, n, LENGTH, window=w)
+        measured = fk.solve_distributed(goal, n, LENGTH, window=w, kappa0=np.full(n, 1e-9))
+        np.testing.assert_array_equal(claimed.kappa, measured.kappa)
+        np.testing.assert_array_equal(claimed.tau, measured.tau)
+        assert claimed.history == measured.history
+        assert measured.messages - claimed.messages == n - 1  # the pass saved
+        ref = ik.solve(goal, n, LENGTH, window=w)
+        ref_measured = ik.solve(goal, n, LENGTH, window=w, kappa0=np.full(n, 1e-300))
+        assert ref.iterations == ref_measured.iterations
+        np.testing.assert_allclose(ref.kappa, ref_measured.kappa, rtol=0, atol=1e-6)
 
 
 def test_same_first_sweep_as_float():
@@ -242,7 +263,7 @@ def test_node_handlers_reject_bad_input(fw):
     assert lib.rm_ik_on_prefix(node, ffi.NULL, out, e, d) == lib.RM_ERR_INVAL
     goal = ffi.new("rm_ik_goal_msg_t *")
     goal.quat_q30[0] = 1 << 30
-    goal.flags = 4
+    goal.flags = 8  # bits 0-2: planar, position-only, straight start
     assert lib.rm_ik_set_goal(node, goal) == lib.RM_ERR_INVAL
     goal.flags = lib.RM_IK_FLAG_PLANAR
     assert lib.rm_ik_set_goal(node, goal) == 0

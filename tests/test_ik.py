@@ -55,11 +55,15 @@ def test_distributed_counts_messages_per_sweep() -> None:
     goal = configurations.get("c").goal(10, L)
     res = ik.solve(goal, 10, L, method="distributed")
     assert res.converged
-    # goal broadcast + initial backward pass + 2 passes per sweep, each n - 1 messages
-    assert res.messages == (10 - 1) * (2 + 2 * res.iterations)
+    # from straight: goal broadcast + 2 passes per sweep, each n - 1 messages
+    assert res.messages == (10 - 1) * (1 + 2 * res.iterations)
     per_sweep = (ik.prefix_message_bytes(3) + ik.suffix_message_bytes(3)) * 9
+    assert res.bytes == ik.goal_message_bytes() * 9 + per_sweep * res.iterations
+    # from a bent start the first backward pass distributes the start's suffixes
+    bent = ik.solve(goal, 10, L, method="distributed", kappa0=np.full(10, 0.1))
+    assert bent.messages == (10 - 1) * (2 + 2 * bent.iterations)
     fixed = (ik.goal_message_bytes() + ik.suffix_message_bytes(3)) * 9
-    assert res.bytes == fixed + per_sweep * res.iterations
+    assert bent.bytes == fixed + per_sweep * bent.iterations
     # at most one window solve per window owner per sweep
     assert res.local_solves <= (10 - 3 + 1) * res.iterations
 

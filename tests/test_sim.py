@@ -181,11 +181,13 @@ def test_bench_sim_quick_writes_table_json_and_plot(tmp_path: Path) -> None:
     rows = data["ik"]
     assert {r["bus"] for r in rows} == {"uart", "can"}
     assert all(r["status"] == "converged" for r in rows)
-    # Per sweep each node sends one prefix and one suffix frame; the goal broadcast and
-    # the first backward pass add 2 frames per solve, spread over few sweeps.
+    # Per sweep each node but one end sends one prefix and one suffix frame, and every node
+    # but the tip forwards the goal once: from straight (the benchmark's start) there is no
+    # first backward pass.
     for r in rows:
-        extra = r["messages_per_node_per_sweep"] * r["sweeps"] - 2 * r["sweeps"]
-        assert 1.0 <= extra <= 3.0, r
+        n, sweeps = r["n"], r["sweeps"]
+        expected = (n - 1) / n * (1 + 2 * sweeps) / sweeps
+        assert r["messages_per_node_per_sweep"] == pytest.approx(expected), r
     # the speed itself is the benchmark's to print, not a test's to assert
     assert data["shape_change"]["real_time_factor"] > 0.0
     assert data["shape_change"]["phases_ok"] and data["shape_change"]["heaters_off"]

@@ -163,12 +163,41 @@ static RM_NOINLINE void pose_from_msg(rm_pose_t *out, const void *msg)
     rm_pose_from_wire(out, &wire);
 }
 
+/*
+ * A beam that starts straight needs no first backward pass: every node already knows what
+ * it would deliver. The values ahead are 0, and the suffix beyond the window j .. j+m-1 is
+ * the straight chain of the n - j - m elements after it: no rotation, and each element's
+ * translation rounded to the wire's Q16.16 (the pass rounds its pose at every hop, and an
+ * exact rotation adds whole LSBs to an already rounded position: the k-element suffix is k
+ * times one rounded element, the same bits the pass would carry).
+ */
+static void straight_suffix(rm_ik_node_t *node)
+{
+    unsigned m = node->window;
+    uint32_t behind_tip = node->n - 1u - node->index; /* elements after this one */
+    uint32_t beyond = behind_tip >= m - 1u ? behind_tip - (m - 1u) : 0u;
+    rm_pose_t element;
+    rm_wire_pose_t wire;
+    memset(&node->q[1], 0, sizeof node->q - sizeof node->q[0]);
+    node->ahead_count = (uint8_t)(behind_tip < m - 1u ? behind_tip : m - 1u);
+    rm_pose_identity(&element);
+    (void)rm_kin_advance_kappa(&element, 0, 0, node->length_m_q30);
+    rm_pose_to_wire(&wire, &element);
+    rm_pose_identity(&node->suffix);
+    /* |z| <= n l < 2^30 m (rm_ik_node_init): the product fits Q32.32 */
+    node->suffix.p_q32[2] = (int64_t)beyond * ((int64_t)wire.position_q16[2] * 65536);
+}
+
 int32_t rm_ik_set_goal(rm_ik_node_t *node, const rm_ik_goal_msg_t *goal)
 {
     if (node == 0 || goal == 0) return RM_ERR_INVAL;
-    if ((goal->flags & ~(RM_IK_FLAG_PLANAR | RM_IK_FLAG_POSITION_ONLY)) != 0) return RM_ERR_INVAL;
+    if ((goal->flags & ~(RM_IK_FLAG_PLANAR | RM_IK_FLAG_POSITION_ONLY | RM_IK_FLAG_STRAIGHT_START))
+        != 0) {
+        return RM_ERR_INVAL;
+    }
     pose_from_msg(&node->goal, goal);
-    node->flags = goal->flags;
+    node->flags = goal->flags & (RM_IK_FLAG_PLANAR | RM_IK_FLAG_POSITION_ONLY);
+    if (goal->flags & RM_IK_FLAG_STRAIGHT_START) straight_suffix(node);
     node->has_goal = 1;
     /* A new goal starts the stall rule afresh: nothing measured, no escape taken. */
     node->best_q24 = RM_IK_ERROR_UNMEASURED;
@@ -457,7 +486,8 @@ int32_t rm_ik_chain_error(const rm_ik_node_t *nodes, uint32_t n, uint32_t *error
 
 /*
  * ik._solve_distributed over an array of initialised nodes: goal broadcast, a first
- * backward pass that only distributes suffixes, then forward + backward sweeps until the
+ * backward pass that only distributes suffixes (none for a straight start:
+ * RM_IK_FLAG_STRAIGHT_START), then forward + backward sweeps until the
  * tip meets the goal, max_sweeps, or node 0 is stalled (the stall rule of note_error, with
  * its escapes, and the nodes' stall_sweeps option).
  * Only the per-node handlers run on the nodes; this function is the wire between them.
@@ -475,12 +505,14 @@ int32_t rm_ik_chain_solve(rm_ik_node_t *nodes, uint32_t n, const rm_ik_goal_msg_
         if (err) return err;
     }
     uint32_t messages = n - 1u;
-    for (uint32_t j = n - 1u; j > 0; j--) {
-        rm_ik_make_suffix(&nodes[j], RM_IK_ERROR_UNMEASURED, 0, 0, &smsg);
-        err = rm_ik_on_suffix(&nodes[j - 1u], &smsg);
-        if (err) return err;
+    if (!(goal->flags & RM_IK_FLAG_STRAIGHT_START)) {
+        for (uint32_t j = n - 1u; j > 0; j--) {
+            rm_ik_make_suffix(&nodes[j], RM_IK_ERROR_UNMEASURED, 0, 0, &smsg);
+            err = rm_ik_on_suffix(&nodes[j - 1u], &smsg);
+            if (err) return err;
+        }
+        messages += n - 1u;
     }
-    messages += n - 1u;
     uint32_t error = 0, sweeps = 0;
     uint8_t converged = 0, stalled = 0;
     err = rm_ik_chain_error(nodes, n, &error, 0);

@@ -36,6 +36,7 @@
 #define RM_IK_ERROR_UNMEASURED 4294967295
 #define RM_IK_FLAG_PLANAR 1
 #define RM_IK_FLAG_POSITION_ONLY 2
+#define RM_IK_FLAG_STRAIGHT_START 4      /* every node starts at kappa = tau = 0 (the host knows) */
 #define RM_IK_POSITION_WEIGHT 10         /* ik.POSITION_WEIGHT */
 #define RM_IK_DAMPING_MIN_Q24 1678       /* ik.DAMPING_MIN = 1e-4 */
 #define RM_IK_PROGRESS_RELATIVE_Q26 6711 /* ik.PROGRESS_RELATIVE = 1e-4 */

@@ -172,11 +172,14 @@ void node_on_goal(rm_node_t *node, const uint8_t *raw, uint16_t len)
         node->ik_error_q24 = RM_IK_ERROR_UNMEASURED;
         node->ik_started_us = now_of(node);
     }
-    if (!is_tip(node)) {
-        node_send_raw(node, RM_PORT_TIP, raw, len);
-    } else if (node->index == 0u) {
+    /* A straight start (the host says so) needs no first backward pass: rm_ik_set_goal
+     * gave every node the suffix it would carry, so node 0 starts the first sweep at once
+     * and its IK_PREFIX follows the IK_GOAL it just sent down the same, ordered link. */
+    uint8_t straight = raw[RM_MSG_IK_GOAL_FLAGS_AT] & RM_IK_FLAG_STRAIGHT_START;
+    if (!is_tip(node)) node_send_raw(node, RM_PORT_TIP, raw, len);
+    if (node->index == 0u && (straight || is_tip(node))) {
         node->ik_pending = IK_SWEEP;
-    } else {
+    } else if (is_tip(node) && !straight) {
         /* the first backward pass only distributes suffixes: nothing measured yet */
         send_suffix(node, RM_IK_ERROR_UNMEASURED, 0, 0);
     }

@@ -137,14 +137,15 @@ def _options(opts: ik.IKOptions, ffi: Any, lib: Any) -> Any:
     return c
 
 
-def _goal_msg(goal: FloatArray, opts: ik.IKOptions, ffi: Any) -> Any:
+def _goal_msg(goal: FloatArray, opts: ik.IKOptions, ffi: Any, straight: bool) -> Any:
     msg = ffi.new("rm_ik_goal_msg_t *")
     quat, pos = ik.pose_to_wire(goal)
     for i in range(4):
         msg.quat_q30[i] = max(-(1 << 30), min(1 << 30, int(round(quat[i] * Q30))))
     for i in range(3):
         msg.position_q16[i] = _q16(pos[i], "goal position")
-    msg.flags = (1 if opts.planar else 0) | (2 if opts.position_only else 0)
+    msg.flags = (1 if opts.planar else 0) | (2 if opts.position_only else 0) \
+        | (4 if straight else 0)
     return msg
 
 
@@ -179,7 +180,9 @@ class _Chain:
             err = self.lib.rm_ik_node_init(self.node(i), i, n, window, lq, pair[0], copts)
             if err != 0:
                 raise ValueError(f"rm_ik_node_init rejected node {i} (error {err})")
-        self.goal_msg = _goal_msg(g, opts, self.ffi)
+        # A straight start skips the first backward pass, as ik._solve_distributed does.
+        self.straight = not (np.any(k) or np.any(t))
+        self.goal_msg = _goal_msg(g, opts, self.ffi, self.straight)
 
     def node(self, i: int) -> Any:
         return self.lib.rm_ik_node_at(self.nodes, i)
@@ -206,7 +209,8 @@ class _Chain:
         converged, status, dp, dw = ik._finish(self.prob, k, t, converged, stalled, self.goal,
                                                self.n, self.length)
         w = self.window
-        nbytes = (self.n - 1) * (ik.goal_message_bytes() + ik.suffix_message_bytes(w)
+        first = 0 if self.straight else ik.suffix_message_bytes(w)
+        nbytes = (self.n - 1) * (ik.goal_message_bytes() + first
                                  + sweeps * (ik.prefix_message_bytes(w)
                                              + ik.suffix_message_bytes(w)))
         return ik.IKResult(kappa=k, tau=t, converged=converged, status=status,
@@ -267,7 +271,8 @@ def solve_distributed_stepwise(goal: Any, n: int, length: float,
                 raise RuntimeError(f"node {j - 1} rejected a suffix message")
         messages += n - 1
 
-    backward(lib.RM_IK_ERROR_UNMEASURED, 0, 0)
+    if not chain.straight:
+        backward(lib.RM_IK_ERROR_UNMEASURED, 0, 0)
     err_p = ffi.new("uint32_t *")
     done_p = ffi.new("uint8_t *")
     lib.rm_ik_chain_error(chain.nodes, n, err_p, done_p)

@@ -429,13 +429,17 @@ class Beam:
                   **ik_config_fields(length_m, min(window, self.node_count()), **ik_options))
 
     def goal(self, quat: Sequence[float], position: Sequence[float], *, planar: bool = False,
-             position_only: bool = False, timeout_s: float = 30.0,
+             position_only: bool = False, straight_start: bool = False, timeout_s: float = 30.0,
              progress: Callable[[IkStatus], None] | None = None,
              length_m: float | None = None, window: int = 3, **ik_options: Any) -> IkStatus:
         """Send IK_GOAL to the base and wait for the final IK_STATUS (RUNNING ones go to
         ``progress``). ``timeout_s`` bounds the wait between two IK_STATUS messages.
         With ``length_m``, IK_CONFIG with that element length, ``window`` and
-        ``ik_options`` (IKOptions fields) is broadcast first.
+        ``ik_options`` (IKOptions fields) is broadcast first. ``straight_start``: the caller
+        knows every node holds kappa = tau = 0 (just powered up, or set straight), so the
+        nodes skip the first backward pass and start solving at once (one pass sooner);
+        claimed wrongly, the first sweep solves against a straight suffix and the later
+        sweeps, which measure, make up for it.
 
         A solve a node broke (lost or restarted, or node 0 gave it up after its watchdog)
         returns status "aborted" with the reason and the :class:`ChainFault`, if one.
@@ -446,7 +450,8 @@ class Beam:
         self._drop(lambda m: m.name == "IK_STATUS")
         if length_m is not None:
             self.configure_ik(length_m, window, **ik_options)
-        self.send_payload(proto.ik_goal_payload(quat, position, planar, position_only),
+        self.send_payload(proto.ik_goal_payload(quat, position, planar, position_only,
+                                                straight_start),
                           what="IK_GOAL to node 0")
         mark = self._mark
         try:

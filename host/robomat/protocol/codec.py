@@ -164,11 +164,13 @@ def _pairs(values: Iterable[tuple[float, float]]) -> list[dict[str, int]]:
 
 
 def ik_goal_payload(quat: Iterable[float], position: Iterable[float], planar: bool = False,
-                    position_only: bool = False) -> bytes:
-    """IK_GOAL payload: unit quaternion (w, x, y, z) and position [m], saturated to format."""
+                    position_only: bool = False, straight_start: bool = False) -> bytes:
+    """IK_GOAL payload: unit quaternion (w, x, y, z) and position [m], saturated to format.
+    ``straight_start``: every node starts straight (kappa = tau = 0), so the solve skips
+    its first backward pass (docs/node.md)."""
     return encode_message("IK_GOAL", quat=[_q(v, "q2_30") for v in quat],
                           pos=[_q(v, "q16_16") for v in position],
-                          flags=int(planar) | int(position_only) << 1)
+                          flags=int(planar) | int(position_only) << 1 | int(straight_start) << 2)
 
 
 def ik_payload(msg: Any) -> bytes:

@@ -11,6 +11,9 @@ mode only x, z and the rotation about y).
 The distributed method (the protocol the firmware implements, message for message):
 
 * **goal**: the base node receives the goal and forwards it toward the tip (n - 1 messages).
+  When every element starts straight (kappa = tau = 0, the goal's straight-start flag),
+  every node already knows what the first backward pass would bring (:meth:`Node.straight_start`):
+  that pass is skipped and the first forward pass follows the goal down the chain.
 * **backward pass** (tip -> base): node j sends node j-1 ``SuffixMsg(suffix = T_{j+m-1} ...
   T_{n-1}, ahead = q_j .. q_{j+m-2}, error, done)``. Node j-1 keeps the suffix beyond its window
   and the values of the m-1 elements ahead of it. The tip node starts it after every
@@ -313,6 +316,15 @@ class Node:
         else:
             self.stalled = True
 
+    def straight_start(self) -> None:
+        """What the first backward pass brings when every element starts straight: values
+        ahead 0, and the suffix beyond the window the straight chain of the elements after
+        it (a translation along z; rm_ik's straight_suffix in the firmware)."""
+        after = self.n - 1 - self.index
+        self.ahead = [(0.0, 0.0)] * min(self.window - 1, after)
+        self.suffix = np.eye(4)
+        self.suffix[2, 3] = max(0, after - (self.window - 1)) * self.prob.length
+
     def _mirror(self) -> None:
         """The escape: every bend negated, this node's own and the ones ahead, and the suffix
         turned to match (D S D with D = Rz(pi) = diag(-1, -1, 1)). The values handed on by
@@ -427,9 +439,15 @@ def _solve_distributed(prob: _Problem, kappa: FloatArray, tau: FloatArray, windo
         messages += n - 1
         nbytes += (n - 1) * suffix_bytes
 
-    # The first backward pass only distributes suffixes: nobody has measured the tip yet,
-    # so at least one forward pass runs (a window already at the goal takes no step).
-    backward(math.inf, False, 0)
+    if np.any(kappa) or np.any(tau):
+        # The first backward pass only distributes suffixes: nobody has measured the tip
+        # yet, so at least one forward pass runs (a window already at the goal takes no step).
+        backward(math.inf, False, 0)
+    else:
+        # A straight start: every node knows what that pass would bring (the goal's
+        # straight-start flag, docs/node.md), and the first sweep starts behind the goal.
+        for node in nodes:
+            node.straight_start()
     error = math.sqrt(prob.cost(kin.tip_pose(kappa, tau, prob.length)))
     history = [error]
     converged = False
