@@ -1,0 +1,216 @@
+"""``robomat bench wire``: passes over the chain of the beam's IK, today and with every pass
+solving (issue 13 item 3).
+
+Issue 13 item 3 asks for the 1,000-node IK at 115200 baud in at most 6 s of simulated time.
+On the UART chain a pass (one message per link, base to tip or back) costs about
+(n - 1) x (frame bytes) x 10 / baud: every node has to receive a whole frame before it can
+compute and send its own, so the passes of a solve add up. This script counts passes, which
+is what the wire time is made of, for two schedules of the same window solve
+(``robomat.reference.ik.Node._solve_window``, the float reference):
+
+* ``today``: ``robomat.reference.ik.solve(method="distributed")`` from straight: the goal,
+  with the first forward pass right behind it (the straight start), then per sweep a
+  forward pass that solves and a backward pass that only carries: 1 + 2 x sweeps passes, of
+  which the goal's costs nothing extra (it keeps ahead of the first forward frames).
+* ``symmetric``: every pass solves. The forward pass solves node s's window s .. s+m-1 with
+  the fresh prefix and the suffix the last backward pass left; the backward pass solves node
+  j's window j-m+1 .. j with the prefix the last forward pass left (the nodes before the
+  window have not moved since) and the fresh suffix. Both are exact block-coordinate steps on
+  the true cost, so the cost never rises (each window solve keeps only steps that lower it).
+  The first pass is a forward pass that carries the goal; its suffix is the straight chain
+  beyond each window (exact for a beam that starts straight, as the benchmarks do; a beam
+  that starts bent needs the start's suffix first, one more pass). Node 0 knows the exact
+  tip error after every backward pass (it holds the whole chain's pose then), the tip after
+  every forward pass, so a solve that converges in k passes costs k passes, plus one short
+  "done" pass back when k is odd.
+
+It prints the passes to convergence per configuration and n, and the wire time those passes
+would take with the frames of today and with compact frames (24-bit pose fields, 16-bit
+values, docs/node.md "The IK over the wire"). No stall escape in the symmetric column: a
+configuration that needs one (d and e at n = 10) shows as not converged.
+
+    robomat bench wire [--quick] [--sizes N ...] [--configs a ...] [--spatial]
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+import numpy as np
+
+from ..reference import configurations, ik
+from ..reference import kinematics as kin
+from ..reference.ik_problem import IKOptions, _problem
+from . import common
+
+NAME = "wire"
+HELP = "passes and wire time of the beam's IK: today's schedule vs every pass solving"
+SIZES = (10, 30, 100, 300, 1000)
+QUICK_SIZES = (10, 30)
+QUICK_CONFIGS = ("a", "g")
+TARGET_S = 6.0  # issue 13: n = 1,000, configuration c, 115200 baud
+
+LENGTH_M = 0.05
+WINDOW = 3
+BAUD = 115200
+FRAME_OVERHEAD_BYTES = 5  # len, seq, crc16, sync (docs/protocol.md)
+
+#: Frame bytes of one pass (payload + FRAME_OVERHEAD_BYTES), today's messages.
+TODAY_FRAME = {"goal": ik.goal_message_bytes() + 1 + FRAME_OVERHEAD_BYTES,
+               "forward": ik.prefix_message_bytes(WINDOW) + 1 + FRAME_OVERHEAD_BYTES,
+               "backward": ik.suffix_message_bytes(WINDOW) + 1 + FRAME_OVERHEAD_BYTES}
+
+
+def compact_frame(kind: str, planar: bool) -> int:
+    """Frame bytes of the symmetric scheme's messages in a compact format: a pose as 24-bit
+    fields (quaternion Q2.22; position Q16.16 shifted so that n l fits, enough for
+    n = 10,000), a value as 16 bits per degree of freedom. Planar: w, y of the quaternion,
+    x, z of the position, bends only. Forward: pose, m-1 hints, m-1 values behind, pass
+    number; backward: pose, m-1 values ahead, m-1 hints, error (u32), pass number, flags."""
+    pose = 4 * 3 if planar else 7 * 3
+    value = 2 if planar else 4
+    body = {"goal": pose + 1,
+            "forward": pose + 2 * (WINDOW - 1) * value + 2,
+            "backward": pose + 2 * (WINDOW - 1) * value + 4 + 2 + 1}[kind]
+    return 1 + body + FRAME_OVERHEAD_BYTES
+
+
+def pass_seconds(n: int, frame_bytes: int) -> float:
+    return (n - 1) * frame_bytes * 10 / BAUD
+
+
+def symmetric_passes(goal: np.ndarray, n: int, planar: bool, max_passes: int) -> int | None:
+    """Solving passes until the tip meets the goal (None: not within max_passes)."""
+    opts = IKOptions(planar=planar)
+    prob = _problem(goal, n, LENGTH_M, opts)
+    m = min(WINDOW, n)
+    solver = ik.Node(0, n, m, prob, 0.0, 0.0, opts)
+    kappa = np.zeros(n)
+    tau = np.zeros(n)
+
+    def window(prefix: np.ndarray, suffix: np.ndarray, lo: int) -> None:
+        solver.suffix = suffix
+        values = solver._solve_window(prefix, list(zip(hint_k[lo:lo + m], hint_t[lo:lo + m],
+                                                       strict=True)))
+        hint_k[lo:lo + m] = [v[0] for v in values]
+        hint_t[lo:lo + m] = [v[1] for v in values]
+
+    for p in range(max_passes):
+        local = kin.element_transforms(kappa, tau, LENGTH_M)
+        hint_k, hint_t = kappa.copy(), tau.copy()
+        if p % 2 == 0:  # forward
+            suffix = [np.eye(4) for _ in range(n + 1)]
+            for i in range(n - 1, -1, -1):
+                if p == 0:
+                    suffix[i][2, 3] = (n - i) * LENGTH_M  # the straight chain
+                else:
+                    suffix[i] = local[i] @ suffix[i + 1]
+            prefix = np.eye(4)
+            for j in range(n):
+                if j <= n - m:
+                    window(prefix, suffix[j + m], j)
+                kappa[j], tau[j] = hint_k[j], hint_t[j]
+                prefix = prefix @ kin.element_transform(kappa[j], tau[j], LENGTH_M)
+        else:  # backward
+            prefixes = [np.eye(4)]
+            for i in range(n):
+                prefixes.append(prefixes[-1] @ local[i])
+            suffix_j = np.eye(4)
+            for j in range(n - 1, -1, -1):
+                if j >= m - 1:
+                    window(prefixes[j - m + 1], suffix_j, j - m + 1)
+                kappa[j], tau[j] = hint_k[j], hint_t[j]
+                suffix_j = kin.element_transform(kappa[j], tau[j], LENGTH_M) @ suffix_j
+        if prob.done(kin.tip_pose(kappa, tau, LENGTH_M)):
+            return p + 1
+    return None
+
+
+def register(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--sizes", type=common.positive_int, nargs="+", default=None,
+                        help=f"beam sizes n (default {' '.join(map(str, SIZES))})")
+    parser.add_argument("--configs", nargs="+", default=None,
+                        help="configurations (default a-j; --quick: a g)")
+    parser.add_argument("--spatial", action="store_true",
+                        help="3D goals (default: planar, the tabletop beam of robomat sim)")
+    parser.add_argument("--max-passes", type=common.positive_int, default=12)
+
+
+def trial(n: int, name: str, planar: bool, max_passes: int) -> dict[str, Any]:
+    """One configuration at one n: today's sweeps and passes, the symmetric schedule's
+    solving passes, and the wire time of each at 115200 baud."""
+    goal = configurations.get(name).goal(n, LENGTH_M)
+    today = ik.solve(goal, n, LENGTH_M, planar=planar)
+    t_today = today.iterations * pass_seconds(n, TODAY_FRAME["forward"]
+                                              + TODAY_FRAME["backward"])
+    k = symmetric_passes(goal, n, planar, max_passes)
+    t_sym = None
+    if k is not None:
+        # an odd count ends at the tip, which sends a short done frame back (error, pass,
+        # flags)
+        t_sym = sum(pass_seconds(n, compact_frame("forward" if p % 2 == 0 else "backward",
+                                                  planar)) for p in range(k))
+        if k % 2 == 1:
+            t_sym += pass_seconds(n, 1 + 4 + 2 + 1 + FRAME_OVERHEAD_BYTES)
+    return {"n": n, "config": name, "planar": planar, "today_status": today.status,
+            "today_sweeps": today.iterations, "today_passes": 1 + 2 * today.iterations,
+            "today_wire_s": t_today, "symmetric_passes": k, "symmetric_compact_wire_s": t_sym}
+
+
+def run(args: argparse.Namespace) -> int:
+    sizes = args.sizes or (QUICK_SIZES if args.quick else SIZES)
+    names = args.configs or (QUICK_CONFIGS if args.quick else sorted(configurations.load()))
+    for name in names:
+        configurations.get(name)  # ValueError names an unknown one before any work
+    planar = not args.spatial
+    progress = common.Progress(len(sizes) * len(names), "bench wire",
+                               work_total=float(sum(sizes) * len(names)))
+    rows = []
+    for n in sizes:
+        for name in names:
+            rows.append(trial(n, name, planar, args.max_passes))
+            progress.step(f"n={n} {name}", work=float(n))
+    print(common.format_table(
+        ["n", "config", "today: sweeps", "today: passes", "symmetric: solving passes",
+         "today [s]", "symmetric, compact frames [s]"],
+        [[r["n"], r["config"], _sweeps(r), r["today_passes"],
+          r["symmetric_passes"] if r["symmetric_passes"] is not None else f"> {args.max_passes}",
+          f"{r['today_wire_s']:.2f}", None if r["symmetric_compact_wire_s"] is None
+          else f"{r['symmetric_compact_wire_s']:.2f}"] for r in rows]))
+    print(f"\nwire time = passes x (n - 1) x frame bytes x 10 / {BAUD} baud (the goal keeps "
+          f"ahead of the first forward frames); target {TARGET_S:g} s at n = 1,000, "
+          "configuration c")
+    args.out.mkdir(parents=True, exist_ok=True)
+    common.write_json(args.out / "wire.json", {
+        "environment": common.environment(), "planar": planar, "baud": BAUD,
+        "frames": {"today": TODAY_FRAME,
+                   "compact": {k: compact_frame(k, planar) for k in ("forward", "backward")}},
+        "trials": rows})
+    _plot(args.out / "wire.png", rows)
+    return 0
+
+
+def _sweeps(row: dict[str, Any]) -> str:
+    status = row["today_status"]
+    return str(row["today_sweeps"]) + ("" if status == "converged" else f" ({status})")
+
+
+def _plot(path: Any, rows: list[dict[str, Any]]) -> None:
+    plt = common.pyplot()
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    sizes = sorted({r["n"] for r in rows})
+    for key, label, marker in (
+            ("today_wire_s", "today: forward sweeps, carrying backward passes", "o"),
+            ("symmetric_compact_wire_s", "every pass solving, compact frames", "s")):
+        med = [common.median(r[key] for r in rows if r["n"] == n) for n in sizes]
+        ax.loglog(sizes, med, marker=marker, label=f"{label} (median of the configurations)")
+    ax.axhline(TARGET_S, color="grey", ls="--", lw=1,
+               label=f"issue 13's target at n = 1,000: {TARGET_S:g} s")
+    ax.set_xlabel("elements n")
+    ax.set_ylabel(f"IK wire time at {BAUD} baud [s]")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,51 @@
+"""robomat bench wire: its pass counts, frame sizes and output (docs/node.md, "The IK over
+the wire")."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from robomat import protocol as P
+from robomat.bench import wire as study
+from robomat.cli import main
+from robomat.reference import configurations
+
+
+def test_compact_frames_are_what_the_docs_say() -> None:
+    # planar: id + w, y, x, z (4 x 24 bit) + 2 hints + 2 values behind (16 bit) + pass u16
+    assert study.compact_frame("forward", planar=True) == 28
+    assert study.compact_frame("backward", planar=True) == 33
+    # today's frames are the protocol's
+    assert study.TODAY_FRAME["forward"] == P.frame_size("IK_PREFIX", 2)
+    assert study.TODAY_FRAME["backward"] == P.frame_size("IK_SUFFIX", 2)
+    # a pass of n - 1 frames at 115200 baud 8N1
+    assert study.pass_seconds(1153, 100) == pytest.approx(10.0)  # 1,152 frames of 100 B
+
+
+def test_symmetric_passes_converge_where_the_forward_method_does() -> None:
+    # configuration g at n = 10 converges in its first forward pass either way
+    goal = configurations.get("g").goal(10, study.LENGTH_M)
+    assert study.symmetric_passes(goal, 10, planar=True, max_passes=12) == 1
+    # a in 3D at n = 30: the symmetric schedule needs fewer passes than 1 + 2 x sweeps
+    goal = configurations.get("a").goal(30, study.LENGTH_M)
+    k = study.symmetric_passes(goal, 30, planar=False, max_passes=12)
+    assert k is not None and k <= 4
+    assert study.symmetric_passes(goal, 30, planar=False, max_passes=1) is None
+
+
+def test_quick_cli_writes_table_json_and_plot(tmp_path: Path, capsys) -> None:
+    assert main(["bench", "wire", "--quick", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "symmetric: solving passes" in out and "target 6 s" in out
+    data = json.loads((tmp_path / "wire.json").read_text())
+    rows = {(t["n"], t["config"]): t for t in data["trials"]}
+    assert set(rows) == {(n, c) for n in study.QUICK_SIZES for c in study.QUICK_CONFIGS}
+    g10 = rows[(10, "g")]
+    assert (g10["today_sweeps"], g10["today_passes"], g10["symmetric_passes"]) == (1, 3, 1)
+    # one forward pass, then the tip's short done frame back
+    assert g10["symmetric_compact_wire_s"] == pytest.approx(
+        study.pass_seconds(10, 28) + study.pass_seconds(10, 13))
+    assert (tmp_path / "wire.png").stat().st_size > 10_000
