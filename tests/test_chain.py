@@ -127,6 +127,23 @@ def test_messages_and_bytes_per_node_per_sweep_do_not_depend_on_n():
     assert rows[10] == rows[200] == {expected}
 
 
+def test_a_planar_solve_sends_the_planar_forms():
+    """A planar solve's passes are turns about y, positions in x-z and zero twists, so the
+    nodes send IK_PREFIX_PLANAR / IK_SUFFIX_PLANAR (33 and 38 bytes instead of 53 and 58):
+    the same values, so the same curvatures as robomat.firmware.solve_distributed."""
+    n = 20
+    goal, _, _ = random_goal(n, seed=5, planar=True)
+    chain = solved_chain(n)
+    res = solve(chain, goal, LENGTH, window=3, planar=True)
+    ref = solve_distributed(goal, n, LENGTH, window=3, planar=True)
+    assert res.converged
+    assert_agrees(res, ref)
+    expected = (2.0, float(P.frame_size("IK_PREFIX_PLANAR", 2)
+                           + P.frame_size("IK_SUFFIX_PLANAR", 2)))
+    assert {per_sweep(res, i, res.sweeps) for i in range(1, n - 3)} == {expected}
+    assert expected[1] == 33 + 38
+
+
 def test_a_straight_start_solves_behind_the_goal():
     """From straight the nodes know the first backward pass's suffixes (IK_GOAL's
     straight-start flag), so node 0's first IK_PREFIX follows the goal down the chain: the

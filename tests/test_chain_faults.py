@@ -34,7 +34,7 @@ def drill(cal: calib.Calibration, kind: str, node: int, step: str) -> tuple[Beam
 
     def on_step(name: str) -> None:
         if name == step:
-            getattr(sim.chain, kind)(node, at_s=sim.chain.now_s + 0.05)
+            getattr(sim.chain, kind)(node, at_s=sim.chain.now_s + 0.02)
 
     sim = BeamSim(N, seed=0, options=ShapeOptions(hold_s=60.0), on_step=on_step)
     goal = configurations.get("a").goal(N, LENGTH_M)  # planar, bends one way: one phase

@@ -73,29 +73,136 @@ static RM_NOINLINE void pass_in(uint8_t *mem, const uint8_t *p, uint8_t count_at
 
 #define SUFFIX_MAX (RM_MSG_IK_SUFFIX_SIZE + 2 * RM_MSG_IK_SUFFIX_ITEM_SIZE)
 
+/*
+ * The planar forms IK_PREFIX_PLANAR / IK_SUFFIX_PLANAR carry a pass message without its
+ * zeros: quaternion w, y (x = z = 0), position x, z (y = 0) and the bends (twists 0). A
+ * planar solve's messages are exactly that (its element transforms turn about y only), so
+ * a node sends the planar form whenever its message is, whatever the solve's flags, and
+ * the full form otherwise: the receiver reads back the same struct, bit for bit, from 33
+ * or 38 bytes on the wire instead of 53 or 58. Both forms share the field order, so one
+ * copy each way serves both ids again.
+ */
+RM_NODE_CHECK(planar,
+              RM_MSG_IK_PREFIX_PLANAR_POS_AT == RM_MSG_IK_PREFIX_PLANAR_QUAT_AT + 8
+                  && RM_MSG_IK_SUFFIX_PLANAR_QUAT_AT == RM_MSG_IK_PREFIX_PLANAR_QUAT_AT
+                  && RM_MSG_IK_SUFFIX_PLANAR_POS_AT == RM_MSG_IK_PREFIX_PLANAR_POS_AT
+                  && RM_MSG_IK_PREFIX_PLANAR_BENDS_AT == RM_MSG_IK_PREFIX_PLANAR_COUNT_AT + 1
+                  && RM_MSG_IK_SUFFIX_PLANAR_BENDS_AT == RM_MSG_IK_SUFFIX_PLANAR_COUNT_AT + 1
+                  && RM_MSG_IK_PREFIX_PLANAR_ITEM_SIZE == 4
+                  && RM_MSG_IK_SUFFIX_PLANAR_ITEM_SIZE == 4
+                  && RM_MSG_IK_PREFIX_PLANAR_MAX_ITEMS == 2
+                  && RM_MSG_IK_SUFFIX_PLANAR_MAX_ITEMS == 2);
+
+/* The pass message's own fields after the pose and before the count: where they sit in
+ * each of the four forms. */
+typedef struct pass_form {
+    uint8_t sweep_at, count_at, error_at, flags_at; /* error/flags: suffixes only */
+} pass_form_t;
+
+static pass_form_t form_of(uint8_t id)
+{
+    switch (id) {
+    case RM_MSG_IK_PREFIX:
+        return (pass_form_t){RM_MSG_IK_PREFIX_SWEEP_AT, RM_MSG_IK_PREFIX_COUNT_AT, 0, 0};
+    case RM_MSG_IK_PREFIX_PLANAR:
+        return (pass_form_t){RM_MSG_IK_PREFIX_PLANAR_SWEEP_AT, RM_MSG_IK_PREFIX_PLANAR_COUNT_AT, 0,
+                             0};
+    case RM_MSG_IK_SUFFIX:
+        return (pass_form_t){RM_MSG_IK_SUFFIX_SWEEP_AT, RM_MSG_IK_SUFFIX_COUNT_AT,
+                             RM_MSG_IK_SUFFIX_ERROR_AT, RM_MSG_IK_SUFFIX_FLAGS_AT};
+    default:
+        return (pass_form_t){RM_MSG_IK_SUFFIX_PLANAR_SWEEP_AT, RM_MSG_IK_SUFFIX_PLANAR_COUNT_AT,
+                             RM_MSG_IK_SUFFIX_PLANAR_ERROR_AT, RM_MSG_IK_SUFFIX_PLANAR_FLAGS_AT};
+    }
+}
+
+static int is_planar_id(uint8_t id)
+{
+    return id == RM_MSG_IK_PREFIX_PLANAR || id == RM_MSG_IK_SUFFIX_PLANAR;
+}
+
+/* The struct at `mem` (prefix or suffix layout: the same pose, pairs and count) holds
+ * nothing the planar form leaves out. */
+static int planar_exact(const uint8_t *mem)
+{
+    const rm_ik_prefix_msg_t *m = (const rm_ik_prefix_msg_t *)(const void *)mem;
+    if (m->quat_q30[1] != 0 || m->quat_q30[3] != 0 || m->position_q16[1] != 0) return 0;
+    for (unsigned i = 0; i < m->window_count; i++) {
+        if (m->window[i].tau_q16 != 0) return 0;
+    }
+    return 1;
+}
+
+/* Planar wire `p` (checked) -> the struct at `mem`: pose, count and pairs, zeros where the
+ * form has none (the caller does the fields in between). */
+static RM_NOINLINE void planar_in(uint8_t *mem, const uint8_t *p, uint8_t count_at)
+{
+    rm_ik_prefix_msg_t *m = (rm_ik_prefix_msg_t *)(void *)mem;
+    uint8_t count = p[count_at];
+    const uint8_t *q = &p[RM_MSG_IK_PREFIX_PLANAR_QUAT_AT];
+    memset(m->quat_q30, 0, sizeof m->quat_q30 + sizeof m->position_q16);
+    memset(m->window, 0, sizeof m->window);
+    m->quat_q30[0] = (q2_30_t)rm_get_le32(&q[0]);
+    m->quat_q30[2] = (q2_30_t)rm_get_le32(&q[4]);
+    m->position_q16[0] = (q16_16_t)rm_get_le32(&q[8]);
+    m->position_q16[2] = (q16_16_t)rm_get_le32(&q[12]);
+    m->window_count = count;
+    for (unsigned i = 0; i < count; i++) {
+        m->window[i].kappa_q16 = (q16_16_t)rm_get_le32(&p[count_at + 1u + 4u * i]);
+    }
+}
+
 /* The struct at `mem` as IK_PREFIX (toward the tip) or IK_SUFFIX (toward the base). Not
  * inlined: its buffer would otherwise sit in ik_forward's frame under the IK step. */
 static RM_NOINLINE void send_pass(rm_node_t *node, uint8_t id, const uint8_t *mem)
 {
     uint8_t buf[SUFFIX_MAX];
+    const rm_ik_prefix_msg_t *m = (const rm_ik_prefix_msg_t *)(const void *)mem;
     uint8_t count = mem[PASS_COUNT];
-    uint8_t count_at = RM_MSG_IK_PREFIX_COUNT_AT;
+    uint8_t suffix = id == RM_MSG_IK_SUFFIX;
+    uint8_t planar = (uint8_t)planar_exact(mem);
+    if (planar) id = suffix ? RM_MSG_IK_SUFFIX_PLANAR : RM_MSG_IK_PREFIX_PLANAR;
+    pass_form_t f = form_of(id);
     buf[0] = id;
-    node_words_out(&buf[POSE_AT], mem, POSE_WORDS);
-    if (id == RM_MSG_IK_SUFFIX) {
-        const rm_ik_suffix_msg_t *s = (const rm_ik_suffix_msg_t *)(const void *)mem;
-        rm_put_le32(&buf[RM_MSG_IK_SUFFIX_ERROR_AT], s->error_q24);
-        rm_put_le16(&buf[RM_MSG_IK_SUFFIX_SWEEP_AT], s->sweep);
-        buf[RM_MSG_IK_SUFFIX_FLAGS_AT] = s->done ? 1u : 0u;
-        count_at = RM_MSG_IK_SUFFIX_COUNT_AT;
+    if (planar) {
+        uint8_t *q = &buf[RM_MSG_IK_PREFIX_PLANAR_QUAT_AT];
+        rm_put_le32(&q[0], (uint32_t)m->quat_q30[0]);
+        rm_put_le32(&q[4], (uint32_t)m->quat_q30[2]);
+        rm_put_le32(&q[8], (uint32_t)m->position_q16[0]);
+        rm_put_le32(&q[12], (uint32_t)m->position_q16[2]);
     } else {
-        rm_put_le16(&buf[RM_MSG_IK_PREFIX_SWEEP_AT],
-                    ((const rm_ik_prefix_msg_t *)(const void *)mem)->sweep);
+        node_words_out(&buf[POSE_AT], mem, POSE_WORDS);
     }
-    buf[count_at] = count;
-    node_words_out(&buf[count_at + 1u], mem + PASS_PAIRS, 2u * count);
-    node_send_raw(node, id == RM_MSG_IK_SUFFIX ? RM_PORT_BASE : RM_PORT_TIP, buf,
-                  (uint16_t)(count_at + 1u + RM_MSG_IK_SUFFIX_ITEM_SIZE * count));
+    if (suffix) {
+        const rm_ik_suffix_msg_t *s = (const rm_ik_suffix_msg_t *)(const void *)mem;
+        rm_put_le32(&buf[f.error_at], s->error_q24);
+        rm_put_le16(&buf[f.sweep_at], s->sweep);
+        buf[f.flags_at] = s->done ? 1u : 0u;
+    } else {
+        rm_put_le16(&buf[f.sweep_at], m->sweep);
+    }
+    buf[f.count_at] = count;
+    if (planar) {
+        for (unsigned i = 0; i < count; i++) {
+            rm_put_le32(&buf[f.count_at + 1u + 4u * i], (uint32_t)m->window[i].kappa_q16);
+        }
+    } else {
+        node_words_out(&buf[f.count_at + 1u], mem + PASS_PAIRS, 2u * count);
+    }
+    node_send_raw(node, suffix ? RM_PORT_BASE : RM_PORT_TIP, buf,
+                  (uint16_t)(f.count_at + 1u + (planar ? 4u : 8u) * count));
+}
+
+/* A checked pass payload `p` (either form) -> the struct at `mem`; returns its form. */
+static pass_form_t read_pass(uint8_t *mem, const uint8_t *p)
+{
+    pass_form_t f = form_of(p[0]);
+    if (is_planar_id(p[0])) {
+        planar_in(mem, p, f.count_at);
+    } else {
+        pass_in(mem, p, f.count_at);
+    }
+    return f;
 }
 
 static RM_NOINLINE void send_suffix(rm_node_t *node, uint32_t error_q24, uint8_t done,
@@ -202,10 +309,11 @@ static RM_NOINLINE void ik_forward(rm_node_t *node, const uint8_t *p)
     rm_ik_prefix_msg_t *msg = rm_ik_prefix_scratch(ik);
     uint32_t err_q24 = 0;
     uint8_t done = 0;
+    uint8_t sweep_at = 0;
     if (p) {
         if (!node->ik_ready) return;
-        pass_in(POSE_IN(msg), p, RM_MSG_IK_PREFIX_COUNT_AT);
-        msg->sweep = rm_get_le16(&p[RM_MSG_IK_PREFIX_SWEEP_AT]);
+        sweep_at = read_pass(POSE_IN(msg), p).sweep_at;
+        msg->sweep = rm_get_le16(&p[sweep_at]);
     }
     for (;;) {
         if (!p) node->ik_sweeps++;
@@ -221,7 +329,7 @@ static RM_NOINLINE void ik_forward(rm_node_t *node, const uint8_t *p)
             return;
         }
         if (p) { /* the tip: the backward pass starts with the measured error */
-            send_suffix(node, err_q24, done, rm_get_le16(&p[RM_MSG_IK_PREFIX_SWEEP_AT]));
+            send_suffix(node, err_q24, done, rm_get_le16(&p[sweep_at]));
             return;
         }
         if (!base_decide(node, err_q24, done)) return;
@@ -232,10 +340,10 @@ static RM_NOINLINE void on_suffix(rm_node_t *node, const uint8_t *p)
 {
     rm_ik_suffix_msg_t s;
     if (!node->ik_ready) return;
-    pass_in(POSE_IN(&s), p, RM_MSG_IK_SUFFIX_COUNT_AT);
-    s.error_q24 = rm_get_le32(&p[RM_MSG_IK_SUFFIX_ERROR_AT]);
-    s.sweep = (uint16_t)rm_get_le16(&p[RM_MSG_IK_SUFFIX_SWEEP_AT]);
-    s.done = (uint8_t)(p[RM_MSG_IK_SUFFIX_FLAGS_AT] & 1u);
+    pass_form_t f = read_pass(POSE_IN(&s), p);
+    s.error_q24 = rm_get_le32(&p[f.error_at]);
+    s.sweep = (uint16_t)rm_get_le16(&p[f.sweep_at]);
+    s.done = (uint8_t)(p[f.flags_at] & 1u);
     if (rm_ik_on_suffix(ik_of(node), &s) != RM_OK) return;
     if (node->index != 0u) {
         send_suffix(node, s.error_q24, s.done, s.sweep);
@@ -253,8 +361,8 @@ void node_ik_pending(rm_node_t *node, const uint8_t *p)
 {
     uint8_t what = node->ik_pending;
     node->ik_pending = 0;
-    if (what == RM_MSG_IK_PREFIX) ik_forward(node, p);
-    if (what == RM_MSG_IK_SUFFIX) on_suffix(node, p);
+    if (what == RM_MSG_IK_PREFIX || what == RM_MSG_IK_PREFIX_PLANAR) ik_forward(node, p);
+    if (what == RM_MSG_IK_SUFFIX || what == RM_MSG_IK_SUFFIX_PLANAR) on_suffix(node, p);
     if (what == IK_SWEEP || node->ik_pending == IK_SWEEP) {
         node->ik_pending = 0;
         ik_forward(node, 0);

@@ -171,6 +171,8 @@ RM_NOINLINE void node_on_payload(rm_node_t *node, uint8_t port, const uint8_t *p
         break;
     case RM_MSG_IK_PREFIX:
     case RM_MSG_IK_SUFFIX:
+    case RM_MSG_IK_PREFIX_PLANAR:
+    case RM_MSG_IK_SUFFIX_PLANAR:
         node->ik_pending = p[0];
         break;
     case RM_MSG_STATUS_REQUEST:

@@ -235,6 +235,8 @@ MESSAGES: dict[str, Message] = {
     "BOOT_BEGIN": Message(43, True, "tip", "bootloader"),
     "BOOT_DATA": Message(44, True, "tip", "bootloader"),
     "BOOT_RUN": Message(45, True, "tip", "bootloader"),
+    "IK_PREFIX_PLANAR": Message(28, False, "tip", "ik_forward"),
+    "IK_SUFFIX_PLANAR": Message(29, False, "base", "on_suffix"),
     "CALIB_STORE": Message(48, True, "tip", "on_request"),
     "CALIB_INFO_REQUEST": Message(49, True, "tip", "on_request"),
     "CALIB_INFO": Message(50, True, "base", "host"),

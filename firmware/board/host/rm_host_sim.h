@@ -24,6 +24,10 @@
 /* cffi:begin */
 typedef struct rm_host_sim rm_host_sim_t;
 
+/* IK message ids the per-node IK frame counters count (goal, prefix, suffix and the
+ * planar prefix and suffix: robomat.sim.engine.IK_MESSAGES). */
+#define RM_HOST_SIM_IK_IDS 5
+
 /* What rm_host_sim_run stopped for. */
 enum {
     RM_SIM_END = 0,    /* the next event lies after end_us */
@@ -37,7 +41,8 @@ enum {
 /*
  * A simulator over n nodes and their boards (kept by the caller), with n_wires wires
  * declared by rm_host_sim_wire. data_kind is the DATA frame kind (upper nibble of the
- * frame's second byte) and ik_ids the three IK message ids, for the per-node counters.
+ * frame's second byte) and ik_ids the RM_HOST_SIM_IK_IDS IK message ids, for the per-node
+ * counters.
  * NULL when out of memory.
  */
 rm_host_sim_t *rm_host_sim_new(rm_node_t *nodes, rm_host_board_t *boards, const uint8_t *running,

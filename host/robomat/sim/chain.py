@@ -74,7 +74,7 @@ from ..errors import InputError, LinkError
 from ..firmware import timing
 from ..hardware.beam import HOST, NODE_FAULTS, Beam, ChainFault
 from ..reference import ik
-from .engine import NO_EVENT, NativeEngine
+from .engine import IK_MESSAGES, NO_EVENT, NativeEngine
 from .links import LinkFaults, Wire, split_frames
 
 __all__ = ["HOST", "NODE_FAULTS", "Chain", "ChainFault", "SimClock", "SolveResult",
@@ -87,7 +87,7 @@ _TX_MAX = 512
 #: The transmit FIFO of the host's USB-UART adapter (an FT232R's is 256 bytes): what the
 #: host can have queued toward node 0 beyond the line rate (robomat sim --pty).
 HOST_TX_FIFO_BYTES = 256
-_IK_IDS = frozenset(P.layout(name).id for name in ("IK_GOAL", "IK_PREFIX", "IK_SUFFIX"))
+_IK_IDS = frozenset(P.layout(name).id for name in IK_MESSAGES)
 
 
 class SimTimeout(LinkError):

@@ -13,6 +13,9 @@ from typing import Any
 
 from .. import protocol as P
 
+#: The IK's messages on the wire (the per-node IK frame counters count these).
+IK_MESSAGES = ("IK_GOAL", "IK_PREFIX", "IK_SUFFIX", "IK_PREFIX_PLANAR", "IK_SUFFIX_PLANAR")
+
 __all__ = ["NO_EVENT", "NativeEngine"]
 
 #: "Never" for the C engine's 64-bit times.
@@ -30,8 +33,8 @@ class NativeEngine:
     #: some ticks (a plant coupled every 0.1 s) sets it, and the C engine runs the ticks
     #: between without returning to Python.
     on_tick_wake_us = 0
-    #: IK_GOAL / IK_PREFIX / IK_SUFFIX ids, for the per-node IK frame counters.
-    _IK_IDS = sorted(P.layout(name).id for name in ("IK_GOAL", "IK_PREFIX", "IK_SUFFIX"))
+    #: The IK messages' ids, for the per-node IK frame counters.
+    _IK_IDS = sorted(P.layout(name).id for name in IK_MESSAGES)
 
     def _native_eligible(self) -> bool:
         raise NotImplementedError
@@ -46,7 +49,7 @@ class NativeEngine:
         if not self._native_eligible():
             return None
         ffi, lib = self.ffi, self.lib
-        ik_ids = ffi.new("uint8_t[3]", self._IK_IDS)
+        ik_ids = ffi.new(f"uint8_t[{lib.RM_HOST_SIM_IK_IDS}]", self._IK_IDS)
         sim = lib.rm_host_sim_new(self.nodes, self.boards, self.running, self.n,
                                   len(self._wires), self.tick_us, P.DATA, ik_ids)
         if sim == ffi.NULL:
