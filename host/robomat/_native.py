@@ -27,7 +27,11 @@ from pathlib import Path
 from types import ModuleType
 
 from .errors import BuildError
-from .paths import CORE, FIRMWARE, TOOLS, build_dir, gen_dir
+from .paths import CORE, FIRMWARE, ROOT, TOOLS, build_dir, gen_dir
+
+#: Host-only C kernels (double precision, libm), each built as its own small cffi module by
+#: :func:`load_kernel`; never compiled into a firmware image.
+CSRC = ROOT / "host" / "csrc"
 
 #: The host "board": C shims that implement rm_hal_t with buffers the simulator reads and
 #: fills, so a simulated node runs without a Python callback per byte.
@@ -164,6 +168,48 @@ def _compile(name: str, out: Path, sources: list[Path], headers: list[Path], gen
         ffi.compile(tmpdir=str(out), verbose=False)
     except Exception as exc:  # distutils raises several unrelated types
         raise BuildError(f"building the host firmware library failed: {exc}") from exc
+
+
+def load_kernel(stem: str, sources: tuple[str, ...], headers: tuple[str, ...],
+                extra_flags: tuple[str, ...] = ()) -> ModuleType:
+    """Compile (if needed) and import the host-only kernel ``stem`` of :data:`CSRC` as its
+    own cffi module (``.ffi``, ``.lib``): its ``sources`` with the project's strict flags
+    (plus ``extra_flags``), linked with libm, the Python-visible API declared between
+    ``/* cffi:begin */`` and ``/* cffi:end */`` in its ``headers``. Like :func:`load`, it
+    is built into ``build/host/<name>/`` under a name that carries a digest of the sources
+    and flags, so a changed source is rebuilt and a stale library never loads."""
+    source_paths = [CSRC / s for s in sources]
+    header_paths = [CSRC / h for h in headers]
+    flags = BASE_CFLAGS + list(extra_flags) + (SANITIZE_FLAGS if sanitizing() else [])
+    tag = _tag(source_paths + header_paths, flags)
+    name = f"_robomat_{stem}_{'asan' if sanitizing() else 'plain'}_{tag}"
+    return build_and_import(name, lambda out: _compile_kernel(name, out, source_paths,
+                                                              header_paths, flags))
+
+
+def _compile_kernel(name: str, out: Path, sources: list[Path], headers: list[Path],
+                    flags: list[str]) -> None:
+    """A kernel with the project's strict flags; cffi's wrapper with its defaults."""
+    from cffi import FFI
+
+    objects = []
+    for source in sources:
+        obj = out / f"{source.stem}.o"
+        cmd = ["gcc", *flags, "-fPIC", f"-I{CSRC}", "-c", str(source), "-o", str(obj)]
+        result = subprocess.run(cmd, capture_output=True, text=True)
+        if result.returncode != 0:
+            raise BuildError(f"compiling {source.name} failed:\n{result.stderr}")
+        objects.append(str(obj))
+    ffi = FFI()
+    ffi.cdef(_cdef(headers))
+    sanitize = SANITIZE_FLAGS if sanitizing() else []
+    ffi.set_source(name, "".join(f'#include "{h.name}"\n' for h in headers),
+                   include_dirs=[str(CSRC)], extra_objects=objects, libraries=["m"],
+                   extra_compile_args=sanitize, extra_link_args=sanitize)
+    try:
+        ffi.compile(tmpdir=str(out), verbose=False)
+    except Exception as exc:  # distutils raises several unrelated types
+        raise BuildError(f"building the host kernel {name} failed: {exc}") from exc
 
 
 def sanitizer_env() -> dict[str, str]:

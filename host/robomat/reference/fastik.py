@@ -32,13 +32,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .._native import BASE_CFLAGS, SANITIZE_FLAGS, _cdef, _tag, build_and_import, sanitizing
-from ..errors import BuildError
-from ..paths import ROOT
+from .._native import load_kernel
 from .kinematics import FloatArray
 
-#: The host-only C of this module (never compiled into the M0 image).
-CSRC = ROOT / "host" / "csrc"
+#: The host-only C of this module (in robomat._native.CSRC, never compiled into the M0
+#: image).
 SOURCES = ("rm_fastik.c",)
 HEADERS = ("rm_fastik.h",)
 
@@ -53,39 +51,7 @@ INITIAL_DAMPING = 0.05
 @cache
 def load() -> ModuleType:
     """Compile (if needed) and import the kernel's cffi module (``.ffi``, ``.lib``)."""
-    sources = [CSRC / s for s in SOURCES]
-    headers = [CSRC / h for h in HEADERS]
-    flags = BASE_CFLAGS + (SANITIZE_FLAGS if sanitizing() else [])
-    tag = _tag(sources + headers, flags)
-    name = f"_robomat_fastik_{'asan' if sanitizing() else 'plain'}_{tag}"
-    return build_and_import(name, lambda out: _compile(name, out, sources, headers, flags))
-
-
-def _compile(name: str, out: Any, sources: list[Any], headers: list[Any],
-             flags: list[str]) -> None:
-    """The kernel with the project's strict flags; cffi's wrapper with its defaults."""
-    import subprocess
-
-    from cffi import FFI
-
-    objects = []
-    for source in sources:
-        obj = out / f"{source.stem}.o"
-        cmd = ["gcc", *flags, "-fPIC", f"-I{CSRC}", "-c", str(source), "-o", str(obj)]
-        result = subprocess.run(cmd, capture_output=True, text=True)
-        if result.returncode != 0:
-            raise BuildError(f"compiling {source.name} failed:\n{result.stderr}")
-        objects.append(str(obj))
-    ffi = FFI()
-    ffi.cdef(_cdef(headers))
-    sanitize = SANITIZE_FLAGS if sanitizing() else []
-    ffi.set_source(name, "".join(f'#include "{h.name}"\n' for h in headers),
-                   include_dirs=[str(CSRC)], extra_objects=objects, libraries=["m"],
-                   extra_compile_args=sanitize, extra_link_args=sanitize)
-    try:
-        ffi.compile(tmpdir=str(out), verbose=False)
-    except Exception as exc:  # distutils raises several unrelated types
-        raise BuildError(f"building the fast IK kernel failed: {exc}") from exc
+    return load_kernel("fastik", SOURCES, HEADERS)
 
 
 @cache
