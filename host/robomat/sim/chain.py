@@ -76,6 +76,7 @@ from ..hardware.beam import HOST, NODE_FAULTS, Beam, ChainFault
 from ..reference import ik
 from .engine import NO_EVENT, NativeEngine
 from .links import LinkFaults, Wire, split_frames
+from .plant import BoardIO
 
 __all__ = ["HOST", "NODE_FAULTS", "Chain", "ChainFault", "SimClock", "SolveResult",
            "SimTimeout", "solve"]
@@ -170,6 +171,8 @@ class _HostStream:
 
 class Chain(NativeEngine):
     """See the module docstring."""
+
+    _board_io: BoardIO | None = None
 
     def __init__(self, n: int, seed: int = 0, baud: int = 115200, latency_us: int = 50,
                  tick_us: int = 10_000,
@@ -540,6 +543,17 @@ class Chain(NativeEngine):
         if c.shape != (self.n,):
             raise InputError(f"need {self.n} ADC values, got shape {c.shape}")
         self._adc_view[:] = np.minimum(np.maximum(c, 0), 4095)
+
+    def board_io(self) -> BoardIO | None:
+        """The boards' duty, running flag and ADC fields as a :class:`BoardIO` for
+        :meth:`BeamPlant.couple` (one C call per coupling step), or None for a chain whose
+        :meth:`duties` and :meth:`set_adc_all` are not those fields (the image engine's)."""
+        cls = type(self)
+        if cls.duties is not Chain.duties or cls.set_adc_all is not Chain.set_adc_all:
+            return None
+        if self._board_io is None:
+            self._board_io = BoardIO(self._pwm_view, self._running_view, self._adc_view)
+        return self._board_io
 
     def duties(self) -> np.ndarray:
         """Heater PWM duty of every node as a fraction (0 for a stopped node: its board's

@@ -62,17 +62,28 @@ whose share ``c_i`` of the element (its thermal coupling, 1 when glued in) is wh
 **Sensor failures** (injected, for the heater's plausibility checks): contact loss (the
 coupling ramps linearly from 1 to ``final_coupling`` over ``ramp_s``) and a frozen ADC
 (from ``at_s`` on, the code read then, with no noise). Neither touches the noise stream.
+
+**The C path**. :meth:`BeamPlant.step`, :meth:`BeamPlant.adc_counts` (without injected sensor
+failures) and the fused coupling step :meth:`BeamPlant.couple` run ``host/csrc/rm_plant.c``
+when that kernel builds (``native=False``, or a build that fails, keeps the numpy code,
+which stays the reference): the same operations in the same order, on the plant's own
+arrays in place, differing only where libm's ``exp``/``tanh``/``atanh`` differ from
+numpy's in the last bit (tests/test_plant_c.py; docs/sim.md has the run-level comparison).
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from functools import cache
+from types import ModuleType
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from .._native import load_kernel
 from ..errors import InputError
 from ..reference import kinematics as kin
 from ..reference import thermistor
@@ -84,6 +95,26 @@ KELVIN = thermistor.KELVIN
 DUTY_Q15_ONE = 32768
 _TANH_MAX = 1.0 - 1e-12
 _TINY_PA = 1e-300
+#: ADC noise is drawn for this many readings at once (one row per reading, in order: the
+#: generator's stream is the same as one draw per reading).
+NOISE_BLOCK_READINGS = 256
+#: The C mirror of the step and the reading (host/csrc, built by robomat._native).
+KERNEL_SOURCES = ("rm_plant.c",)
+KERNEL_HEADERS = ("rm_plant.h",)
+#: A fused multiply-add would round differently from numpy's separate operations.
+KERNEL_FLAGS = ("-ffp-contract=off",)
+
+
+@cache
+def kernel() -> ModuleType | None:
+    """The cffi module of ``host/csrc/rm_plant.c``, or None (with one warning) where it does
+    not build: the plant then runs its numpy code."""
+    try:
+        return load_kernel("plant", KERNEL_SOURCES, KERNEL_HEADERS, KERNEL_FLAGS)
+    except Exception as exc:  # no compiler, no cffi backend: the numpy code still works
+        warnings.warn(f"host/csrc/rm_plant.c unavailable, the plant runs on numpy: "
+                      f"{type(exc).__name__}: {exc}", RuntimeWarning, stacklevel=2)
+        return None
 
 
 @dataclass(frozen=True)
@@ -278,6 +309,90 @@ class _Cache:
     dt_s: float = -1.0
     thermal_decay: FloatArray = field(default_factory=lambda: np.zeros(0))
     ambient_w: FloatArray | None = None  # G_ambient T_ambient, the same every step
+    relax_offset: float = 0.0  # p ln E_ref + ln(dt / tau_hot) of the relaxation rate
+
+
+@dataclass(frozen=True)
+class BoardIO:
+    """Where n boards keep their heater duty (int16 Q15), running flag (uint8) and ADC
+    code (uint16): each as a strided numpy view of that field in every board (e.g.
+    ``Chain``'s views into its cffi board array), read and written by :meth:`BeamPlant.couple`
+    without a copy. The views keep the memory they point into alive."""
+
+    pwm_q15: NDArray[np.int16]
+    running: NDArray[np.uint8]
+    adc_counts: NDArray[np.uint16]
+
+    def __post_init__(self) -> None:
+        for name, dtype in (("pwm_q15", np.int16), ("running", np.uint8),
+                            ("adc_counts", np.uint16)):
+            view = getattr(self, name)
+            if view.dtype != dtype or view.ndim != 1:
+                raise InputError(f"BoardIO.{name} must be a 1-D {np.dtype(dtype)} view, got "
+                                 f"{view.ndim}-D {view.dtype}")
+        if not self.pwm_q15.shape == self.running.shape == self.adc_counts.shape:
+            raise InputError(f"BoardIO views of different lengths: {self.pwm_q15.shape}, "
+                             f"{self.running.shape}, {self.adc_counts.shape}")
+        if not self.adc_counts.flags.writeable:
+            raise InputError("BoardIO.adc_counts must be writeable")
+
+    @staticmethod
+    def _address(view: NDArray[Any]) -> tuple[int, int]:
+        return int(view.__array_interface__["data"][0]), int(view.strides[0])
+
+
+class _CPlant:
+    """The rm_plant_t of a plant's current arrays (rebuilt when one of them is replaced)."""
+
+    def __init__(self, mod: ModuleType, plant: BeamPlant, arrays: tuple[FloatArray, ...]) -> None:
+        ffi = mod.ffi
+        self.mod, self.arrays = mod, arrays
+        self.keep: list[Any] = []  # the cffi buffers the struct points into
+        s = ffi.new("rm_plant_t *")
+        self.struct = s
+        names = ("temp_c", "temp_eff_c", "kappa_per_m", "e_p_pa", "frozen_per_m", "power_w",
+                 "thermal_decay", "ambient_w", "g_total_w_per_k", "mid_c", "gain_pos",
+                 "gain_neg")
+        for name, array in zip(names, arrays, strict=True):
+            if array.dtype != np.float64 or not array.flags.c_contiguous \
+                    or array.shape != (plant.n,):
+                raise AssertionError(f"plant array {name} is not {plant.n} contiguous doubles")
+            buf = ffi.from_buffer("double[]", array, require_writable=name in names[:6])
+            self.keep.append(buf)
+            setattr(s, name, buf)
+        p = plant.params
+        ntc = _ntc()
+        s.n = plant.n
+        s.rib_conductance_w_per_k = p.rib_conductance_w_per_k
+        s.ambient_c = p.ambient_c
+        s.crystallisation_lag_k = p.crystallisation_lag_k
+        s.sigmoid_scale_per_k = 0.5 * plant._inv_width
+        s.ln_e_span = plant._ln_e_span
+        s.ln_e_lo = plant._ln_e_lo
+        s.ln_e_ref = plant._ln_e_ref
+        s.e_c_pa = plant._e_c
+        s.bend_limit_per_m = p.bend_limit_per_m
+        s.inv_bend_limit_m = 1.0 / p.bend_limit_per_m
+        s.tanh_max = _TANH_MAX
+        s.tiny_pa = _TINY_PA
+        s.relax_exponent = p.relax_exponent
+        s.full_power_w = p.full_power_w
+        s.kelvin = KELVIN
+        s.inv_t25_per_k = 1.0 / (ntc.t25_c + KELVIN)
+        s.beta_k = ntc.beta_k
+        s.r25_ohm = ntc.r25_ohm
+        s.pullup_ohm = ntc.pullup_ohm
+        s.adc_full_scale = float(ntc.full_scale)
+        self.boards: tuple[BoardIO, Any] | None = None
+
+    def boards_struct(self, io: BoardIO) -> Any:
+        if self.boards is None or self.boards[0] is not io:
+            b = self.mod.ffi.new("rm_plant_boards_t *")
+            b.pwm_addr, b.pwm_stride = BoardIO._address(io.pwm_q15)
+            b.running_addr, b.running_stride = BoardIO._address(io.running)
+            b.adc_addr, b.adc_stride = BoardIO._address(io.adc_counts)
+            self.boards = (io, b)
+        return self.boards[1]
 
 
 class BeamPlant:
@@ -285,11 +400,12 @@ class BeamPlant:
 
     ``seed`` fixes the manufacturing variation and the ADC noise (separate streams, so
     the number of ADC reads does not change the build). ``twist_rad`` is the fixed twist
-    of each element set by the build (planar tabletop beam: zeros).
+    of each element set by the build (planar tabletop beam: zeros). ``native=False`` keeps
+    the numpy reference for every step and reading (see the module docstring).
     """
 
     def __init__(self, n: int, seed: int = 0, params: PlantParams | None = None,
-                 twist_rad: ArrayLike | None = None) -> None:
+                 twist_rad: ArrayLike | None = None, native: bool = True) -> None:
         if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
             raise InputError(f"n must be an integer >= 1 element, got {n!r}")
         self.n = int(n)
@@ -299,6 +415,11 @@ class BeamPlant:
         build_seq, adc_seq = np.random.SeedSequence(self.seed).spawn(2)
         self.build = Manufacturing.draw(self.n, p, np.random.default_rng(build_seq))
         self._adc_rng = np.random.default_rng(adc_seq)
+        self._noise_block = np.zeros((0, self.n))
+        self._noise_row = 0
+        #: Run the C mirror of step and adc_counts (host/csrc/rm_plant.c) where it builds.
+        self.native = bool(native)
+        self._c: _CPlant | None = None
         if twist_rad is None:
             self.twist_rad = np.zeros(self.n)
         else:
@@ -455,14 +576,41 @@ class BeamPlant:
         amb = self.params.ambient_c
         return amb + self.sensor_coupling() * (self._temp_c - amb)
 
+    def _adc_noise(self) -> FloatArray | None:
+        """The ADC noise of the next reading [counts] (n draws; None without noise), for
+        every path that reads: one row of a block of NOISE_BLOCK_READINGS readings drawn
+        at once, in the order one draw per reading would consume the stream."""
+        sigma = self.params.adc_noise_counts
+        if not sigma > 0.0:
+            return None
+        row = self._noise_row
+        if row >= self._noise_block.shape[0]:
+            self._noise_block = self._adc_rng.normal(0.0, sigma, (NOISE_BLOCK_READINGS, self.n))
+            row = 0
+        self._noise_row = row + 1
+        return self._noise_block[row]
+
+    def _sensors_faulty(self) -> bool:
+        return bool(self._contact_loss or self._freeze_at_s)
+
     def adc_counts(self) -> NDArray[np.int64]:
         """One noisy 12-bit reading of each element's NTC divider (codes 0..4095)."""
+        c = None if self._sensors_faulty() else self._c_plant()
+        if c is not None:
+            ffi = c.mod.ffi
+            noise = self._adc_noise()
+            counts = np.empty(self.n, dtype=np.int64)
+            c.mod.lib.rm_plant_adc_counts(
+                c.struct, ffi.NULL if noise is None else ffi.from_buffer("double[]", noise),
+                ffi.from_buffer("int64_t[]", counts))
+            return counts
         full = _ntc().full_scale
         sensed = self._temp_c if not self._contact_loss else self.sensor_temperatures_c
         analog = adc_ratio_from_temperature(sensed)
         analog *= full
-        if self.params.adc_noise_counts > 0.0:
-            analog += self._adc_rng.normal(0.0, self.params.adc_noise_counts, self.n)
+        noise = self._adc_noise()
+        if noise is not None:
+            analog += noise
         # minimum/maximum: np.clip's Python wrapper costs more than the 100 values do; in
         # place, as the operations above (the same ones, in the same order)
         np.floor(analog, out=analog)
@@ -483,20 +631,18 @@ class BeamPlant:
         integer array is Q1.15, 0..32768 (32768 = 100 %). Power = duty * V^2 / R.
         Tensions [N] default to the hanging weights (:meth:`hang_weights`).
         """
-        if not (dt_s > 0.0 and math.isfinite(dt_s)):
-            raise InputError(f"dt_s must be finite and > 0 s, got {dt_s}")
+        f_pos, f_neg = self._step_inputs(dt_s, tension_pos_n, tension_neg_n)
         fraction = self._duty_fraction(duty)
-        f_pos = self.tension_pos_n if tension_pos_n is None else float(tension_pos_n)
-        f_neg = self.tension_neg_n if tension_neg_n is None else float(tension_neg_n)
-        if not (f_pos >= 0.0 and f_neg >= 0.0 and math.isfinite(f_pos + f_neg)):
-            raise InputError(f"tendon tensions must be finite and >= 0 N, got {f_pos} and "
-                             f"{f_neg}")
         p = self.params
-        power = fraction * p.full_power_w
         cache = self._cache
-        if cache.dt_s != dt_s:
-            cache.dt_s = dt_s
-            cache.thermal_decay = np.exp(-dt_s * self._g_total / self._heat_capacity)
+        c = self._c_plant()
+        if c is not None:
+            np.multiply(fraction, p.full_power_w, out=self._power_w)
+            c.mod.lib.rm_plant_step(c.struct, f_pos - f_neg, cache.relax_offset)
+            self.energy_j += float(self._power_w.sum()) * dt_s
+            self.time_s += dt_s
+            return
+        power = fraction * p.full_power_w
         # Thermal: exponential step with the neighbours frozen (convex: stable for any dt).
         temp = self._temp_c
         nb = self._nb
@@ -540,6 +686,78 @@ class BeamPlant:
         self._power_w = power
         self.energy_j += float(power.sum()) * dt_s
         self.time_s += dt_s
+
+    def couple(self, dt_s: float, boards: BoardIO, tension_pos_n: float | None = None,
+               tension_neg_n: float | None = None) -> bool:
+        """One coupling step in one C call: every board's duty (0 where it is not running:
+        ``Chain.duties``) as :meth:`step`'s duty, the step, then :meth:`adc_counts` into every
+        board's ADC (clamped to 0..4095: ``Chain.set_adc_all``). False, having done
+        nothing, where that path does not apply (no kernel, ``native=False``, sensor
+        failures injected): the caller then steps and reads through the arrays."""
+        if self._sensors_faulty() or boards.pwm_q15.shape != (self.n,):
+            return False
+        f_pos, f_neg = self._step_inputs(dt_s, tension_pos_n, tension_neg_n)
+        c = self._c_plant()
+        if c is None:
+            return False
+        noise = self._adc_noise()
+        ffi, lib = c.mod.ffi, c.mod.lib
+        noise_ptr = ffi.NULL if noise is None else ffi.from_buffer("double[]", noise)
+        err = lib.rm_plant_couple(c.struct, c.boards_struct(boards), f_pos - f_neg,
+                                  self._cache.relax_offset, noise_ptr)
+        if err != lib.RM_PLANT_OK:
+            duty = np.where(boards.running != 0, boards.pwm_q15, 0)
+            raise InputError(f"duty fraction must be within 0..1, got "
+                             f"{duty.min() / DUTY_Q15_ONE}..{duty.max() / DUTY_Q15_ONE}")
+        self.energy_j += float(self._power_w.sum()) * dt_s
+        self.time_s += dt_s
+        return True
+
+    def _step_inputs(self, dt_s: float, tension_pos_n: float | None,
+                     tension_neg_n: float | None) -> tuple[float, float]:
+        """Check dt and the tensions (defaults: the hanging weights), and make the per-dt
+        constants current; (F_pos, F_neg) [N]."""
+        if not (dt_s > 0.0 and math.isfinite(dt_s)):
+            raise InputError(f"dt_s must be finite and > 0 s, got {dt_s}")
+        f_pos = self.tension_pos_n if tension_pos_n is None else float(tension_pos_n)
+        f_neg = self.tension_neg_n if tension_neg_n is None else float(tension_neg_n)
+        if not (f_pos >= 0.0 and f_neg >= 0.0 and math.isfinite(f_pos + f_neg)):
+            raise InputError(f"tendon tensions must be finite and >= 0 N, got {f_pos} and "
+                             f"{f_neg}")
+        cache = self._cache
+        if cache.dt_s != dt_s:
+            p = self.params
+            cache.dt_s = dt_s
+            cache.thermal_decay = np.exp(-dt_s * self._g_total / self._heat_capacity)
+            cache.relax_offset = (p.relax_exponent * self._ln_e_ref
+                                  + math.log(dt_s / p.relax_tau_hot_s))
+        if cache.ambient_w is None:
+            cache.ambient_w = self._g_ambient * self.params.ambient_c
+        return f_pos, f_neg
+
+    def _c_plant(self) -> _CPlant | None:
+        """The kernel's view of the current arrays, or None for the numpy code (rebuilt when
+        an array was replaced: set_state, a new dt's decay factors)."""
+        if not self.native:
+            return None
+        c = self._c
+        if c is not None:
+            a = c.arrays
+            if (a[0] is self._temp_c and a[1] is self._temp_eff_c and a[2] is self._kappa
+                    and a[3] is self._e_p and a[4] is self._frozen and a[5] is self._power_w
+                    and a[6] is self._cache.thermal_decay):
+                return c
+        mod = kernel()
+        if mod is None:
+            self.native = False
+            return None
+        if self._cache.ambient_w is None or self._cache.thermal_decay.shape != (self.n,):
+            return None  # no step yet: adc_counts before the first step reads through numpy
+        arrays = (self._temp_c, self._temp_eff_c, self._kappa, self._e_p, self._frozen,
+                  self._power_w, self._cache.thermal_decay, self._cache.ambient_w,
+                  self._g_total, self._mid_c, self._gain_pos, self._gain_neg)
+        self._c = _CPlant(mod, self, arrays)
+        return self._c
 
     def _ln_modulus(self, temp_c: FloatArray) -> FloatArray:
         # The sigmoid 1 / (1 + exp(x)) as 0.5 - 0.5 tanh(x / 2): one call fewer per step.

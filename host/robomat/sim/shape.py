@@ -316,8 +316,13 @@ class BeamSim:
         pos = max(0.0, self.tendons.positive.step_tension_n(dt))  # type: ignore[attr-defined]
         neg = max(0.0, self.tendons.negative.step_tension_n(dt))  # type: ignore[attr-defined]
         self._tensions = (pos, neg)
-        self.plant.step(dt, chain.duties(), pos, neg)
-        chain.set_adc_all(self.plant.adc_counts())
+        # One C call reads the boards' duties, steps the plant and writes the ADC codes;
+        # where it does not apply (the image chain's chips, injected sensor failures) the
+        # same step through duties() and set_adc_all().
+        boards = chain.board_io()
+        if boards is None or not self.plant.couple(dt, boards, pos, neg):
+            self.plant.step(dt, chain.duties(), pos, neg)
+            chain.set_adc_all(self.plant.adc_counts())
         if self.plant.time_s >= self._next_sample_s:
             self._next_sample_s += 5.0
             self.history_t_s.append(self.plant.time_s)
