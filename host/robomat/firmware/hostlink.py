@@ -112,12 +112,15 @@ class HostLink:
         """When the oldest unacked frame (or the SYN) times out, on ``clock_us``'s scale,
         or None when no timer is armed. The C deadline is 32-bit, so it is placed within
         2^31 us of now (the simulator's clock runs past 2^32 us in a long run)."""
+        return self._deadline_near(self.clock_us())
+
+    def _deadline_near(self, now_us: int) -> int | None:
+        """deadline_us placed within 2^31 us of ``now_us`` (rm_link_poll's wrapping compare)."""
         raw = self._c.raw
         if not raw.flags & self._lib.RM_LINK_TIMER:
             return None
-        now = self.clock_us()
-        ahead = (int(raw.deadline_us) - now) & 0xFFFFFFFF
-        return now + (ahead - (1 << 32) if ahead >= 1 << 31 else ahead)
+        ahead = (int(raw.deadline_us) - now_us) & 0xFFFFFFFF
+        return now_us + (ahead - (1 << 32) if ahead >= 1 << 31 else ahead)
 
     def can_send(self, length: int = 1) -> bool:
         """Whether :meth:`send` takes a ``length``-byte payload now (window and ring)."""
@@ -189,6 +192,28 @@ class HostLink:
         self.feed(data, now)
         self._c.poll(now)
         self._flush()
+
+    def poll_due_us(self, now_us: int | None = None) -> int | None:
+        """When :meth:`poll` next has something to do, on ``clock_us``'s scale (``now_us``
+        defaults to it): now while bytes wait on the stream (or the stream cannot say), a
+        received payload waits for :meth:`recv`, an ACK or NAK is due, or the link is not
+        opening yet (no SYN out); else the retransmission deadline, or None with no timer
+        armed. Those are the only things ``rm_link_poll`` acts on, so a poll before this time
+        changes nothing (a simulator skips it)."""
+        now = self.clock_us() if now_us is None else now_us
+        flags = self._c.raw.flags
+        lib = self._lib
+        waiting = getattr(self.stream, "in_waiting", None)
+        if (waiting is None or waiting or self._rx or flags & lib.RM_LINK_ACK_DUE
+                or not flags & (lib.RM_LINK_SYNCED | lib.RM_LINK_SYN_SENT)):
+            return now
+        return self._deadline_near(now)
+
+    def needs_poll(self, now_us: int | None = None) -> bool:
+        """Whether :meth:`poll` would do anything at ``now_us`` (see :meth:`poll_due_us`)."""
+        now = self.clock_us() if now_us is None else now_us
+        due = self.poll_due_us(now)
+        return due is not None and due <= now
 
     def recv(self) -> bytes | None:
         """The next received payload (in order, exactly once), or None."""

@@ -402,7 +402,11 @@ class Chain(NativeEngine):
         self._next_tick = now + self.tick_us
 
     def _after_tick(self) -> None:
-        self._pump_host()
+        # The host client's poll only when it has something to do (HostLink.poll_due_us):
+        # skipping the others changes nothing, and they were most coupling ticks' Python.
+        beam = self.beam
+        if beam is not None and beam.link.needs_poll(self.now_us):
+            beam.poll()
         if self.on_tick is not None and self.now_us >= self.on_tick_wake_us:
             self.on_tick(self)
 

@@ -75,17 +75,15 @@ class NativeEngine:
 
     def _wake_us(self) -> int:
         """The first tick after which Python must run: on_tick's, and the host client's
-        (its poll does nothing before its retransmission deadline unless bytes wait)."""
+        (``HostLink.poll_due_us``: its poll does nothing before then)."""
         wake = NO_EVENT
         if self.on_tick is not None:
             wake = max(0, int(self.on_tick_wake_us))
         beam = self.beam
         if beam is not None:
-            link = beam.link
-            if self.host_stream.in_waiting or not (link.synced or link.syn_sent):
-                return 0
-            if link.deadline_us is not None:
-                wake = min(wake, max(0, int(link.deadline_us)))
+            due = beam.link.poll_due_us(self.now_us)
+            if due is not None:
+                wake = min(wake, max(0, int(due)))
         return wake
 
     def _native_run(self, end_us: int, single: bool,
