@@ -46,7 +46,7 @@ import tty
 from collections.abc import Iterable
 from dataclasses import dataclass
 from types import TracebackType
-from typing import Protocol
+from typing import Any, Protocol
 
 from ..hardware.dynamixel import (
     BROADCAST_ID,
@@ -201,6 +201,9 @@ class Rx64Model:
         self.lost = False
         self.speed_ticks_s = 0.0
         self.stalled = False
+        # step's inputs and result when the last step changed none of them (at rest)
+        self._rest: tuple[Any, ...] | None = None
+        self._rest_present: tuple[int, int, int, int] | None = None
         self._update_present()
 
     def _power_on(self, servo_id: int, baud_register: int) -> None:
@@ -297,9 +300,38 @@ class Rx64Model:
 
     def step(self, dt_s: float) -> tuple[int, int, int, int] | None:
         """Advance the motor by ``dt_s`` seconds of simulated time; return the present
-        values it leaves in the table (as :meth:`_update_present`), None for no step."""
+        values it leaves in the table (as :meth:`_update_present`), None for no step.
+
+        A step whose inputs (position, every register, the tendon, the conditions, dt)
+        are those of the last step, which changed none of them, returns that step's
+        present values at once: it would compute the same numbers (tests/test_servo*)."""
         if dt_s <= 0:
             return None
+        before = self._rest_key(dt_s)
+        if before is not None and before == self._rest:
+            # At rest with the inputs of the last step, which changed nothing: this one
+            # would compute the same numbers again (speed 0, the same table).
+            return self._rest_present
+        present = self._step(dt_s)
+        after = self._rest_key(dt_s)
+        self._rest, self._rest_present = (after, present) if after == before else (None, None)
+        return present
+
+    def _rest_key(self, dt_s: float) -> tuple[Any, ...] | None:
+        """Everything :meth:`_step` reads, or None when that cannot be said (a tendon model
+        other than :class:`TendonSpring`, whose state this does not know)."""
+        spring = self.spring
+        if spring is None:
+            load = None
+        elif type(spring) is TendonSpring:
+            load = (spring.slack_position_ticks, spring.stiffness_load_per_tick,
+                    spring.pull_sign)
+        else:
+            return None
+        return (dt_s, self.position_ticks, bytes(self.table), self._overload, load,
+                self.voltage_v, self.temperature_c, self.friction_load_raw)
+
+    def _step(self, dt_s: float) -> tuple[int, int, int, int]:
         t = self.table
         torque_on = bool(t[_TORQUE_ENABLE])
         max_torque = t[_MAX_TORQUE] | (t[_MAX_TORQUE + 1] << 8)
