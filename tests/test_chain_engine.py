@@ -102,3 +102,36 @@ def test_idle_chains_agree(n):
         runs.append((chain.digest(), chain.wire_stats(), chain.unconnected_bytes))
     assert runs[0] == runs[1]
     assert runs[0][2] > 0              # the tip's tip port talks to nothing
+
+
+def test_host_polls_skipped_when_nothing_is_due_change_nothing(monkeypatch):
+    # After a tick the chain polls its host client only when HostLink.needs_poll says a
+    # poll would act, and the C engine wakes for the client only at poll_due_us. A run
+    # that polls at every tick on both engines must be the same run, byte for byte.
+    from robomat.firmware import HostLink
+    from robomat.hardware.beam import Beam
+
+    polls = [0]
+    real_poll = Beam.poll
+
+    def counted(self: Beam) -> None:
+        polls[0] += 1
+        real_poll(self)
+
+    monkeypatch.setattr(Beam, "poll", counted)
+    runs = {}
+    for mode in ("skip", "every tick"):
+        if mode == "every tick":
+            monkeypatch.setattr(HostLink, "needs_poll", lambda self, now_us=None: True)
+            monkeypatch.setattr(HostLink, "poll_due_us",
+                                lambda self, now_us=None: self.clock_us())
+        for native in (True, False):
+            polls[0] = 0
+            runs[mode, native] = (scenario(native), polls[0])
+    for native in (True, False):
+        skip, every = runs["skip", native], runs["every tick", native]
+        assert skip[0] == every[0]
+        # every tick of the ~18 s run (10 ms ticks) polled, or about one in nine of them
+        assert every[1] > 1500 and skip[1] < every[1] / 4
+    assert runs["skip", True][0] == runs["skip", False][0]
+

@@ -171,6 +171,30 @@ def test_handshake_state_and_deadline_read_the_c_link() -> None:
     assert link.deadline_us is not None and 0 < link.deadline_us - clock[0] <= P.RTO_INIT_US
 
 
+def test_poll_due_follows_what_rm_link_poll_acts_on() -> None:
+    """What a simulator reads to skip the host's polls that would do nothing."""
+    clock = [(1 << 32) + 7_000]  # past the C link's 32-bit clock
+    stream = Wire()
+    link = HostLink(stream, clock_us=lambda: clock[0])
+    assert link.poll_due_us() == clock[0] and link.needs_poll()   # not opened yet: SYN due
+    link.poll()
+    syn_at = clock[0]
+    assert link.poll_due_us() == syn_at + P.RTO_INIT_US            # the SYN's timer
+    clock[0] += P.RTO_INIT_US - 1
+    assert not link.needs_poll()
+    clock[0] += 1
+    assert link.needs_poll()                                       # the SYN times out
+    link.poll()
+    assert link.stats["timeouts"] == 1 and not link.needs_poll()
+    syn = stream.frames()[-1]
+    stream.incoming = P.encode_frame(b"", syn.seq, P.ACK)
+    assert link.needs_poll()                                       # bytes wait
+    link.poll()
+    assert link.synced and link.poll_due_us() is None              # nothing armed
+    link.send(b"\x01")
+    assert link.poll_due_us() == clock[0] + link.rto_us and not link.needs_poll()
+
+
 # ------------------------------------------------------------------ production's link
 
 

@@ -225,3 +225,49 @@ def test_step_tension_equals_step_then_read() -> None:
         assert fast.time_s == slow.time_s
     assert max(tensions) > 5.0 and tensions[-1] < max(tensions)
     assert fast.step_tension_n(0.0) == slow.read().tension_n   # no step: a plain poll
+
+
+def test_a_step_at_rest_returns_the_last_present_values_exactly() -> None:
+    # Rx64Model.step skips its arithmetic when the inputs are those of the last step,
+    # which changed nothing; a twin that always computes must see the same servo, number
+    # for number, through moves, rests, register writes, a new spring, an alarm and a new dt.
+    def make() -> Rx64Model:
+        return Rx64Model(1, position_ticks=512.0, spring=TendonSpring(512.0, 6.0, 1))
+
+    fast, slow = make(), make()
+    computed = []
+    real_step = fast._step
+
+    def counting(dt_s: float) -> tuple[int, int, int, int]:
+        computed.append(dt_s)
+        return real_step(dt_s)
+
+    fast._step = counting  # type: ignore[method-assign]
+    script = {0: (Rx64.TORQUE_ENABLE, b"\x01"), 40: (Rx64.GOAL_POSITION, bytes([0x60, 2])),
+              160: (Rx64.TORQUE_LIMIT, bytes([200, 0])), 260: (Rx64.GOAL_POSITION, b"\x00\x02"),
+              330: (Rx64.MOVING_SPEED, bytes([50, 0]))}
+    seen = []
+    for k in range(420):
+        if k in script:
+            for m in (fast, slow):
+                assert m.write(*script[k]) == 0
+        if k == 200:
+            for m in (fast, slow):
+                m.spring = TendonSpring(512.0, 9.0, 1)   # the elements stiffened
+        if k == 300:
+            for m in (fast, slow):
+                m.temperature_c = 90                     # overheating: the alarm shuts down
+        dt = 0.05 if 350 <= k < 380 else 0.1
+        slow._rest = None                                 # the twin always computes
+        got, want = fast.step(dt), slow.step(dt)
+        assert got == want, k
+        assert (fast.position_ticks, fast.speed_ticks_s, fast.stalled, fast._overload,
+                bytes(fast.table)) == (slow.position_ticks, slow.speed_ticks_s, slow.stalled,
+                                       slow._overload, bytes(slow.table)), k
+        assert fast.present() == slow.present()
+        seen.append(got)
+    assert len({s[0] for s in seen}) >= 4          # it moved, to several positions
+    # and rested: of 420 steps only those that saw a change (9 of them) and the ones that
+    # found the servo at rest after it were computed
+    assert 18 <= len(computed) <= 40
+    assert slow.table[Rx64.TORQUE_ENABLE] == 0     # the alarm ran its course on both
