@@ -145,9 +145,21 @@ def build_and_import(name: str, compile_into: Callable[[Path], None]) -> ModuleT
 def _compile(name: str, out: Path, sources: list[Path], headers: list[Path], gen: Path,
              flags: list[str]) -> None:
     """Firmware C with the project's strict flags; cffi's own wrapper with its defaults."""
+    includes = [CORE, HOST_BOARD, gen]
+    preamble = "".join(f'#include "{h.name}"\n' for h in headers
+                       if h.suffix == ".h" and _CFFI_BLOCK.search(h.read_text()))
+    _build(name, out, sources, headers, includes, preamble, flags, [],
+           "the host firmware library")
+
+
+def _build(name: str, out: Path, sources: list[Path], headers: list[Path],
+           includes: list[Path], preamble: str, flags: list[str], libraries: list[str],
+           what: str) -> None:
+    """Compile ``sources`` into objects in ``out`` with ``flags``, then the cffi module
+    ``name`` over them: the declarations of the headers' cffi blocks, ``preamble`` as its
+    C source (cffi's wrapper is built with cffi's own defaults)."""
     from cffi import FFI
 
-    includes = [str(CORE), str(HOST_BOARD), str(gen)]
     objects = []
     for source in sources:
         obj = out / f"{source.parent.name}_{source.stem}.o"
@@ -159,15 +171,14 @@ def _compile(name: str, out: Path, sources: list[Path], headers: list[Path], gen
         objects.append(str(obj))
     ffi = FFI()
     ffi.cdef(_cdef(headers))
-    preamble = "".join(f'#include "{h.name}"\n' for h in headers
-                       if h.suffix == ".h" and _CFFI_BLOCK.search(h.read_text()))
     sanitize = SANITIZE_FLAGS if sanitizing() else []
-    ffi.set_source(name, preamble, include_dirs=includes, extra_objects=objects,
-                   extra_compile_args=sanitize, extra_link_args=sanitize)
+    ffi.set_source(name, preamble, include_dirs=[str(d) for d in includes],
+                   extra_objects=objects, libraries=libraries, extra_compile_args=sanitize,
+                   extra_link_args=sanitize)
     try:
         ffi.compile(tmpdir=str(out), verbose=False)
     except Exception as exc:  # distutils raises several unrelated types
-        raise BuildError(f"building the host firmware library failed: {exc}") from exc
+        raise BuildError(f"building {what} failed: {exc}") from exc
 
 
 def load_kernel(stem: str, sources: tuple[str, ...], headers: tuple[str, ...],
@@ -183,33 +194,10 @@ def load_kernel(stem: str, sources: tuple[str, ...], headers: tuple[str, ...],
     flags = BASE_CFLAGS + list(extra_flags) + (SANITIZE_FLAGS if sanitizing() else [])
     tag = _tag(source_paths + header_paths, flags)
     name = f"_robomat_{stem}_{'asan' if sanitizing() else 'plain'}_{tag}"
-    return build_and_import(name, lambda out: _compile_kernel(name, out, source_paths,
-                                                              header_paths, flags))
-
-
-def _compile_kernel(name: str, out: Path, sources: list[Path], headers: list[Path],
-                    flags: list[str]) -> None:
-    """A kernel with the project's strict flags; cffi's wrapper with its defaults."""
-    from cffi import FFI
-
-    objects = []
-    for source in sources:
-        obj = out / f"{source.stem}.o"
-        cmd = ["gcc", *flags, "-fPIC", f"-I{CSRC}", "-c", str(source), "-o", str(obj)]
-        result = subprocess.run(cmd, capture_output=True, text=True)
-        if result.returncode != 0:
-            raise BuildError(f"compiling {source.name} failed:\n{result.stderr}")
-        objects.append(str(obj))
-    ffi = FFI()
-    ffi.cdef(_cdef(headers))
-    sanitize = SANITIZE_FLAGS if sanitizing() else []
-    ffi.set_source(name, "".join(f'#include "{h.name}"\n' for h in headers),
-                   include_dirs=[str(CSRC)], extra_objects=objects, libraries=["m"],
-                   extra_compile_args=sanitize, extra_link_args=sanitize)
-    try:
-        ffi.compile(tmpdir=str(out), verbose=False)
-    except Exception as exc:  # distutils raises several unrelated types
-        raise BuildError(f"building the host kernel {name} failed: {exc}") from exc
+    preamble = "".join(f'#include "{h.name}"\n' for h in header_paths)
+    return build_and_import(name, lambda out: _build(name, out, source_paths, header_paths,
+                                                     [CSRC], preamble, flags, ["m"],
+                                                     f"the host kernel {stem}"))
 
 
 def sanitizer_env() -> dict[str, str]:
