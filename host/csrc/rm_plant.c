@@ -11,8 +11,14 @@
 #include <string.h>
 
 /* np.maximum / np.minimum of two numbers that are not NaN (none here is). */
-static double max_d(double a, double b) { return a > b ? a : b; }
-static double min_d(double a, double b) { return a < b ? a : b; }
+static double max_d(double a, double b)
+{
+    return a > b ? a : b;
+}
+static double min_d(double a, double b)
+{
+    return a < b ? a : b;
+}
 
 void rm_plant_step(const rm_plant_t *p, double tension_net_n, double relax_offset)
 {
@@ -47,11 +53,11 @@ void rm_plant_step(const rm_plant_t *p, double tension_net_n, double relax_offse
         if (e_p > p->e_p_pa[i]) {
             /* the new crystals form stress-free in the current shape */
             const double e_old = p->e_p_pa[i];
-            double unit = min_d(max_d(p->kappa_per_m[i] * p->inv_bend_limit_m, -p->tanh_max),
-                                p->tanh_max);
+            double unit =
+                min_d(max_d(p->kappa_per_m[i] * p->inv_bend_limit_m, -p->tanh_max), p->tanh_max);
             double raw_now = lim * atanh(unit);
-            p->frozen_per_m[i] = (e_old * p->frozen_per_m[i] + (e_p - e_old) * raw_now)
-                                 / max_d(e_p, p->tiny_pa);
+            p->frozen_per_m[i] =
+                (e_old * p->frozen_per_m[i] + (e_p - e_old) * raw_now) / max_d(e_p, p->tiny_pa);
         }
         p->e_p_pa[i] = e_p;
         /* _kappa_quasi_static: lim tanh(((M + e_p frozen) / E) * (1 / lim)) */

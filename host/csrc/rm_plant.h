@@ -27,44 +27,43 @@ enum {
 
 /* The plant's arrays (n doubles each) and constants, all in SI units. */
 typedef struct {
-    int n;                          /* elements */
+    int n; /* elements */
     /* state, read and written in place */
-    double *temp_c;                 /* element temperatures T_i */
-    double *temp_eff_c;             /* the temperature the modulus follows (lagged) */
-    double *kappa_per_m;            /* curvatures */
-    double *e_p_pa;                 /* modulus of the crystalline PCL */
-    double *frozen_per_m;           /* its natural (frozen-in, uncapped) curvature */
-    double *power_w;                /* heater power of the step (input of rm_plant_step,
-                                       written by rm_plant_couple) */
+    double *temp_c;       /* element temperatures T_i */
+    double *temp_eff_c;   /* the temperature the modulus follows (lagged) */
+    double *kappa_per_m;  /* curvatures */
+    double *e_p_pa;       /* modulus of the crystalline PCL */
+    double *frozen_per_m; /* its natural (frozen-in, uncapped) curvature */
+    double *power_w;      /* heater power: rm_plant_step reads it, rm_plant_couple writes it */
     /* per element, read only */
-    const double *thermal_decay;    /* exp(-dt G_i / C_i) of this step's dt */
-    const double *ambient_w;        /* G_ambient,i T_ambient */
-    const double *g_total_w_per_k;  /* G_i: loss to the air plus the ribs */
-    const double *mid_c;            /* softening midpoint with the element's offset */
-    const double *gain_pos;         /* kappa_lin * E per newton, bending toward +x */
-    const double *gain_neg;         /* the same toward -x */
+    const double *thermal_decay;   /* exp(-dt G_i / C_i) of this step's dt */
+    const double *ambient_w;       /* G_ambient,i T_ambient */
+    const double *g_total_w_per_k; /* G_i: loss to the air plus the ribs */
+    const double *mid_c;           /* softening midpoint with the element's offset */
+    const double *gain_pos;        /* kappa_lin * E per newton, bending toward +x */
+    const double *gain_neg;        /* the same toward -x */
     /* constants */
     double rib_conductance_w_per_k;
-    double ambient_c;               /* the base mount's temperature */
+    double ambient_c; /* the base mount's temperature */
     double crystallisation_lag_k;
-    double sigmoid_scale_per_k;     /* 0.5 / softening width (tanh form of the sigmoid) */
-    double ln_e_span;               /* ln E_hi - ln E_lo */
+    double sigmoid_scale_per_k; /* 0.5 / softening width (tanh form of the sigmoid) */
+    double ln_e_span;           /* ln E_hi - ln E_lo */
     double ln_e_lo;
-    double ln_e_ref;                /* ln E(60 C): the melt plateau */
-    double e_c_pa;                  /* E(60 C): casing, foam, liquid PCL */
+    double ln_e_ref; /* ln E(60 C): the melt plateau */
+    double e_c_pa;   /* E(60 C): casing, foam, liquid PCL */
     double bend_limit_per_m;
-    double inv_bend_limit_m;        /* 1 / bend limit, as the reference computes it */
-    double tanh_max;                /* |kappa / limit| is clamped to this before atanh */
-    double tiny_pa;                 /* the divisor floor of the frozen-curvature mix */
+    double inv_bend_limit_m; /* 1 / bend limit, as the reference computes it */
+    double tanh_max;         /* |kappa / limit| is clamped to this before atanh */
+    double tiny_pa;          /* the divisor floor of the frozen-curvature mix */
     double relax_exponent;
-    double full_power_w;            /* heater power at 100 % duty */
+    double full_power_w; /* heater power at 100 % duty */
     /* the NTC divider (robomat.reference.thermistor's part) */
     double kelvin;
-    double inv_t25_per_k;           /* 1 / (T25 + KELVIN), as the reference computes it */
+    double inv_t25_per_k; /* 1 / (T25 + KELVIN), as the reference computes it */
     double beta_k;
     double r25_ohm;
     double pullup_ohm;
-    double adc_full_scale;          /* 2^bits */
+    double adc_full_scale; /* 2^bits */
 } rm_plant_t;
 
 /* Where n boards keep their heater duty (int16_t Q15), running flag (uint8_t) and ADC
@@ -90,8 +89,8 @@ void rm_plant_adc_counts(const rm_plant_t *plant, const double *noise, int64_t *
  * rm_plant_step, then every element's ADC code (rm_plant_adc_counts, clamped to 0..4095)
  * into its board. RM_PLANT_EDUTY (and nothing changed) when a running board's duty is
  * negative. */
-int rm_plant_couple(const rm_plant_t *plant, const rm_plant_boards_t *boards,
-                    double tension_net_n, double relax_offset, const double *noise);
+int rm_plant_couple(const rm_plant_t *plant, const rm_plant_boards_t *boards, double tension_net_n,
+                    double relax_offset, const double *noise);
 /* cffi:end */
 
 #endif
