@@ -189,6 +189,10 @@ class HostLink:
             # dropped part were never acked, so their senders send them again.
             self.rx_dropped_bytes += len(data) - RX_BACKLOG_KEEP
             data = data[-RX_BACKLOG_KEEP:]
+        if not data:
+            due = self._link_due_us(now)
+            if due is None or due > now:
+                return  # rm_link_poll would do nothing, and nothing came to feed it
         self.feed(data, now)
         self._c.poll(now)
         self._flush()
@@ -201,13 +205,19 @@ class HostLink:
         armed. Those are the only things ``rm_link_poll`` acts on, so a poll before this time
         changes nothing (a simulator skips it)."""
         now = self.clock_us() if now_us is None else now_us
+        waiting = getattr(self.stream, "in_waiting", None)
+        if waiting is None or waiting or self._rx:
+            return now
+        return self._link_due_us(now)
+
+    def _link_due_us(self, now_us: int) -> int | None:
+        """When ``rm_link_poll`` next acts (see :meth:`poll_due_us`), bytes aside."""
         flags = self._c.raw.flags
         lib = self._lib
-        waiting = getattr(self.stream, "in_waiting", None)
-        if (waiting is None or waiting or self._rx or flags & lib.RM_LINK_ACK_DUE
-                or not flags & (lib.RM_LINK_SYNCED | lib.RM_LINK_SYN_SENT)):
-            return now
-        return self._deadline_near(now)
+        if flags & lib.RM_LINK_ACK_DUE or not flags & (lib.RM_LINK_SYNCED
+                                                       | lib.RM_LINK_SYN_SENT):
+            return now_us
+        return self._deadline_near(now_us)
 
     def needs_poll(self, now_us: int | None = None) -> bool:
         """Whether :meth:`poll` would do anything at ``now_us`` (see :meth:`poll_due_us`)."""
