@@ -65,29 +65,26 @@ coupling ramps linearly from 1 to ``final_coupling`` over ``ramp_s``) and a froz
 
 **The C path**. :meth:`BeamPlant.step`, :meth:`BeamPlant.adc_counts` (without injected sensor
 failures) and the fused coupling step :meth:`BeamPlant.couple` run ``host/csrc/rm_plant.c``
-when that kernel builds (``native=False``, or a build that fails, keeps the numpy code,
-which stays the reference): the same operations in the same order, on the plant's own
-arrays in place, differing only where libm's ``exp``/``tanh``/``atanh`` differ from
-numpy's in the last bit (tests/test_plant_c.py; docs/sim.md has the run-level comparison).
+(bound in :mod:`robomat.sim.plant_native`) where it builds; ``native=False`` keeps the numpy
+code, which stays the reference. The same operations in the same order, on the plant's own
+arrays in place, differing only where libm's ``exp``/``tanh``/``atanh`` differ from numpy's
+in the last bit (tests/test_plant_c.py; docs/sim.md has the run-level comparison).
 """
 
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass, field
 from functools import cache
-from types import ModuleType
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .._native import load_kernel
 from ..errors import InputError
 from ..reference import kinematics as kin
 from ..reference import thermistor
 from ..reference.kinematics import FloatArray
+from .plant_native import BoardIO, CPlant, kernel
 
 GRAVITY_M_PER_S2 = 9.80665
 KELVIN = thermistor.KELVIN
@@ -98,25 +95,6 @@ _TINY_PA = 1e-300
 #: ADC noise is drawn for this many readings at once (one row per reading, in order: the
 #: generator's stream is the same as one draw per reading).
 NOISE_BLOCK_READINGS = 256
-#: The C mirror of the step and the reading (host/csrc, built by robomat._native).
-KERNEL_SOURCES = ("rm_plant.c",)
-KERNEL_HEADERS = ("rm_plant.h",)
-#: A fused multiply-add would round differently from numpy's separate operations.
-KERNEL_FLAGS = ("-ffp-contract=off",)
-
-
-@cache
-def kernel() -> ModuleType | None:
-    """The cffi module of ``host/csrc/rm_plant.c``, or None (with one warning) where it does
-    not build: the plant then runs its numpy code."""
-    try:
-        return load_kernel("plant", KERNEL_SOURCES, KERNEL_HEADERS, KERNEL_FLAGS)
-    except Exception as exc:  # no compiler, no cffi backend: the numpy code still works
-        warnings.warn(f"host/csrc/rm_plant.c unavailable, the plant runs on numpy: "
-                      f"{type(exc).__name__}: {exc}", RuntimeWarning, stacklevel=2)
-        return None
-
-
 @dataclass(frozen=True)
 class PlantParams:
     """Physical parameters of one element and the beam (sources: docs/plant.md)."""
@@ -312,89 +290,6 @@ class _Cache:
     relax_offset: float = 0.0  # p ln E_ref + ln(dt / tau_hot) of the relaxation rate
 
 
-@dataclass(frozen=True)
-class BoardIO:
-    """Where n boards keep their heater duty (int16 Q15), running flag (uint8) and ADC
-    code (uint16): each as a strided numpy view of that field in every board (e.g.
-    ``Chain``'s views into its cffi board array), read and written by :meth:`BeamPlant.couple`
-    without a copy. The views keep the memory they point into alive."""
-
-    pwm_q15: NDArray[np.int16]
-    running: NDArray[np.uint8]
-    adc_counts: NDArray[np.uint16]
-
-    def __post_init__(self) -> None:
-        for name, dtype in (("pwm_q15", np.int16), ("running", np.uint8),
-                            ("adc_counts", np.uint16)):
-            view = getattr(self, name)
-            if view.dtype != dtype or view.ndim != 1:
-                raise InputError(f"BoardIO.{name} must be a 1-D {np.dtype(dtype)} view, got "
-                                 f"{view.ndim}-D {view.dtype}")
-        if not self.pwm_q15.shape == self.running.shape == self.adc_counts.shape:
-            raise InputError(f"BoardIO views of different lengths: {self.pwm_q15.shape}, "
-                             f"{self.running.shape}, {self.adc_counts.shape}")
-        if not self.adc_counts.flags.writeable:
-            raise InputError("BoardIO.adc_counts must be writeable")
-
-    @staticmethod
-    def _address(view: NDArray[Any]) -> tuple[int, int]:
-        return int(view.__array_interface__["data"][0]), int(view.strides[0])
-
-
-class _CPlant:
-    """The rm_plant_t of a plant's current arrays (rebuilt when one of them is replaced)."""
-
-    def __init__(self, mod: ModuleType, plant: BeamPlant, arrays: tuple[FloatArray, ...]) -> None:
-        ffi = mod.ffi
-        self.mod, self.arrays = mod, arrays
-        self.keep: list[Any] = []  # the cffi buffers the struct points into
-        s = ffi.new("rm_plant_t *")
-        self.struct = s
-        names = ("temp_c", "temp_eff_c", "kappa_per_m", "e_p_pa", "frozen_per_m", "power_w",
-                 "thermal_decay", "ambient_w", "g_total_w_per_k", "mid_c", "gain_pos",
-                 "gain_neg")
-        for name, array in zip(names, arrays, strict=True):
-            if array.dtype != np.float64 or not array.flags.c_contiguous \
-                    or array.shape != (plant.n,):
-                raise AssertionError(f"plant array {name} is not {plant.n} contiguous doubles")
-            buf = ffi.from_buffer("double[]", array, require_writable=name in names[:6])
-            self.keep.append(buf)
-            setattr(s, name, buf)
-        p = plant.params
-        ntc = _ntc()
-        s.n = plant.n
-        s.rib_conductance_w_per_k = p.rib_conductance_w_per_k
-        s.ambient_c = p.ambient_c
-        s.crystallisation_lag_k = p.crystallisation_lag_k
-        s.sigmoid_scale_per_k = 0.5 * plant._inv_width
-        s.ln_e_span = plant._ln_e_span
-        s.ln_e_lo = plant._ln_e_lo
-        s.ln_e_ref = plant._ln_e_ref
-        s.e_c_pa = plant._e_c
-        s.bend_limit_per_m = p.bend_limit_per_m
-        s.inv_bend_limit_m = 1.0 / p.bend_limit_per_m
-        s.tanh_max = _TANH_MAX
-        s.tiny_pa = _TINY_PA
-        s.relax_exponent = p.relax_exponent
-        s.full_power_w = p.full_power_w
-        s.kelvin = KELVIN
-        s.inv_t25_per_k = 1.0 / (ntc.t25_c + KELVIN)
-        s.beta_k = ntc.beta_k
-        s.r25_ohm = ntc.r25_ohm
-        s.pullup_ohm = ntc.pullup_ohm
-        s.adc_full_scale = float(ntc.full_scale)
-        self.boards: tuple[BoardIO, Any] | None = None
-
-    def boards_struct(self, io: BoardIO) -> Any:
-        if self.boards is None or self.boards[0] is not io:
-            b = self.mod.ffi.new("rm_plant_boards_t *")
-            b.pwm_addr, b.pwm_stride = BoardIO._address(io.pwm_q15)
-            b.running_addr, b.running_stride = BoardIO._address(io.running)
-            b.adc_addr, b.adc_stride = BoardIO._address(io.adc_counts)
-            self.boards = (io, b)
-        return self.boards[1]
-
-
 class BeamPlant:
     """n elements of the physical beam, advanced together by :meth:`step`.
 
@@ -419,7 +314,7 @@ class BeamPlant:
         self._noise_row = 0
         #: Run the C mirror of step and adc_counts (host/csrc/rm_plant.c) where it builds.
         self.native = bool(native)
-        self._c: _CPlant | None = None
+        self._c: CPlant | None = None
         if twist_rad is None:
             self.twist_rad = np.zeros(self.n)
         else:
@@ -597,13 +492,7 @@ class BeamPlant:
         """One noisy 12-bit reading of each element's NTC divider (codes 0..4095)."""
         c = None if self._sensors_faulty() else self._c_plant()
         if c is not None:
-            ffi = c.mod.ffi
-            noise = self._adc_noise()
-            counts = np.empty(self.n, dtype=np.int64)
-            c.mod.lib.rm_plant_adc_counts(
-                c.struct, ffi.NULL if noise is None else ffi.from_buffer("double[]", noise),
-                ffi.from_buffer("int64_t[]", counts))
-            return counts
+            return c.adc_counts(self._adc_noise())
         full = _ntc().full_scale
         sensed = self._temp_c if not self._contact_loss else self.sensor_temperatures_c
         analog = adc_ratio_from_temperature(sensed)
@@ -638,7 +527,7 @@ class BeamPlant:
         c = self._c_plant()
         if c is not None:
             np.multiply(fraction, p.full_power_w, out=self._power_w)
-            c.mod.lib.rm_plant_step(c.struct, f_pos - f_neg, cache.relax_offset)
+            c.step(f_pos - f_neg, cache.relax_offset)
             self.energy_j += float(self._power_w.sum()) * dt_s
             self.time_s += dt_s
             return
@@ -700,12 +589,7 @@ class BeamPlant:
         c = self._c_plant()
         if c is None:
             return False
-        noise = self._adc_noise()
-        ffi, lib = c.mod.ffi, c.mod.lib
-        noise_ptr = ffi.NULL if noise is None else ffi.from_buffer("double[]", noise)
-        err = lib.rm_plant_couple(c.struct, c.boards_struct(boards), f_pos - f_neg,
-                                  self._cache.relax_offset, noise_ptr)
-        if err != lib.RM_PLANT_OK:
+        if not c.couple(boards, f_pos - f_neg, self._cache.relax_offset, self._adc_noise()):
             duty = np.where(boards.running != 0, boards.pwm_q15, 0)
             raise InputError(f"duty fraction must be within 0..1, got "
                              f"{duty.min() / DUTY_Q15_ONE}..{duty.max() / DUTY_Q15_ONE}")
@@ -735,18 +619,15 @@ class BeamPlant:
             cache.ambient_w = self._g_ambient * self.params.ambient_c
         return f_pos, f_neg
 
-    def _c_plant(self) -> _CPlant | None:
+    def _c_plant(self) -> CPlant | None:
         """The kernel's view of the current arrays, or None for the numpy code (rebuilt when
         an array was replaced: set_state, a new dt's decay factors)."""
         if not self.native:
             return None
         c = self._c
-        if c is not None:
-            a = c.arrays
-            if (a[0] is self._temp_c and a[1] is self._temp_eff_c and a[2] is self._kappa
-                    and a[3] is self._e_p and a[4] is self._frozen and a[5] is self._power_w
-                    and a[6] is self._cache.thermal_decay):
-                return c
+        if c is not None and c.holds(self._temp_c, self._temp_eff_c, self._kappa, self._e_p,
+                                     self._frozen, self._power_w, self._cache.thermal_decay):
+            return c
         mod = kernel()
         if mod is None:
             self.native = False
@@ -756,7 +637,7 @@ class BeamPlant:
         arrays = (self._temp_c, self._temp_eff_c, self._kappa, self._e_p, self._frozen,
                   self._power_w, self._cache.thermal_decay, self._cache.ambient_w,
                   self._g_total, self._mid_c, self._gain_pos, self._gain_neg)
-        self._c = _CPlant(mod, self, arrays)
+        self._c = CPlant(mod, self, arrays, _ntc(), _TANH_MAX, _TINY_PA)
         return self._c
 
     def _ln_modulus(self, temp_c: FloatArray) -> FloatArray:
