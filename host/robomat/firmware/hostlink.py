@@ -59,6 +59,9 @@ class HostLink:
         self._c = CLink(now_us=self._now32(None))
         native = _native.load()
         self._ffi, self._lib = native.ffi, native.lib
+        # rm_link_poll's flags, as ints (a simulator asks poll_due_us at every wake)
+        self._ACK_DUE = int(self._lib.RM_LINK_ACK_DUE)
+        self._OPENING = int(self._lib.RM_LINK_SYNCED | self._lib.RM_LINK_SYN_SENT)
         # A second copy of the firmware's parser, fed the same bytes, hands out each frame
         # the link's parser finds (rm_link_rx consumes control frames silently): the line's
         # noise is what is left over.
@@ -213,9 +216,7 @@ class HostLink:
     def _link_due_us(self, now_us: int) -> int | None:
         """When ``rm_link_poll`` next acts (see :meth:`poll_due_us`), bytes aside."""
         flags = self._c.raw.flags
-        lib = self._lib
-        if flags & lib.RM_LINK_ACK_DUE or not flags & (lib.RM_LINK_SYNCED
-                                                       | lib.RM_LINK_SYN_SENT):
+        if flags & self._ACK_DUE or not flags & self._OPENING:
             return now_us
         return self._deadline_near(now_us)
 

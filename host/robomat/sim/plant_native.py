@@ -121,9 +121,13 @@ class CPlant:
         s.adc_full_scale = float(ntc.full_scale)
         self.boards: tuple[BoardIO, Any] | None = None
 
-    def holds(self, *state: FloatArray) -> bool:
-        """Whether the struct points into these arrays (the state ones, in their order)."""
-        return all(a is b for a, b in zip(self.arrays, state, strict=False))
+    def holds(self, temp: FloatArray, temp_eff: FloatArray, kappa: FloatArray,
+              e_p: FloatArray, frozen: FloatArray, power: FloatArray,
+              decay: FloatArray) -> bool:
+        """Whether the struct points into these arrays (those a plant replaces)."""
+        a = self.arrays
+        return (a[0] is temp and a[1] is temp_eff and a[2] is kappa and a[3] is e_p
+                and a[4] is frozen and a[5] is power and a[6] is decay)
 
     def _noise(self, noise: FloatArray | None) -> Any:
         return self.mod.ffi.NULL if noise is None else self.mod.ffi.from_buffer("double[]", noise)
