@@ -27,7 +27,11 @@ from pathlib import Path
 from types import ModuleType
 
 from .errors import BuildError
-from .paths import CORE, FIRMWARE, TOOLS, build_dir, gen_dir
+from .paths import CORE, FIRMWARE, ROOT, TOOLS, build_dir, gen_dir
+
+#: Host-only C kernels (double precision, libm), each built as its own small cffi module by
+#: :func:`load_kernel`; never compiled into a firmware image.
+CSRC = ROOT / "host" / "csrc"
 
 #: The host "board": C shims that implement rm_hal_t with buffers the simulator reads and
 #: fills, so a simulated node runs without a Python callback per byte.
@@ -141,9 +145,21 @@ def build_and_import(name: str, compile_into: Callable[[Path], None]) -> ModuleT
 def _compile(name: str, out: Path, sources: list[Path], headers: list[Path], gen: Path,
              flags: list[str]) -> None:
     """Firmware C with the project's strict flags; cffi's own wrapper with its defaults."""
+    includes = [CORE, HOST_BOARD, gen]
+    preamble = "".join(f'#include "{h.name}"\n' for h in headers
+                       if h.suffix == ".h" and _CFFI_BLOCK.search(h.read_text()))
+    _build(name, out, sources, headers, includes, preamble, flags, [],
+           "the host firmware library")
+
+
+def _build(name: str, out: Path, sources: list[Path], headers: list[Path],
+           includes: list[Path], preamble: str, flags: list[str], libraries: list[str],
+           what: str) -> None:
+    """Compile ``sources`` into objects in ``out`` with ``flags``, then the cffi module
+    ``name`` over them: the declarations of the headers' cffi blocks, ``preamble`` as its
+    C source (cffi's wrapper is built with cffi's own defaults)."""
     from cffi import FFI
 
-    includes = [str(CORE), str(HOST_BOARD), str(gen)]
     objects = []
     for source in sources:
         obj = out / f"{source.parent.name}_{source.stem}.o"
@@ -155,15 +171,33 @@ def _compile(name: str, out: Path, sources: list[Path], headers: list[Path], gen
         objects.append(str(obj))
     ffi = FFI()
     ffi.cdef(_cdef(headers))
-    preamble = "".join(f'#include "{h.name}"\n' for h in headers
-                       if h.suffix == ".h" and _CFFI_BLOCK.search(h.read_text()))
     sanitize = SANITIZE_FLAGS if sanitizing() else []
-    ffi.set_source(name, preamble, include_dirs=includes, extra_objects=objects,
-                   extra_compile_args=sanitize, extra_link_args=sanitize)
+    ffi.set_source(name, preamble, include_dirs=[str(d) for d in includes],
+                   extra_objects=objects, libraries=libraries, extra_compile_args=sanitize,
+                   extra_link_args=sanitize)
     try:
         ffi.compile(tmpdir=str(out), verbose=False)
     except Exception as exc:  # distutils raises several unrelated types
-        raise BuildError(f"building the host firmware library failed: {exc}") from exc
+        raise BuildError(f"building {what} failed: {exc}") from exc
+
+
+def load_kernel(stem: str, sources: tuple[str, ...], headers: tuple[str, ...],
+                extra_flags: tuple[str, ...] = ()) -> ModuleType:
+    """Compile (if needed) and import the host-only kernel ``stem`` of :data:`CSRC` as its
+    own cffi module (``.ffi``, ``.lib``): its ``sources`` with the project's strict flags
+    (plus ``extra_flags``), linked with libm, the Python-visible API declared between
+    ``/* cffi:begin */`` and ``/* cffi:end */`` in its ``headers``. Like :func:`load`, it
+    is built into ``build/host/<name>/`` under a name that carries a digest of the sources
+    and flags, so a changed source is rebuilt and a stale library never loads."""
+    source_paths = [CSRC / s for s in sources]
+    header_paths = [CSRC / h for h in headers]
+    flags = BASE_CFLAGS + list(extra_flags) + (SANITIZE_FLAGS if sanitizing() else [])
+    tag = _tag(source_paths + header_paths, flags)
+    name = f"_robomat_{stem}_{'asan' if sanitizing() else 'plain'}_{tag}"
+    preamble = "".join(f'#include "{h.name}"\n' for h in header_paths)
+    return build_and_import(name, lambda out: _build(name, out, source_paths, header_paths,
+                                                     [CSRC], preamble, flags, ["m"],
+                                                     f"the host kernel {stem}"))
 
 
 def sanitizer_env() -> dict[str, str]:

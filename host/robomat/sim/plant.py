@@ -62,6 +62,13 @@ whose share ``c_i`` of the element (its thermal coupling, 1 when glued in) is wh
 **Sensor failures** (injected, for the heater's plausibility checks): contact loss (the
 coupling ramps linearly from 1 to ``final_coupling`` over ``ramp_s``) and a frozen ADC
 (from ``at_s`` on, the code read then, with no noise). Neither touches the noise stream.
+
+**The C path**. :meth:`BeamPlant.step`, :meth:`BeamPlant.adc_counts` (without injected sensor
+failures) and the fused coupling step :meth:`BeamPlant.couple` run ``host/csrc/rm_plant.c``
+(bound in :mod:`robomat.sim.plant_native`) where it builds; ``native=False`` keeps the numpy
+code, which stays the reference. The same operations in the same order, on the plant's own
+arrays in place, differing only where libm's ``exp``/``tanh``/``atanh`` differ from numpy's
+in the last bit (tests/test_plant_c.py; docs/sim.md has the run-level comparison).
 """
 
 from __future__ import annotations
@@ -77,6 +84,7 @@ from ..errors import InputError
 from ..reference import kinematics as kin
 from ..reference import thermistor
 from ..reference.kinematics import FloatArray
+from .plant_native import BoardIO, CPlant, kernel
 
 GRAVITY_M_PER_S2 = 9.80665
 KELVIN = thermistor.KELVIN
@@ -84,8 +92,9 @@ KELVIN = thermistor.KELVIN
 DUTY_Q15_ONE = 32768
 _TANH_MAX = 1.0 - 1e-12
 _TINY_PA = 1e-300
-
-
+#: ADC noise is drawn for this many readings at once (one row per reading, in order: the
+#: generator's stream is the same as one draw per reading).
+NOISE_BLOCK_READINGS = 256
 @dataclass(frozen=True)
 class PlantParams:
     """Physical parameters of one element and the beam (sources: docs/plant.md)."""
@@ -278,6 +287,7 @@ class _Cache:
     dt_s: float = -1.0
     thermal_decay: FloatArray = field(default_factory=lambda: np.zeros(0))
     ambient_w: FloatArray | None = None  # G_ambient T_ambient, the same every step
+    relax_offset: float = 0.0  # p ln E_ref + ln(dt / tau_hot) of the relaxation rate
 
 
 class BeamPlant:
@@ -285,11 +295,12 @@ class BeamPlant:
 
     ``seed`` fixes the manufacturing variation and the ADC noise (separate streams, so
     the number of ADC reads does not change the build). ``twist_rad`` is the fixed twist
-    of each element set by the build (planar tabletop beam: zeros).
+    of each element set by the build (planar tabletop beam: zeros). ``native=False`` keeps
+    the numpy reference for every step and reading (see the module docstring).
     """
 
     def __init__(self, n: int, seed: int = 0, params: PlantParams | None = None,
-                 twist_rad: ArrayLike | None = None) -> None:
+                 twist_rad: ArrayLike | None = None, native: bool = True) -> None:
         if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
             raise InputError(f"n must be an integer >= 1 element, got {n!r}")
         self.n = int(n)
@@ -299,6 +310,11 @@ class BeamPlant:
         build_seq, adc_seq = np.random.SeedSequence(self.seed).spawn(2)
         self.build = Manufacturing.draw(self.n, p, np.random.default_rng(build_seq))
         self._adc_rng = np.random.default_rng(adc_seq)
+        self._noise_block = np.zeros((0, self.n))
+        self._noise_row = 0
+        #: Run the C mirror of step and adc_counts (host/csrc/rm_plant.c) where it builds.
+        self.native = bool(native)
+        self._c: CPlant | None = None
         if twist_rad is None:
             self.twist_rad = np.zeros(self.n)
         else:
@@ -455,14 +471,35 @@ class BeamPlant:
         amb = self.params.ambient_c
         return amb + self.sensor_coupling() * (self._temp_c - amb)
 
+    def _adc_noise(self) -> FloatArray | None:
+        """The ADC noise of the next reading [counts] (n draws; None without noise), for
+        every path that reads: one row of a block of NOISE_BLOCK_READINGS readings drawn
+        at once, in the order one draw per reading would consume the stream."""
+        sigma = self.params.adc_noise_counts
+        if not sigma > 0.0:
+            return None
+        row = self._noise_row
+        if row >= self._noise_block.shape[0]:
+            self._noise_block = self._adc_rng.normal(0.0, sigma, (NOISE_BLOCK_READINGS, self.n))
+            row = 0
+        self._noise_row = row + 1
+        return self._noise_block[row]
+
+    def _sensors_faulty(self) -> bool:
+        return bool(self._contact_loss or self._freeze_at_s)
+
     def adc_counts(self) -> NDArray[np.int64]:
         """One noisy 12-bit reading of each element's NTC divider (codes 0..4095)."""
+        c = None if self._sensors_faulty() else self._c_plant()
+        if c is not None:
+            return c.adc_counts(self._adc_noise())
         full = _ntc().full_scale
         sensed = self._temp_c if not self._contact_loss else self.sensor_temperatures_c
         analog = adc_ratio_from_temperature(sensed)
         analog *= full
-        if self.params.adc_noise_counts > 0.0:
-            analog += self._adc_rng.normal(0.0, self.params.adc_noise_counts, self.n)
+        noise = self._adc_noise()
+        if noise is not None:
+            analog += noise
         # minimum/maximum: np.clip's Python wrapper costs more than the 100 values do; in
         # place, as the operations above (the same ones, in the same order)
         np.floor(analog, out=analog)
@@ -483,20 +520,18 @@ class BeamPlant:
         integer array is Q1.15, 0..32768 (32768 = 100 %). Power = duty * V^2 / R.
         Tensions [N] default to the hanging weights (:meth:`hang_weights`).
         """
-        if not (dt_s > 0.0 and math.isfinite(dt_s)):
-            raise InputError(f"dt_s must be finite and > 0 s, got {dt_s}")
+        f_pos, f_neg = self._step_inputs(dt_s, tension_pos_n, tension_neg_n)
         fraction = self._duty_fraction(duty)
-        f_pos = self.tension_pos_n if tension_pos_n is None else float(tension_pos_n)
-        f_neg = self.tension_neg_n if tension_neg_n is None else float(tension_neg_n)
-        if not (f_pos >= 0.0 and f_neg >= 0.0 and math.isfinite(f_pos + f_neg)):
-            raise InputError(f"tendon tensions must be finite and >= 0 N, got {f_pos} and "
-                             f"{f_neg}")
         p = self.params
-        power = fraction * p.full_power_w
         cache = self._cache
-        if cache.dt_s != dt_s:
-            cache.dt_s = dt_s
-            cache.thermal_decay = np.exp(-dt_s * self._g_total / self._heat_capacity)
+        c = self._c_plant()
+        if c is not None:
+            np.multiply(fraction, p.full_power_w, out=self._power_w)
+            c.step(f_pos - f_neg, cache.relax_offset)
+            self.energy_j += float(self._power_w.sum()) * dt_s
+            self.time_s += dt_s
+            return
+        power = fraction * p.full_power_w
         # Thermal: exponential step with the neighbours frozen (convex: stable for any dt).
         temp = self._temp_c
         nb = self._nb
@@ -540,6 +575,70 @@ class BeamPlant:
         self._power_w = power
         self.energy_j += float(power.sum()) * dt_s
         self.time_s += dt_s
+
+    def couple(self, dt_s: float, boards: BoardIO, tension_pos_n: float | None = None,
+               tension_neg_n: float | None = None) -> bool:
+        """One coupling step in one C call: every board's duty (0 where it is not running:
+        ``Chain.duties``) as :meth:`step`'s duty, the step, then :meth:`adc_counts` into every
+        board's ADC (clamped to 0..4095: ``Chain.set_adc_all``). False, having done
+        nothing, where that path does not apply (no kernel, ``native=False``, sensor
+        failures injected): the caller then steps and reads through the arrays."""
+        if self._sensors_faulty() or boards.pwm_q15.shape != (self.n,):
+            return False
+        f_pos, f_neg = self._step_inputs(dt_s, tension_pos_n, tension_neg_n)
+        c = self._c_plant()
+        if c is None:
+            return False
+        if not c.couple(boards, f_pos - f_neg, self._cache.relax_offset, self._adc_noise()):
+            duty = np.where(boards.running != 0, boards.pwm_q15, 0)
+            raise InputError(f"duty fraction must be within 0..1, got "
+                             f"{duty.min() / DUTY_Q15_ONE}..{duty.max() / DUTY_Q15_ONE}")
+        self.energy_j += float(self._power_w.sum()) * dt_s
+        self.time_s += dt_s
+        return True
+
+    def _step_inputs(self, dt_s: float, tension_pos_n: float | None,
+                     tension_neg_n: float | None) -> tuple[float, float]:
+        """Check dt and the tensions (defaults: the hanging weights), and make the per-dt
+        constants current; (F_pos, F_neg) [N]."""
+        if not (dt_s > 0.0 and math.isfinite(dt_s)):
+            raise InputError(f"dt_s must be finite and > 0 s, got {dt_s}")
+        f_pos = self.tension_pos_n if tension_pos_n is None else float(tension_pos_n)
+        f_neg = self.tension_neg_n if tension_neg_n is None else float(tension_neg_n)
+        if not (f_pos >= 0.0 and f_neg >= 0.0 and math.isfinite(f_pos + f_neg)):
+            raise InputError(f"tendon tensions must be finite and >= 0 N, got {f_pos} and "
+                             f"{f_neg}")
+        cache = self._cache
+        if cache.dt_s != dt_s:
+            p = self.params
+            cache.dt_s = dt_s
+            cache.thermal_decay = np.exp(-dt_s * self._g_total / self._heat_capacity)
+            cache.relax_offset = (p.relax_exponent * self._ln_e_ref
+                                  + math.log(dt_s / p.relax_tau_hot_s))
+        if cache.ambient_w is None:
+            cache.ambient_w = self._g_ambient * self.params.ambient_c
+        return f_pos, f_neg
+
+    def _c_plant(self) -> CPlant | None:
+        """The kernel's view of the current arrays, or None for the numpy code (rebuilt when
+        an array was replaced: set_state, a new dt's decay factors)."""
+        if not self.native:
+            return None
+        c = self._c
+        if c is not None and c.holds(self._temp_c, self._temp_eff_c, self._kappa, self._e_p,
+                                     self._frozen, self._power_w, self._cache.thermal_decay):
+            return c
+        mod = kernel()
+        if mod is None:
+            self.native = False
+            return None
+        if self._cache.ambient_w is None or self._cache.thermal_decay.shape != (self.n,):
+            return None  # no step yet: adc_counts before the first step reads through numpy
+        arrays = (self._temp_c, self._temp_eff_c, self._kappa, self._e_p, self._frozen,
+                  self._power_w, self._cache.thermal_decay, self._cache.ambient_w,
+                  self._g_total, self._mid_c, self._gain_pos, self._gain_neg)
+        self._c = CPlant(mod, self, arrays, _ntc(), _TANH_MAX, _TINY_PA)
+        return self._c
 
     def _ln_modulus(self, temp_c: FloatArray) -> FloatArray:
         # The sigmoid 1 / (1 + exp(x)) as 0.5 - 0.5 tanh(x / 2): one call fewer per step.
