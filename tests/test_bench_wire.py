@@ -18,9 +18,9 @@ def test_compact_frames_are_what_the_docs_say() -> None:
     # planar: id + w, y, x, z (4 x 24 bit) + 2 hints + 2 values behind (16 bit) + pass u16
     assert study.compact_frame("forward", planar=True) == 28
     assert study.compact_frame("backward", planar=True) == 33
-    # today's frames are the protocol's
-    assert study.TODAY_FRAME["forward"] == P.frame_size("IK_PREFIX", 2)
-    assert study.TODAY_FRAME["backward"] == P.frame_size("IK_SUFFIX", 2)
+    # today's frames are the protocol's: the planar forms for a planar solve
+    assert study.today_frame("forward", planar=False) == P.frame_size("IK_PREFIX", 2) == 53
+    assert study.today_frame("backward", planar=True) == P.frame_size("IK_SUFFIX_PLANAR", 2)
     # a pass of n - 1 frames at 115200 baud 8N1
     assert study.pass_seconds(1153, 100) == pytest.approx(10.0)  # 1,152 frames of 100 B
 

@@ -38,6 +38,10 @@ QUICK_SIZES = {"uart": (10, 30), "can": (10,)}
 #: in CPU time).
 SHAPE_SIZES = (100, 1000)
 SHAPE_TARGETS = {100: 1000, 1000: 100}
+#: Back-to-back runs of the same shape change on this shared machine differ by up to 1.6x
+#: in CPU time (1.8 to 2.9 s at n = 100): the median of a few says more than one run.
+SHAPE_REPEATS = 3
+REPEAT_MAX_N = 300
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -51,6 +55,10 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="skip the image engine's figures")
     parser.add_argument("--no-loss", action="store_true",
                         help="skip the loss sweep (the whole run over lossy links)")
+    parser.add_argument("--shape-repeats", type=common.positive_int, default=SHAPE_REPEATS,
+                        help=f"runs of each shape change of up to {REPEAT_MAX_N} elements, "
+                             f"timed as the median CPU time (default {SHAPE_REPEATS}; the "
+                             "same run, so the same results: only the timing differs)")
 
 
 def _ik_trial(n: int, bus: str, config: str, seed: int) -> dict[str, Any]:
@@ -105,6 +113,24 @@ def _shape_trial(n: int, config: str, seed: int) -> dict[str, Any]:
             "heaters_off": sim.heaters_off()}
 
 
+def _repeated_shape_trial(n: int, config: str, seed: int, repeats: int) -> dict[str, Any]:
+    """``_shape_trial`` ``repeats`` times: the first run's results, the median CPU time."""
+    runs = [_shape_trial(n, config, seed) for _ in range(repeats)]
+    first = runs[0]
+    for other in runs[1:]:  # deterministic: a difference is a bug, not noise
+        for key in ("sim_time_s", "energy_j", "physical_position_error_m", "sweeps"):
+            if other[key] != first[key]:
+                raise RuntimeError(f"repeated shape change differs in {key}: {first[key]} "
+                                   f"then {other[key]}")
+    cpu = [r["cpu_time_s"] for r in runs]
+    wall = [r["wall_time_s"] for r in runs]
+    out = dict(first)
+    out.update(cpu_time_s=common.median(cpu), cpu_times_s=cpu, wall_time_s=common.median(wall),
+               real_time_factor_cpu=first["sim_time_s"] / common.median(cpu),
+               real_time_factor=first["sim_time_s"] / common.median(wall), repeats=repeats)
+    return out
+
+
 def run(args: argparse.Namespace) -> int:
     sizes = QUICK_SIZES if args.quick else SIZES
     shape_ns = ((args.shape_nodes,) if args.shape_nodes
@@ -118,7 +144,9 @@ def run(args: argparse.Namespace) -> int:
             progress.step(f"IK over {bus}, n = {n}")
     shapes = []
     for n in shape_ns:
-        shapes.append(_shape_trial(n, args.config, args.seed))
+        shapes.append(_repeated_shape_trial(n, args.config, args.seed,
+                                            1 if args.quick or n > REPEAT_MAX_N
+                                            else args.shape_repeats))
         progress.step(f"shape change, n = {n}")
     shape = shapes[0]
 
@@ -135,6 +163,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"shape change of a {r['n']}-element beam (configuration {r['config']}): "
               f"{r['sim_time_s']:.0f} s simulated in {r['cpu_time_s']:.1f} s CPU = "
               f"{r['real_time_factor_cpu']:.0f}x real time"
+              + (f" (median of {r['repeats']}: " + ", ".join(f"{c:.1f}" for c in r["cpu_times_s"])
+                 + " s)" if r["repeats"] > 1 else "")
               + (f" (target >= {target}x)" if target else "")
               + f" ({r['wall_time_s']:.1f} s wall); physical tip error "
               f"{r['physical_position_error_m'] * 1e3:.1f} mm, "
@@ -291,7 +321,7 @@ def _plot(path: Any, rows: list[dict[str, Any]], shapes: list[dict[str, Any]]) -
     b.set_ylabel("IK frames per node per sweep")
     b.set_ylim(bottom=0)
     speeds = ", ".join(f"{r['real_time_factor_cpu']:.0f}x at n = {r['n']}" for r in shapes)
-    b.set_title(f"constant in n; shape change (CPU time): {speeds}", fontsize=9)
+    b.set_title(f"constant in n; shape change (CPU time):\n{speeds}", fontsize=9)
     b.legend(fontsize=8)
     fig.tight_layout()
     savefig(fig, path, dpi=100)

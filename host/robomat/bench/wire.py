@@ -39,6 +39,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import protocol as P
 from ..reference import configurations, ik
 from ..reference import kinematics as kin
 from ..reference.ik_problem import IKOptions, _problem
@@ -56,10 +57,15 @@ WINDOW = 3
 BAUD = 115200
 FRAME_OVERHEAD_BYTES = 5  # len, seq, crc16, sync (docs/protocol.md)
 
-#: Frame bytes of one pass (payload + FRAME_OVERHEAD_BYTES), today's messages.
-TODAY_FRAME = {"goal": ik.goal_message_bytes() + 1 + FRAME_OVERHEAD_BYTES,
-               "forward": ik.prefix_message_bytes(WINDOW) + 1 + FRAME_OVERHEAD_BYTES,
-               "backward": ik.suffix_message_bytes(WINDOW) + 1 + FRAME_OVERHEAD_BYTES}
+
+
+def today_frame(kind: str, planar: bool) -> int:
+    """Frame bytes of one of today's pass messages (shared/protocol.json): the planar forms
+    for a planar solve, whose passes are exactly planar."""
+    name = {"goal": "IK_GOAL", "forward": "IK_PREFIX", "backward": "IK_SUFFIX"}[kind]
+    if planar and kind != "goal":
+        name += "_PLANAR"
+    return P.frame_size(name, 0 if kind == "goal" else WINDOW - 1)
 
 
 def compact_frame(kind: str, planar: bool) -> int:
@@ -142,8 +148,8 @@ def trial(n: int, name: str, planar: bool, max_passes: int) -> dict[str, Any]:
     solving passes, and the wire time of each at 115200 baud."""
     goal = configurations.get(name).goal(n, LENGTH_M)
     today = ik.solve(goal, n, LENGTH_M, planar=planar)
-    t_today = today.iterations * pass_seconds(n, TODAY_FRAME["forward"]
-                                              + TODAY_FRAME["backward"])
+    t_today = today.iterations * pass_seconds(n, today_frame("forward", planar)
+                                              + today_frame("backward", planar))
     k = symmetric_passes(goal, n, planar, max_passes)
     t_sym = None
     if k is not None:
@@ -184,7 +190,7 @@ def run(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     common.write_json(args.out / "wire.json", {
         "environment": common.environment(), "planar": planar, "baud": BAUD,
-        "frames": {"today": TODAY_FRAME,
+        "frames": {"today": {k: today_frame(k, planar) for k in ("goal", "forward", "backward")},
                    "compact": {k: compact_frame(k, planar) for k in ("forward", "backward")}},
         "trials": rows})
     _plot(args.out / "wire.png", rows)
