@@ -25,15 +25,12 @@ def test_compact_frames_are_what_the_docs_say() -> None:
     assert study.pass_seconds(1153, 100) == pytest.approx(10.0)  # 1,152 frames of 100 B
 
 
-def test_symmetric_passes_converge_where_the_forward_method_does() -> None:
-    # configuration g at n = 10 converges in its first forward pass either way
+def test_the_symmetric_passes_are_the_reference_s() -> None:
+    # configuration g at n = 10: its first forward pass meets the goal, a done pass says so
     goal = configurations.get("g").goal(10, study.LENGTH_M)
-    assert study.symmetric_passes(goal, 10, planar=True, max_passes=12) == 1
-    # a in 3D at n = 30: the symmetric schedule needs fewer passes than 1 + 2 x sweeps
-    goal = configurations.get("a").goal(30, study.LENGTH_M)
-    k = study.symmetric_passes(goal, 30, planar=False, max_passes=12)
-    assert k is not None and k <= 4
-    assert study.symmetric_passes(goal, 30, planar=False, max_passes=1) is None
+    assert study.symmetric(goal, 10, planar=True, max_sweeps=100) == (
+        "converged", ["forward", "done"])
+    assert study.compact_frame("done", planar=True) == 1 + 7 + 5
 
 
 def test_quick_cli_writes_table_json_and_plot(tmp_path: Path, capsys) -> None:
@@ -48,4 +45,5 @@ def test_quick_cli_writes_table_json_and_plot(tmp_path: Path, capsys) -> None:
     # one forward pass, then the tip's short done frame back
     assert g10["symmetric_compact_wire_s"] == pytest.approx(
         study.pass_seconds(10, 28) + study.pass_seconds(10, 13))
+    assert all(r["symmetric_status"] == "converged" for r in rows.values())
     assert (tmp_path / "wire.png").stat().st_size > 10_000

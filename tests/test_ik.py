@@ -273,3 +273,35 @@ def test_unreachable_within_reach_escapes_twice_then_stops(method: str) -> None:
         prob = ik._problem(goal, n, L, ik.IKOptions())
         final = math.sqrt(prob.cost(kin.tip_pose(res.kappa, res.tau, L)))
         assert final == pytest.approx(min(res.history), rel=1e-12)
+
+
+# ------------------------------------------------------------------ the symmetric schedule
+
+
+@pytest.mark.parametrize("name", ["a", "c", "g", "j"])
+def test_symmetric_converges_in_no_more_passes_than_the_forward_method(name: str) -> None:
+    """Every pass solves, so at n = 100 the symmetric schedule needs at most the sweeps of
+    the forward one (each sweep two passes either way), and its measured errors never rise
+    from one pass to the next (exact block-coordinate steps; a done pass repeats the last)."""
+    n = 100
+    goal = configurations.get(name).goal(n, L)
+    fwd = ik.solve(goal, n, L)
+    sym = ik.solve(goal, n, L, method="symmetric")
+    assert fwd.converged and sym.converged and sym.method == "symmetric"
+    assert sym.iterations <= fwd.iterations
+    assert sym.position_error_m <= 1e-3 * n * L and sym.orientation_error_rad <= 1e-3
+    steps = np.diff(sym.history)
+    assert np.all(steps <= 1e-12 * np.array(sym.history[:-1]))
+    assert sym.messages == (n - 1) * (1 + 2 * sym.iterations)
+
+
+def test_symmetric_from_a_bent_start_and_with_an_escape() -> None:
+    """From a bent start a carrying pass distributes the start's suffixes first; d at n = 10
+    needs a stall escape (as with the forward method) and still converges."""
+    n = 10
+    goal = configurations.get("c").goal(n, L)
+    bent = ik.solve(goal, n, L, method="symmetric", kappa0=np.full(n, 0.5))
+    assert bent.converged
+    assert bent.messages == (n - 1) * (2 + 2 * bent.iterations)
+    d = ik.solve(configurations.get("d").goal(n, L), n, L, method="symmetric")
+    assert d.converged and d.escapes == 1

@@ -12,22 +12,16 @@ is what the wire time is made of, for two schedules of the same window solve
   with the first forward pass right behind it (the straight start), then per sweep a
   forward pass that solves and a backward pass that only carries: 1 + 2 x sweeps passes, of
   which the goal's costs nothing extra (it keeps ahead of the first forward frames).
-* ``symmetric``: every pass solves. The forward pass solves node s's window s .. s+m-1 with
-  the fresh prefix and the suffix the last backward pass left; the backward pass solves node
-  j's window j-m+1 .. j with the prefix the last forward pass left (the nodes before the
-  window have not moved since) and the fresh suffix. Both are exact block-coordinate steps on
-  the true cost, so the cost never rises (each window solve keeps only steps that lower it).
-  The first pass is a forward pass that carries the goal; its suffix is the straight chain
-  beyond each window (exact for a beam that starts straight, as the benchmarks do; a beam
-  that starts bent needs the start's suffix first, one more pass). Node 0 knows the exact
-  tip error after every backward pass (it holds the whole chain's pose then), the tip after
-  every forward pass, so a solve that converges in k passes costs k passes, plus one short
-  "done" pass back when k is odd.
+* ``symmetric``: ``robomat.reference.ik.solve(method="symmetric")``
+  (:mod:`robomat.reference.ik_symmetric`): every pass solves, the backward pass node j's
+  window j-m+1 .. j with the prefix the last forward pass left and the fresh suffix, so both
+  passes are exact block-coordinate steps on the true cost. Node 0 measures the error
+  after every backward pass, the tip after every forward pass; a solve the tip finds done
+  ends with a short pass that only says so.
 
-It prints the passes to convergence per configuration and n, and the wire time those passes
-would take with the frames of today and with compact frames (24-bit pose fields, 16-bit
-values, docs/node.md "The IK over the wire"). No stall escape in the symmetric column: a
-configuration that needs one (d and e at n = 10) shows as not converged.
+It prints the passes per configuration and n, and the wire time they take with today's
+frames and with compact frames for the symmetric schedule (24-bit pose fields, 16-bit
+values, docs/node.md "The IK over the wire").
 
     robomat bench wire [--quick] [--sizes N ...] [--configs a ...] [--spatial]
 """
@@ -39,10 +33,10 @@ from typing import Any
 
 import numpy as np
 
+from .. import facts
 from .. import protocol as P
-from ..reference import configurations, ik
-from ..reference import kinematics as kin
-from ..reference.ik_problem import IKOptions, _problem
+from ..reference import configurations, ik, ik_symmetric
+from ..reference.ik_problem import IKOptions, _finish, _problem
 from . import common
 
 NAME = "wire"
@@ -78,7 +72,9 @@ def compact_frame(kind: str, planar: bool) -> int:
     value = 2 if planar else 4
     body = {"goal": pose + 1,
             "forward": pose + 2 * (WINDOW - 1) * value + 2,
-            "backward": pose + 2 * (WINDOW - 1) * value + 4 + 2 + 1}[kind]
+            "backward": pose + 2 * (WINDOW - 1) * value + 4 + 2 + 1,
+            "carry": pose + (WINDOW - 1) * value + 4 + 2 + 1,
+            "done": ik_symmetric.done_message_bytes()}[kind]
     return 1 + body + FRAME_OVERHEAD_BYTES
 
 
@@ -86,51 +82,17 @@ def pass_seconds(n: int, frame_bytes: int) -> float:
     return (n - 1) * frame_bytes * 10 / BAUD
 
 
-def symmetric_passes(goal: np.ndarray, n: int, planar: bool, max_passes: int) -> int | None:
-    """Solving passes until the tip meets the goal (None: not within max_passes)."""
+def symmetric(goal: np.ndarray, n: int, planar: bool,
+              max_sweeps: int) -> tuple[str, list[str]]:
+    """``robomat.reference.ik_symmetric``'s solve from straight: (status, the passes it
+    took: "forward", "backward", "done")."""
     opts = IKOptions(planar=planar)
     prob = _problem(goal, n, LENGTH_M, opts)
-    m = min(WINDOW, n)
-    solver = ik.Node(0, n, m, prob, 0.0, 0.0, opts)
-    kappa = np.zeros(n)
-    tau = np.zeros(n)
-
-    def window(prefix: np.ndarray, suffix: np.ndarray, lo: int) -> None:
-        solver.suffix = suffix
-        values = solver._solve_window(prefix, list(zip(hint_k[lo:lo + m], hint_t[lo:lo + m],
-                                                       strict=True)))
-        hint_k[lo:lo + m] = [v[0] for v in values]
-        hint_t[lo:lo + m] = [v[1] for v in values]
-
-    for p in range(max_passes):
-        local = kin.element_transforms(kappa, tau, LENGTH_M)
-        hint_k, hint_t = kappa.copy(), tau.copy()
-        if p % 2 == 0:  # forward
-            suffix = [np.eye(4) for _ in range(n + 1)]
-            for i in range(n - 1, -1, -1):
-                if p == 0:
-                    suffix[i][2, 3] = (n - i) * LENGTH_M  # the straight chain
-                else:
-                    suffix[i] = local[i] @ suffix[i + 1]
-            prefix = np.eye(4)
-            for j in range(n):
-                if j <= n - m:
-                    window(prefix, suffix[j + m], j)
-                kappa[j], tau[j] = hint_k[j], hint_t[j]
-                prefix = prefix @ kin.element_transform(kappa[j], tau[j], LENGTH_M)
-        else:  # backward
-            prefixes = [np.eye(4)]
-            for i in range(n):
-                prefixes.append(prefixes[-1] @ local[i])
-            suffix_j = np.eye(4)
-            for j in range(n - 1, -1, -1):
-                if j >= m - 1:
-                    window(prefixes[j - m + 1], suffix_j, j - m + 1)
-                kappa[j], tau[j] = hint_k[j], hint_t[j]
-                suffix_j = kin.element_transform(kappa[j], tau[j], LENGTH_M) @ suffix_j
-        if prob.done(kin.tip_pose(kappa, tau, LENGTH_M)):
-            return p + 1
-    return None
+    passes: list[str] = []
+    k, t, converged, stalled, *_ = ik_symmetric.solve_symmetric(
+        prob, np.zeros(n), np.zeros(n), min(WINDOW, n), opts, max_sweeps,
+        facts.IK_DEFAULT_STALL_SWEEPS, passes)
+    return _finish(prob, k, t, converged, stalled, goal, n, LENGTH_M)[1], passes
 
 
 def register(parser: argparse.ArgumentParser) -> None:
@@ -140,28 +102,24 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help="configurations (default a-j; --quick: a g)")
     parser.add_argument("--spatial", action="store_true",
                         help="3D goals (default: planar, the tabletop beam of robomat sim)")
-    parser.add_argument("--max-passes", type=common.positive_int, default=12)
+    parser.add_argument("--max-sweeps", type=common.positive_int,
+                        default=facts.IK_DEFAULT_MAX_SWEEPS)
 
 
-def trial(n: int, name: str, planar: bool, max_passes: int) -> dict[str, Any]:
-    """One configuration at one n: today's sweeps and passes, the symmetric schedule's
-    solving passes, and the wire time of each at 115200 baud."""
+def trial(n: int, name: str, planar: bool, max_sweeps: int) -> dict[str, Any]:
+    """One configuration at one n, from straight: today's sweeps and passes, the symmetric
+    schedule's (robomat.reference.ik_symmetric), and the wire time of each at 115200 baud."""
     goal = configurations.get(name).goal(n, LENGTH_M)
     today = ik.solve(goal, n, LENGTH_M, planar=planar)
     t_today = today.iterations * pass_seconds(n, today_frame("forward", planar)
                                               + today_frame("backward", planar))
-    k = symmetric_passes(goal, n, planar, max_passes)
-    t_sym = None
-    if k is not None:
-        # an odd count ends at the tip, which sends a short done frame back (error, pass,
-        # flags)
-        t_sym = sum(pass_seconds(n, compact_frame("forward" if p % 2 == 0 else "backward",
-                                                  planar)) for p in range(k))
-        if k % 2 == 1:
-            t_sym += pass_seconds(n, 1 + 4 + 2 + 1 + FRAME_OVERHEAD_BYTES)
+    status, passes = symmetric(goal, n, planar, max_sweeps)
+    t_sym = sum(pass_seconds(n, compact_frame(kind, planar)) for kind in passes)
     return {"n": n, "config": name, "planar": planar, "today_status": today.status,
             "today_sweeps": today.iterations, "today_passes": 1 + 2 * today.iterations,
-            "today_wire_s": t_today, "symmetric_passes": k, "symmetric_compact_wire_s": t_sym}
+            "today_wire_s": t_today, "symmetric_status": status,
+            "symmetric_passes": sum(p != "done" for p in passes),
+            "symmetric_sweeps": len(passes) // 2, "symmetric_compact_wire_s": t_sym}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -175,15 +133,14 @@ def run(args: argparse.Namespace) -> int:
     rows = []
     for n in sizes:
         for name in names:
-            rows.append(trial(n, name, planar, args.max_passes))
+            rows.append(trial(n, name, planar, args.max_sweeps))
             progress.step(f"n={n} {name}", work=float(n))
     print(common.format_table(
         ["n", "config", "today: sweeps", "today: passes", "symmetric: solving passes",
          "today [s]", "symmetric, compact frames [s]"],
         [[r["n"], r["config"], _sweeps(r), r["today_passes"],
-          r["symmetric_passes"] if r["symmetric_passes"] is not None else f"> {args.max_passes}",
-          f"{r['today_wire_s']:.2f}", None if r["symmetric_compact_wire_s"] is None
-          else f"{r['symmetric_compact_wire_s']:.2f}"] for r in rows]))
+          _passes(r), f"{r['today_wire_s']:.2f}", f"{r['symmetric_compact_wire_s']:.2f}"]
+         for r in rows]))
     print(f"\nwire time = passes x (n - 1) x frame bytes x 10 / {BAUD} baud (the goal keeps "
           f"ahead of the first forward frames); target {TARGET_S:g} s at n = 1,000, "
           "configuration c")
@@ -195,6 +152,11 @@ def run(args: argparse.Namespace) -> int:
         "trials": rows})
     _plot(args.out / "wire.png", rows)
     return 0
+
+
+def _passes(row: dict[str, Any]) -> str:
+    status = row["symmetric_status"]
+    return str(row["symmetric_passes"]) + ("" if status == "converged" else f" ({status})")
 
 
 def _sweeps(row: dict[str, Any]) -> str:

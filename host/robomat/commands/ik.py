@@ -20,8 +20,10 @@ DEFAULT_LENGTH_M = 0.05
 #: under a minute for a hard goal (measured, README "The command line"): centralized 5 s
 #: at 100,000 (136 MB); distributed (the Python reference) 4.3 s at 2,000 and 14 s for a
 #: hard goal, but 37-100 s at 10,000; generic 3.5-15 s at 1,000 (its finite differences
-#: cost n^2 per iteration).
-MAX_NODES = {"centralized": 100_000, "distributed": 2_000, "generic": 1_000}
+#: cost n^2 per iteration). symmetric: the distributed reference with the backward pass
+#: solving too, about as fast per sweep.
+MAX_NODES = {"centralized": 100_000, "distributed": 2_000, "generic": 1_000, "symmetric": 2_000}
+DISTRIBUTED = ("distributed", "symmetric")
 MAX_WINDOW = 10
 MAX_ITERATIONS = 10_000
 
@@ -114,11 +116,11 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"{args.method} IK, n = {args.nodes}, l = {args.length} m, goal = {what}: "
               f"{result.status} after {result.iterations} "
-              f"{'sweeps' if args.method == 'distributed' else 'iterations'}")
+              f"{'sweeps' if args.method in DISTRIBUTED else 'iterations'}")
         print(f"  position error {result.position_error_m:.3e} m, orientation error "
               f"{result.orientation_error_rad:.3e} rad, {result.elapsed_s * 1e3:.1f} ms, "
               f"{result.local_solves} local solves")
-        if args.method == "distributed":
+        if args.method in DISTRIBUTED:
             print(f"  {result.messages} messages, {result.bytes} bytes between nodes")
         if args.plot is not None:
             print(f"  plot written to {args.plot}")

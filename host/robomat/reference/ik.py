@@ -75,6 +75,7 @@ from .ik_problem import (
 )
 from .ik_problem import _finite as _finite
 from .ik_problem import _off_plane as _off_plane
+from .ik_symmetric import solve_symmetric
 from .kinematics import FloatArray
 
 #: Stall escapes per solve. A stall (``stall_iterations`` iterations or sweeps without
@@ -489,8 +490,10 @@ def solve(goal: Any, n: int, length: float, method: str = "distributed",
     """Solve the inverse kinematics of an n-element beam for a goal tip pose.
 
     ``goal`` is a 4x4 rigid transform in the base frame. ``method`` is ``"distributed"``
-    (the window method, ``window`` elements at a time), ``"centralized"`` (DLS on all 2n DOF)
-    or ``"generic"`` (finite-difference Jacobian + pseudoinverse; slow on purpose).
+    (the window method, ``window`` elements at a time), ``"symmetric"`` (the same with the
+    backward pass solving too, :mod:`robomat.reference.ik_symmetric`; not in the firmware
+    yet), ``"centralized"`` (DLS on all 2n DOF) or ``"generic"`` (finite-difference Jacobian
+    + pseudoinverse; slow on purpose).
     Start from ``kappa0``/``tau0`` (default straight). Keyword ``overrides`` set fields of
     :class:`IKOptions` (e.g. ``theta_max=0.4``). Raises ``ValueError`` on bad input; an
     unreachable goal returns the best configuration found, status ``"unreachable"``.
@@ -512,13 +515,14 @@ def solve(goal: Any, n: int, length: float, method: str = "distributed",
     prob = _problem(g, n, length, opts)
     start = time.perf_counter()
     messages = nbytes = 0
-    if method == "distributed":
+    if method in ("distributed", "symmetric"):
         max_sweeps = (opts.max_iterations if opts.max_iterations is not None
                       else facts.IK_DEFAULT_MAX_SWEEPS)
         stall = (opts.stall_iterations if opts.stall_iterations is not None
                  else facts.IK_DEFAULT_STALL_SWEEPS)
+        schedule = _solve_distributed if method == "distributed" else solve_symmetric
         (k, t, converged, stalled, iterations, local_solves, messages, nbytes, escapes,
-         history) = _solve_distributed(prob, k, t, window, opts, max_sweeps, stall)
+         history) = schedule(prob, k, t, window, opts, max_sweeps, stall)
     else:
         # 1000: near the bend limit (configurations d, e) LM creeps for 250-400 iterations
         # before it converges; an iteration costs O(n), and easy goals take 4-13.

@@ -15,7 +15,7 @@ from .. import facts
 from . import kinematics as kin
 from .kinematics import FloatArray
 
-METHODS = ("distributed", "centralized", "generic")
+METHODS = ("distributed", "centralized", "generic", "symmetric")
 STATUSES = ("converged", "max_iterations", "local_minimum", "unreachable")
 
 #: Bytes of the logical messages of the distributed method (the payload of the wire
