@@ -305,3 +305,15 @@ def test_symmetric_from_a_bent_start_and_with_an_escape() -> None:
     assert bent.messages == (n - 1) * (2 + 2 * bent.iterations)
     d = ik.solve(configurations.get("d").goal(n, L), n, L, method="symmetric")
     assert d.converged and d.escapes == 1
+
+
+def test_symmetric_stops_at_a_stall() -> None:
+    """A goal out of reach stalls: node 0 ends the solve there (status unreachable), not
+    after max_sweeps, no later than the forward method does."""
+    n = 10
+    goal = configurations.get("c").goal(n, L)
+    goal[:3, 3] *= 3.0  # three times farther than the beam reaches
+    sym = ik.solve(goal, n, L, method="symmetric")
+    fwd = ik.solve(goal, n, L)
+    assert sym.status == fwd.status == "unreachable"
+    assert sym.iterations <= fwd.iterations < 100

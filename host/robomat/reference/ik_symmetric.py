@@ -245,6 +245,7 @@ def solve_symmetric(prob: _Problem, kappa: FloatArray, tau: FloatArray, window: 
         converged = base_done
         if not converged and base[0].stalled:
             stalled = True
+            break
     k_out = np.array([b.kappa for b in base])
     t_out = np.array([b.tau for b in base])
     return (k_out, t_out, converged, stalled, sweeps, sum(b.local_solves for b in base),
