@@ -123,11 +123,12 @@ def _repeated_shape_trial(n: int, config: str, seed: int, repeats: int) -> dict[
                 raise RuntimeError(f"repeated shape change differs in {key}: {first[key]} "
                                    f"then {other[key]}")
     cpu = [r["cpu_time_s"] for r in runs]
-    wall = [r["wall_time_s"] for r in runs]
+    cpu_s = common.median(cpu)
+    wall_s = common.median(r["wall_time_s"] for r in runs)
     out = dict(first)
-    out.update(cpu_time_s=common.median(cpu), cpu_times_s=cpu, wall_time_s=common.median(wall),
-               real_time_factor_cpu=first["sim_time_s"] / common.median(cpu),
-               real_time_factor=first["sim_time_s"] / common.median(wall), repeats=repeats)
+    out.update(cpu_time_s=cpu_s, cpu_times_s=cpu, wall_time_s=wall_s,
+               real_time_factor_cpu=first["sim_time_s"] / cpu_s,
+               real_time_factor=first["sim_time_s"] / wall_s, repeats=repeats)
     return out
 
 

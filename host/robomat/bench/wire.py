@@ -52,7 +52,6 @@ BAUD = 115200
 FRAME_OVERHEAD_BYTES = 5  # len, seq, crc16, sync (docs/protocol.md)
 
 
-
 def today_frame(kind: str, planar: bool) -> int:
     """Frame bytes of one of today's pass messages (shared/protocol.json): the planar forms
     for a planar solve, whose passes are exactly planar."""
@@ -63,17 +62,16 @@ def today_frame(kind: str, planar: bool) -> int:
 
 
 def compact_frame(kind: str, planar: bool) -> int:
-    """Frame bytes of the symmetric scheme's messages in a compact format: a pose as 24-bit
+    """Frame bytes of the symmetric scheme's passes in a compact format: a pose as 24-bit
     fields (quaternion Q2.22; position Q16.16 shifted so that n l fits, enough for
     n = 10,000), a value as 16 bits per degree of freedom. Planar: w, y of the quaternion,
     x, z of the position, bends only. Forward: pose, m-1 hints, m-1 values behind, pass
-    number; backward: pose, m-1 values ahead, m-1 hints, error (u32), pass number, flags."""
+    number; backward: pose, m-1 values ahead, m-1 hints, error (u32), pass number, flags;
+    done: error, pass number, flags."""
     pose = 4 * 3 if planar else 7 * 3
     value = 2 if planar else 4
-    body = {"goal": pose + 1,
-            "forward": pose + 2 * (WINDOW - 1) * value + 2,
+    body = {"forward": pose + 2 * (WINDOW - 1) * value + 2,
             "backward": pose + 2 * (WINDOW - 1) * value + 4 + 2 + 1,
-            "carry": pose + (WINDOW - 1) * value + 4 + 2 + 1,
             "done": ik_symmetric.done_message_bytes()}[kind]
     return 1 + body + FRAME_OVERHEAD_BYTES
 
@@ -138,8 +136,9 @@ def run(args: argparse.Namespace) -> int:
     print(common.format_table(
         ["n", "config", "today: sweeps", "today: passes", "symmetric: solving passes",
          "today [s]", "symmetric, compact frames [s]"],
-        [[r["n"], r["config"], _sweeps(r), r["today_passes"],
-          _passes(r), f"{r['today_wire_s']:.2f}", f"{r['symmetric_compact_wire_s']:.2f}"]
+        [[r["n"], r["config"], _count(r["today_sweeps"], r["today_status"]), r["today_passes"],
+          _count(r["symmetric_passes"], r["symmetric_status"]), f"{r['today_wire_s']:.2f}",
+          f"{r['symmetric_compact_wire_s']:.2f}"]
          for r in rows]))
     print(f"\nwire time = passes x (n - 1) x frame bytes x 10 / {BAUD} baud (the goal keeps "
           f"ahead of the first forward frames); target {TARGET_S:g} s at n = 1,000, "
@@ -154,14 +153,9 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def _passes(row: dict[str, Any]) -> str:
-    status = row["symmetric_status"]
-    return str(row["symmetric_passes"]) + ("" if status == "converged" else f" ({status})")
-
-
-def _sweeps(row: dict[str, Any]) -> str:
-    status = row["today_status"]
-    return str(row["today_sweeps"]) + ("" if status == "converged" else f" ({status})")
+def _count(count: int, status: str) -> str:
+    """A pass or sweep count, with the status when the solve did not converge."""
+    return str(count) + ("" if status == "converged" else f" ({status})")
 
 
 def _plot(path: Any, rows: list[dict[str, Any]]) -> None:

@@ -181,7 +181,7 @@ class _Chain:
             if err != 0:
                 raise ValueError(f"rm_ik_node_init rejected node {i} (error {err})")
         # A straight start skips the first backward pass, as ik._solve_distributed does.
-        self.straight = not (np.any(k) or np.any(t))
+        self.straight = ik.starts_straight(k, t)
         self.goal_msg = _goal_msg(g, opts, self.ffi, self.straight)
 
     def node(self, i: int) -> Any:

@@ -69,6 +69,7 @@ from .ik_problem import (
     dls_step,
     goal_message_bytes,
     prefix_message_bytes,
+    starts_straight,
     suffix_message_bytes,
     validate_goal,
     wrap_angle,
@@ -418,6 +419,21 @@ class Node:
         return [(float(a / length), float(b)) for a, b in zip(theta, t, strict=True)]
 
 
+def first_pass(nodes: list[Node], kappa: FloatArray, tau: FloatArray) -> bool:
+    """Before its first forward step every node needs the suffix beyond its window and the
+    values ahead. From straight each one knows them (:meth:`Node.straight_start`, the
+    goal's straight-start flag, docs/node.md); else the tip starts a backward pass that only
+    distributes them (nothing is measured yet, so at least one forward pass runs: a window
+    already at the goal takes no step). True when that pass ran (n - 1 messages)."""
+    if starts_straight(kappa, tau):
+        for node in nodes:
+            node.straight_start()
+        return False
+    for j in range(len(nodes) - 1, 0, -1):
+        nodes[j - 1].on_suffix(nodes[j].make_suffix(math.inf, False, 0))
+    return True
+
+
 def _solve_distributed(prob: _Problem, kappa: FloatArray, tau: FloatArray, window: int,
                        opts: IKOptions, max_sweeps: int, stall: int,
                        ) -> tuple[FloatArray, FloatArray, bool, bool, int, int, int, int,
@@ -440,15 +456,9 @@ def _solve_distributed(prob: _Problem, kappa: FloatArray, tau: FloatArray, windo
         messages += n - 1
         nbytes += (n - 1) * suffix_bytes
 
-    if np.any(kappa) or np.any(tau):
-        # The first backward pass only distributes suffixes: nobody has measured the tip
-        # yet, so at least one forward pass runs (a window already at the goal takes no step).
-        backward(math.inf, False, 0)
-    else:
-        # A straight start: every node knows what that pass would bring (the goal's
-        # straight-start flag, docs/node.md), and the first sweep starts behind the goal.
-        for node in nodes:
-            node.straight_start()
+    if first_pass(nodes, kappa, tau):
+        messages += n - 1
+        nbytes += (n - 1) * suffix_bytes
     error = math.sqrt(prob.cost(kin.tip_pose(kappa, tau, prob.length)))
     history = [error]
     converged = False
@@ -545,5 +555,5 @@ __all__ = [
     "METHODS", "STATUSES", "POSE_BYTES", "PAIR_BYTES", "goal_message_bytes",
     "prefix_message_bytes", "suffix_message_bytes", "IKOptions", "POSITION_WEIGHT", "DAMPING_MIN",
     "DAMPING_MAX", "PROGRESS_RELATIVE", "WINDOW_DAMPING_MAX", "IKResult", "validate_goal",
-    "dls_step", "wrap_angle",
+    "dls_step", "wrap_angle", "starts_straight", "first_pass",
 ]

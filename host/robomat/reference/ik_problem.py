@@ -313,6 +313,12 @@ def _constrained_step(prob: _Problem, js: FloatArray, e: FloatArray, damping: fl
     return new_theta, new_tau
 
 
+def starts_straight(kappa: Any, tau: Any) -> bool:
+    """Every element at kappa = tau = 0: the distributed methods then skip the first
+    backward pass (every node knows what it would bring; IK_GOAL's straight-start flag)."""
+    return not (np.any(kappa) or np.any(tau))
+
+
 def wrap_angle(x: FloatArray) -> FloatArray:
     """Wrap twists to [-pi, pi)."""
     return (np.asarray(x) + np.pi) % (2.0 * np.pi) - np.pi

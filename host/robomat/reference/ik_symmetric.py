@@ -35,12 +35,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import kinematics as kin
 from .ik_problem import PAIR_BYTES, POSE_BYTES, IKOptions, _Problem
 from .kinematics import FloatArray
+
+if TYPE_CHECKING:  # ik imports this module
+    from .ik import Node
 
 Pair = tuple[float, float]
 MIRROR = np.diag([-1.0, -1.0, 1.0, 1.0])  # D: T(-kappa, tau) = D T(kappa, tau) D
@@ -77,12 +81,9 @@ def done_message_bytes() -> int:
     return 4 + 2 + 1
 
 
-def forward_message_bytes(window: int) -> int:
-    """Payload of a ForwardMsg: pose, 2 (m - 1) values, error, sweep, flags and counts."""
-    return POSE_BYTES + PAIR_BYTES * 2 * (window - 1) + 4 + 2 + 1 + 2
-
-
-def backward_message_bytes(window: int) -> int:
+def pass_message_bytes(window: int) -> int:
+    """Payload of a ForwardMsg or a BackwardMsg (the same fields by size): pose, 2 (m - 1)
+    values, error, sweep, flags and two counts."""
     return POSE_BYTES + PAIR_BYTES * 2 * (window - 1) + 4 + 2 + 1 + 2
 
 
@@ -98,10 +99,7 @@ class SymmetricNode:
     rule) and what its backward window needs besides: the pose before it and the values
     behind."""
 
-    def __init__(self, node: object) -> None:
-        from .ik import Node
-
-        assert isinstance(node, Node)
+    def __init__(self, node: Node) -> None:
         self.node = node
         self.prefix_back = np.eye(4)
         self.behind: list[Pair] = []
@@ -141,11 +139,12 @@ class SymmetricNode:
             error, done = self._measure(prefix @ kin.element_transform(nd.kappa, nd.tau, length),
                                         sweep)
             return None, error, done
+        # q_{s-m+1} .. q_s: the first leaves the next node's window, the rest are its behind
         full = self.behind + [(nd.kappa, nd.tau)]
-        keep = len(full) - (m - 1) if m > 1 else len(full)
-        quat, pos = pose_to_wire(_chain(self.prefix_back, full[:max(keep, 0)], length))
-        return ForwardMsg(quat, pos, full[max(keep, 0):] if m > 1 else [], values[1:m],
-                          base_error, base_done, sweep), 0.0, False
+        cut = max(0, len(full) - (m - 1))
+        quat, pos = pose_to_wire(_chain(self.prefix_back, full[:cut], length))
+        return ForwardMsg(quat, pos, full[cut:], values[1:m], base_error, base_done,
+                          sweep), 0.0, False
 
     def on_backward(self, msg: BackwardMsg | None, sweep: int, tip_error: float,
                     tip_done: bool) -> tuple[BackwardMsg | None, float, bool]:
@@ -206,23 +205,18 @@ def solve_symmetric(prob: _Problem, kappa: FloatArray, tau: FloatArray, window: 
     given, receives the kind of every pass after the goal: "carry" (a bent start's
     suffixes), "forward", "backward" or "done" (the tip met the goal: a pass that only says
     so)."""
-    log = passes if passes is not None else []
-    from .ik import Node, goal_message_bytes, suffix_message_bytes
+    from .ik import Node, first_pass, goal_message_bytes, suffix_message_bytes
 
+    log = passes if passes is not None else []
     n = kappa.shape[0]
     base = [Node(i, n, window, prob, float(kappa[i]), float(tau[i]), opts, 2 * stall)
             for i in range(n)]
     nodes = [SymmetricNode(b) for b in base]
     messages, nbytes = n - 1, (n - 1) * goal_message_bytes()
-    if np.any(kappa) or np.any(tau):
-        for j in range(n - 1, 0, -1):  # the carrying pass of the start's suffixes
-            base[j - 1].on_suffix(base[j].make_suffix(math.inf, False, 0))
+    if first_pass(base, kappa, tau):
         messages += n - 1
         nbytes += (n - 1) * suffix_message_bytes(window)
         log.append("carry")
-    else:
-        for b in base:
-            b.straight_start()
     history = [math.sqrt(prob.cost(kin.tip_pose(kappa, tau, prob.length)))]
     base_error, base_done = math.inf, False
     converged = stalled = False
@@ -238,8 +232,8 @@ def solve_symmetric(prob: _Problem, kappa: FloatArray, tau: FloatArray, window: 
         for node in reversed(nodes):
             bwd, base_error, base_done = node.on_backward(bwd, 2 * sweeps, tip_error, tip_done)
         messages += 2 * (n - 1)
-        nbytes += (n - 1) * (forward_message_bytes(window) + (
-            done_message_bytes() if tip_done else backward_message_bytes(window)))
+        nbytes += (n - 1) * (pass_message_bytes(window) + (
+            done_message_bytes() if tip_done else pass_message_bytes(window)))
         log += ["forward", "done" if tip_done else "backward"]
         history += [tip_error, base_error]
         converged = base_done

@@ -672,7 +672,7 @@ def solve(chain: Chain, goal: Any, length: float | None = None, window: int = 3,
     limit = chain.solve_limit_s(max_sweeps) if timeout_s is None else timeout_s
     # The host of a simulated beam knows what its nodes hold, as a host that has just
     # powered its beam up (or set it straight) does.
-    straight = not (np.any(chain.kappa()) or np.any(chain.tau()))
+    straight = ik.starts_straight(chain.kappa(), chain.tau())
     status = beam.goal(quat, pos, planar=planar, position_only=position_only,
                        straight_start=straight, timeout_s=limit)
     return SolveResult(
