@@ -76,7 +76,7 @@ from .ik_problem import (
 )
 from .ik_problem import _finite as _finite
 from .ik_problem import _off_plane as _off_plane
-from .ik_symmetric import solve_symmetric
+from .ik_symmetric import MIRROR, solve_symmetric
 from .kinematics import FloatArray
 
 #: Stall escapes per solve. A stall (``stall_iterations`` iterations or sweeps without
@@ -333,8 +333,7 @@ class Node:
         the prefix are already mirrored by the node before."""
         self.kappa = -self.kappa
         self.ahead = [(-k, t) for k, t in self.ahead]
-        d = np.diag([-1.0, -1.0, 1.0, 1.0])
-        self.suffix = d @ self.suffix @ d
+        self.suffix = MIRROR @ self.suffix @ MIRROR
         self.mirror_pending = False
 
     # The tip starts the backward pass; every other node relays it.
