@@ -77,7 +77,7 @@ def test_version_report_carries_the_generated_version(fw):
                                                         fw.lib.RM_FW_VERSION_MINOR,
                                                         fw.lib.RM_FW_VERSION_PATCH)
         assert v["build_id"] == fw.lib.RM_FW_BUILD_ID
-        assert v["protocol"] == 4  # protocol.json version 4: the planar IK passes
+        assert v["protocol"] == 5  # protocol.json version 5: the symmetric IK passes
         assert v["hops"] == i  # forwarded by every node between it and the host
 
 

@@ -366,7 +366,7 @@ def test_ik_messages_round_trip_through_the_wire() -> None:
     assert back.done and abs(back.error - 0.0123) < 2 ** -24
     goal = P.decode_message(P.ik_goal_payload([1, 0, 0, 0], [0.0, 0.1, 0.3], planar=True))
     assert goal["quat"] == [1 << 30, 0, 0, 0]
-    assert goal["flags"] == 1 and goal["pos"] == [0, 6554, 19661]
+    assert goal["flags"] == 1 | 8 and goal["pos"] == [0, 6554, 19661]  # 8: symmetric
 
 
 def test_routing_header_helpers() -> None:

@@ -78,8 +78,11 @@ def err_h(facts: dict) -> str:
 
 
 def _toward_bits(proto: dict, way: str) -> int:
-    return sum(1 << m["id"] for m in proto["messages"]
-               if not m["routed"] and m["toward"] == way)
+    """One bit per neighbour message id in a 64-bit mask (the node shifts it by the id)."""
+    ids = [m["id"] for m in proto["messages"] if not m["routed"] and m["toward"] == way]
+    if any(i >= 64 for i in ids):
+        raise ValueError(f"protocol.json: neighbour message ids must be below 64, got {ids}")
+    return sum(1 << i for i in ids)
 
 
 def facts_h(facts: dict, proto: dict) -> str:
@@ -119,8 +122,8 @@ def facts_h(facts: dict, proto: dict) -> str:
     out += ["/* Neighbour messages by the way they travel (bit = message id): a base -> tip",
             " * one arrives on the base port, a tip -> base one on the tip port; \"both\" ones",
             " * (BOOT, HEARTBEAT) in neither mask. */",
-            f"#define RM_MSG_TOWARD_TIP_BITS 0x{_toward_bits(proto, 'tip'):08x}u",
-            f"#define RM_MSG_TOWARD_BASE_BITS 0x{_toward_bits(proto, 'base'):08x}u", "",
+            f"#define RM_MSG_TOWARD_TIP_BITS 0x{_toward_bits(proto, 'tip'):016x}ull",
+            f"#define RM_MSG_TOWARD_BASE_BITS 0x{_toward_bits(proto, 'base'):016x}ull", "",
             "#endif", ""]
     return "\n".join(out)
 

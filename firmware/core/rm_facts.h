@@ -115,7 +115,7 @@ typedef struct rm_link_stats {
 /* Neighbour messages by the way they travel (bit = message id): a base -> tip
  * one arrives on the base port, a tip -> base one on the tip port; "both" ones
  * (BOOT, HEARTBEAT) in neither mask. */
-#define RM_MSG_TOWARD_TIP_BITS 0x14000310u
-#define RM_MSG_TOWARD_BASE_BITS 0x28000420u
+#define RM_MSG_TOWARD_TIP_BITS 0x0000002514000310ull
+#define RM_MSG_TOWARD_BASE_BITS 0x0000001a28000420ull
 
 #endif

@@ -35,23 +35,26 @@ static uint16_t rm_msg_walk(const rm_msg_field_t *f, uint8_t n, const uint8_t *s
 {
     uint16_t w = 0;
     for (; n > 0u; n--, f++) {
+        /* An i24 field is an int32_t in the struct: 4 bytes there, 3 on the wire. */
+        uint8_t held = f->width == 3u ? 4u : f->width;
         uint8_t k;
         for (k = 0; k < f->count; k++) {
-            uint16_t at = (uint16_t)(f->offset + k * f->width); /* in the struct */
+            uint16_t at = (uint16_t)(f->offset + k * held); /* in the struct */
             uint32_t v = 0;
             uint8_t b;
             if (to_wire) {
                 const uint8_t *p = src + at;
-                v = f->width == 1u   ? *p
-                    : f->width == 2u ? *(const uint16_t *)(const void *)p
-                                     : *(const uint32_t *)(const void *)p;
+                v = held == 1u   ? *p
+                    : held == 2u ? *(const uint16_t *)(const void *)p
+                                 : *(const uint32_t *)(const void *)p;
                 for (b = 0; b < f->width; b++, v >>= 8) dst[w++] = (uint8_t)v;
             } else {
                 uint8_t *p = dst + at;
                 for (b = 0; b < f->width; b++) v |= (uint32_t)src[w++] << (8u * b);
-                if (f->width == 1u)
+                if (f->width == 3u && (v & 0x800000u)) v |= 0xFF000000u; /* sign of the i24 */
+                if (held == 1u)
                     *p = (uint8_t)v;
-                else if (f->width == 2u)
+                else if (held == 2u)
                     *(uint16_t *)(void *)p = (uint16_t)v;
                 else
                     *(uint32_t *)(void *)p = v;

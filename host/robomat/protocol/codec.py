@@ -36,8 +36,8 @@ def _check(msg: str, f: Field, value: Any) -> None:
 
 
 def _flatten(msg: str, fields: Iterable[Field], values: dict[str, Any],
-             defaults: dict[str, int]) -> list[int]:
-    out: list[int] = []
+             defaults: dict[str, int]) -> list[int | bytes]:
+    out: list[int | bytes] = []
     for f in fields:
         if f.name in values:
             v = values[f.name]
@@ -50,6 +50,8 @@ def _flatten(msg: str, fields: Iterable[Field], values: dict[str, Any],
             raise InputError(f"{msg}.{f.name}: {len(vs)} values, expected {f.count}")
         for x in vs:
             _check(msg, f, x)
+        if f.type == "i24":  # struct packs it as 3 bytes ("3s")
+            vs = [x.to_bytes(3, "little", signed=True) for x in vs]
         out.extend(vs)
     return out
 
@@ -84,14 +86,14 @@ def encode_message(name: str, fields: dict[str, Any] | None = None, **kw: Any) -
     return out
 
 
-def _unflatten(fields: Iterable[Field], flat: tuple[int, ...]) -> dict[str, Any]:
+def _unflatten(fields: Iterable[Field], flat: tuple[Any, ...]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     i = 0
     for f in fields:
-        if f.count > 1:
-            out[f.name] = list(flat[i:i + f.count])
-        else:
-            out[f.name] = flat[i]
+        vs = list(flat[i:i + f.count])
+        if f.type == "i24":  # unpacked as 3 bytes ("3s")
+            vs = [int.from_bytes(b, "little", signed=True) for b in vs]
+        out[f.name] = vs if f.count > 1 else vs[0]
         i += f.count
     return out
 
@@ -164,13 +166,23 @@ def _pairs(values: Iterable[tuple[float, float]]) -> list[dict[str, int]]:
 
 
 def ik_goal_payload(quat: Iterable[float], position: Iterable[float], planar: bool = False,
-                    position_only: bool = False, straight_start: bool = False) -> bytes:
-    """IK_GOAL payload: unit quaternion (w, x, y, z) and position [m], saturated to format.
-    ``straight_start``: every node starts straight (kappa = tau = 0), so the solve skips
-    its first backward pass (docs/node.md)."""
-    return encode_message("IK_GOAL", quat=[_q(v, "q2_30") for v in quat],
-                          pos=[_q(v, "q16_16") for v in position],
-                          flags=int(planar) | int(position_only) << 1 | int(straight_start) << 2)
+                    position_only: bool = False, straight_start: bool = False,
+                    symmetric: bool = True) -> bytes:
+    """IK_GOAL payload: unit quaternion (w, x, y, z) and position [m], saturated to format;
+    IK_GOAL_PLANAR when the rounded goal is a turn about y with a position in the x-z plane
+    (the same values in fewer bytes: the goal travels ahead of the first forward pass, so
+    it must not be the larger frame). ``straight_start``: every node starts straight
+    (kappa = tau = 0), so the solve skips its first backward pass; ``symmetric``: every
+    pass solves (IK_FORWARD / IK_BACKWARD; False: the forward-only schedule, IK_PREFIX /
+    IK_SUFFIX) (docs/node.md)."""
+    q = [_q(v, "q2_30") for v in quat]
+    pos = [_q(v, "q16_16") for v in position]
+    flags = (int(planar) | int(position_only) << 1 | int(straight_start) << 2
+             | int(symmetric) << 3)
+    if q[1] == 0 and q[3] == 0 and pos[1] == 0:
+        return encode_message("IK_GOAL_PLANAR", quat=[q[0], q[2]], pos=[pos[0], pos[2]],
+                              flags=flags)
+    return encode_message("IK_GOAL", quat=q, pos=pos, flags=flags)
 
 
 def ik_payload(msg: Any) -> bytes:

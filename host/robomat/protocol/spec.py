@@ -36,11 +36,14 @@ TYPES: dict[str, tuple[str, int, str, int, int]] = {
     "i8": ("b", 1, "int8_t", -0x80, 0x7F),
     "u16": ("H", 2, "uint16_t", 0, 0xFFFF),
     "i16": ("h", 2, "int16_t", -0x8000, 0x7FFF),
+    # struct has no 3-byte code: the codec packs an i24 as 3 bytes ("3s")
+    "i24": ("3s", 3, "int32_t", -0x800000, 0x7FFFFF),
     "u32": ("I", 4, "uint32_t", 0, 0xFFFFFFFF),
     "i32": ("i", 4, "int32_t", -0x80000000, 0x7FFFFFFF),
 }
 #: fixed-point format -> fractional bits
-FORMATS: dict[str, int] = {"q16_16": 16, "q2_30": 30, "q8_24": 24, "q8_8": 8, "q1_15": 15}
+FORMATS: dict[str, int] = {"q16_16": 16, "q2_30": 30, "q8_24": 24, "q8_8": 8, "q1_15": 15,
+                           "q2_22": 22, "q3_13": 13}
 
 
 # --------------------------------------------------------------------------- layouts
