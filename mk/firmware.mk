@@ -36,8 +36,10 @@ FW_LDSCRIPT := $(FW_BOARD_DIR)/stm32f042f6.ld
 # where the bytes go; override one for an experiment: make firmware FW_..._BUDGET=
 FW_FLASH_BUDGET ?= 24576
 # 2 KiB plus exactly the SRAM copy of the vector table (0xC0 = 192 B): the M0 has no VTOR,
-# so the application behind the bootloader takes its vectors from SRAM (startup.c).
-FW_RAM_BUDGET ?= 2240
+# so the application behind the bootloader takes its vectors from SRAM (startup.c); plus
+# 128 B for the symmetric IK's backward window (issue 13: the pose before the window and
+# the values behind it, 80 B, docs/board.md). The part has 6 KiB.
+FW_RAM_BUDGET ?= 2368
 FW_STACK_BUDGET ?= 1024
 
 FW_CORE_SRCS = $(sort $(wildcard firmware/core/*.c))
@@ -122,10 +124,19 @@ $(FW_ELF): $(FW_OBJS) $(FW_LDSCRIPT) $(FW_DIR)/objects.txt tools/image_crc.py | 
 	@$(PY) tools/image_crc.py --elf $(FW_DIR)/robomat-nocrc.elf --out $@ \
 	    --objcopy $(ARM_OBJCOPY)
 
-# Informational only: if everything does not fit the part, say so and go on.
-$(FW_ALL_ELF): $(FW_OBJS) $(FW_LDSCRIPT) $(FW_DIR)/objects.txt | fw-toolchain
+# Informational only: if everything does not fit the part, say so and go on. It is linked
+# with the application's slot stretched over the calibration and spare pages (a measurement
+# link, never flashed), so every function of the core is measured (stack, divides) also
+# when the whole core is larger than the slot; check_budgets then notes that it is.
+FW_ALL_LDSCRIPT := $(FW_DIR)/robomat-all.ld
+$(FW_ALL_LDSCRIPT): $(FW_LDSCRIPT) | fw-toolchain
+	@mkdir -p $(@D)
+	@sed 's/^\( *APP .*LENGTH = \)24K$$/\128K/' $< > $@
+	@grep -q 'LENGTH = 28K$$' $@ || { echo "$@: the APP region of $< not found" >&2; exit 1; }
+
+$(FW_ALL_ELF): $(FW_OBJS) $(FW_ALL_LDSCRIPT) $(FW_DIR)/objects.txt | fw-toolchain
 	@rm -f $@ $(@:.elf=.bin)
-	@$(ARM_CC) $(FW_LDFLAGS_BASE) -o $@ $(FW_OBJS) -lgcc \
+	@$(ARM_CC) $(subst -T$(FW_LDSCRIPT),-T$(FW_ALL_LDSCRIPT),$(FW_LDFLAGS_BASE)) -o $@ $(FW_OBJS) -lgcc \
 	    && $(ARM_OBJCOPY) -O binary $@ $(@:.elf=.bin) \
 	    || { rm -f $@; echo "note: the core objects together do not link into the part" >&2; }
 

@@ -58,7 +58,8 @@ def test_image_is_within_every_budget(build):
     # 24 KiB flash (issue 12's flash map), issue 3's 2 KiB static RAM and 1 KiB stack
     assert 0 < r["size"]["flash"] <= 24576
     assert r["size"]["flash"] == r["size"]["text"] + r["size"]["data"]
-    assert 0 < r["size"]["ram"] <= 2048 + 0xC0  # and the SRAM copy of the vector table
+    # and the SRAM copy of the vector table, and 128 B for the symmetric IK (issue 13)
+    assert 0 < r["size"]["ram"] <= 2048 + 0xC0 + 128
     assert 0 < r["analysis"]["stack"]["worst_bytes"] <= 1024
     assert r["analysis"]["float_helpers"] == []
     out = (build / "stdout.txt").read_text()
@@ -159,8 +160,8 @@ def test_flash_map_calibration_pages_at_their_final_addresses(build):
     # docs/board.md's flash map: two 1 KiB pages after the application's 24 KiB slot
     assert symbol(build, "__rm_calib_page0") == 0x08007000
     assert symbol(build, "__rm_calib_page1") == 0x08007400
-    image = (build / "fw" / "robomat.bin").read_bytes()
-    assert 0x08000000 + len(image) <= 0x08000000 + 24 * 1024
+    image = (build / "fw" / "robomat.bin").read_bytes()  # the bootloader's 4 KiB, then the app
+    assert 0x08000000 + len(image) <= 0x08007000
 
 
 @needs_arm
