@@ -231,13 +231,25 @@ def test_goal_sends_ik_config_first(beam: Beam, tap: Tap, chain: Chain) -> None:
     status = beam.goal([1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.12], position_only=True,
                        length_m=0.03, window=2, theta_max=0.4)
     names = [m.name for m in tap.sent]
-    assert names.index("IK_CONFIG") < names.index("IK_GOAL")
+    # (a goal on the z axis with no turn is planar: the short form)
+    assert names.index("IK_CONFIG") < names.index("IK_GOAL_PLANAR")
     config = tap.sent[names.index("IK_CONFIG")]
     assert config["dst"] == proto.BROADCAST and config["window"] == 2
     assert config["length"] == round(0.03 * (1 << 30))
     assert config["theta_max"] == round(0.4 * (1 << 28))
     assert status.converged  # a straight 4 x 0.03 m beam reaches z = 0.12 m
     assert np.all(chain.kappa() == 0.0)
+    # The nodes still hold that configuration: the next goal goes without it; another
+    # configuration, or one after a renumbering, goes out again.
+    beam.goal([1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.12], position_only=True, length_m=0.03,
+              window=2, theta_max=0.4)
+    assert [m.name for m in tap.sent].count("IK_CONFIG") == 1
+    beam.goal([1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.12], position_only=True, length_m=0.03,
+              window=2, theta_max=0.3)
+    assert [m.name for m in tap.sent].count("IK_CONFIG") == 2
+    beam.enumerate()
+    beam.configure_ik(0.03, 2, theta_max=0.3)
+    assert [m.name for m in tap.sent].count("IK_CONFIG") == 3
 
 
 def test_unreachable_goal_is_reported(beam: Beam) -> None:

@@ -82,7 +82,7 @@ def test_quality_quick_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str],
     assert_png(tmp_path / "quality_g.png")
     assert data["parameters"]["configs"] == list(quality.QUICK_CONFIGS)
     assert data["parameters"]["nodes"] == 10
-    assert len(data["trials"]) == 3 * 2 * quality.QUICK_TRIALS
+    assert len(data["trials"]) == 3 * 3 * quality.QUICK_TRIALS  # the float methods
     for row in data["summary"]:
         assert row["trials"] == quality.QUICK_TRIALS
         assert 0.0 <= row["success_rate"] <= 1.0

@@ -100,31 +100,48 @@ def test_unreachable_goal_stalls_on_the_same_sweep(position_only):
 # ------------------------------------------------------------------ traffic
 
 
-def per_sweep(res, node: int, sweeps: int) -> tuple[float, float]:
+def per_sweep(res, node: int, sweeps: int, goal: str = "IK_GOAL") -> tuple[float, float]:
     """IK frames and bytes of one node per sweep, less the one-off goal (a straight start
     has no first backward pass)."""
     msgs = (res.messages_per_node[node] - 1) / sweeps
-    nbytes = (res.bytes_per_node[node] - P.frame_size("IK_GOAL")) / sweeps
+    nbytes = (res.bytes_per_node[node] - P.frame_size(goal)) / sweeps
     return msgs, nbytes
 
 
-def test_messages_and_bytes_per_node_per_sweep_do_not_depend_on_n():
+def symmetric_bytes(sweeps: int, done: bool, planar: bool, goal: str = "IK_GOAL") -> int:
+    """An interior node's IK bytes in a symmetric solve from straight: the goal, then per
+    sweep a forward and a backward frame, the last backward one IK_DONE if the tip met the
+    goal."""
+    form = "_PLANAR" if planar else ""
+    fwd, bwd = P.frame_size("IK_FORWARD" + form), P.frame_size("IK_BACKWARD" + form)
+    return (P.frame_size(goal) + sweeps * (fwd + bwd)
+            - (bwd - P.frame_size("IK_DONE") if done else 0))
+
+
+@pytest.mark.parametrize("symmetric", [True, False])
+def test_messages_and_bytes_per_node_per_sweep_do_not_depend_on_n(symmetric: bool):
     rows = {}
     for n in (10, 200):
         goal = configurations.get("c").goal(n, LENGTH)
         chain = solved_chain(n)
-        res = solve(chain, goal, LENGTH, window=3)
+        res = solve(chain, goal, LENGTH, window=3, symmetric=symmetric)
         assert res.converged
         assert chain.link_totals()["retransmits"] == 0  # clean links: every frame once
         interior = range(1, n - 3)  # the last nodes hand on shorter windows
-        rows[n] = {per_sweep(res, i, res.sweeps) for i in interior}
+        if symmetric:
+            rows[n] = {(res.messages_per_node[i], res.bytes_per_node[i]) for i in interior}
+            assert rows[n] in ({(1 + 2 * res.sweeps, symmetric_bytes(res.sweeps, done, False))}
+                               for done in (False, True))
+        else:
+            rows[n] = {per_sweep(res, i, res.sweeps) for i in interior}
         # nobody sends more than an interior node: no node's traffic grows with n
         assert res.messages_per_node.max() == res.messages_per_node[1]
         assert res.bytes_per_node.max() == res.bytes_per_node[1]
         # the payloads the links accepted are the frames that went out
         np.testing.assert_array_equal(res.payload_messages_per_node, res.messages_per_node)
-    expected = (2.0, float(P.frame_size("IK_PREFIX", 2) + P.frame_size("IK_SUFFIX", 2)))
-    assert rows[10] == rows[200] == {expected}
+    if not symmetric:
+        expected = (2.0, float(P.frame_size("IK_PREFIX", 2) + P.frame_size("IK_SUFFIX", 2)))
+        assert rows[10] == rows[200] == {expected}
 
 
 def test_a_planar_solve_sends_the_planar_forms():
@@ -134,14 +151,105 @@ def test_a_planar_solve_sends_the_planar_forms():
     n = 20
     goal, _, _ = random_goal(n, seed=5, planar=True)
     chain = solved_chain(n)
-    res = solve(chain, goal, LENGTH, window=3, planar=True)
-    ref = solve_distributed(goal, n, LENGTH, window=3, planar=True)
+    res = solve(chain, goal, LENGTH, window=3, planar=True, symmetric=False)
+    ref = solve_distributed(goal, n, LENGTH, window=3, planar=True, symmetric=False)
     assert res.converged
     assert_agrees(res, ref)
     expected = (2.0, float(P.frame_size("IK_PREFIX_PLANAR", 2)
                            + P.frame_size("IK_SUFFIX_PLANAR", 2)))
-    assert {per_sweep(res, i, res.sweeps) for i in range(1, n - 3)} == {expected}
+    assert {per_sweep(res, i, res.sweeps, "IK_GOAL_PLANAR") for i in range(1, n - 3)} \
+        == {expected}
     assert expected[1] == 33 + 38
+
+
+def test_a_planar_symmetric_solve_sends_the_planar_forms():
+    """The symmetric schedule's planar forms: 24-bit pose fields and bends, 16-bit hints
+    (30 and 29 bytes instead of 60 and 59), and the goal in its planar form (23 instead of
+    35): exact, so the same curvatures as robomat.firmware.solve_distributed."""
+    n = 20
+    goal, _, _ = random_goal(n, seed=5, planar=True)
+    chain = solved_chain(n)
+    res = solve(chain, goal, LENGTH, window=3, planar=True)
+    ref = solve_distributed(goal, n, LENGTH, window=3, planar=True)
+    assert res.converged
+    assert_agrees(res, ref)
+    got = {(res.messages_per_node[i], res.bytes_per_node[i]) for i in range(1, n - 3)}
+    assert got in ({(1 + 2 * res.sweeps, symmetric_bytes(res.sweeps, done, True,
+                                                         "IK_GOAL_PLANAR"))}
+                   for done in (False, True))
+    assert (P.frame_size("IK_FORWARD_PLANAR"), P.frame_size("IK_BACKWARD_PLANAR"),
+            P.frame_size("IK_GOAL_PLANAR"), P.frame_size("IK_DONE")) == (30, 29, 23, 11)
+    assert (P.frame_size("IK_FORWARD"), P.frame_size("IK_BACKWARD")) == (60, 59)
+
+
+def test_short_chains_and_long_bends_agree_exactly():
+    """The symmetric schedule's ends: one node (node 0 is the tip and decides alone), two
+    and three (windows cut by the ends); and 3 mm elements, whose bends (up to 167 1/m) do
+    not fit the planar forms' 24 bits (128 1/m): the nodes fall back to the full forms,
+    with the same values."""
+    for n in (1, 2, 3):
+        goal = configurations.get("c").goal(n, LENGTH)
+        res = solve(solved_chain(n), goal, LENGTH, window=min(3, n))
+        assert_agrees(res, solve_distributed(goal, n, LENGTH, window=min(3, n)))
+    n, length = 12, 0.003
+    goal = configurations.get("d").goal(n, length)
+    chain = solved_chain(n, length_m=length)
+    res = solve(chain, goal, length, window=3, planar=True)
+    ref = solve_distributed(goal, n, length, window=3, planar=True)
+    assert_agrees(res, ref)
+    assert np.max(np.abs(res.kappa)) > 128  # beyond the 24-bit bends
+    # node 1's pass frames average more than a planar form's: full forms went out
+    mean = ((res.bytes_per_node[1] - P.frame_size("IK_GOAL_PLANAR"))
+            / (res.messages_per_node[1] - 1))
+    assert mean > P.frame_size("IK_FORWARD_PLANAR")
+
+
+def test_the_nodes_pass_frames_are_the_protocols_layouts():
+    """Every IK frame the simulated nodes put on their wires in a planar symmetric solve
+    decodes with robomat.protocol (shared/protocol.json) to what its fields say: the planar
+    forms' quaternions (w, y in Q2.22) are unit, positions (Q16.16 >> the beam's shift,
+    0 here) within the beam, bends within the limit, hints (Q3.13 rad) too."""
+    from robomat.protocol.framing import Frame
+    from robomat.sim.links import split_frames
+
+    n = 12
+    chain = solved_chain(n, native=False, length_m=LENGTH)
+    seen: list[bytes] = []
+    count = chain._count_frames
+
+    def record(i: int, data: bytes) -> None:
+        seen.extend(Frame.from_raw(f).payload for f in split_frames(data)
+                    if len(f) > 5 and f[1] & 0xF0 == P.DATA)
+        count(i, data)
+
+    chain._count_frames = record  # type: ignore[method-assign]
+    goal, _, _ = random_goal(n, seed=3, planar=True)
+    res = solve(chain, goal, LENGTH, window=3, planar=True)
+    assert res.converged
+    names = [P.decode_message(p).name for p in seen if p[0] in (32, 33, 34, 35, 36, 37)]
+    assert {"IK_GOAL_PLANAR", "IK_FORWARD_PLANAR"} <= set(names)
+    assert {"IK_BACKWARD_PLANAR", "IK_DONE"} & set(names)
+    limit = 0.5 / LENGTH
+    for payload in seen:
+        msg = P.decode_message(payload)
+        if msg.name in ("IK_FORWARD_PLANAR", "IK_BACKWARD_PLANAR"):
+            w, y = (v / 2**22 for v in msg["quat"])
+            assert abs(w * w + y * y - 1.0) < 2e-6 and w >= 0
+            assert np.hypot(*msg["pos"]) / 2**16 <= n * LENGTH
+            assert all(abs(k) / 2**16 <= limit + 2**-16 for k in msg["near"])
+            assert all(abs(h) / 2**13 <= 0.5 + 2**-13 for h in msg["hints"])
+        if msg.name == "IK_DONE":
+            assert msg["error"] / 2**24 < 1.0
+    # a 3-D solve: the full forms, their quaternions on the pass grid (multiples of 256)
+    seen.clear()
+    goal, _, _ = random_goal(n, seed=3, planar=False)
+    assert solve(chain, goal, LENGTH, window=3).converged
+    full = [P.decode_message(p) for p in seen if p[0] in (32, 33)]
+    assert {m.name for m in full} == {"IK_FORWARD", "IK_BACKWARD"}
+    for msg in full:
+        q = np.array(msg["quat"])
+        assert np.all(q % 256 == 0) and abs(np.sum((q / 2**30) ** 2) - 1.0) < 2e-6
+        assert all(abs(t) / 2**16 <= np.pi for t in msg["near"][1::2])
 
 
 def test_a_straight_start_solves_behind_the_goal():
@@ -151,10 +259,10 @@ def test_a_straight_start_solves_behind_the_goal():
     keeps ahead), and a bent start still pays the first backward pass."""
     n = 30
     goal = configurations.get("c").goal(n, LENGTH)
-    straight = solve(solved_chain(n), goal, LENGTH, window=3)
+    straight = solve(solved_chain(n), goal, LENGTH, window=3, symmetric=False)
     bent = solved_chain(n)
     bent.set_state(np.full(n, 1 / 65536), np.zeros(n))  # one LSB of curvature
-    measured = solve(bent, goal, LENGTH, window=3)
+    measured = solve(bent, goal, LENGTH, window=3, symmetric=False)
     assert straight.converged and measured.converged
     assert straight.messages_per_node[1] == 1 + 2 * straight.sweeps
     assert measured.messages_per_node[1] == 2 + 2 * measured.sweeps
@@ -165,6 +273,30 @@ def test_a_straight_start_solves_behind_the_goal():
     assert sweeps_s < straight.sim_time_s < 1.06 * sweeps_s
     suffix_pass_s = (n - 1) * P.frame_size("IK_SUFFIX", 2) * byte_s
     assert measured.sim_time_s > pass_pair_s * measured.sweeps + suffix_pass_s
+
+
+def test_a_symmetric_solve_takes_its_passes_and_nothing_more():
+    """Issue 13's 1,000-node figure in small: a planar symmetric solve from straight on a
+    configured beam is a forward pass right behind the goal (the goal's frame is the
+    smaller) and a backward one, (n - 1) frames in series each, plus 2 % (the 50 us wire
+    latency per hop and the nodes' turnaround); a bent start pays its carrying pass too."""
+    n = 100
+    goal = configurations.get("g").goal(n, LENGTH)
+    chain = solved_chain(n, length_m=LENGTH)
+    chain.beam.configure_ik(LENGTH, 3, sync=True)
+    res = solve(chain, goal, LENGTH, window=3, planar=True)
+    assert res.converged and res.sweeps == 1  # one forward and one backward pass
+    byte_s = 10 / 115200
+    passes_s = (n - 1) * (P.frame_size("IK_FORWARD_PLANAR")
+                          + P.frame_size("IK_BACKWARD_PLANAR")) * byte_s
+    assert passes_s < res.sim_time_s < 1.05 * passes_s
+    bent = solved_chain(n, length_m=LENGTH)
+    bent.set_state(np.full(n, 1 / 65536), np.zeros(n))
+    bent.beam.configure_ik(LENGTH, 3, sync=True)
+    measured = solve(bent, goal, LENGTH, window=3, planar=True)
+    assert measured.converged
+    carry_s = (n - 1) * P.frame_size("IK_SUFFIX_PLANAR", 2) * byte_s
+    assert measured.sim_time_s > passes_s * measured.sweeps + carry_s
 
 
 # ------------------------------------------------------------------ faults

@@ -28,19 +28,23 @@ def _random_goal(seed: int) -> tuple[np.ndarray, int, bool, bool]:
     return kin.tip_pose(kappa, tau, LENGTH), n, planar, position_only
 
 
-def test_converges_where_float_converges():
-    """>= 95 % of the random reachable goals the float distributed IK solves, solved by
-    the C to at most twice the float tolerances (true errors, float kinematics)."""
+@pytest.mark.parametrize("method", ["distributed", "symmetric"])
+def test_converges_where_float_converges(method: str):
+    """>= 95 % of the random reachable goals the float distributed IK solves (either
+    schedule), solved by the C's same schedule to at most twice the float tolerances (true
+    errors, float kinematics)."""
     solved_by_float = 0
     solved_by_both = 0
     sweeps = []
     for seed in range(40):
         goal, n, planar, position_only = _random_goal(seed)
-        ref = ik.solve(goal, n, LENGTH, planar=planar, position_only=position_only)
+        ref = ik.solve(goal, n, LENGTH, planar=planar, position_only=position_only,
+                       method=method)
         if not ref.converged:
             continue
         solved_by_float += 1
-        got = fk.solve_distributed(goal, n, LENGTH, planar=planar, position_only=position_only)
+        got = fk.solve_distributed(goal, n, LENGTH, planar=planar, position_only=position_only,
+                                   symmetric=method == "symmetric")
         assert got.method == "firmware" and got.nodes == n
         pos_tol = 1e-3 * n * LENGTH
         ok = (got.converged and got.position_error_m <= 2 * pos_tol
@@ -51,29 +55,44 @@ def test_converges_where_float_converges():
     assert solved_by_both >= 0.95 * solved_by_float, (solved_by_both, solved_by_float, sweeps)
 
 
-def test_stepwise_python_driver_equals_c_driver():
+@pytest.mark.parametrize("symmetric", [True, False])
+def test_stepwise_python_driver_equals_c_driver(symmetric: bool):
     goal = configurations.get("c").goal(12, LENGTH)
     for planar, position_only, window in [(False, False, 3), (True, False, 2), (False, True, 1)]:
         a = fk.solve_distributed(goal, 12, LENGTH, window=window, planar=planar,
-                                 position_only=position_only)
+                                 position_only=position_only, symmetric=symmetric)
         b = fk.solve_distributed_stepwise(goal, 12, LENGTH, window=window, planar=planar,
-                                          position_only=position_only)
+                                          position_only=position_only, symmetric=symmetric)
         assert np.array_equal(a.kappa, b.kappa) and np.array_equal(a.tau, b.tau)
         assert a.history == b.history
         assert (a.iterations, a.local_solves, a.messages, a.bytes, a.status) == (
             b.iterations, b.local_solves, b.messages, b.bytes, b.status)
+    # a bent start (the carrying first pass) and a stall escape (d at n = 10)
+    for pose, n, k0 in ((goal, 12, np.full(12, 1.5)),
+                        (configurations.get("d").goal(10, LENGTH), 10, None)):
+        a = fk.solve_distributed(pose, n, LENGTH, kappa0=k0, symmetric=symmetric)
+        b = fk.solve_distributed_stepwise(pose, n, LENGTH, kappa0=k0, symmetric=symmetric)
+        assert np.array_equal(a.kappa, b.kappa) and a.history == b.history
+        assert (a.iterations, a.escapes, a.messages, a.bytes) == (
+            b.iterations, b.escapes, b.messages, b.bytes)
 
 
-def test_counts_follow_the_float_method():
-    """Same message and byte accounting as ik._solve_distributed: on a goal both solve in
-    the same number of sweeps the counts are identical."""
+@pytest.mark.parametrize("method", ["distributed", "symmetric"])
+def test_counts_follow_the_float_method(method: str):
+    """Same message and byte accounting as the float schedule (ik._solve_distributed, or
+    ik_symmetric.solve_symmetric): on a goal both solve in the same number of sweeps the
+    counts are identical."""
     n = 10
     goal = configurations.get("c").goal(n, LENGTH)
-    ref = ik.solve(goal, n, LENGTH)
-    got = fk.solve_distributed(goal, n, LENGTH)
+    ref = ik.solve(goal, n, LENGTH, method=method)
+    got = fk.solve_distributed(goal, n, LENGTH, symmetric=method == "symmetric")
     # a straight start: the goal, then the sweeps (no first backward pass)
     assert got.messages == (n - 1) * (1 + 2 * got.iterations)
-    assert got.local_solves == got.iterations * (n - 3 + 1)
+    # a window per node that has a whole one, in each solving pass: forward only, or both
+    # ways but for the sweep that ended with the tip done (its last pass only says so)
+    solving = got.iterations if method == "distributed" else 2 * got.iterations - 1
+    assert got.local_solves == solving * (n - 3 + 1)
+    assert got.iterations == ref.iterations
     if got.iterations == ref.iterations:
         assert (got.messages, got.bytes, got.local_solves) == (
             ref.messages, ref.bytes, ref.local_solves)
@@ -109,11 +128,27 @@ def test_same_first_sweep_as_float():
     n = 30
     goal = configurations.get("c").goal(n, LENGTH)
     a = ik.solve(goal, n, LENGTH, max_iterations=1, local_iterations=1)
-    b = fk.solve_distributed(goal, n, LENGTH, max_iterations=1, local_iterations=1)
+    b = fk.solve_distributed(goal, n, LENGTH, max_iterations=1, local_iterations=1,
+                             symmetric=False)
     assert np.max(np.abs(a.kappa - b.kappa)) * LENGTH < 1e-3
     assert np.max(np.abs(a.tau - b.tau)) < 2e-3
     assert b.history[0] == pytest.approx(a.history[0], rel=1e-5)  # the same weighted error
     assert b.history[-1] == pytest.approx(a.history[-1], rel=1e-3)
+
+
+def test_same_first_symmetric_sweep_error_as_float():
+    """The same sweep in the symmetric schedule ends at the float's error to 1 %. Its
+    values are not comparable one by one: the backward pass re-solves every window from
+    the forward pass's result, and on a 30-element beam (60 unknowns for 6 rows) the
+    wire's roundings (Q2.22 pose grid, 16-bit hints) pick other, equally good, values."""
+    n = 30
+    goal = configurations.get("c").goal(n, LENGTH)
+    a = ik.solve(goal, n, LENGTH, method="symmetric", max_iterations=1, local_iterations=1)
+    b = fk.solve_distributed(goal, n, LENGTH, max_iterations=1, local_iterations=1)
+    assert b.history[0] == pytest.approx(a.history[0], rel=1e-5)
+    assert len(a.history) == 3 and len(b.history) == 2  # per pass, per sweep
+    assert b.history[-1] == pytest.approx(a.history[-1], rel=1e-2)
+    assert b.history[-1] < 0.3 * b.history[0]
 
 
 def test_position_weight_is_the_float_references():
@@ -149,20 +184,23 @@ def test_bad_arguments_raise_clear_errors():
         fk.solve_distributed(np.eye(3), 5, LENGTH)
 
 
-def test_every_configuration_converges_from_the_straight_start():
+@pytest.mark.parametrize("method", ["distributed", "symmetric"])
+def test_every_configuration_converges_from_the_straight_start(method: str):
     """The firmware (C chain driver) from the default straight start, configurations a-j at
-    n = 3, 5, 10, 30 (n = 100 .. 1,000: robomat bench quality); d at n = 10 needs the
-    stall escape, taken on the same sweep as the float distributed method's."""
+    n = 3, 5, 10, 30 (n = 100 .. 1,000: robomat bench quality), in both schedules; d at
+    n = 10 needs the stall escape, taken on the same sweep as the float method's."""
+    symmetric = method == "symmetric"
     for n in (3, 5, 10, 30):
         for name in "abcdefghij":
             goal = configurations.get(name).goal(n, LENGTH)
-            got = fk.solve_distributed(goal, n, LENGTH)
+            got = fk.solve_distributed(goal, n, LENGTH, symmetric=symmetric)
             assert got.status == "converged", (n, name, got.status, got.iterations)
             assert got.escapes == (1 if (n, name) == (10, "d") else 0), (n, name)
     goal = configurations.get("d").goal(10, LENGTH)
-    ref = ik.solve(goal, 10, LENGTH)
-    got = fk.solve_distributed(goal, 10, LENGTH)
-    assert (got.iterations, got.escapes) == (ref.iterations, ref.escapes) == (13, 1)
+    ref = ik.solve(goal, 10, LENGTH, method=method)
+    got = fk.solve_distributed(goal, 10, LENGTH, symmetric=symmetric)
+    assert (got.iterations, got.escapes) == (ref.iterations, ref.escapes) \
+        == ((12, 1) if symmetric else (13, 1))
 
 
 def test_simulated_mcus_escape_the_stall_bit_for_bit():
@@ -263,7 +301,7 @@ def test_node_handlers_reject_bad_input(fw):
     assert lib.rm_ik_on_prefix(node, ffi.NULL, out, e, d) == lib.RM_ERR_INVAL
     goal = ffi.new("rm_ik_goal_msg_t *")
     goal.quat_q30[0] = 1 << 30
-    goal.flags = 8  # bits 0-2: planar, position-only, straight start
+    goal.flags = 16  # bits 0-3: planar, position-only, straight start, symmetric
     assert lib.rm_ik_set_goal(node, goal) == lib.RM_ERR_INVAL
     goal.flags = lib.RM_IK_FLAG_PLANAR
     assert lib.rm_ik_set_goal(node, goal) == 0

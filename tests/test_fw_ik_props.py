@@ -275,9 +275,59 @@ def test_sweep_never_raises_the_error_beyond_the_bound_where_the_float_sweep_low
     ref = ik.solve(goal, beam.n, beam.length, kappa0=k0, tau0=t0, **opts)
     after_float = math.sqrt(prob.cost(kin.tip_pose(ref.kappa, ref.tau, beam.length)))
     assume(after_float < start)
-    got = fk.solve_distributed(goal, beam.n, beam.length, kappa0=k0, tau0=t0, **opts)
+    got = fk.solve_distributed(goal, beam.n, beam.length, kappa0=k0, tau0=t0, symmetric=False,
+                               **opts)
     after = math.sqrt(prob.cost(kin.tip_pose(got.kappa, got.tau, beam.length)))
     assert after <= start + sweep_bound(beam, prob), (after, start, after_float)
+    assert np.all(np.abs(got.kappa) * beam.length <= THETA_MAX + beam.length * 2.0**-16)
+
+
+def symmetric_sweep_bound(beam: P.Beam, prob: ik._Problem) -> float:
+    """The bound above for the symmetric schedule's sweep (rm_ik_on_forward /
+    rm_ik_on_backward): twice the windows (both passes solve), each hop rounded to the pass
+    grid (quaternion entries to 2^-22, positions to 2^(shift - 16) m, rm_ik.h) instead of
+    the wire's Q2.30 / Q16.16, plus the hints' rounding: a window starts from the m - 1
+    values the window before left rounded to Q3.13 rad (half an LSB, 2^-14, on the bend and
+    the twist), which moves its start's weighted error by at most sqrt(W^2 + 1) 2^-14 per
+    degree of freedom (lever <= n l), and its accept test keeps the cost at or below that
+    start."""
+    n, length = beam.n, beam.length
+    w, rows = ik.POSITION_WEIGHT, len(prob.rows)
+    beam_q16 = int(length * n * P.Q16)
+    shift = 0
+    while (beam_q16 >> shift) >= 1 << 22:
+        shift += 1
+    eps_q = P.EPS_ROT / 2.0 + math.sqrt(3.0) * 2.0**-22
+    hops = [w * (math.sqrt(3.0) * 2.0**(shift - 17) + eps_q * (n - j) * length) / (n * length)
+            + eps_q for j in range(n)]
+    per_window = math.sqrt(rows) * (sum(hops) + w * 3.0 * P.EPS_ROT + 2.0**-26)
+    rounding = math.sqrt(W_ROWS(prob)) * math.sqrt(6.0) * 2.0**-17 * (1.0 + length)
+    hints = (beam.window - 1) * 2 * math.hypot(w, 1.0) * 2.0**-14
+    windows = 2 * (n - beam.window + 1)
+    return 2.0 * windows * (per_window + rounding) + windows * hints
+
+
+@settings(max_examples=examples(25))
+@given(beam=beams(max_n=40))
+def test_symmetric_sweep_never_raises_the_error_beyond_its_bound(beam: P.Beam) -> None:
+    """One sweep of the symmetric schedule (a forward and a solving backward pass) from the
+    drawn values: the true weighted tip error after it is at most the bound above its
+    start wherever the float symmetric sweep from the same values lowers it, and the bends
+    stay within the limit."""
+    beam.window = min(beam.window, beam.n)
+    opts = dict(planar=beam.planar, position_only=beam.position_only, max_iterations=1,
+                window=beam.window)
+    k0, t0 = beam.kappa, beam.tau
+    gq, gp = P.wire(beam.goal)
+    goal = P.unwire(gq, gp)
+    prob = ik._problem(goal, beam.n, beam.length, beam.options())
+    start = math.sqrt(prob.cost(kin.tip_pose(k0, t0, beam.length)))
+    ref = ik.solve(goal, beam.n, beam.length, kappa0=k0, tau0=t0, method="symmetric", **opts)
+    after_float = math.sqrt(prob.cost(kin.tip_pose(ref.kappa, ref.tau, beam.length)))
+    assume(after_float < start)
+    got = fk.solve_distributed(goal, beam.n, beam.length, kappa0=k0, tau0=t0, **opts)
+    after = math.sqrt(prob.cost(kin.tip_pose(got.kappa, got.tau, beam.length)))
+    assert after <= start + symmetric_sweep_bound(beam, prob), (after, start, after_float)
     assert np.all(np.abs(got.kappa) * beam.length <= THETA_MAX + beam.length * 2.0**-16)
 
 

@@ -47,10 +47,11 @@ def test_qemu_ik_equals_the_host_library_bit_for_bit():
     ffi, lib = mod.ffi, mod.lib
     opts = ffi.new("rm_ik_options_t *")
     lib.rm_ik_options_default(opts)
-    planar = 0
+    planar = symmetric = 0
     for case in cases:
         n, window, flags = case["head"]
         planar += flags & 1
+        symmetric += bool(flags & lib.RM_IK_FLAG_SYMMETRIC)
         buf = ffi.new("uint8_t[]", lib.rm_ik_node_size() * n)
         nodes = ffi.cast("rm_ik_node_t *", buf)
         pair = ffi.new("rm_ik_pair_t *")
@@ -72,3 +73,4 @@ def test_qemu_ik_equals_the_host_library_bit_for_bit():
             values += [v.kappa_q16, v.tau_q16]
         assert values == case["values"]
     assert 0 < planar < len(cases)  # both planar and 3-D goals were exercised
+    assert symmetric == len(cases) // 2  # and both schedules

@@ -135,6 +135,9 @@ int32_t rm_ik_node_init(rm_ik_node_t *node, uint32_t index, uint32_t n, uint8_t 
     node->l_over_beam_q30 =
         rm_ik_mul_sat(length_m_q30, node->inv_beam.m, node->inv_beam.shift - 32);
     node->limit_slack_q28 = (length_m_q30 >> 19) + 1;
+    /* The pass grid: positions within +-n l (any part of the chain) in 24 bits after the
+     * shift, with a factor 2 to spare for rounding: (n l in Q16.16) >> shift < 2^22. */
+    while ((beam_q32 >> 16 >> node->pos_shift) >= (1u << 22)) node->pos_shift++;
     node->pos_tol_scaled_q28 = DEFAULT_POS_TOL_Q28;
     if (node->opts.position_tolerance_m_q32 > 0) {
         int32_t tol = rm_ik_scaled_q28(node, node->opts.position_tolerance_m_q32);
@@ -150,13 +153,13 @@ int32_t rm_ik_node_init(rm_ik_node_t *node, uint32_t index, uint32_t n, uint8_t 
      && offsetof(T, position_q16) == offsetof(rm_wire_pose_t, position_q16))
 typedef char
     rm_ik_check_wire[(RM_IK_WIRE_FIRST(rm_ik_prefix_msg_t) && RM_IK_WIRE_FIRST(rm_ik_suffix_msg_t)
-                      && RM_IK_WIRE_FIRST(rm_ik_goal_msg_t))
+                      && RM_IK_WIRE_FIRST(rm_ik_goal_msg_t) && RM_IK_WIRE_FIRST(rm_ik_pass_msg_t))
                          ? 1
                          : -1];
 
 /* A pose from a message's leading wire pose (msg: any of the three messages), in a frame
  * of its own. */
-static RM_NOINLINE void pose_from_msg(rm_pose_t *out, const void *msg)
+RM_NOINLINE void rm_ik_pose_from_msg(rm_pose_t *out, const void *msg)
 {
     rm_wire_pose_t wire;
     memcpy(&wire, msg, sizeof wire);
@@ -191,11 +194,13 @@ static void straight_suffix(rm_ik_node_t *node)
 int32_t rm_ik_set_goal(rm_ik_node_t *node, const rm_ik_goal_msg_t *goal)
 {
     if (node == 0 || goal == 0) return RM_ERR_INVAL;
-    if ((goal->flags & ~(RM_IK_FLAG_PLANAR | RM_IK_FLAG_POSITION_ONLY | RM_IK_FLAG_STRAIGHT_START))
+    if ((goal->flags
+         & ~(RM_IK_FLAG_PLANAR | RM_IK_FLAG_POSITION_ONLY | RM_IK_FLAG_STRAIGHT_START
+             | RM_IK_FLAG_SYMMETRIC))
         != 0) {
         return RM_ERR_INVAL;
     }
-    pose_from_msg(&node->goal, goal);
+    rm_ik_pose_from_msg(&node->goal, goal);
     node->flags = goal->flags & (RM_IK_FLAG_PLANAR | RM_IK_FLAG_POSITION_ONLY);
     if (goal->flags & RM_IK_FLAG_STRAIGHT_START) straight_suffix(node);
     node->has_goal = 1;
@@ -207,6 +212,9 @@ int32_t rm_ik_set_goal(rm_ik_node_t *node, const rm_ik_goal_msg_t *goal)
     node->escapes = 0;
     node->mirror_pending = 0;
     node->stalled = 0;
+    node->carry = 0;
+    node->carry_rest = 0;
+    node->last_q24 = RM_IK_ERROR_UNMEASURED;
     /* |p*|^2 / (n l)^2 <= 1: each scaled coordinate Q4.28 saturates at 4, so the sum of
      * squares (Q56) stays below 3 2^60: no overflow. */
     uint64_t reach_q56 = 0;
@@ -276,8 +284,8 @@ static uint32_t error_q24(uint64_t cost_q56)
 /* ------------------------------------------------------------------------- messages */
 
 /* The tip's scaled error norm (Q8.24) and done flag, outside the callers' frames. */
-static RM_NOINLINE void report_error(const rm_ik_node_t *node, const rm_pose_t *tip,
-                                     uint32_t *error_q24_out, uint8_t *done)
+RM_NOINLINE void rm_ik_report_error(const rm_ik_node_t *node, const rm_pose_t *tip,
+                                    uint32_t *error_q24_out, uint8_t *done)
 {
     rm_pose_t rel;
     tip_error_t err;
@@ -318,7 +326,7 @@ static int32_t get_msg(const rm_ik_node_t *node, const void *msg, rm_pose_t *pos
     const uint8_t *bytes = msg;
     unsigned count = bytes[offsetof(rm_ik_prefix_msg_t, window_count)];
     if (count > node->window - 1u) return RM_ERR_INVAL;
-    pose_from_msg(pose, msg);
+    rm_ik_pose_from_msg(pose, msg);
     memcpy(dst, bytes + offsetof(rm_ik_prefix_msg_t, window), count * sizeof(rm_ik_pair_t));
     return (int32_t)count;
 }
@@ -354,8 +362,8 @@ void rm_ik_make_suffix(const rm_ik_node_t *node, uint32_t error_q24, uint8_t don
  * bookkeeping starts afresh), else marks the node stalled. Every node sees the same errors
  * (the tip measures them, the backward pass carries them), so all agree on every stall.
  */
-static RM_NOINLINE void note_error(rm_ik_node_t *node, uint32_t error_q24, uint8_t done,
-                                   uint16_t sweep)
+RM_NOINLINE void rm_ik_note_error(rm_ik_node_t *node, uint32_t error_q24, uint8_t done,
+                                  uint16_t sweep)
 {
     /* sweep 0 measured nothing; an older sweep's message (late, repeated) says nothing new */
     if (sweep <= node->noted_at) return;
@@ -383,7 +391,7 @@ static RM_NOINLINE void note_error(rm_ik_node_t *node, uint32_t error_q24, uint8
  * the position change sign. Exact (negations); -INT32_MIN saturates (rm_sat32), though a
  * bend is within +-4 rad and a wire quaternion's entries within +-1.
  */
-static RM_NOINLINE void mirror(rm_ik_node_t *node)
+RM_NOINLINE void rm_ik_mirror(rm_ik_node_t *node)
 {
     rm_pose_t *s = &node->suffix;
     for (unsigned i = 0; i <= node->ahead_count; i++) {
@@ -406,7 +414,7 @@ int32_t rm_ik_on_suffix(rm_ik_node_t *node, const rm_ik_suffix_msg_t *msg)
     int32_t count = get_msg(node, msg, &node->suffix, &node->q[1]);
     if (count < 0) return count;
     node->ahead_count = (uint8_t)count;
-    note_error(node, msg->error_q24, msg->done, msg->sweep);
+    rm_ik_note_error(node, msg->error_q24, msg->done, msg->sweep);
     return RM_OK;
 }
 
@@ -429,7 +437,7 @@ int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg, rm_ik
     uint16_t sweep = msg != 0 ? msg->sweep : ++node->passes;
     /* (a message rejected below leaves the node mirrored: that is the state it holds in
      * the mirrored chain either way) */
-    if (node->mirror_pending) mirror(node);
+    if (node->mirror_pending) rm_ik_mirror(node);
     /* own value and the ones ahead (the entries beyond count are never read), the window's
      * first values replaced by the prefix's (already mirrored by the node before) */
     memcpy(values, node->q, sizeof node->q);
@@ -440,7 +448,7 @@ int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg, rm_ik
         if ((unsigned)c > count) count = (unsigned)c;
     }
     if (node->index + m <= node->n) {
-        solve_window(node, &prefix, values, count);
+        solve_window(node, &prefix, &node->suffix, values, count);
         node->local_solves++;
     }
     node->q[0] = values[0];
@@ -448,8 +456,8 @@ int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg, rm_ik
     if (node->index == node->n - 1u) {
         uint32_t error_q24;
         uint8_t done;
-        report_error(node, &prefix, &error_q24, &done);
-        note_error(node, error_q24, done, sweep);
+        rm_ik_report_error(node, &prefix, &error_q24, &done);
+        rm_ik_note_error(node, error_q24, done, sweep);
         if (tip_error_q24 != 0) *tip_error_q24 = error_q24;
         if (tip_done != 0) *tip_done = done;
         return 0;
@@ -462,7 +470,12 @@ int32_t rm_ik_on_prefix(rm_ik_node_t *node, const rm_ik_prefix_msg_t *msg, rm_ik
 
 rm_ik_prefix_msg_t *rm_ik_prefix_scratch(rm_ik_node_t *node)
 {
-    return &node->scratch.io.msg;
+    return &node->scratch.io.msg.prefix;
+}
+
+rm_ik_pass_msg_t *rm_ik_pass_scratch(rm_ik_node_t *node)
+{
+    return &node->scratch.io.msg.pass;
 }
 
 /* ----------------------------------------------------- the chain (host-side driver) */
@@ -480,7 +493,7 @@ int32_t rm_ik_chain_error(const rm_ik_node_t *nodes, uint32_t n, uint32_t *error
                                    nodes[0].length_m_q30);
         if ((i + 1u) % RM_KIN_ORTHO_EVERY == 0u) rm_pose_orthonormalise(&tip);
     }
-    report_error(&nodes[0], &tip, error_q24_out, done);
+    rm_ik_report_error(&nodes[0], &tip, error_q24_out, done);
     return RM_OK;
 }
 
@@ -513,6 +526,9 @@ int32_t rm_ik_chain_solve(rm_ik_node_t *nodes, uint32_t n, const rm_ik_goal_msg_
         }
         messages += n - 1u;
     }
+    if (goal->flags & RM_IK_FLAG_SYMMETRIC) {
+        return rm_ik_chain_solve_symmetric(nodes, n, max_sweeps, messages, history_q24, result);
+    }
     uint32_t error = 0, sweeps = 0;
     uint8_t converged = 0, stalled = 0;
     err = rm_ik_chain_error(nodes, n, &error, 0);
@@ -544,14 +560,24 @@ int32_t rm_ik_chain_solve(rm_ik_node_t *nodes, uint32_t n, const rm_ik_goal_msg_
             break;
         }
     }
+    rm_ik_chain_outcome_t out = {sweeps, messages, error, converged, stalled, 0};
+    return rm_ik_chain_report(nodes, n, &out, result);
+}
+
+/* Both chain drivers' result: their loop's outcome, the window solves of all nodes and
+ * node 0's escapes. */
+int32_t rm_ik_chain_report(const rm_ik_node_t *nodes, uint32_t n, const rm_ik_chain_outcome_t *out,
+                           rm_ik_chain_result_t *result)
+{
     uint32_t solves = 0;
     for (uint32_t i = 0; i < n; i++) solves += nodes[i].local_solves;
-    result->sweeps = sweeps;
+    result->sweeps = out->sweeps;
     result->local_solves = solves;
-    result->messages = messages;
-    result->error_q24 = error;
-    result->converged = converged;
-    result->stalled = stalled;
+    result->messages = out->messages;
+    result->error_q24 = out->error_q24;
+    result->converged = out->converged;
+    result->stalled = out->stalled;
     result->escapes = nodes[0].escapes;
+    result->done_pass = out->done_pass;
     return RM_OK;
 }

@@ -37,6 +37,9 @@
 #define RM_IK_FLAG_PLANAR 1
 #define RM_IK_FLAG_POSITION_ONLY 2
 #define RM_IK_FLAG_STRAIGHT_START 4      /* every node starts at kappa = tau = 0 (the host knows) */
+#define RM_IK_FLAG_SYMMETRIC 8           /* every pass solves (rm_ik_on_forward / _on_backward) */
+#define RM_IK_PASS_MIRROR 1              /* rm_ik_pass_msg_t.flags: mirror before the step */
+#define RM_IK_PASS_CARRY 2               /* ... and: the backward pass after it only carries */
 #define RM_IK_POSITION_WEIGHT 10         /* ik.POSITION_WEIGHT */
 #define RM_IK_DAMPING_MIN_Q24 1678       /* ik.DAMPING_MIN = 1e-4 */
 #define RM_IK_PROGRESS_RELATIVE_Q26 6711 /* ik.PROGRESS_RELATIVE = 1e-4 */
@@ -68,6 +71,25 @@ typedef struct rm_ik_suffix_msg {
     uint16_t sweep;
 } rm_ik_suffix_msg_t;
 
+/*
+ * The symmetric schedule's pass message (robomat.reference.ik_symmetric.ForwardMsg and
+ * BackwardMsg, one struct for both ways): the pose on the pass grid (every quaternion entry a
+ * multiple of 256, Q2.22 in Q2.30; every position a multiple of 2^pos_shift in Q16.16, the
+ * beam's shift: n l < 2^(6 + shift) m, so x >> shift fits 24 bits), the near values
+ * (forward: q_{s-m+1} .. q_{s-1} behind, backward: q_{j+1} .. q_{j+m-1} ahead) exactly, and
+ * the hints (warm starts) as their 16-bit wire codes: theta = kappa l and tau [rad] Q3.13.
+ * The lists' counts follow from the receiver's index (rm_ik.c); unused slots are 0, so the
+ * struct is its wire form, both ways, bit for bit.
+ */
+typedef struct rm_ik_pass_msg {
+    q2_30_t quat_q30[4];      /* w, x, y, z (w >= 0) */
+    q16_16_t position_q16[3]; /* [m] */
+    rm_ik_pair_t near[2];
+    int16_t hint_q13[2][2]; /* [i][0] theta, [i][1] tau, rad Q3.13 */
+    uint8_t flags;          /* RM_IK_PASS_MIRROR, RM_IK_PASS_CARRY (forward only) */
+    uint8_t sweep;          /* mod 256 */
+} rm_ik_pass_msg_t;
+
 /* The goal broadcast (base -> tip). */
 typedef struct rm_ik_goal_msg {
     q2_30_t quat_q30[4];
@@ -96,7 +118,8 @@ typedef struct rm_ik_chain_result {
     uint32_t error_q24;
     uint8_t converged;
     uint8_t stalled;
-    uint8_t escapes; /* stall escapes taken (RM_IK_MAX_ESCAPES at most) */
+    uint8_t escapes;   /* stall escapes taken (RM_IK_MAX_ESCAPES at most) */
+    uint8_t done_pass; /* symmetric: the last pass was the short one that says done */
 } rm_ik_chain_result_t;
 
 void rm_ik_options_default(rm_ik_options_t *opts);
@@ -116,6 +139,11 @@ uint8_t rm_ik_node_stalled(const rm_ik_node_t *node);
 uint8_t rm_ik_node_escapes(const rm_ik_node_t *node);
 int32_t rm_ik_chain_error(const rm_ik_node_t *nodes, uint32_t n, uint32_t *error_q24,
                           uint8_t *done);
+int32_t rm_ik_on_forward(rm_ik_node_t *node, const rm_ik_pass_msg_t *msg, rm_ik_pass_msg_t *out,
+                         uint32_t *tip_error_q24, uint8_t *tip_done);
+int32_t rm_ik_on_backward(rm_ik_node_t *node, const rm_ik_pass_msg_t *msg, rm_ik_pass_msg_t *out,
+                          uint32_t *base_error_q24, uint8_t *base_done);
+uint8_t rm_ik_node_pos_shift(const rm_ik_node_t *node);
 int32_t rm_ik_chain_solve(rm_ik_node_t *nodes, uint32_t n, const rm_ik_goal_msg_t *goal,
                           uint32_t max_sweeps, uint32_t *history_q24, rm_ik_chain_result_t *result);
 /* cffi:end */
@@ -146,7 +174,10 @@ typedef union rm_ik_scratch {
         rm_ik_tip_error_t err; /* of the trial */
     } eval;
     struct {
-        rm_ik_prefix_msg_t msg; /* rm_ik_prefix_scratch */
+        union {
+            rm_ik_prefix_msg_t prefix; /* rm_ik_prefix_scratch */
+            rm_ik_pass_msg_t pass;     /* rm_ik_pass_scratch */
+        } msg;
         rm_ik_pair_t values[RM_IK_WINDOW_MAX];
     } io;
 } rm_ik_scratch_t;
@@ -183,6 +214,14 @@ struct rm_ik_node {
     uint8_t mirror_pending; /* mirror the bends at the next forward step */
     uint8_t stalled;        /* a stall with no escape left */
     uint8_t within_reach;   /* |p*| <= n l: escapes are worth trying */
+    /* The symmetric schedule's backward window j-m+1 .. j (from the last forward pass): */
+    uint8_t pos_shift;  /* the pass grid's position shift (rm_ik_pass_msg_t) */
+    uint8_t sweep;      /* the last forward pass's sweep, mod 256 */
+    uint8_t carry;      /* this sweep's backward pass only carries (RM_IK_PASS_CARRY) */
+    uint8_t carry_rest; /* node 0: so do the rest of the solve's (the tail rule) */
+    uint32_t last_q24;  /* node 0: its error after the sweep before (RM_IK_ERROR_UNMEASURED) */
+    rm_ik_pair_t behind[RM_IK_WINDOW_MAX - 1]; /* q_{j-m+1} .. q_{j-1}, min(j, m-1) of them */
+    rm_pose_t prefix_back;                     /* the chain before j-m+1 (before 0 at the base) */
 };
 
 /*
@@ -191,6 +230,8 @@ struct rm_ik_node {
  * (0) it leaves it alone. Overwritten by the next rm_ik_on_prefix's window solve.
  */
 rm_ik_prefix_msg_t *rm_ik_prefix_scratch(rm_ik_node_t *node);
+/* The same for rm_ik_on_forward / rm_ik_on_backward's message (the same memory). */
+rm_ik_pass_msg_t *rm_ik_pass_scratch(rm_ik_node_t *node);
 
 /* The window damping (Q8.24) is capped like ik.WINDOW_DAMPING_MAX = 256, at the format's
  * largest value 256 - 2^-24 (RM_IK_DAMPING_MAX_Q24); ik.DAMPING_MAX = 1e4 belongs to the

@@ -32,9 +32,32 @@ int32_t rm_ik_mul_sat(int64_t a, int32_t b, int32_t shift);
 int32_t rm_ik_scaled_q28(const rm_ik_node_t *node, int64_t p_q32);
 void rm_ik_tip_error(const rm_ik_node_t *node, const rm_pose_t *tip, rm_pose_t *rel,
                      tip_error_t *out);
+/* A pose from a message's leading wire pose (any of rm_ik.h's messages). */
+void rm_ik_pose_from_msg(rm_pose_t *out, const void *msg);
+/* The tip's scaled error norm (Q8.24) and done flag; either pointer may be NULL. */
+void rm_ik_report_error(const rm_ik_node_t *node, const rm_pose_t *tip, uint32_t *error_q24_out,
+                        uint8_t *done);
+/* The stall rule (ik.Node.note_error) and its escape (ik.Node._mirror). */
+void rm_ik_note_error(rm_ik_node_t *node, uint32_t error_q24, uint8_t done, uint16_t sweep);
+void rm_ik_mirror(rm_ik_node_t *node);
+
+/* What a chain driver's loop ends with; rm_ik_chain_report adds the nodes' counts. */
+typedef struct rm_ik_chain_outcome {
+    uint32_t sweeps, messages, error_q24;
+    uint8_t converged, stalled, done_pass;
+} rm_ik_chain_outcome_t;
+int32_t rm_ik_chain_report(const rm_ik_node_t *nodes, uint32_t n, const rm_ik_chain_outcome_t *out,
+                           rm_ik_chain_result_t *result);
+
+/* rm_ik_symmetric.c: rm_ik_chain_solve for a goal with RM_IK_FLAG_SYMMETRIC (its arguments
+ * checked, the goals set and the first pass done). */
+int32_t rm_ik_chain_solve_symmetric(rm_ik_node_t *nodes, uint32_t n, uint32_t max_sweeps,
+                                    uint32_t messages, uint32_t *history_q24,
+                                    rm_ik_chain_result_t *result);
 
 /* rm_ik_window.c. Not rm_ik_-prefixed: tests/test_image_engine.py finds the window solve in
  * the image by this name. */
-void solve_window(rm_ik_node_t *node, const rm_pose_t *prefix, rm_ik_pair_t *values, unsigned m);
+void solve_window(rm_ik_node_t *node, const rm_pose_t *prefix, const rm_pose_t *suffix,
+                  rm_ik_pair_t *values, unsigned m);
 
 #endif

@@ -29,8 +29,9 @@ typedef struct solve {
     /* the pointers and bytes first: Thumb-1 byte loads reach 31 bytes in */
     const rm_ik_node_t *node;
     const rm_pose_t *prefix;
-    const uint8_t *rows; /* the problem's rows (rm_ik_rows) */
-    rm_ik_scratch_t *a;  /* the node's scratch: Jacobian and y, or measurement */
+    const rm_pose_t *suffix; /* the chain after the window */
+    const uint8_t *rows;     /* the problem's rows (rm_ik_rows) */
+    rm_ik_scratch_t *a;      /* the node's scratch: Jacobian and y, or measurement */
     uint8_t m, nrows, ncols, planar;
     int8_t y_shift;      /* dq = J^T y 2^-y_shift (the normalisation of A) */
     int64_t lambda2_q32; /* (lambda / POSITION_WEIGHT)^2, Q32 */
@@ -152,7 +153,7 @@ static RM_NOINLINE void window_error(solve_t *s, unsigned trial)
     for (unsigned i = 0; i < s->m; i++) {
         rm_kin_advance(f, w->q[2u * i], w->q[2u * i + 1u], s->node->length_m_q30, 0, 0);
     }
-    rm_pose_mul(f, f, &s->node->suffix);
+    rm_pose_mul(f, f, s->suffix);
     rm_ik_tip_error(s->node, f, &s->a->eval.rel, out);
 }
 
@@ -314,17 +315,18 @@ static RM_NOINLINE void constrained_step(solve_t *s)
 
 /*
  * Node._solve_window on values[0..m-1] (read and written): at most local_iterations LM
- * steps, prefix and suffix fixed, damping halved on success (not below DAMPING_MIN) and
+ * steps, prefix and suffix (the chain before and after the window) fixed, damping halved on success (not below DAMPING_MIN) and
  * quadrupled on failure up to ik.WINDOW_DAMPING_MAX = 256 (here the largest Q8.24 value,
  * 256 - 2^-24).
  */
-RM_NOINLINE void solve_window(rm_ik_node_t *node, const rm_pose_t *prefix, rm_ik_pair_t *values,
-                              unsigned m)
+RM_NOINLINE void solve_window(rm_ik_node_t *node, const rm_pose_t *prefix, const rm_pose_t *suffix,
+                              rm_ik_pair_t *values, unsigned m)
 {
     solve_t s;
     s.node = node;
     s.a = &node->scratch;
     s.prefix = prefix;
+    s.suffix = suffix;
     s.m = (uint8_t)m;
     s.ncols = (uint8_t)(2u * m);
     s.planar = node->flags & RM_IK_FLAG_PLANAR;

@@ -52,7 +52,7 @@
 #define RM_NODE_IK_HOPS_MAX 1000     /* for at most this many nodes, for a pass pair */
 #define RM_NODE_INDEX_NONE 65535
 #define RM_NODE_QUEUE 2     /* payloads held while a link window is full */
-#define RM_NODE_IK_WORDS 55 /* uint64 words reserved for the rm_ik_node_t */
+#define RM_NODE_IK_WORDS 66 /* uint64 words reserved for the rm_ik_node_t */
 
 enum rm_node_state {
     RM_NODE_UNASSIGNED = 0, /* no index yet (after init) */
@@ -145,7 +145,7 @@ typedef struct rm_node {
     rm_pid_t pid;
     rm_calib_t calib;
     rm_link_t link[2];       /* RM_PORT_COUNT */
-    uint64_t ik_storage[55]; /* RM_NODE_IK_WORDS: the rm_ik_node_t (opaque to cffi) */
+    uint64_t ik_storage[66]; /* RM_NODE_IK_WORDS: the rm_ik_node_t (opaque to cffi) */
 } rm_node_t;
 
 /* Start (or restart) a node: everything off and forgotten, index unknown, heater off;

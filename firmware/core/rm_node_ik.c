@@ -2,7 +2,9 @@
  * passes, node 0's verdict, IK_CONFIG and the solve's watchdog (docs/node.md, "IK"). */
 #include "rm_node_internal.h"
 
-RM_NODE_CHECK(pose, RM_MSG_IK_GOAL_QUAT_AT == POSE_AT && RM_MSG_IK_PREFIX_QUAT_AT == POSE_AT
+RM_NODE_CHECK(pose, RM_MSG_IK_GOAL_QUAT_AT == POSE_AT && RM_MSG_IK_FORWARD_QUAT_AT == POSE_AT + 2
+                        && RM_MSG_IK_BACKWARD_QUAT_AT == POSE_AT + 1
+                        && RM_MSG_IK_PREFIX_QUAT_AT == POSE_AT
                         && RM_MSG_IK_SUFFIX_QUAT_AT == POSE_AT
                         && RM_MSG_IK_GOAL_POS_AT == POSE_AT + 16
                         && RM_MSG_IK_PREFIX_POS_AT == POSE_AT + 16
@@ -239,7 +241,29 @@ static int base_decide(rm_node_t *node, uint32_t error_q24, uint8_t done)
     return 1;
 }
 
-/* IK_GOAL `p` (checked): set up this node's IK for it. */
+/* The goal's flags byte, in either form. */
+static uint8_t goal_flags(const uint8_t *p)
+{
+    return p[p[0] == RM_MSG_IK_GOAL ? RM_MSG_IK_GOAL_FLAGS_AT : RM_MSG_IK_GOAL_PLANAR_FLAGS_AT];
+}
+
+/* IK_GOAL or IK_GOAL_PLANAR `p` (checked) -> the goal message. */
+static void read_goal(rm_ik_goal_msg_t *goal, const uint8_t *p)
+{
+    if (p[0] == RM_MSG_IK_GOAL) {
+        node_words_in(POSE_IN(goal), &p[POSE_AT], POSE_WORDS);
+    } else {
+        const uint8_t *q = &p[RM_MSG_IK_GOAL_PLANAR_QUAT_AT];
+        memset(goal, 0, sizeof *goal);
+        goal->quat_q30[0] = (q2_30_t)rm_get_le32(&q[0]);
+        goal->quat_q30[2] = (q2_30_t)rm_get_le32(&q[4]);
+        goal->position_q16[0] = (q16_16_t)rm_get_le32(&q[8]);
+        goal->position_q16[2] = (q16_16_t)rm_get_le32(&q[12]);
+    }
+    goal->flags = goal_flags(p);
+}
+
+/* IK_GOAL `p` (checked, either form): set up this node's IK for it. */
 static int32_t ik_start(rm_node_t *node, const uint8_t *p)
 {
     rm_ik_goal_msg_t goal;
@@ -251,10 +275,10 @@ static int32_t ik_start(rm_node_t *node, const uint8_t *p)
     err = rm_ik_node_init(ik_of(node), node->index, node->n, window, node->length_m_q30,
                           (rm_ik_pair_t){node->kappa_q16, node->tau_q16}, &node->ik_opts);
     if (err) return err;
-    node_words_in(POSE_IN(&goal), &p[POSE_AT], POSE_WORDS);
-    goal.flags = p[RM_MSG_IK_GOAL_FLAGS_AT];
+    read_goal(&goal, p);
     err = rm_ik_set_goal(ik_of(node), &goal);
     if (err) return err;
+    node->ik_flags = goal.flags;
     node->ik_ready = 1;
     return RM_OK;
 }
@@ -282,7 +306,7 @@ void node_on_goal(rm_node_t *node, const uint8_t *raw, uint16_t len)
     /* A straight start (the host says so) needs no first backward pass: rm_ik_set_goal
      * gave every node the suffix it would carry, so node 0 starts the first sweep at once
      * and its IK_PREFIX follows the IK_GOAL it just sent down the same, ordered link. */
-    uint8_t straight = raw[RM_MSG_IK_GOAL_FLAGS_AT] & RM_IK_FLAG_STRAIGHT_START;
+    uint8_t straight = goal_flags(raw) & RM_IK_FLAG_STRAIGHT_START;
     if (!is_tip(node)) node_send_raw(node, RM_PORT_TIP, raw, len);
     if (node->index == 0u && (straight || is_tip(node))) {
         node->ik_pending = IK_SWEEP;
@@ -355,6 +379,205 @@ static RM_NOINLINE void on_suffix(rm_node_t *node, const uint8_t *p)
     if (s.sweep == 0u || base_decide(node, s.error_q24, s.done)) node->ik_pending = IK_SWEEP;
 }
 
+/* ------------------------------------------------- the symmetric schedule (goal bit 3) */
+
+/*
+ * IK_FORWARD / IK_BACKWARD and their planar forms carry rm_ik_pass_msg_t, which rm_ik keeps
+ * on its pass grid, so every form is exact: the full one (32-bit fields; hints as 16-bit
+ * codes) always, the planar one (24-bit pose and bends) whenever the message is planar and
+ * its values fit. Where the forms' fields sit: the backward ones have no flags byte, so
+ * their fields start one byte earlier.
+ */
+RM_NODE_CHECK(sym_forms,
+              RM_MSG_IK_FORWARD_SWEEP_AT == 1 && RM_MSG_IK_BACKWARD_SWEEP_AT == 1
+                  && RM_MSG_IK_FORWARD_PLANAR_SWEEP_AT == 1
+                  && RM_MSG_IK_BACKWARD_PLANAR_SWEEP_AT == 1 && RM_MSG_IK_FORWARD_FLAGS_AT == 2
+                  && RM_MSG_IK_FORWARD_PLANAR_FLAGS_AT == 2
+                  && RM_MSG_IK_BACKWARD_QUAT_AT == RM_MSG_IK_FORWARD_QUAT_AT - 1
+                  && RM_MSG_IK_BACKWARD_NEAR_AT == RM_MSG_IK_FORWARD_NEAR_AT - 1
+                  && RM_MSG_IK_BACKWARD_HINTS_AT == RM_MSG_IK_FORWARD_HINTS_AT - 1
+                  && RM_MSG_IK_BACKWARD_SIZE == RM_MSG_IK_FORWARD_SIZE - 1
+                  && RM_MSG_IK_FORWARD_POS_AT == RM_MSG_IK_FORWARD_QUAT_AT + 16
+                  && RM_MSG_IK_FORWARD_NEAR_AT == RM_MSG_IK_FORWARD_POS_AT + 12
+                  && RM_MSG_IK_FORWARD_HINTS_AT == RM_MSG_IK_FORWARD_NEAR_AT + 16
+                  && RM_MSG_IK_BACKWARD_PLANAR_QUAT_AT == RM_MSG_IK_FORWARD_PLANAR_QUAT_AT - 1
+                  && RM_MSG_IK_BACKWARD_PLANAR_SIZE == RM_MSG_IK_FORWARD_PLANAR_SIZE - 1
+                  && RM_MSG_IK_FORWARD_PLANAR_POS_AT == RM_MSG_IK_FORWARD_PLANAR_QUAT_AT + 6
+                  && RM_MSG_IK_FORWARD_PLANAR_NEAR_AT == RM_MSG_IK_FORWARD_PLANAR_POS_AT + 6
+                  && RM_MSG_IK_FORWARD_PLANAR_HINTS_AT == RM_MSG_IK_FORWARD_PLANAR_NEAR_AT + 6
+                  && RM_MSG_IK_FORWARD_PLANAR_SIZE == RM_MSG_IK_FORWARD_PLANAR_HINTS_AT + 4);
+
+static int fits24(int32_t v)
+{
+    return v >= -0x800000 && v <= 0x7FFFFF;
+}
+
+/* The message at `m` has nothing the planar form leaves out, and its values fit. */
+static int sym_planar_exact(const rm_ik_node_t *ik, const rm_ik_pass_msg_t *m)
+{
+    unsigned shift = rm_ik_node_pos_shift(ik);
+    if (m->quat_q30[1] != 0 || m->quat_q30[3] != 0 || m->position_q16[1] != 0) return 0;
+    if (!fits24(m->position_q16[0] >> shift) || !fits24(m->position_q16[2] >> shift)) return 0;
+    for (unsigned i = 0; i < 2u; i++) {
+        if (m->near[i].tau_q16 != 0 || !fits24(m->near[i].kappa_q16) || m->hint_q13[i][1] != 0) {
+            return 0;
+        }
+    }
+    return 1;
+}
+
+/* The message at `m` as IK_FORWARD (toward the tip) or IK_BACKWARD (toward the base), or
+ * their planar form. Not inlined: its buffer stays out of the IK step's frame. */
+static RM_NOINLINE void sym_send(rm_node_t *node, uint8_t forward, const rm_ik_pass_msg_t *m)
+{
+    uint8_t buf[RM_MSG_IK_FORWARD_SIZE];
+    const rm_ik_node_t *ik = ik_of(node);
+    uint8_t planar = (uint8_t)sym_planar_exact(ik, m);
+    uint8_t *q = &buf[forward ? 3u : 2u]; /* the pose, after the sweep (and the flags) */
+    uint16_t len;
+    buf[0] = forward ? (planar ? RM_MSG_IK_FORWARD_PLANAR : RM_MSG_IK_FORWARD)
+                     : (planar ? RM_MSG_IK_BACKWARD_PLANAR : RM_MSG_IK_BACKWARD);
+    buf[1] = m->sweep;
+    buf[2] = m->flags; /* (overwritten by the pose in a backward message) */
+    if (planar) {
+        unsigned shift = rm_ik_node_pos_shift(ik);
+        rm_put_le24(&q[0], m->quat_q30[0] / 256); /* exact: the pass grid */
+        rm_put_le24(&q[3], m->quat_q30[2] / 256);
+        rm_put_le24(&q[6], m->position_q16[0] >> shift);
+        rm_put_le24(&q[9], m->position_q16[2] >> shift);
+        for (unsigned i = 0; i < 2u; i++) {
+            rm_put_le24(&q[12u + 3u * i], m->near[i].kappa_q16);
+            rm_put_le16(&q[18u + 2u * i], (uint16_t)m->hint_q13[i][0]);
+        }
+        len = RM_MSG_IK_FORWARD_PLANAR_SIZE;
+    } else {
+        node_words_out(q, POSE_OUT(m), POSE_WORDS);
+        node_words_out(&q[28], (const uint8_t *)(const void *)m->near, 4u);
+        for (unsigned i = 0; i < 4u; i++) {
+            rm_put_le16(&q[44u + 2u * i], (uint16_t)m->hint_q13[i / 2u][i % 2u]);
+        }
+        len = RM_MSG_IK_FORWARD_SIZE;
+    }
+    node_send_raw(node, forward ? RM_PORT_TIP : RM_PORT_BASE, buf, (uint16_t)(len - !forward));
+}
+
+/* A checked IK_FORWARD / IK_BACKWARD payload `p` (either form) -> the message at `m`. */
+static RM_NOINLINE void sym_read(rm_node_t *node, rm_ik_pass_msg_t *m, const uint8_t *p)
+{
+    uint8_t forward = p[0] == RM_MSG_IK_FORWARD || p[0] == RM_MSG_IK_FORWARD_PLANAR;
+    const uint8_t *q = &p[forward ? 3u : 2u];
+    memset(m, 0, sizeof *m);
+    m->sweep = p[1];
+    m->flags = forward ? p[2] : 0u;
+    if (p[0] == RM_MSG_IK_FORWARD_PLANAR || p[0] == RM_MSG_IK_BACKWARD_PLANAR) {
+        int32_t scale = (int32_t)1 << rm_ik_node_pos_shift(ik_of(node));
+        m->quat_q30[0] = rm_get_le24(&q[0]) * 256;
+        m->quat_q30[2] = rm_get_le24(&q[3]) * 256;
+        m->position_q16[0] = rm_get_le24(&q[6]) * scale;
+        m->position_q16[2] = rm_get_le24(&q[9]) * scale;
+        for (unsigned i = 0; i < 2u; i++) {
+            m->near[i].kappa_q16 = rm_get_le24(&q[12u + 3u * i]);
+            m->hint_q13[i][0] = (int16_t)rm_get_le16(&q[18u + 2u * i]);
+        }
+    } else {
+        node_words_in(POSE_IN(m), q, POSE_WORDS);
+        node_words_in((uint8_t *)(void *)m->near, &q[28], 4u);
+        for (unsigned i = 0; i < 4u; i++) {
+            m->hint_q13[i / 2u][i % 2u] = (int16_t)rm_get_le16(&q[44u + 2u * i]);
+        }
+    }
+}
+
+static void send_done(rm_node_t *node, uint32_t error_q24, uint8_t sweep)
+{
+    uint8_t buf[RM_MSG_IK_DONE_SIZE];
+    buf[0] = RM_MSG_IK_DONE;
+    rm_put_le32(&buf[RM_MSG_IK_DONE_ERROR_AT], error_q24);
+    buf[RM_MSG_IK_DONE_SWEEP_AT] = sweep;
+    node_send_raw(node, RM_PORT_BASE, buf, sizeof buf);
+}
+
+/*
+ * The symmetric forward step (robomat.reference.ik_symmetric): p = an IK_FORWARD payload,
+ * or 0 for node 0 starting the next sweep. The tip goes on with the backward pass at once
+ * (or IK_DONE when it met the goal); with n = 1 node 0 is the tip and decides itself.
+ * The message lives in the IK node's scratch (the M0's 1 KiB stack), as in ik_forward.
+ */
+static RM_NOINLINE void sym_forward(rm_node_t *node, const uint8_t *p)
+{
+    rm_ik_node_t *ik = ik_of(node);
+    rm_ik_pass_msg_t *msg = rm_ik_pass_scratch(ik);
+    uint32_t err_q24 = 0;
+    uint8_t done = 0;
+    if (p) {
+        if (!node->ik_ready) return;
+        sym_read(node, msg, p);
+    }
+    for (;;) {
+        if (!p) node->ik_sweeps++;
+        uint8_t sweep = p ? p[1] : (uint8_t)node->ik_sweeps;
+        int32_t rc = rm_ik_on_forward(ik, p ? msg : 0, msg, &err_q24, &done);
+        if (rc < 0) {
+            if (!p) node_ik_finish(node, RM_IK_STATUS_ABORTED);
+            return;
+        }
+        commit_value(node);
+        if (rc == 1) {
+            sym_send(node, 1, msg);
+            return;
+        }
+        if (done && p) {
+            send_done(node, err_q24, sweep);
+            return;
+        }
+        if (!done) {
+            rc = rm_ik_on_backward(ik, 0, msg, &err_q24, &done);
+            if (rc < 0) return;
+            commit_value(node);
+            if (rc == 1) {
+                sym_send(node, 0, msg);
+                return;
+            }
+        }
+        if (!base_decide(node, err_q24, done)) return; /* n = 1 */
+    }
+}
+
+/* The symmetric backward step: an IK_BACKWARD payload `p` (checked). Node 0 takes only the
+ * answer to the pass it started, before its step moves anything, then decides. */
+static RM_NOINLINE void sym_backward(rm_node_t *node, const uint8_t *p)
+{
+    rm_ik_node_t *ik = ik_of(node);
+    rm_ik_pass_msg_t *msg = rm_ik_pass_scratch(ik);
+    uint32_t err_q24 = 0;
+    uint8_t done = 0;
+    if (!node->ik_ready) return;
+    if (node->index == 0u && (node->state != RM_NODE_IK || p[1] != (uint8_t)node->ik_sweeps))
+        return;
+    sym_read(node, msg, p);
+    int32_t rc = rm_ik_on_backward(ik, msg, msg, &err_q24, &done);
+    if (rc < 0) return;
+    commit_value(node);
+    if (rc == 1) {
+        sym_send(node, 0, msg);
+        return;
+    }
+    node->ik_started_us = now_of(node);
+    if (base_decide(node, err_q24, done)) node->ik_pending = IK_SWEEP;
+}
+
+/* IK_DONE `p` (checked): relayed to node 0, which reports converged. */
+static void on_done(rm_node_t *node, const uint8_t *p)
+{
+    if (!node->ik_ready) return;
+    if (node->index != 0u) {
+        node_send_raw(node, RM_PORT_BASE, p, RM_MSG_IK_DONE_SIZE);
+        return;
+    }
+    if (node->state != RM_NODE_IK || p[RM_MSG_IK_DONE_SWEEP_AT] != (uint8_t)node->ik_sweeps) return;
+    (void)base_decide(node, rm_get_le32(&p[RM_MSG_IK_DONE_ERROR_AT]), 1);
+}
+
 /* The IK step on_payload left for after its return: always its handler's last action, so
  * running it here, with the payload still in the link's buffer, keeps the order. */
 void node_ik_pending(rm_node_t *node, const uint8_t *p)
@@ -363,9 +586,16 @@ void node_ik_pending(rm_node_t *node, const uint8_t *p)
     node->ik_pending = 0;
     if (what == RM_MSG_IK_PREFIX || what == RM_MSG_IK_PREFIX_PLANAR) ik_forward(node, p);
     if (what == RM_MSG_IK_SUFFIX || what == RM_MSG_IK_SUFFIX_PLANAR) on_suffix(node, p);
+    if (what == RM_MSG_IK_FORWARD || what == RM_MSG_IK_FORWARD_PLANAR) sym_forward(node, p);
+    if (what == RM_MSG_IK_BACKWARD || what == RM_MSG_IK_BACKWARD_PLANAR) sym_backward(node, p);
+    if (what == RM_MSG_IK_DONE) on_done(node, p);
     if (what == IK_SWEEP || node->ik_pending == IK_SWEEP) {
         node->ik_pending = 0;
-        ik_forward(node, 0);
+        if (node->ik_flags & RM_IK_FLAG_SYMMETRIC) {
+            sym_forward(node, 0);
+        } else {
+            ik_forward(node, 0);
+        }
     }
 }
 

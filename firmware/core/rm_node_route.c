@@ -128,8 +128,9 @@ static void on_routed(rm_node_t *node, uint8_t port, const uint8_t *raw, uint16_
 }
 
 /* Which way each neighbour message travels: RM_MSG_TOWARD_TIP_BITS / _BASE_BITS (rm_facts.h,
- * from each message's "toward" in shared/protocol.json); one bit per id, so ids below 32. */
-RM_NODE_CHECK(toward, RM_MSG_STATUS_REQUEST < 32 && RM_MSG_STATUS_SUMMARY < 32);
+ * from each message's "toward" in shared/protocol.json); one bit per id of a 64-bit mask, so
+ * neighbour ids below 64 (tools/shared_facts.py refuses others). */
+RM_NODE_CHECK(toward, RM_MSG_IK_GOAL_PLANAR < 64 && RM_MSG_IK_DONE < 64);
 
 /* One payload. Not inlined: the IK steps (ik_pending) run only once this frame is gone. */
 RM_NOINLINE void node_on_payload(rm_node_t *node, uint8_t port, const uint8_t *p, uint16_t len)
@@ -167,12 +168,18 @@ RM_NOINLINE void node_on_payload(rm_node_t *node, uint8_t port, const uint8_t *p
         node_send_raw(node, RM_PORT_BASE, p, len);
         break;
     case RM_MSG_IK_GOAL:
+    case RM_MSG_IK_GOAL_PLANAR:
         node_on_goal(node, p, len);
         break;
     case RM_MSG_IK_PREFIX:
     case RM_MSG_IK_SUFFIX:
     case RM_MSG_IK_PREFIX_PLANAR:
     case RM_MSG_IK_SUFFIX_PLANAR:
+    case RM_MSG_IK_FORWARD:
+    case RM_MSG_IK_BACKWARD:
+    case RM_MSG_IK_FORWARD_PLANAR:
+    case RM_MSG_IK_BACKWARD_PLANAR:
+    case RM_MSG_IK_DONE:
         node->ik_pending = p[0];
         break;
     case RM_MSG_STATUS_REQUEST:

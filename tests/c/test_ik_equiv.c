@@ -1,5 +1,6 @@
 /*
- * test_ik_equiv.c - the fixed-point distributed IK on pseudo-random goals, as the M0 runs it.
+ * test_ik_equiv.c - the fixed-point distributed IK on pseudo-random goals, as the M0 runs it
+ * (both schedules: the symmetric one in every other case).
  *
  * Built at -Os for Thumb by `make fw-qemu-test` (the image's compiler, flags and libgcc)
  * and run under qemu-arm. For each case it prints its inputs and every output of
@@ -15,7 +16,7 @@
 
 #define CASES 24u
 #define N_MAX 7u
-#define NODE_BYTES 512u /* >= rm_ik_node_size(), checked at run time */
+#define NODE_BYTES 640u /* >= rm_ik_node_size(), checked at run time */
 
 static uint32_t state = 0x2545F491u;
 
@@ -53,6 +54,7 @@ int main(void)
         uint32_t n = 3u + rnd() % (N_MAX - 2u);
         uint8_t window = (uint8_t)(2u + rnd() % 2u);
         uint8_t planar = (uint8_t)(rnd() & 1u);
+        uint8_t schedule = (uint8_t)(c % 2u ? RM_IK_FLAG_SYMMETRIC : 0u); /* both, alternating */
         q16_16_t kappa[N_MAX], tau[N_MAX];
         rm_ik_pair_t start[N_MAX];
         rm_pose_t tip;
@@ -73,7 +75,7 @@ int main(void)
         rm_pose_to_wire(&wire, &tip);
         for (i = 0; i < 4u; i++) goal.quat_q30[i] = wire.quat_q30[i];
         for (i = 0; i < 3u; i++) goal.position_q16[i] = wire.position_q16[i];
-        goal.flags = planar ? RM_IK_FLAG_PLANAR : 0u;
+        goal.flags = (uint8_t)((planar ? RM_IK_FLAG_PLANAR : 0u) | schedule);
         for (i = 0; i < n && err == 0; i++) {
             err =
                 rm_ik_node_init(rm_ik_node_at(nodes, i), i, n, window, length_q30, start[i], &opts);

@@ -26,7 +26,7 @@ typedef struct rm_host_sim rm_host_sim_t;
 
 /* IK message ids the per-node IK frame counters count (goal, prefix, suffix and the
  * planar prefix and suffix: robomat.sim.engine.IK_MESSAGES). */
-#define RM_HOST_SIM_IK_IDS 5
+#define RM_HOST_SIM_IK_IDS 11
 
 /* What rm_host_sim_run stopped for. */
 enum {

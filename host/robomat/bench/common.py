@@ -121,7 +121,7 @@ def load_solvers(methods: Sequence[str], window: int, length: float, planar: boo
 def solve_with(method: str, solver: Solver, goal: Any, n: int, length: float, window: int,
                **kwargs: Any) -> ik.IKResult:
     """Call ``solver`` with the window argument only for the methods that have one."""
-    if method in ("distributed", FIRMWARE):
+    if method in ("distributed", "symmetric", FIRMWARE):
         return solver(goal, n, length, window=window, **kwargs)
     return solver(goal, n, length, **kwargs)
 

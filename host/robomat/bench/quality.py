@@ -35,7 +35,7 @@ from . import common, goals
 NAME = "quality"
 HELP = "success and final errors on configurations a-j from random starts (Figures 9, 10)"
 
-METHODS = ("centralized", "distributed", common.FIRMWARE)
+METHODS = ("centralized", "distributed", "symmetric", common.FIRMWARE)
 TRIALS = 100
 QUICK_TRIALS = 5
 QUICK_CONFIGS = ("a", "f", "g")

@@ -47,7 +47,10 @@ REPEAT_MAX_N = 300
 def register(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--shape-nodes", type=int, default=None,
                         help="beam size of the whole shape change (default 100; quick: 8)")
-    parser.add_argument("--config", default="g", help="planar configuration (default g)")
+    parser.add_argument("--config", default="g",
+                        help="planar configuration of the shape changes (default g)")
+    parser.add_argument("--ik-config", default="c",
+                        help="planar configuration of the IK rows (default c, issue 13's)")
     parser.add_argument("--image-shape", type=int, default=0, metavar="N",
                         help="also a whole shape change of N elements on the image engine "
                              "(slow: about 1x real time at N = 5 on this machine)")
@@ -68,6 +71,7 @@ def _ik_trial(n: int, bus: str, config: str, seed: int) -> dict[str, Any]:
     sim = BeamSim(n, seed=seed, bus=bus)
     try:
         sim.enumerate()
+        sim.configure_ik()  # set-up: the solve below is timed from its goal
         goal = configurations.get(config).goal(n, LENGTH_M)
         result = sim.solve(goal)
     except RobomatError as exc:
@@ -79,7 +83,8 @@ def _ik_trial(n: int, bus: str, config: str, seed: int) -> dict[str, Any]:
                 "can_frames": sim.can_bus.frames if sim.can_bus is not None else None,
                 "link": sim.chain.link_totals()}
     sweeps = max(result.sweeps, 1)
-    return {"bus": bus, "n": n, "status": result.status, "sweeps": result.sweeps,
+    return {"bus": bus, "n": n, "config": config, "status": result.status,
+            "sweeps": result.sweeps,
             "ik_sim_time_s": result.sim_time_s, "ik_wall_time_s": result.wall_time_s,
             "total_wall_time_s": time.perf_counter() - wall0,
             "wall_per_sim_s": result.wall_time_s / max(result.sim_time_s, 1e-9),
@@ -141,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
     ik_rows = []
     for bus, ns in sizes.items():
         for n in ns:
-            ik_rows.append(_ik_trial(n, bus, args.config, args.seed))
+            ik_rows.append(_ik_trial(n, bus, args.ik_config, args.seed))
             progress.step(f"IK over {bus}, n = {n}")
     shapes = []
     for n in shape_ns:
@@ -151,6 +156,8 @@ def run(args: argparse.Namespace) -> int:
         progress.step(f"shape change, n = {n}")
     shape = shapes[0]
 
+    print(f"IK solves: configuration {args.ik_config}, planar, from straight on a configured "
+          "beam (IK_CONFIG at set-up); simulated time from the goal to node 0's IK_STATUS")
     print(common.format_table(
         ["bus", "n", "status", "sweeps", "IK sim [s]", "IK wall [s]", "wall/sim",
          "msgs/node/sweep", "bytes/node/sweep"],

@@ -1,5 +1,5 @@
-"""``robomat bench wire``: passes over the chain of the beam's IK, today and with every pass
-solving (issue 13 item 3).
+"""``robomat bench wire``: passes over the chain of the beam's IK, in the forward-only
+schedule and in the symmetric one the firmware runs (issue 13 item 3).
 
 Issue 13 item 3 asks for the 1,000-node IK at 115200 baud in at most 6 s of simulated time.
 On the UART chain a pass (one message per link, base to tip or back) costs about
@@ -8,20 +8,21 @@ compute and send its own, so the passes of a solve add up. This script counts pa
 is what the wire time is made of, for two schedules of the same window solve
 (``robomat.reference.ik.Node._solve_window``, the float reference):
 
-* ``today``: ``robomat.reference.ik.solve(method="distributed")`` from straight: the goal,
-  with the first forward pass right behind it (the straight start), then per sweep a
+* ``forward-only``: ``robomat.reference.ik.solve(method="distributed")`` from straight: the
+  goal, with the first forward pass right behind it (the straight start), then per sweep a
   forward pass that solves and a backward pass that only carries: 1 + 2 x sweeps passes, of
-  which the goal's costs nothing extra (it keeps ahead of the first forward frames).
+  which the goal's costs nothing extra (it keeps ahead of the first forward frames); the
+  frames IK_PREFIX / IK_SUFFIX (their planar forms for a planar solve).
 * ``symmetric``: ``robomat.reference.ik.solve(method="symmetric")``
-  (:mod:`robomat.reference.ik_symmetric`): every pass solves, the backward pass node j's
-  window j-m+1 .. j with the prefix the last forward pass left and the fresh suffix, so both
-  passes are exact block-coordinate steps on the true cost. Node 0 measures the error
-  after every backward pass, the tip after every forward pass; a solve the tip finds done
-  ends with a short pass that only says so.
+  (:mod:`robomat.reference.ik_symmetric`, the firmware's default): every pass solves, the
+  backward pass node j's window j-m+1 .. j with the prefix the last forward pass left and
+  the fresh suffix, so both passes are exact block-coordinate steps on the true cost. The
+  tip measures after every forward pass, node 0 after every backward pass; a solve the tip
+  finds done ends with a short pass that only says so. The frames IK_FORWARD / IK_BACKWARD
+  / IK_DONE (planar forms: 24-bit pose fields and bends, 16-bit hints).
 
-It prints the passes per configuration and n, and the wire time they take with today's
-frames and with compact frames for the symmetric schedule (24-bit pose fields, 16-bit
-values, docs/node.md "The IK over the wire").
+It prints the passes per configuration and n and the wire time each schedule's frames take
+(docs/node.md "The IK over the wire"); ``robomat bench sim`` measures the simulated chain.
 
     robomat bench wire [--quick] [--sizes N ...] [--configs a ...] [--spatial]
 """
@@ -40,7 +41,7 @@ from ..reference.ik_problem import IKOptions, _finish, _problem
 from . import common
 
 NAME = "wire"
-HELP = "passes and wire time of the beam's IK: today's schedule vs every pass solving"
+HELP = "passes and wire time of the beam's IK: forward-only vs every pass solving"
 SIZES = (10, 30, 100, 300, 1000)
 QUICK_SIZES = (10, 30)
 QUICK_CONFIGS = ("a", "g")
@@ -52,28 +53,33 @@ BAUD = 115200
 FRAME_OVERHEAD_BYTES = 5  # len, seq, crc16, sync (docs/protocol.md)
 
 
-def today_frame(kind: str, planar: bool) -> int:
-    """Frame bytes of one of today's pass messages (shared/protocol.json): the planar forms
-    for a planar solve, whose passes are exactly planar."""
+def forward_only_frame(kind: str, planar: bool) -> int:
+    """Frame bytes of one of the forward-only schedule's pass messages (shared/protocol.json):
+    the planar forms for a planar solve, whose passes are exactly planar."""
     name = {"goal": "IK_GOAL", "forward": "IK_PREFIX", "backward": "IK_SUFFIX"}[kind]
     if planar and kind != "goal":
         name += "_PLANAR"
     return P.frame_size(name, 0 if kind == "goal" else WINDOW - 1)
 
 
-def compact_frame(kind: str, planar: bool) -> int:
-    """Frame bytes of the symmetric scheme's passes in a compact format: a pose as 24-bit
-    fields (quaternion Q2.22; position Q16.16 shifted so that n l fits, enough for
-    n = 10,000), a value as 16 bits per degree of freedom. Planar: w, y of the quaternion,
-    x, z of the position, bends only. Forward: pose, m-1 hints, m-1 values behind, pass
-    number; backward: pose, m-1 values ahead, m-1 hints, error (u32), pass number, flags;
-    done: error, pass number, flags."""
-    pose = 4 * 3 if planar else 7 * 3
-    value = 2 if planar else 4
-    body = {"forward": pose + 2 * (WINDOW - 1) * value + 2,
-            "backward": pose + 2 * (WINDOW - 1) * value + 4 + 2 + 1,
-            "done": ik_symmetric.done_message_bytes()}[kind]
-    return 1 + body + FRAME_OVERHEAD_BYTES
+def symmetric_frame(kind: str, planar: bool) -> int:
+    """Frame bytes of one of the symmetric schedule's messages (shared/protocol.json, what
+    the firmware sends): IK_FORWARD / IK_BACKWARD, in their planar forms (24-bit pose
+    fields and bends, 16-bit hints) for a planar solve, IK_DONE, and the goal (IK_GOAL_PLANAR
+    for a planar one)."""
+    form = "_PLANAR" if planar else ""
+    name = {"goal": "IK_GOAL" + form, "forward": "IK_FORWARD" + form,
+            "backward": "IK_BACKWARD" + form, "carrying": "IK_BACKWARD" + form,
+            "done": "IK_DONE"}[kind]
+    return P.frame_size(name)
+
+
+def symmetric_wire_s(n: int, passes: list[str], planar: bool) -> float:
+    """The passes' wire time; the first forward pass goes at the pace of the larger of its
+    frame and the goal's, which it follows down the chain."""
+    first = max(symmetric_frame("goal", planar), symmetric_frame("forward", planar))
+    return sum(pass_seconds(n, first if k == 0 else symmetric_frame(kind, planar))
+               for k, kind in enumerate(passes))
 
 
 def pass_seconds(n: int, frame_bytes: int) -> float:
@@ -105,19 +111,21 @@ def register(parser: argparse.ArgumentParser) -> None:
 
 
 def trial(n: int, name: str, planar: bool, max_sweeps: int) -> dict[str, Any]:
-    """One configuration at one n, from straight: today's sweeps and passes, the symmetric
+    """One configuration at one n, from straight: the forward-only sweeps and passes, the symmetric
     schedule's (robomat.reference.ik_symmetric), and the wire time of each at 115200 baud."""
     goal = configurations.get(name).goal(n, LENGTH_M)
-    today = ik.solve(goal, n, LENGTH_M, planar=planar)
-    t_today = today.iterations * pass_seconds(n, today_frame("forward", planar)
-                                              + today_frame("backward", planar))
+    fwd = ik.solve(goal, n, LENGTH_M, planar=planar)
+    t_fwd = fwd.iterations * pass_seconds(n, forward_only_frame("forward", planar)
+                                              + forward_only_frame("backward", planar))
     status, passes = symmetric(goal, n, planar, max_sweeps)
-    t_sym = sum(pass_seconds(n, compact_frame(kind, planar)) for kind in passes)
-    return {"n": n, "config": name, "planar": planar, "today_status": today.status,
-            "today_sweeps": today.iterations, "today_passes": 1 + 2 * today.iterations,
-            "today_wire_s": t_today, "symmetric_status": status,
-            "symmetric_passes": sum(p != "done" for p in passes),
-            "symmetric_sweeps": len(passes) // 2, "symmetric_compact_wire_s": t_sym}
+    t_sym = symmetric_wire_s(n, passes, planar)
+    return {"n": n, "config": name, "planar": planar, "forward_only_status": fwd.status,
+            "forward_only_sweeps": fwd.iterations,
+            "forward_only_passes": 1 + 2 * fwd.iterations,
+            "forward_only_wire_s": t_fwd, "symmetric_status": status,
+            "symmetric_passes": sum(p in ("forward", "backward") for p in passes),
+            "symmetric_all_passes": len(passes),
+            "symmetric_sweeps": len(passes) // 2, "symmetric_wire_s": t_sym}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -134,11 +142,14 @@ def run(args: argparse.Namespace) -> int:
             rows.append(trial(n, name, planar, args.max_sweeps))
             progress.step(f"n={n} {name}", work=float(n))
     print(common.format_table(
-        ["n", "config", "today: sweeps", "today: passes", "symmetric: solving passes",
-         "today [s]", "symmetric, compact frames [s]"],
-        [[r["n"], r["config"], _count(r["today_sweeps"], r["today_status"]), r["today_passes"],
-          _count(r["symmetric_passes"], r["symmetric_status"]), f"{r['today_wire_s']:.2f}",
-          f"{r['symmetric_compact_wire_s']:.2f}"]
+        ["n", "config", "forward-only: sweeps", "forward-only: passes",
+         "symmetric: solving of all passes",
+         "forward-only [s]", "symmetric [s]"],
+        [[r["n"], r["config"], _count(r["forward_only_sweeps"], r["forward_only_status"]),
+          r["forward_only_passes"],
+          _count(f"{r['symmetric_passes']} of {r['symmetric_all_passes']}",
+                 r["symmetric_status"]),
+          f"{r['forward_only_wire_s']:.2f}", f"{r['symmetric_wire_s']:.2f}"]
          for r in rows]))
     print(f"\nwire time = passes x (n - 1) x frame bytes x 10 / {BAUD} baud (the goal keeps "
           f"ahead of the first forward frames); target {TARGET_S:g} s at n = 1,000, "
@@ -146,14 +157,16 @@ def run(args: argparse.Namespace) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     common.write_json(args.out / "wire.json", {
         "environment": common.environment(), "planar": planar, "baud": BAUD,
-        "frames": {"today": {k: today_frame(k, planar) for k in ("goal", "forward", "backward")},
-                   "compact": {k: compact_frame(k, planar) for k in ("forward", "backward")}},
+        "frames": {"forward_only": {k: forward_only_frame(k, planar)
+                                    for k in ("goal", "forward", "backward")},
+                   "symmetric": {k: symmetric_frame(k, planar)
+                                 for k in ("goal", "forward", "backward", "done")}},
         "trials": rows})
     _plot(args.out / "wire.png", rows)
     return 0
 
 
-def _count(count: int, status: str) -> str:
+def _count(count: int | str, status: str) -> str:
     """A pass or sweep count, with the status when the solve did not converge."""
     return str(count) + ("" if status == "converged" else f" ({status})")
 
@@ -163,8 +176,8 @@ def _plot(path: Any, rows: list[dict[str, Any]]) -> None:
     fig, ax = plt.subplots(figsize=(7, 4.5))
     sizes = sorted({r["n"] for r in rows})
     for key, label, marker in (
-            ("today_wire_s", "today: forward sweeps, carrying backward passes", "o"),
-            ("symmetric_compact_wire_s", "every pass solving, compact frames", "s")):
+            ("forward_only_wire_s", "forward-only: solving forward, carrying backward", "o"),
+            ("symmetric_wire_s", "every pass solving (the firmware's default)", "s")):
         med = [common.median(r[key] for r in rows if r["n"] == n) for n in sizes]
         ax.loglog(sizes, med, marker=marker, label=f"{label} (median of the configurations)")
     ax.axhline(TARGET_S, color="grey", ls="--", lw=1,

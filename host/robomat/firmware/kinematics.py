@@ -5,12 +5,14 @@ Inputs are quantised to the firmware's formats first (:func:`quantize_kinematics
 curvature [1/m] and twist [rad] to Q16.16 (the wire), element length [m] to Q2.30. The C then
 computes in integers only; see ``docs/fixed_point.md`` for the formats and error budget.
 
-:func:`solve_distributed` runs the C node step (``rm_ik_on_prefix`` / ``rm_ik_make_suffix``
-/ ``rm_ik_on_suffix``) over a chain of n C node contexts exactly like
-``robomat.reference.ik._solve_distributed`` does with its Python nodes. The sweeps run in
-the C chain driver ``rm_ik_chain_solve`` (it only passes messages between the per-node handlers);
-:func:`solve_distributed_stepwise` is the same loop written in Python, kept as the
-readable reference and tested to give the identical result.
+:func:`solve_distributed` runs the C node steps over a chain of n C node contexts exactly
+like the float reference does with its Python nodes: the symmetric schedule the beam runs
+(``rm_ik_on_forward`` / ``rm_ik_on_backward``, as ``robomat.reference.ik_symmetric``; the
+default) or, with ``symmetric=False``, the forward-only one (``rm_ik_on_prefix`` /
+``rm_ik_make_suffix`` / ``rm_ik_on_suffix``, as ``robomat.reference.ik._solve_distributed``).
+The sweeps run in the C chain driver ``rm_ik_chain_solve`` (it only passes messages
+between the per-node handlers); :func:`solve_distributed_stepwise` is the same loop written
+in Python, kept as the readable reference and tested to give the identical result.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ import numpy as np
 
 from .. import facts
 from .._native import load
-from ..reference import ik
+from ..reference import ik, ik_symmetric
 from ..reference import kinematics as kin
 from ..reference.kinematics import FloatArray
 
@@ -137,7 +139,8 @@ def _options(opts: ik.IKOptions, ffi: Any, lib: Any) -> Any:
     return c
 
 
-def _goal_msg(goal: FloatArray, opts: ik.IKOptions, ffi: Any, straight: bool) -> Any:
+def _goal_msg(goal: FloatArray, opts: ik.IKOptions, ffi: Any, straight: bool,
+              symmetric: bool) -> Any:
     msg = ffi.new("rm_ik_goal_msg_t *")
     quat, pos = ik.pose_to_wire(goal)
     for i in range(4):
@@ -145,7 +148,7 @@ def _goal_msg(goal: FloatArray, opts: ik.IKOptions, ffi: Any, straight: bool) ->
     for i in range(3):
         msg.position_q16[i] = _q16(pos[i], "goal position")
     msg.flags = (1 if opts.planar else 0) | (2 if opts.position_only else 0) \
-        | (4 if straight else 0)
+        | (4 if straight else 0) | (8 if symmetric else 0)
     return msg
 
 
@@ -153,7 +156,8 @@ class _Chain:
     """n C node contexts in one buffer, initialised like ik._solve_distributed's nodes."""
 
     def __init__(self, goal: Any, n: int, length: float, window: int, kappa0: Any, tau0: Any,
-                 planar: bool, position_only: bool, overrides: dict[str, Any]) -> None:
+                 planar: bool, position_only: bool, overrides: dict[str, Any],
+                 symmetric: bool = True) -> None:
         unknown = set(overrides) - set(ik.IKOptions.__dataclass_fields__)
         if unknown:
             raise ValueError(f"unknown IK option(s): {', '.join(sorted(unknown))}")
@@ -182,7 +186,8 @@ class _Chain:
                 raise ValueError(f"rm_ik_node_init rejected node {i} (error {err})")
         # A straight start skips the first backward pass, as ik._solve_distributed does.
         self.straight = ik.starts_straight(k, t)
-        self.goal_msg = _goal_msg(g, opts, self.ffi, self.straight)
+        self.symmetric = symmetric
+        self.goal_msg = _goal_msg(g, opts, self.ffi, self.straight, symmetric)
 
     def node(self, i: int) -> Any:
         return self.lib.rm_ik_node_at(self.nodes, i)
@@ -200,7 +205,8 @@ class _Chain:
         return sum(int(self.lib.rm_ik_node_local_solves(self.node(i))) for i in range(self.n))
 
     def result(self, converged: bool, stalled: bool, sweeps: int, messages: int,
-               history_q24: list[int], start: float) -> ik.IKResult:
+               history_q24: list[int], start: float, done_pass: bool = False) -> ik.IKResult:
+        """The solve's IKResult; ``done_pass``: the symmetric solve ended with IK_DONE."""
         escapes = int(self.lib.rm_ik_node_escapes(self.node(0)))
         k, t = self.values()
         local_solves = self.local_solves()
@@ -210,9 +216,14 @@ class _Chain:
                                                self.n, self.length)
         w = self.window
         first = 0 if self.straight else ik.suffix_message_bytes(w)
-        nbytes = (self.n - 1) * (ik.goal_message_bytes() + first
-                                 + sweeps * (ik.prefix_message_bytes(w)
-                                             + ik.suffix_message_bytes(w)))
+        if self.symmetric:  # the wire forms' sizes (ik_symmetric.pass_message_bytes)
+            planar = self.opts.planar
+            fwd, bwd, done = (ik_symmetric.pass_message_bytes(kind, w, planar)
+                              for kind in ("forward", "backward", "done"))
+            per = sweeps * (fwd + bwd) - (bwd - done if done_pass else 0)
+        else:
+            per = sweeps * (ik.prefix_message_bytes(w) + ik.suffix_message_bytes(w))
+        nbytes = (self.n - 1) * (ik.goal_message_bytes() + first + per)
         return ik.IKResult(kappa=k, tau=t, converged=converged, status=status,
                            iterations=sweeps, local_solves=local_solves, position_error_m=dp,
                            orientation_error_rad=dw, elapsed_s=elapsed, method="firmware",
@@ -222,7 +233,7 @@ class _Chain:
 
 def solve_distributed(goal: Any, n: int, length: float, window: int = FIRMWARE_WINDOW_MAX,
                       kappa0: Any = None, tau0: Any = None, planar: bool = False,
-                      position_only: bool = False,
+                      position_only: bool = False, symmetric: bool = True,
                       **options: Any) -> ik.IKResult:
     """The distributed IK of ``robomat.reference.ik`` run by the fixed-point C node step on n C node
     contexts; returns an :class:`robomat.reference.ik.IKResult` with ``method="firmware"``.
@@ -230,10 +241,13 @@ def solve_distributed(goal: Any, n: int, length: float, window: int = FIRMWARE_W
     Arguments as :func:`robomat.reference.ik.solve` (``options`` are
     :class:`robomat.reference.ik.IKOptions` fields). ``window`` is at most 3 in the firmware.
     The reported errors are the true errors of the returned configuration (float
-    kinematics); ``history`` holds the scaled tip error the backward pass carried after each
-    sweep (Q8.24, as floats).
+    kinematics); ``history`` holds the scaled tip error after each sweep (Q8.24, as floats:
+    the last measurement of the sweep). ``symmetric`` (default, what the beam runs): every
+    pass solves (:mod:`robomat.reference.ik_symmetric`); False: the forward-only schedule
+    of ``robomat.reference.ik.solve(method="distributed")``.
     """
-    chain = _Chain(goal, n, length, window, kappa0, tau0, planar, position_only, options)
+    chain = _Chain(goal, n, length, window, kappa0, tau0, planar, position_only, options,
+                   symmetric)
     ffi, lib = chain.ffi, chain.lib
     start = time.perf_counter()
     history = ffi.new("uint32_t[]", chain.max_sweeps + 1)
@@ -244,16 +258,19 @@ def solve_distributed(goal: Any, n: int, length: float, window: int = FIRMWARE_W
         raise RuntimeError(f"rm_ik_chain_solve failed with error {err}")
     hist = [int(history[i]) for i in range(res.sweeps + 1)]
     return chain.result(bool(res.converged), bool(res.stalled), int(res.sweeps),
-                        int(res.messages), hist, start)
+                        int(res.messages), hist, start, bool(res.done_pass))
 
 
 def solve_distributed_stepwise(goal: Any, n: int, length: float,
                                window: int = FIRMWARE_WINDOW_MAX,
                                kappa0: Any = None, tau0: Any = None, planar: bool = False,
-                               position_only: bool = False, **options: Any) -> ik.IKResult:
+                               position_only: bool = False, symmetric: bool = True,
+                               **options: Any) -> ik.IKResult:
     """:func:`solve_distributed` with the sweeps driven from Python, one C handler call per
-    node and message, line for line like ``ik._solve_distributed`` (slow; the reference)."""
-    chain = _Chain(goal, n, length, window, kappa0, tau0, planar, position_only, options)
+    node and message, line for line like ``ik_symmetric.solve_symmetric`` (or, with
+    ``symmetric=False``, ``ik._solve_distributed``) (slow; the reference)."""
+    chain = _Chain(goal, n, length, window, kappa0, tau0, planar, position_only, options,
+                   symmetric)
     ffi, lib = chain.ffi, chain.lib
     start = time.perf_counter()
     n = chain.n
@@ -278,6 +295,8 @@ def solve_distributed_stepwise(goal: Any, n: int, length: float,
     lib.rm_ik_chain_error(chain.nodes, n, err_p, done_p)
     error = int(err_p[0])
     history = [error]
+    if symmetric:
+        return _symmetric_sweeps(chain, messages, history, start)
     sweeps = 0
     converged = stalled = False
     msgs = [ffi.new("rm_ik_prefix_msg_t *"), ffi.new("rm_ik_prefix_msg_t *")]
@@ -304,3 +323,39 @@ def solve_distributed_stepwise(goal: Any, n: int, length: float,
             stalled = True
             break
     return chain.result(converged, stalled, sweeps, messages, history, start)
+
+
+def _symmetric_sweeps(chain: _Chain, messages: int, history: list[int],
+                      start: float) -> ik.IKResult:
+    """The sweeps of ``ik_symmetric.solve_symmetric`` on the C nodes, one handler call per
+    node and message: a forward pass, then a backward pass unless the tip met the goal
+    (then the pass that only says so); node 0 decides after each backward pass."""
+    ffi, lib, n = chain.ffi, chain.lib, chain.n
+    err_p = ffi.new("uint32_t *")
+    done_p = ffi.new("uint8_t *")
+    msgs = [ffi.new("rm_ik_pass_msg_t *"), ffi.new("rm_ik_pass_msg_t *")]
+    sweeps = 0
+    converged = stalled = done_pass = False
+    while not converged and sweeps < chain.max_sweeps:
+        sweeps += 1
+        msg_in: Any = ffi.NULL
+        for i in range(n):
+            out = msgs[i % 2]
+            if lib.rm_ik_on_forward(chain.node(i), msg_in, out, err_p, done_p) < 0:
+                raise RuntimeError(f"node {i} rejected a forward message")
+            msg_in = out
+        messages += 2 * (n - 1)  # this pass, and the backward or done one after it
+        done_pass = bool(done_p[0])
+        if not done_pass:
+            msg_in = ffi.NULL
+            for j in range(n - 1, -1, -1):
+                out = msgs[j % 2]
+                if lib.rm_ik_on_backward(chain.node(j), msg_in, out, err_p, done_p) < 0:
+                    raise RuntimeError(f"node {j} rejected a backward message")
+                msg_in = out
+        converged = bool(done_p[0])
+        history.append(int(err_p[0]))
+        if not converged and lib.rm_ik_node_stalled(chain.node(0)):
+            stalled = True
+            break
+    return chain.result(converged, stalled, sweeps, messages, history, start, done_pass)

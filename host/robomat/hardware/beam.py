@@ -132,6 +132,8 @@ class Beam:
         self.silence_us = _silence_us()
         self._rx_seq = 0          # messages dispatched so far
         self._mark = 0            # _rx_seq when the latest send began
+        # the IK_CONFIG fields last broadcast and _rx_seq then (configure_ik skips a repeat)
+        self._ik_config: tuple[dict[str, Any], int] | None = None
         self._breaks: deque[tuple[int, ChainFault]] = deque(maxlen=64)  # (seq, fault)
         self.last_rx_us: int | None = None  # the latest valid frame from node 0
         self._rx_frames = 0
@@ -320,6 +322,7 @@ class Beam:
     def enumerate(self, timeout_s: float | None = None) -> int:
         """Number the nodes (ENUM_ASSIGN 0 to the base) and return the count (ENUM_COUNT)."""
         self._drop(lambda m: m.name == "ENUM_COUNT")  # a count from an earlier enumeration
+        self._ik_config = None  # renumbered nodes get it again
         self.send("ENUM_ASSIGN", index=0)
         msg = self.wait_for(lambda m: m.name == "ENUM_COUNT", "ENUM_COUNT from the tip node",
                             timeout_s)
@@ -422,14 +425,27 @@ class Beam:
         and reach the listeners)."""
         self.send("TELEMETRY_REQUEST", dst=node)
 
-    def configure_ik(self, length_m: float, window: int = 3, **ik_options: Any) -> None:
+    def configure_ik(self, length_m: float, window: int = 3, *, sync: bool = False,
+                     **ik_options: Any) -> None:
         """Broadcast IK_CONFIG: element length [m], window (at most the node count) and
-        :class:`robomat.reference.ik.IKOptions` fields; the nodes send no reply."""
-        self.send("IK_CONFIG", dst=proto.BROADCAST,
-                  **ik_config_fields(length_m, min(window, self.node_count()), **ik_options))
+        :class:`robomat.reference.ik.IKOptions` fields; the nodes send no reply.
+
+        The broadcast is skipped when the same configuration went out before and no node
+        has restarted or been renumbered since (the nodes still hold it): on a long beam it
+        is a 40-byte frame per hop, and the first forward pass of a goal sent behind it
+        could go no faster. ``sync``: return only once every node has it (a status round
+        trip to the tip behind it, on the same ordered links)."""
+        fields = ik_config_fields(length_m, min(window, self.node_count()), **ik_options)
+        sent = self._ik_config
+        if sent is None or sent[0] != fields or any(seq > sent[1] for seq, _ in self._breaks):
+            self.send("IK_CONFIG", dst=proto.BROADCAST, **fields)
+            self._ik_config = (fields, self._rx_seq)
+        if sync:
+            self.status_summary()
 
     def goal(self, quat: Sequence[float], position: Sequence[float], *, planar: bool = False,
-             position_only: bool = False, straight_start: bool = False, timeout_s: float = 30.0,
+             position_only: bool = False, straight_start: bool = False, symmetric: bool = True,
+             timeout_s: float = 30.0,
              progress: Callable[[IkStatus], None] | None = None,
              length_m: float | None = None, window: int = 3, **ik_options: Any) -> IkStatus:
         """Send IK_GOAL to the base and wait for the final IK_STATUS (RUNNING ones go to
@@ -439,7 +455,8 @@ class Beam:
         knows every node holds kappa = tau = 0 (just powered up, or set straight), so the
         nodes skip the first backward pass and start solving at once (one pass sooner);
         claimed wrongly, the first sweep solves against a straight suffix and the later
-        sweeps, which measure, make up for it.
+        sweeps, which measure, make up for it. ``symmetric`` (default): every pass solves
+        (docs/node.md, "The IK over the wire"); False runs the forward-only schedule.
 
         A solve a node broke (lost or restarted, or node 0 gave it up after its watchdog)
         returns status "aborted" with the reason and the :class:`ChainFault`, if one.
@@ -451,7 +468,7 @@ class Beam:
         if length_m is not None:
             self.configure_ik(length_m, window, **ik_options)
         self.send_payload(proto.ik_goal_payload(quat, position, planar, position_only,
-                                                straight_start),
+                                                straight_start, symmetric),
                           what="IK_GOAL to node 0")
         mark = self._mark
         try:

@@ -500,9 +500,9 @@ def solve(goal: Any, n: int, length: float, method: str = "distributed",
 
     ``goal`` is a 4x4 rigid transform in the base frame. ``method`` is ``"distributed"``
     (the window method, ``window`` elements at a time), ``"symmetric"`` (the same with the
-    backward pass solving too, :mod:`robomat.reference.ik_symmetric`; not in the firmware
-    yet), ``"centralized"`` (DLS on all 2n DOF) or ``"generic"`` (finite-difference Jacobian
-    + pseudoinverse; slow on purpose).
+    backward pass solving too, :mod:`robomat.reference.ik_symmetric`; what the firmware
+    runs by default), ``"centralized"`` (DLS on all 2n DOF) or ``"generic"``
+    (finite-difference Jacobian + pseudoinverse; slow on purpose).
     Start from ``kappa0``/``tau0`` (default straight). Keyword ``overrides`` set fields of
     :class:`IKOptions` (e.g. ``theta_max=0.4``). Raises ``ValueError`` on bad input; an
     unreachable goal returns the best configuration found, status ``"unreachable"``.

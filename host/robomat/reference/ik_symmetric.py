@@ -1,34 +1,47 @@
 """The distributed IK with every pass solving: ``ik.solve(method="symmetric")``.
 
-Issue 13 item 3's next schedule, written out message for message as the float reference
-a firmware port follows (the firmware still runs ``method="distributed"``; ``robomat bench
-wire`` prices both on the wire). Same window solve (``ik.Node._solve_window``), same goal,
-stall rule and escapes; what changes is that the backward pass solves too.
+The schedule the firmware runs (docs/node.md, "The IK over the wire"), written out message
+for message as its float reference (rm_ik.c's rm_ik_on_forward / rm_ik_on_backward follow
+it step for step, in fixed point). Same window solve (``ik.Node._solve_window``), goal,
+stall rule and escapes as ``method="distributed"``; what changes is that the backward pass
+solves too.
 
 * **forward pass** (base -> tip), node s receives ``ForwardMsg``: the pose of the chain
   before s - m + 1, the values q_{s-m+1} .. q_{s-1} as those nodes committed them, the
-  window values q_s .. q_{s+m-2} the window before left (hints), and node 0's last
-  measurement. It forms its prefix from them, solves its window s .. s+m-1 against the
-  suffix the last backward pass left (as ``method="distributed"``), commits q_s and keeps
-  the pose and the values behind it for its backward step.
-* **backward pass** (tip -> base), node j receives ``BackwardMsg``: the pose of the chain
-  beyond its forward window and the values q_{j+1} .. q_{j+m-1} ahead (as
-  ``ik.SuffixMsg``), the hints q_{j-m+2} .. q_j of the window after it, and the tip's
-  last measurement. It solves its window j-m+1 .. j with the prefix it kept (the nodes
-  before that window have not moved since) and the suffix beyond j (the nodes after it
-  have just moved, and say how), commits q_j and passes on.
+  window values q_s .. q_{s+m-2} the window before left (hints), and node 0's escape flag.
+  It forms its prefix from them, solves its window s .. s+m-1 against the suffix the last
+  backward pass left (as ``method="distributed"``), commits q_s and keeps the pose and the
+  values behind it for its backward step. The tip measures the error.
+* **backward pass** (tip -> base), right behind the forward one unless the tip met the
+  goal: node j receives ``BackwardMsg``: the pose of the chain beyond its forward window
+  and the values q_{j+1} .. q_{j+m-1} ahead (as ``ik.SuffixMsg``), and the hints
+  q_{j-m+2} .. q_j of the window after it. It solves its window j-m+1 .. j with the prefix
+  it kept (the nodes before that window have not moved since) and the suffix beyond j (the
+  nodes after it have just moved, and say how), commits q_j and passes on. Node 0 then
+  holds the whole chain's pose: it measures the error, decides (converged, stalled,
+  max_sweeps) and keeps the stall rule (``ik.Node.note_error``, once per sweep). An escape
+  it arms travels as the next forward pass's mirror flag, so every node mirrors in the
+  same pass.
+* **the tail**: once a sweep leaves node 0's error above half of the sweep's before
+  (``TAIL_GAIN``), the backward passes of the rest of the solve only carry, as
+  ``method="distributed"``'s do (the forward pass's carry flag tells every node). Measured
+  on configurations a-j from random starts (n = 10): solving backward passes roughly halve
+  the sweeps while the error falls fast, but near the bend limit (d, e) the tail then
+  creeps, 100 sweeps and more where the forward-only schedule takes 45; with the rule the
+  schedule needs as few sweeps as the better of the two on every configuration.
+* **done**: a tip that meets the goal sends ``DoneMsg`` (its error) instead; no window
+  moves, and node 0 reports converged.
 
 Both passes are exact block-coordinate steps on the true cost (each window keeps only steps
 that lower it, with exact prefix and suffix), so the cost never rises from one window to
 the next, in either direction: the same convergence argument as one direction's, with
-twice the solving per pass. The tip measures the error after every forward pass, node 0
-(which holds the whole chain's pose then) after every backward pass; each measurement
-travels with the next pass, so every node notes the same errors in the same order, just
-before its step in the pass after, and all agree on stalls and escapes without a message
-of their own (the stall rule counts passes: ``2 x stall_sweeps``). Node 0 decides after
-each backward pass; a sweep is a forward and a backward pass. From straight the first
-forward pass starts at once (``ik.Node.straight_start``), else a carrying backward pass
-distributes the start's suffixes first, as in ``method="distributed"``.
+twice the solving per pass. From straight the first forward pass starts at once
+(``ik.Node.straight_start``), else a carrying backward pass distributes the start's
+suffixes first, as in ``method="distributed"``.
+
+The counts of the value lists follow from the receiver's index (min(s, m - 1) behind,
+min(m - 1, n - s) hints forward; min(m - 1, n - 1 - j) ahead, min(j + 1, m - 1) hints
+backward), so the wire forms have fixed slots (shared/protocol.json).
 """
 
 from __future__ import annotations
@@ -40,7 +53,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from . import kinematics as kin
-from .ik_problem import PAIR_BYTES, POSE_BYTES, IKOptions, _Problem
+from .ik_problem import IKOptions, _Problem
 from .kinematics import FloatArray
 
 if TYPE_CHECKING:  # ik imports this module
@@ -48,43 +61,54 @@ if TYPE_CHECKING:  # ik imports this module
 
 Pair = tuple[float, float]
 MIRROR = np.diag([-1.0, -1.0, 1.0, 1.0])  # D: T(-kappa, tau) = D T(kappa, tau) D
+SLOTS = 2  # value slots per list on the wire: RM_IK_WINDOW_MAX - 1
+TAIL_GAIN = 0.5  # a sweep that leaves more than this of the error ends the solving backward passes
+
+
+def pass_message_bytes(kind: str, window: int, planar: bool) -> int:
+    """Payload bytes (id excluded, as ``ik.goal_message_bytes``) of IK_FORWARD /
+    IK_BACKWARD / IK_DONE or their planar forms, shared/protocol.json: the pose (planar:
+    w, y, x, z in 24-bit fields; else 7 x 32 bits), SLOTS values near (24-bit bends planar,
+    2 x 32 bits else) and SLOTS hints (16 bits a degree of freedom), the sweep (u8), and the
+    forward pass's flags (u8). ``window`` is accepted for the callers' symmetry: the slots
+    are fixed."""
+    del window
+    if kind == "done":
+        return 4 + 1
+    pose, near, hint = (12, 3, 2) if planar else (28, 8, 4)
+    return pose + SLOTS * (near + hint) + 1 + (kind == "forward")
 
 
 @dataclass
 class ForwardMsg:
-    """Forward pass, node s-1 -> s."""
+    """Forward pass, node s-1 -> s (IK_FORWARD)."""
 
     quat: FloatArray
     position: FloatArray
-    behind: list[Pair]   # q_{s-m+1} .. q_{s-1}, committed
-    hints: list[Pair]    # q_s .. q_{s+m-2}, from the window before
-    error: float         # node 0's measurement after the last backward pass (inf: none)
-    done: bool
+    behind: list[Pair]   # q_{s-m+1} .. q_{s-1}, committed (min(s, m - 1) of them)
+    hints: list[Pair]    # q_s .. q_{s+m-2}, the window before's result (min(m - 1, n - s))
+    mirror: bool         # node 0 armed a stall escape: mirror before the step
+    carry: bool          # node 0's tail rule: the backward pass after this one only carries
     sweep: int
 
 
 @dataclass
 class BackwardMsg:
-    """Backward pass, node j+1 -> j."""
+    """Backward pass, node j+1 -> j (IK_BACKWARD)."""
 
     quat: FloatArray
     position: FloatArray
-    ahead: list[Pair]    # q_{j+1} .. q_{j+m-1}, committed
-    hints: list[Pair]    # q_{j-m+2} .. q_j, from the window after
-    error: float         # the tip's measurement after the last forward pass
-    done: bool
+    ahead: list[Pair]    # q_{j+1} .. q_{j+m-1}, committed (min(m - 1, n - 1 - j))
+    hints: list[Pair]    # q_{j-m+2} .. q_j, the window after's result (min(j + 1, m - 1))
     sweep: int
 
 
-def done_message_bytes() -> int:
-    """Payload of the pass that only carries the tip's verdict: error, sweep, flags."""
-    return 4 + 2 + 1
+@dataclass
+class DoneMsg:
+    """The pass that only tells the base the tip met the goal (IK_DONE)."""
 
-
-def pass_message_bytes(window: int) -> int:
-    """Payload of a ForwardMsg or a BackwardMsg (the same fields by size): pose, 2 (m - 1)
-    values, error, sweep, flags and two counts."""
-    return POSE_BYTES + PAIR_BYTES * 2 * (window - 1) + 4 + 2 + 1 + 2
+    error: float
+    sweep: int
 
 
 def _chain(start: FloatArray, values: list[Pair], length: float) -> FloatArray:
@@ -95,38 +119,36 @@ def _chain(start: FloatArray, values: list[Pair], length: float) -> FloatArray:
 
 
 class SymmetricNode:
-    """One element's share: an ``ik.Node`` (own value, values ahead, suffix, goal, stall
-    rule) and what its backward window needs besides: the pose before it and the values
-    behind."""
+    """One element's share: an ``ik.Node`` (own value, values ahead, suffix, goal; node 0's
+    stall rule) and what its backward window needs besides: the pose before the window and
+    the values behind, from the last forward pass."""
 
     def __init__(self, node: Node) -> None:
         self.node = node
         self.prefix_back = np.eye(4)
         self.behind: list[Pair] = []
+        self.carry = False        # this sweep's backward pass only carries
+        self.carry_rest = False   # node 0: so do the rest of the solve's (the tail rule)
+        self.last_error = math.inf  # node 0: its measurement after the sweep before
 
-    def _measure(self, tip: FloatArray, sweep: int) -> tuple[float, bool]:
-        prob: _Problem = self.node.prob
-        error, done = math.sqrt(prob.cost(tip)), prob.done(tip)
-        self.node.note_error(error, done, sweep)
-        return error, done
-
-    def on_forward(self, msg: ForwardMsg | None, sweep: int, base_error: float,
-                   base_done: bool) -> tuple[ForwardMsg | None, float, bool]:
-        """Forward step of measurement number ``sweep`` (2 k - 1 in sweep k). Returns the
-        message to the tip, or None at the tip with its measurement."""
+    def on_forward(self, msg: ForwardMsg | None, sweep: int,
+                   ) -> tuple[ForwardMsg | None, float, bool]:
+        """Forward step of sweep ``sweep``; ``msg`` None at node 0. Returns the message to
+        the tip, or None at the tip with its measurement (scaled error, done)."""
         from .ik import pose_from_wire, pose_to_wire
 
         nd = self.node
         m, n, length = nd.window, nd.n, nd.prob.length
-        if msg is not None:
-            nd.note_error(msg.error, msg.done, sweep - 1)
-            base_error, base_done = msg.error, msg.done
+        if msg is None:
+            mirror = nd.mirror_pending  # node 0's own stall rule armed it
+            self.carry = self.carry_rest
+            self.prefix_back, self.behind = np.eye(4), []
+        else:
+            mirror, self.carry = msg.mirror, msg.carry
             self.prefix_back = pose_from_wire(msg.quat, msg.position)
             self.behind = list(msg.behind)
-        else:
-            self.prefix_back, self.behind = np.eye(4), []
-        if nd.mirror_pending:
-            nd._mirror()  # own value, the values ahead and the suffix (all kept from before)
+        if mirror:
+            nd._mirror()  # own value, the values ahead and the suffix; the rest came mirrored
         prefix = _chain(self.prefix_back, self.behind, length)
         values = [(nd.kappa, nd.tau)] + nd.ahead
         if msg is not None:
@@ -136,50 +158,32 @@ class SymmetricNode:
             nd.local_solves += 1
         nd.kappa, nd.tau = values[0]
         if nd.index == n - 1:
-            error, done = self._measure(prefix @ kin.element_transform(nd.kappa, nd.tau, length),
-                                        sweep)
-            return None, error, done
+            tip = prefix @ kin.element_transform(nd.kappa, nd.tau, length)
+            return None, math.sqrt(nd.prob.cost(tip)), nd.prob.done(tip)
         # q_{s-m+1} .. q_s: the first leaves the next node's window, the rest are its behind
         full = self.behind + [(nd.kappa, nd.tau)]
         cut = max(0, len(full) - (m - 1))
         quat, pos = pose_to_wire(_chain(self.prefix_back, full[:cut], length))
-        return ForwardMsg(quat, pos, full[cut:], values[1:m], base_error, base_done,
+        return ForwardMsg(quat, pos, full[cut:], values[1:m], mirror, self.carry,
                           sweep), 0.0, False
 
-    def on_backward(self, msg: BackwardMsg | None, sweep: int, tip_error: float,
-                    tip_done: bool) -> tuple[BackwardMsg | None, float, bool]:
-        """Backward step of measurement number ``sweep`` (2 k in sweep k). Returns the
-        message to the base, or None at node 0 with its measurement."""
+    def on_backward(self, msg: BackwardMsg | None, sweep: int,
+                    ) -> tuple[BackwardMsg | None, float, bool]:
+        """Backward step of sweep ``sweep``; ``msg`` None at the tip (right after its forward
+        step, the tip not done). Returns the message to the base, or None at node 0 with its
+        measurement (scaled error, done), on which node 0 notes its stall rule."""
         from .ik import pose_from_wire
 
         nd = self.node
         m, length = nd.window, nd.prob.length
         if msg is not None:
-            nd.note_error(msg.error, msg.done, sweep - 1)
-            tip_error, tip_done = msg.error, msg.done
-        if tip_done:
-            # the tip met the goal: a short pass that only tells the base (no window moves;
-            # the pose fields stand for none)
-            if nd.index == 0:
-                nd.note_error(tip_error, True, sweep)
-                return None, tip_error, True
-            return BackwardMsg(np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), [], [], tip_error,
-                               True, sweep), 0.0, False
-        if msg is not None:
             nd.suffix = pose_from_wire(msg.quat, msg.position)
             nd.ahead = list(msg.ahead)
-        if nd.mirror_pending:
-            # the suffix and the values ahead came mirrored from the node after; what this
-            # node kept from the forward pass is turned here
-            nd.kappa = -nd.kappa
-            self.behind = [(-k, t) for k, t in self.behind]
-            self.prefix_back = MIRROR @ self.prefix_back @ MIRROR
-            nd.mirror_pending = False
         beyond = _chain(np.eye(4), nd.ahead, length) @ nd.suffix  # the chain after j
         values = self.behind + [(nd.kappa, nd.tau)]
-        if msg is not None and msg.hints:
-            values[len(values) - len(msg.hints):] = list(msg.hints)[-len(values):]
-        if len(values) == m:
+        if msg is not None:
+            values[len(values) - len(msg.hints):] = list(msg.hints)
+        if len(values) == m and not self.carry:
             saved = nd.suffix
             nd.suffix = beyond
             values = nd._solve_window(self.prefix_back, values)
@@ -188,11 +192,14 @@ class SymmetricNode:
         nd.kappa, nd.tau = values[-1]
         if nd.index == 0:
             tip = kin.element_transform(nd.kappa, nd.tau, length) @ beyond
-            error, done = self._measure(tip, sweep)
+            error, done = math.sqrt(nd.prob.cost(tip)), nd.prob.done(tip)
+            nd.note_error(error, done, sweep)
+            if error > TAIL_GAIN * self.last_error:
+                self.carry_rest = True
+            self.last_error = error
             return None, error, done
-        out = nd.make_suffix(tip_error, tip_done, sweep)
-        return BackwardMsg(out.quat, out.position, out.ahead, values[:-1], tip_error, tip_done,
-                           sweep), 0.0, False
+        out = nd.make_suffix(0.0, False, sweep)
+        return BackwardMsg(out.quat, out.position, out.ahead, values[:-1], sweep), 0.0, False
 
 
 def solve_symmetric(prob: _Problem, kappa: FloatArray, tau: FloatArray, window: int,
@@ -201,15 +208,16 @@ def solve_symmetric(prob: _Problem, kappa: FloatArray, tau: FloatArray, window: 
                     ) -> tuple[FloatArray, FloatArray, bool, bool, int, int, int, int, int,
                                list[float]]:
     """The schedule of the module docstring; returns what ``ik._solve_distributed`` does
-    (history: the error after every pass, the first entry the start's). ``passes``, if
-    given, receives the kind of every pass after the goal: "carry" (a bent start's
-    suffixes), "forward", "backward" or "done" (the tip met the goal: a pass that only says
-    so)."""
+    (history: the error after every pass, the first entry the start's; the byte count is
+    the payloads' of shared/protocol.json's messages). ``passes``, if given, receives the
+    kind of every pass after the goal: "carry" (a bent start's suffixes), "forward",
+    "backward", "carrying" (a backward pass of the tail, IK_BACKWARD frames that only
+    carry) or "done" (the tip met the goal: a pass that only says so)."""
     from .ik import Node, first_pass, goal_message_bytes, suffix_message_bytes
 
     log = passes if passes is not None else []
     n = kappa.shape[0]
-    base = [Node(i, n, window, prob, float(kappa[i]), float(tau[i]), opts, 2 * stall)
+    base = [Node(i, n, window, prob, float(kappa[i]), float(tau[i]), opts, stall)
             for i in range(n)]
     nodes = [SymmetricNode(b) for b in base]
     messages, nbytes = n - 1, (n - 1) * goal_message_bytes()
@@ -218,7 +226,6 @@ def solve_symmetric(prob: _Problem, kappa: FloatArray, tau: FloatArray, window: 
         nbytes += (n - 1) * suffix_message_bytes(window)
         log.append("carry")
     history = [math.sqrt(prob.cost(kin.tip_pose(kappa, tau, prob.length)))]
-    base_error, base_done = math.inf, False
     converged = stalled = False
     sweeps = 0
     while not converged and sweeps < max_sweeps:
@@ -226,16 +233,23 @@ def solve_symmetric(prob: _Problem, kappa: FloatArray, tau: FloatArray, window: 
         fwd: ForwardMsg | None = None
         tip_error, tip_done = math.inf, False
         for node in nodes:
-            fwd, tip_error, tip_done = node.on_forward(fwd, 2 * sweeps - 1, base_error,
-                                                       base_done)
-        bwd: BackwardMsg | None = None
-        for node in reversed(nodes):
-            bwd, base_error, base_done = node.on_backward(bwd, 2 * sweeps, tip_error, tip_done)
+            fwd, tip_error, tip_done = node.on_forward(fwd, sweeps)
+        history.append(tip_error)
         messages += 2 * (n - 1)
-        nbytes += (n - 1) * (pass_message_bytes(window) + (
-            done_message_bytes() if tip_done else pass_message_bytes(window)))
-        log += ["forward", "done" if tip_done else "backward"]
-        history += [tip_error, base_error]
+        nbytes += (n - 1) * pass_message_bytes("forward", window, prob.planar)
+        if tip_done:  # the base learns it from a short pass; no window moves
+            nbytes += (n - 1) * pass_message_bytes("done", window, prob.planar)
+            log += ["forward", "done"]
+            converged = True
+            break
+        bwd: BackwardMsg | None = None
+        base_error, base_done = math.inf, False
+        carrying = nodes[0].carry
+        for node in reversed(nodes):
+            bwd, base_error, base_done = node.on_backward(bwd, sweeps)
+        nbytes += (n - 1) * pass_message_bytes("backward", window, prob.planar)
+        log += ["forward", "carrying" if carrying else "backward"]
+        history.append(base_error)
         converged = base_done
         if not converged and base[0].stalled:
             stalled = True

@@ -361,7 +361,7 @@ class Chain(NativeEngine):
 
     @property
     def wire_ik_frames(self) -> np.ndarray:
-        """IK_GOAL / IK_PREFIX / IK_SUFFIX DATA frames each node put on its wires."""
+        """The IK messages' DATA frames each node put on its wires (engine.IK_MESSAGES)."""
         return self._count_column(2)
 
     @property
@@ -638,14 +638,16 @@ class Chain(NativeEngine):
 
 def solve(chain: Chain, goal: Any, length: float | None = None, window: int = 3,
           planar: bool = False, position_only: bool = False,
-          timeout_s: float | None = None, **options: Any) -> SolveResult:
+          timeout_s: float | None = None, symmetric: bool = True,
+          **options: Any) -> SolveResult:
     """Solve the IK on the simulated nodes for a 4x4 goal pose, from their committed
     values: ``chain.beam``'s IK_CONFIG and :meth:`~robomat.hardware.beam.Beam.goal` (the one
     request path), with what the chain counted on its wires meanwhile.
 
     ``length`` defaults to ``chain.length_m``; status "aborted" when a node broke the
     solve (the reason and the :class:`ChainFault`, if one, are in the result);
-    ``timeout_s`` (simulated) defaults to :meth:`Chain.solve_limit_s`, a backstop.
+    ``timeout_s`` (simulated) defaults to :meth:`Chain.solve_limit_s`, a backstop;
+    ``symmetric`` picks the schedule (:meth:`~robomat.hardware.beam.Beam.goal`).
     """
     beam = chain.beam
     if beam is None or beam.journal is None:
@@ -674,7 +676,7 @@ def solve(chain: Chain, goal: Any, length: float | None = None, window: int = 3,
     # powered its beam up (or set it straight) does.
     straight = ik.starts_straight(chain.kappa(), chain.tau())
     status = beam.goal(quat, pos, planar=planar, position_only=position_only,
-                       straight_start=straight, timeout_s=limit)
+                       straight_start=straight, symmetric=symmetric, timeout_s=limit)
     return SolveResult(
         kappa=chain.kappa(), tau=chain.tau(), status=status.status,
         sweeps=status.sweeps, error=status.error, sim_time_s=(chain.now_us - t0) / 1e6,

@@ -14,7 +14,9 @@ from typing import Any
 from .. import protocol as P
 
 #: The IK's messages on the wire (the per-node IK frame counters count these).
-IK_MESSAGES = ("IK_GOAL", "IK_PREFIX", "IK_SUFFIX", "IK_PREFIX_PLANAR", "IK_SUFFIX_PLANAR")
+IK_MESSAGES = ("IK_GOAL", "IK_PREFIX", "IK_SUFFIX", "IK_PREFIX_PLANAR", "IK_SUFFIX_PLANAR",
+               "IK_FORWARD", "IK_BACKWARD", "IK_FORWARD_PLANAR", "IK_BACKWARD_PLANAR", "IK_DONE",
+               "IK_GOAL_PLANAR")
 
 __all__ = ["NO_EVENT", "NativeEngine"]
 

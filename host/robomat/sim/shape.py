@@ -348,6 +348,13 @@ class BeamSim:
         self._say(f"enumerated {second} nodes (confirmed by a second pass)")
         return second
 
+    def configure_ik(self, window: int = 3, **options: Any) -> None:
+        """Broadcast the IK's configuration (the element length, the window, IKOptions
+        fields) and wait until every node has it: set-up, as in the lab, so that a solve
+        after it (with the same configuration) starts with its goal."""
+        with self.during("the IK configuration"):
+            self.beam.configure_ik(self.length_m, window, sync=True, **options)
+
     def calibrate(self) -> calib.Calibration:
         """Calibrate a twin of the plant (same seed: the same build), as done in the lab
         before the run; the beam itself stays straight and cold."""
