@@ -212,8 +212,8 @@ int32_t rm_ik_set_goal(rm_ik_node_t *node, const rm_ik_goal_msg_t *goal)
     node->escapes = 0;
     node->mirror_pending = 0;
     node->stalled = 0;
-    node->carry = 0;
-    node->carry_rest = 0;
+    node->roles = 0;
+    node->tail = 0;
     node->last_q24 = RM_IK_ERROR_UNMEASURED;
     /* |p*|^2 / (n l)^2 <= 1: each scaled coordinate Q4.28 saturates at 4, so the sum of
      * squares (Q56) stays below 3 2^60: no overflow. */

@@ -7,8 +7,11 @@
  * after it, from the tip side) fixed: at most local_iterations Levenberg-Marquardt steps,
  * damping halved on success (not below DAMPING_MIN) and quadrupled on failure (up to
  * WINDOW_DAMPING_MAX), one active-set pass for elements at the bend limit, the step
- * scaled to max_step, bends clipped, twists wrapped. Messages carry exactly ik.PrefixMsg /
- * ik.SuffixMsg's fields.
+ * scaled to max_step, bends clipped, twists wrapped. Two schedules call it: the forward-only
+ * one (rm_ik_on_prefix / rm_ik_make_suffix / rm_ik_on_suffix; messages carry exactly
+ * ik.PrefixMsg / ik.SuffixMsg's fields) and the symmetric one (rm_ik_on_forward /
+ * rm_ik_on_backward in rm_ik_symmetric.c: ik_symmetric.ForwardMsg / BackwardMsg on the
+ * pass grid, rm_ik_pass_msg_t).
  *
  * Formats: kappa [1/m] and tau [rad] Q16.16 (the wire), internal theta/tau rad Q4.28,
  * scaled errors and Jacobian Q4.28 (position rows divided by the beam length n*l, rotation
@@ -39,7 +42,8 @@
 #define RM_IK_FLAG_STRAIGHT_START 4      /* every node starts at kappa = tau = 0 (the host knows) */
 #define RM_IK_FLAG_SYMMETRIC 8           /* every pass solves (rm_ik_on_forward / _on_backward) */
 #define RM_IK_PASS_MIRROR 1              /* rm_ik_pass_msg_t.flags: mirror before the step */
-#define RM_IK_PASS_CARRY 2               /* ... and: the backward pass after it only carries */
+#define RM_IK_PASS_CARRY_BACKWARD 2      /* ... the backward pass after it only carries */
+#define RM_IK_PASS_CARRY_FORWARD 4       /* ... this forward pass only carries */
 #define RM_IK_POSITION_WEIGHT 10         /* ik.POSITION_WEIGHT */
 #define RM_IK_DAMPING_MIN_Q24 1678       /* ik.DAMPING_MIN = 1e-4 */
 #define RM_IK_PROGRESS_RELATIVE_Q26 6711 /* ik.PROGRESS_RELATIVE = 1e-4 */
@@ -86,7 +90,7 @@ typedef struct rm_ik_pass_msg {
     q16_16_t position_q16[3]; /* [m] */
     rm_ik_pair_t near[2];
     int16_t hint_q13[2][2]; /* [i][0] theta, [i][1] tau, rad Q3.13 */
-    uint8_t flags;          /* RM_IK_PASS_MIRROR, RM_IK_PASS_CARRY (forward only) */
+    uint8_t flags;          /* RM_IK_PASS_* (forward only): mirror, the pass roles */
     uint8_t sweep;          /* mod 256 */
 } rm_ik_pass_msg_t;
 
@@ -215,11 +219,11 @@ struct rm_ik_node {
     uint8_t stalled;        /* a stall with no escape left */
     uint8_t within_reach;   /* |p*| <= n l: escapes are worth trying */
     /* The symmetric schedule's backward window j-m+1 .. j (from the last forward pass): */
-    uint8_t pos_shift;  /* the pass grid's position shift (rm_ik_pass_msg_t) */
-    uint8_t sweep;      /* the last forward pass's sweep, mod 256 */
-    uint8_t carry;      /* this sweep's backward pass only carries (RM_IK_PASS_CARRY) */
-    uint8_t carry_rest; /* node 0: so do the rest of the solve's (the tail rule) */
-    uint32_t last_q24;  /* node 0: its error after the sweep before (RM_IK_ERROR_UNMEASURED) */
+    uint8_t pos_shift; /* the pass grid's position shift (rm_ik_pass_msg_t) */
+    uint8_t sweep;     /* the last forward pass's sweep, mod 256 */
+    uint8_t roles;     /* this sweep's RM_IK_PASS_CARRY_* (node 0 sets them) */
+    uint8_t tail;      /* node 0: the tail rule fired: forward passes solve from now on */
+    uint32_t last_q24; /* node 0: its error after the sweep before (RM_IK_ERROR_UNMEASURED) */
     rm_ik_pair_t behind[RM_IK_WINDOW_MAX - 1]; /* q_{j-m+1} .. q_{j-1}, min(j, m-1) of them */
     rm_pose_t prefix_back;                     /* the chain before j-m+1 (before 0 at the base) */
 };

@@ -98,14 +98,18 @@ int32_t rm_ik_on_forward(rm_ik_node_t *node, const rm_ik_pass_msg_t *msg, rm_ik_
     /* everything the message says first: it may live in the scratch the solve uses */
     if (msg != 0) {
         mirror = msg->flags & RM_IK_PASS_MIRROR;
-        node->carry = (msg->flags & RM_IK_PASS_CARRY) != 0;
+        node->roles = msg->flags & (RM_IK_PASS_CARRY_FORWARD | RM_IK_PASS_CARRY_BACKWARD);
         node->sweep = msg->sweep;
         rm_ik_pose_from_msg(&node->prefix_back, msg);
         memcpy(node->behind, msg->near, behind * sizeof *values);
     } else {
         mirror = node->mirror_pending;
-        node->carry = node->carry_rest;
         node->sweep = (uint8_t)++node->passes;
+        /* The pass roles (ik_symmetric): the first sweep solves both ways, the later ones
+         * backward only, until the tail rule hands the solve to the forward passes. */
+        node->roles = node->tail          ? RM_IK_PASS_CARRY_BACKWARD
+                      : node->passes > 1u ? RM_IK_PASS_CARRY_FORWARD
+                                          : 0u;
         rm_pose_identity(&node->prefix_back);
     }
     if (mirror) rm_ik_mirror(node); /* own value, the ones ahead, the suffix */
@@ -115,7 +119,7 @@ int32_t rm_ik_on_forward(rm_ik_node_t *node, const rm_ik_pass_msg_t *msg, rm_ik_
     if (hints > count) count = hints;
     prefix = node->prefix_back;
     advance_all(node, &prefix, node->behind, behind);
-    if (s + m <= node->n) {
+    if (s + m <= node->n && !(node->roles & RM_IK_PASS_CARRY_FORWARD)) {
         solve_window(node, &prefix, &node->suffix, values, count);
         node->local_solves++;
     }
@@ -138,16 +142,15 @@ int32_t rm_ik_on_forward(rm_ik_node_t *node, const rm_ik_pass_msg_t *msg, rm_ik_
     uint8_t sweep = node->sweep;
     put_hints(node, out, values + 1, min_u(count, m) - 1u);
     put_pose(node, out, &prefix, full + cut, behind + 1u - cut);
-    out->flags =
-        (uint8_t)((mirror ? RM_IK_PASS_MIRROR : 0u) | (node->carry ? RM_IK_PASS_CARRY : 0u));
+    out->flags = (uint8_t)((mirror ? RM_IK_PASS_MIRROR : 0u) | node->roles);
     out->sweep = sweep;
     return 1;
 }
 
 /* Node 0 after its backward step: the tip T_0 (chain after 0) measured, node 0's stall rule
  * noted on it, and the tail rule (ik_symmetric.TAIL_GAIN = 1/2): a sweep that left more
- * than half of the error before it ends the solving backward passes. Not inlined: its
- * pose stays out of the window solve's path. */
+ * than half of the error before it hands the solve to the forward passes. Not inlined:
+ * its pose stays out of the window solve's path. */
 static RM_NOINLINE void measure_base(rm_ik_node_t *node, const rm_pose_t *beyond,
                                      uint32_t *error_q24_out, uint8_t *done_out)
 {
@@ -160,7 +163,7 @@ static RM_NOINLINE void measure_base(rm_ik_node_t *node, const rm_pose_t *beyond
     rm_ik_report_error(node, &tip, &error_q24, &done);
     rm_ik_note_error(node, error_q24, done, node->passes);
     /* (last_q24 starts unmeasured, 2^32 - 1: half of it is above every error, < 2^31) */
-    if (error_q24 > node->last_q24 / 2u) node->carry_rest = 1;
+    if (error_q24 > node->last_q24 / 2u) node->tail = 1;
     node->last_q24 = error_q24;
     if (error_q24_out != 0) *error_q24_out = error_q24;
     if (done_out != 0) *done_out = done;
@@ -196,7 +199,7 @@ int32_t rm_ik_on_backward(rm_ik_node_t *node, const rm_ik_pass_msg_t *msg, rm_ik
     rm_pose_identity(&beyond);
     advance_all(node, &beyond, &node->q[1], node->ahead_count);
     rm_pose_mul(&beyond, &beyond, &node->suffix);
-    if (count == m && !node->carry) {
+    if (count == m && !(node->roles & RM_IK_PASS_CARRY_BACKWARD)) {
         solve_window(node, &node->prefix_back, &beyond, values, m);
         node->local_solves++;
     }

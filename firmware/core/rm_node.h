@@ -14,9 +14,11 @@
  *   routing      routed messages (dst u16 after the id) are handled when dst is this
  *                node or broadcast (a broadcast is also forwarded), else forwarded toward
  *                dst; replies go to RM_DST_HOST, out of node 0's base port.
- *   IK           IK_GOAL travels to the tip, the tip starts the backward pass, node 0 runs
- *                the forward passes and decides after each backward pass (robomat.reference.ik's
- *                rules), then sends IK_STATUS. The forward pass commits each node's value.
+ *   IK           IK_GOAL travels to the tip; node 0 runs the forward passes and decides
+ *                after each backward pass, then sends IK_STATUS. Symmetric schedule (goal
+ *                flag bit 3, robomat.reference.ik_symmetric): both passes solve and commit;
+ *                forward-only (robomat.reference.ik): the forward pass commits, the
+ *                backward one carries.
  *   heater       every RM_NODE_CONTROL_TICKS ticks: ADC -> heater safety -> PID; every
  *                tick the PWM refresh. The temperature target comes from the curvature
  *                target through the calibration table, only in the matching shape phase.

@@ -69,8 +69,8 @@ def symmetric_frame(kind: str, planar: bool) -> int:
     for a planar one)."""
     form = "_PLANAR" if planar else ""
     name = {"goal": "IK_GOAL" + form, "forward": "IK_FORWARD" + form,
-            "backward": "IK_BACKWARD" + form, "carrying": "IK_BACKWARD" + form,
-            "done": "IK_DONE"}[kind]
+            "backward": "IK_BACKWARD" + form, "carry forward": "IK_FORWARD" + form,
+            "carry backward": "IK_BACKWARD" + form, "done": "IK_DONE"}[kind]
     return P.frame_size(name)
 
 

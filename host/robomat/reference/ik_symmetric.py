@@ -22,13 +22,20 @@ solves too.
   max_sweeps) and keeps the stall rule (``ik.Node.note_error``, once per sweep). An escape
   it arms travels as the next forward pass's mirror flag, so every node mirrors in the
   same pass.
-* **the tail**: once a sweep leaves node 0's error above half of the sweep's before
-  (``TAIL_GAIN``), the backward passes of the rest of the solve only carry, as
-  ``method="distributed"``'s do (the forward pass's carry flag tells every node). Measured
-  on configurations a-j from random starts (n = 10): solving backward passes roughly halve
-  the sweeps while the error falls fast, but near the bend limit (d, e) the tail then
-  creeps, 100 sweeps and more where the forward-only schedule takes 45; with the rule the
-  schedule needs as few sweeps as the better of the two on every configuration.
+* **the pass roles** (node 0 sets them in each forward pass's flags, so every node knows
+  them before its step): the first sweep solves both ways; from the second on only the
+  backward passes solve (the forward ones carry the poses and values the backward windows
+  need); once a sweep leaves node 0's error above half of the sweep's before
+  (``TAIL_GAIN``), only the forward passes solve, the backward ones carry, as in
+  ``method="distributed"``. Measured (``robomat bench wire``, ``robomat bench quality``):
+  a solving pass after one in the other direction gains little on most goals (random
+  reachable goals at n = 100: 0.36 -> 0.27 against 0.36 -> 0.007 for a second forward
+  pass) and leaves a state that later passes improve slowly (both ways solving every sweep,
+  they took 23-30 sweeps where the forward-only schedule takes 2-3), while passes in one
+  direction keep gaining; the first backward pass is the exception that pays on the
+  paper's configurations from straight (1 sweep instead of 2 from n = 100 on). Near the
+  bend limit (d, e from random starts) the tail creeps in the backward direction, and the
+  forward one finishes it as fast as the forward-only schedule.
 * **done**: a tip that meets the goal sends ``DoneMsg`` (its error) instead; no window
   moves, and node 0 reports converged.
 
@@ -62,7 +69,7 @@ if TYPE_CHECKING:  # ik imports this module
 Pair = tuple[float, float]
 MIRROR = np.diag([-1.0, -1.0, 1.0, 1.0])  # D: T(-kappa, tau) = D T(kappa, tau) D
 SLOTS = 2  # value slots per list on the wire: RM_IK_WINDOW_MAX - 1
-TAIL_GAIN = 0.5  # a sweep that leaves more than this of the error ends the solving backward passes
+TAIL_GAIN = 0.5  # a sweep leaving more of the error than this hands the solve to the forward passes
 
 
 def pass_message_bytes(kind: str, window: int, planar: bool) -> int:
@@ -88,7 +95,8 @@ class ForwardMsg:
     behind: list[Pair]   # q_{s-m+1} .. q_{s-1}, committed (min(s, m - 1) of them)
     hints: list[Pair]    # q_s .. q_{s+m-2}, the window before's result (min(m - 1, n - s))
     mirror: bool         # node 0 armed a stall escape: mirror before the step
-    carry: bool          # node 0's tail rule: the backward pass after this one only carries
+    carry_forward: bool  # this pass only carries (node 0's pass roles, below)
+    carry_backward: bool  # so does the backward pass after it
     sweep: int
 
 
@@ -127,9 +135,10 @@ class SymmetricNode:
         self.node = node
         self.prefix_back = np.eye(4)
         self.behind: list[Pair] = []
-        self.carry = False        # this sweep's backward pass only carries
-        self.carry_rest = False   # node 0: so do the rest of the solve's (the tail rule)
-        self.last_error = math.inf  # node 0: its measurement after the sweep before
+        self.carry_forward = False   # this sweep's forward pass only carries
+        self.carry_backward = False  # this sweep's backward pass only carries
+        self.tail = False            # node 0: the tail rule fired (forward passes solve)
+        self.last_error = math.inf   # node 0: its measurement after the sweep before
 
     def on_forward(self, msg: ForwardMsg | None, sweep: int,
                    ) -> tuple[ForwardMsg | None, float, bool]:
@@ -141,10 +150,12 @@ class SymmetricNode:
         m, n, length = nd.window, nd.n, nd.prob.length
         if msg is None:
             mirror = nd.mirror_pending  # node 0's own stall rule armed it
-            self.carry = self.carry_rest
+            self.carry_forward = sweep > 1 and not self.tail
+            self.carry_backward = self.tail
             self.prefix_back, self.behind = np.eye(4), []
         else:
-            mirror, self.carry = msg.mirror, msg.carry
+            mirror = msg.mirror
+            self.carry_forward, self.carry_backward = msg.carry_forward, msg.carry_backward
             self.prefix_back = pose_from_wire(msg.quat, msg.position)
             self.behind = list(msg.behind)
         if mirror:
@@ -153,7 +164,7 @@ class SymmetricNode:
         values = [(nd.kappa, nd.tau)] + nd.ahead
         if msg is not None:
             values[: len(msg.hints)] = list(msg.hints)
-        if nd.index <= n - m:
+        if nd.index <= n - m and not self.carry_forward:
             values = nd._solve_window(prefix, values)
             nd.local_solves += 1
         nd.kappa, nd.tau = values[0]
@@ -164,8 +175,8 @@ class SymmetricNode:
         full = self.behind + [(nd.kappa, nd.tau)]
         cut = max(0, len(full) - (m - 1))
         quat, pos = pose_to_wire(_chain(self.prefix_back, full[:cut], length))
-        return ForwardMsg(quat, pos, full[cut:], values[1:m], mirror, self.carry,
-                          sweep), 0.0, False
+        return ForwardMsg(quat, pos, full[cut:], values[1:m], mirror, self.carry_forward,
+                          self.carry_backward, sweep), 0.0, False
 
     def on_backward(self, msg: BackwardMsg | None, sweep: int,
                     ) -> tuple[BackwardMsg | None, float, bool]:
@@ -183,7 +194,7 @@ class SymmetricNode:
         values = self.behind + [(nd.kappa, nd.tau)]
         if msg is not None:
             values[len(values) - len(msg.hints):] = list(msg.hints)
-        if len(values) == m and not self.carry:
+        if len(values) == m and not self.carry_backward:
             saved = nd.suffix
             nd.suffix = beyond
             values = nd._solve_window(self.prefix_back, values)
@@ -195,7 +206,7 @@ class SymmetricNode:
             error, done = math.sqrt(nd.prob.cost(tip)), nd.prob.done(tip)
             nd.note_error(error, done, sweep)
             if error > TAIL_GAIN * self.last_error:
-                self.carry_rest = True
+                self.tail = True
             self.last_error = error
             return None, error, done
         out = nd.make_suffix(0.0, False, sweep)
@@ -211,8 +222,9 @@ def solve_symmetric(prob: _Problem, kappa: FloatArray, tau: FloatArray, window: 
     (history: the error after every pass, the first entry the start's; the byte count is
     the payloads' of shared/protocol.json's messages). ``passes``, if given, receives the
     kind of every pass after the goal: "carry" (a bent start's suffixes), "forward",
-    "backward", "carrying" (a backward pass of the tail, IK_BACKWARD frames that only
-    carry) or "done" (the tip met the goal: a pass that only says so)."""
+    "backward", "carry forward" / "carry backward" (IK_FORWARD / IK_BACKWARD frames of a
+    pass that only carries, by the pass roles) or "done" (the tip met the goal: a pass
+    that only says so)."""
     from .ik import Node, first_pass, goal_message_bytes, suffix_message_bytes
 
     log = passes if passes is not None else []
@@ -237,18 +249,18 @@ def solve_symmetric(prob: _Problem, kappa: FloatArray, tau: FloatArray, window: 
         history.append(tip_error)
         messages += 2 * (n - 1)
         nbytes += (n - 1) * pass_message_bytes("forward", window, prob.planar)
+        log.append("carry forward" if nodes[0].carry_forward else "forward")
         if tip_done:  # the base learns it from a short pass; no window moves
             nbytes += (n - 1) * pass_message_bytes("done", window, prob.planar)
-            log += ["forward", "done"]
+            log.append("done")
             converged = True
             break
         bwd: BackwardMsg | None = None
         base_error, base_done = math.inf, False
-        carrying = nodes[0].carry
+        log.append("carry backward" if nodes[0].carry_backward else "backward")
         for node in reversed(nodes):
             bwd, base_error, base_done = node.on_backward(bwd, sweeps)
         nbytes += (n - 1) * pass_message_bytes("backward", window, prob.planar)
-        log += ["forward", "carrying" if carrying else "backward"]
         history.append(base_error)
         converged = base_done
         if not converged and base[0].stalled:
