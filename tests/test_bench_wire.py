@@ -57,3 +57,15 @@ def test_quick_cli_writes_table_json_and_plot(tmp_path: Path, capsys) -> None:
         study.pass_seconds(10, 30) + study.pass_seconds(10, 11))
     assert all(r["symmetric_status"] == "converged" for r in rows.values())
     assert (tmp_path / "wire.png").stat().st_size > 10_000
+
+
+def test_random_goals_join_the_configurations(tmp_path: Path, capsys) -> None:
+    """--random K adds K random reachable goals per n (goals.random_goal): the same goal
+    for both schedules, and both solve it."""
+    assert main(["bench", "wire", "--sizes", "10", "--configs", "g", "--random", "2",
+                 "--out", str(tmp_path)]) == 0
+    data = json.loads((tmp_path / "wire.json").read_text())
+    assert [t["config"] for t in data["trials"]] == ["g", "random 0", "random 1"]
+    for t in data["trials"][1:]:
+        assert t["forward_only_status"] == t["symmetric_status"] == "converged"
+    assert "random 1" in capsys.readouterr().out

@@ -38,13 +38,14 @@ from .. import facts
 from .. import protocol as P
 from ..reference import configurations, ik, ik_symmetric
 from ..reference.ik_problem import IKOptions, _finish, _problem
-from . import common
+from . import common, goals
 
 NAME = "wire"
 HELP = "passes and wire time of the beam's IK: forward-only vs every pass solving"
 SIZES = (10, 30, 100, 300, 1000)
 QUICK_SIZES = (10, 30)
 QUICK_CONFIGS = ("a", "g")
+RANDOM_GOALS = 4
 TARGET_S = 6.0  # issue 13: n = 1,000, configuration c, 115200 baud
 
 LENGTH_M = 0.05
@@ -104,16 +105,28 @@ def register(parser: argparse.ArgumentParser) -> None:
                         help=f"beam sizes n (default {' '.join(map(str, SIZES))})")
     parser.add_argument("--configs", nargs="+", default=None,
                         help="configurations (default a-j; --quick: a g)")
+    parser.add_argument("--random", type=common.non_negative_int, default=None, metavar="K",
+                        help=f"also K random reachable goals per n (robomat.bench.goals."
+                             f"random_goal; default {RANDOM_GOALS}, --quick 0)")
     parser.add_argument("--spatial", action="store_true",
                         help="3D goals (default: planar, the tabletop beam of robomat sim)")
     parser.add_argument("--max-sweeps", type=common.positive_int,
                         default=facts.IK_DEFAULT_MAX_SWEEPS)
 
 
+def goal_of(name: str, n: int, planar: bool) -> np.ndarray:
+    """A configuration's tip pose, or for "random k" the k-th random reachable goal at n
+    (the tip of a random configuration within the bend limit)."""
+    if name.startswith("random "):
+        k = int(name.split()[1])
+        return goals.random_goal(goals.trial_rng(0, n, k), n, LENGTH_M, planar=planar).pose
+    return configurations.get(name).goal(n, LENGTH_M)
+
+
 def trial(n: int, name: str, planar: bool, max_sweeps: int) -> dict[str, Any]:
-    """One configuration at one n, from straight: the forward-only sweeps and passes, the symmetric
+    """One goal at one n, from straight: the forward-only sweeps and passes, the symmetric
     schedule's (robomat.reference.ik_symmetric), and the wire time of each at 115200 baud."""
-    goal = configurations.get(name).goal(n, LENGTH_M)
+    goal = goal_of(name, n, planar)
     fwd = ik.solve(goal, n, LENGTH_M, planar=planar)
     t_fwd = fwd.iterations * pass_seconds(n, forward_only_frame("forward", planar)
                                               + forward_only_frame("backward", planar))
@@ -133,6 +146,8 @@ def run(args: argparse.Namespace) -> int:
     names = args.configs or (QUICK_CONFIGS if args.quick else sorted(configurations.load()))
     for name in names:
         configurations.get(name)  # ValueError names an unknown one before any work
+    randoms = args.random if args.random is not None else (0 if args.quick else RANDOM_GOALS)
+    names = list(names) + [f"random {k}" for k in range(randoms)]
     planar = not args.spatial
     progress = common.Progress(len(sizes) * len(names), "bench wire",
                                work_total=float(sum(sizes) * len(names)))
