@@ -37,8 +37,8 @@ FW_LDSCRIPT := $(FW_BOARD_DIR)/stm32f042f6.ld
 FW_FLASH_BUDGET ?= 24576
 # 2 KiB plus exactly the SRAM copy of the vector table (0xC0 = 192 B): the M0 has no VTOR,
 # so the application behind the bootloader takes its vectors from SRAM (startup.c); plus
-# 128 B for the symmetric IK's backward window (issue 13: the pose before the window and
-# the values behind it, 80 B, docs/board.md). The part has 6 KiB.
+# 128 B for the symmetric IK (issue 13: its backward window's pose and values and its flags,
+# 88 B, docs/board.md). The part has 6 KiB.
 FW_RAM_BUDGET ?= 2368
 FW_STACK_BUDGET ?= 1024
 
