@@ -456,3 +456,42 @@ def test_runs_clean_under_asan_and_ubsan():
                             capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
     assert result.stdout.startswith("ok")
+
+
+def test_a_carrying_pass_moves_no_value(fw):
+    """After the first sweep the symmetric schedule's forward passes only carry (node 0's
+    pass roles): every node keeps its committed value bit for bit (the hints, 16-bit codes,
+    are not taken), and only the backward pass after it solves."""
+    ffi, lib = fw
+    n = 12
+    goal = configurations.get("a").goal(n, LENGTH)
+    chain = fk._Chain(goal, n, LENGTH, 3, None, None, True, False, {})
+    for i in range(n):
+        assert lib.rm_ik_set_goal(chain.node(i), chain.goal_msg) == 0
+    err, done = ffi.new("uint32_t *"), ffi.new("uint8_t *")
+    msgs = [ffi.new("rm_ik_pass_msg_t *"), ffi.new("rm_ik_pass_msg_t *")]
+
+    def forward() -> None:
+        msg = ffi.NULL
+        for i in range(n):
+            assert lib.rm_ik_on_forward(chain.node(i), msg, msgs[i % 2], err, done) >= 0
+            msg = msgs[i % 2]
+
+    def backward() -> None:
+        msg = ffi.NULL
+        for j in range(n - 1, -1, -1):
+            assert lib.rm_ik_on_backward(chain.node(j), msg, msgs[j % 2], err, done) >= 0
+            msg = msgs[j % 2]
+
+    forward()
+    backward()
+    before = chain.values()
+    solves = chain.local_solves()
+    forward()  # sweep 2: carries
+    assert msgs[(n - 2) % 2].flags & lib.RM_IK_PASS_CARRY_FORWARD
+    after = chain.values()
+    np.testing.assert_array_equal(after[0], before[0])
+    np.testing.assert_array_equal(after[1], before[1])
+    assert chain.local_solves() == solves
+    backward()  # and the backward pass solves
+    assert chain.local_solves() == solves + (n - 3 + 1)

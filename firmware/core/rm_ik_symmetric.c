@@ -115,6 +115,9 @@ int32_t rm_ik_on_forward(rm_ik_node_t *node, const rm_ik_pass_msg_t *msg, rm_ik_
     if (mirror) rm_ik_mirror(node); /* own value, the ones ahead, the suffix */
     unsigned count = 1u + node->ahead_count;
     memcpy(values, node->q, sizeof node->q);
+    /* A carrying pass takes no hints: the values stay as committed, bit for bit (a hint is
+     * a 16-bit code, a committed value is not). */
+    if (node->roles & RM_IK_PASS_CARRY_FORWARD) hints = 0;
     if (msg != 0) get_hints(node, msg, values, hints);
     if (hints > count) count = hints;
     prefix = node->prefix_back;
@@ -193,7 +196,9 @@ int32_t rm_ik_on_backward(rm_ik_node_t *node, const rm_ik_pass_msg_t *msg, rm_ik
         rm_ik_pose_from_msg(&node->suffix, msg);
         memcpy(&node->q[1], msg->near, ahead * sizeof *values);
         node->ahead_count = (uint8_t)ahead;
-        get_hints(node, msg, values + count - hints, hints);
+        if (!(node->roles & RM_IK_PASS_CARRY_BACKWARD)) {
+            get_hints(node, msg, values + count - hints, hints); /* (as in rm_ik_on_forward) */
+        }
     }
     /* the chain after j: the values ahead, then the suffix beyond them */
     rm_pose_identity(&beyond);

@@ -162,7 +162,7 @@ class SymmetricNode:
             nd._mirror()  # own value, the values ahead and the suffix; the rest came mirrored
         prefix = _chain(self.prefix_back, self.behind, length)
         values = [(nd.kappa, nd.tau)] + nd.ahead
-        if msg is not None:
+        if msg is not None and not self.carry_forward:  # a carrying pass moves nothing
             values[: len(msg.hints)] = list(msg.hints)
         if nd.index <= n - m and not self.carry_forward:
             values = nd._solve_window(prefix, values)
@@ -192,7 +192,7 @@ class SymmetricNode:
             nd.ahead = list(msg.ahead)
         beyond = _chain(np.eye(4), nd.ahead, length) @ nd.suffix  # the chain after j
         values = self.behind + [(nd.kappa, nd.tau)]
-        if msg is not None:
+        if msg is not None and not self.carry_backward:
             values[len(values) - len(msg.hints):] = list(msg.hints)
         if len(values) == m and not self.carry_backward:
             saved = nd.suffix
