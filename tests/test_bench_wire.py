@@ -68,4 +68,6 @@ def test_random_goals_join_the_configurations(tmp_path: Path, capsys) -> None:
     assert [t["config"] for t in data["trials"]] == ["g", "random 0", "random 1"]
     for t in data["trials"][1:]:
         assert t["forward_only_status"] == t["symmetric_status"] == "converged"
+        assert t["firmware_symmetric_status"] == t["firmware_forward_only_status"] == "converged"
+        assert t["firmware_symmetric_sweeps"] >= 1
     assert "random 1" in capsys.readouterr().out

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from .. import facts
+from .. import facts, firmware
 from .. import protocol as P
 from ..reference import configurations, ik, ik_symmetric
 from ..reference.ik_problem import IKOptions, _finish, _problem
@@ -132,13 +132,20 @@ def trial(n: int, name: str, planar: bool, max_sweeps: int) -> dict[str, Any]:
                                               + forward_only_frame("backward", planar))
     status, passes = symmetric(goal, n, planar, max_sweeps)
     t_sym = symmetric_wire_s(n, passes, planar)
+    # the firmware's sweeps for the same goal, both schedules (the C chain driver)
+    fw = [firmware.solve_distributed(goal, n, LENGTH_M, planar=planar, symmetric=sym,
+                                     max_iterations=max_sweeps) for sym in (True, False)]
     return {"n": n, "config": name, "planar": planar, "forward_only_status": fwd.status,
             "forward_only_sweeps": fwd.iterations,
             "forward_only_passes": 1 + 2 * fwd.iterations,
             "forward_only_wire_s": t_fwd, "symmetric_status": status,
             "symmetric_passes": sum(p in ("forward", "backward") for p in passes),
             "symmetric_all_passes": len(passes),
-            "symmetric_sweeps": len(passes) // 2, "symmetric_wire_s": t_sym}
+            "symmetric_sweeps": len(passes) // 2, "symmetric_wire_s": t_sym,
+            "firmware_symmetric_sweeps": fw[0].iterations,
+            "firmware_symmetric_status": fw[0].status,
+            "firmware_forward_only_sweeps": fw[1].iterations,
+            "firmware_forward_only_status": fw[1].status}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -159,12 +166,13 @@ def run(args: argparse.Namespace) -> int:
     print(common.format_table(
         ["n", "config", "forward-only: sweeps", "forward-only: passes",
          "symmetric: solving of all passes",
-         "forward-only [s]", "symmetric [s]"],
+         "forward-only [s]", "symmetric [s]", "firmware sweeps: symmetric / forward-only"],
         [[r["n"], r["config"], _count(r["forward_only_sweeps"], r["forward_only_status"]),
           r["forward_only_passes"],
           _count(f"{r['symmetric_passes']} of {r['symmetric_all_passes']}",
                  r["symmetric_status"]),
-          f"{r['forward_only_wire_s']:.2f}", f"{r['symmetric_wire_s']:.2f}"]
+          f"{r['forward_only_wire_s']:.2f}", f"{r['symmetric_wire_s']:.2f}",
+          f"{r['firmware_symmetric_sweeps']} / {r['firmware_forward_only_sweeps']}"]
          for r in rows]))
     print(f"\nwire time = passes x (n - 1) x frame bytes x 10 / {BAUD} baud (the goal keeps "
           f"ahead of the first forward frames); target {TARGET_S:g} s at n = 1,000, "
