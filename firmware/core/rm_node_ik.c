@@ -86,6 +86,7 @@ static RM_NOINLINE void pass_in(uint8_t *mem, const uint8_t *p, uint8_t count_at
  */
 RM_NODE_CHECK(planar,
               RM_MSG_IK_PREFIX_PLANAR_POS_AT == RM_MSG_IK_PREFIX_PLANAR_QUAT_AT + 8
+                  && RM_MSG_IK_GOAL_PLANAR_POS_AT == RM_MSG_IK_GOAL_PLANAR_QUAT_AT + 8
                   && RM_MSG_IK_SUFFIX_PLANAR_QUAT_AT == RM_MSG_IK_PREFIX_PLANAR_QUAT_AT
                   && RM_MSG_IK_SUFFIX_PLANAR_POS_AT == RM_MSG_IK_PREFIX_PLANAR_POS_AT
                   && RM_MSG_IK_PREFIX_PLANAR_BENDS_AT == RM_MSG_IK_PREFIX_PLANAR_COUNT_AT + 1
@@ -135,19 +136,27 @@ static int planar_exact(const uint8_t *mem)
     return 1;
 }
 
+/* A planar form's pose (quaternion w, y and position x, z as 32-bit words at `q`) -> the
+ * wire-pose run at the start of the struct at `mem` (any IK message struct), zeros where
+ * the form has none. */
+static void planar_pose_in(uint8_t *mem, const uint8_t *q)
+{
+    rm_wire_pose_t *w = (rm_wire_pose_t *)(void *)mem;
+    memset(w, 0, sizeof *w);
+    w->quat_q30[0] = (q2_30_t)rm_get_le32(&q[0]);
+    w->quat_q30[2] = (q2_30_t)rm_get_le32(&q[4]);
+    w->position_q16[0] = (q16_16_t)rm_get_le32(&q[8]);
+    w->position_q16[2] = (q16_16_t)rm_get_le32(&q[12]);
+}
+
 /* Planar wire `p` (checked) -> the struct at `mem`: pose, count and pairs, zeros where the
  * form has none (the caller does the fields in between). */
 static RM_NOINLINE void planar_in(uint8_t *mem, const uint8_t *p, uint8_t count_at)
 {
     rm_ik_prefix_msg_t *m = (rm_ik_prefix_msg_t *)(void *)mem;
     uint8_t count = p[count_at];
-    const uint8_t *q = &p[RM_MSG_IK_PREFIX_PLANAR_QUAT_AT];
-    memset(m->quat_q30, 0, sizeof m->quat_q30 + sizeof m->position_q16);
+    planar_pose_in(mem, &p[RM_MSG_IK_PREFIX_PLANAR_QUAT_AT]);
     memset(m->window, 0, sizeof m->window);
-    m->quat_q30[0] = (q2_30_t)rm_get_le32(&q[0]);
-    m->quat_q30[2] = (q2_30_t)rm_get_le32(&q[4]);
-    m->position_q16[0] = (q16_16_t)rm_get_le32(&q[8]);
-    m->position_q16[2] = (q16_16_t)rm_get_le32(&q[12]);
     m->window_count = count;
     for (unsigned i = 0; i < count; i++) {
         m->window[i].kappa_q16 = (q16_16_t)rm_get_le32(&p[count_at + 1u + 4u * i]);
@@ -253,12 +262,7 @@ static void read_goal(rm_ik_goal_msg_t *goal, const uint8_t *p)
     if (p[0] == RM_MSG_IK_GOAL) {
         node_words_in(POSE_IN(goal), &p[POSE_AT], POSE_WORDS);
     } else {
-        const uint8_t *q = &p[RM_MSG_IK_GOAL_PLANAR_QUAT_AT];
-        memset(goal, 0, sizeof *goal);
-        goal->quat_q30[0] = (q2_30_t)rm_get_le32(&q[0]);
-        goal->quat_q30[2] = (q2_30_t)rm_get_le32(&q[4]);
-        goal->position_q16[0] = (q16_16_t)rm_get_le32(&q[8]);
-        goal->position_q16[2] = (q16_16_t)rm_get_le32(&q[12]);
+        planar_pose_in(POSE_IN(goal), &p[RM_MSG_IK_GOAL_PLANAR_QUAT_AT]);
     }
     goal->flags = goal_flags(p);
 }
@@ -400,12 +404,23 @@ RM_NODE_CHECK(sym_forms,
                   && RM_MSG_IK_FORWARD_POS_AT == RM_MSG_IK_FORWARD_QUAT_AT + 16
                   && RM_MSG_IK_FORWARD_NEAR_AT == RM_MSG_IK_FORWARD_POS_AT + 12
                   && RM_MSG_IK_FORWARD_HINTS_AT == RM_MSG_IK_FORWARD_NEAR_AT + 16
+                  && RM_MSG_IK_FORWARD_PLANAR_QUAT_AT == RM_MSG_IK_FORWARD_QUAT_AT
                   && RM_MSG_IK_BACKWARD_PLANAR_QUAT_AT == RM_MSG_IK_FORWARD_PLANAR_QUAT_AT - 1
+                  && RM_MSG_IK_BACKWARD_PLANAR_POS_AT == RM_MSG_IK_FORWARD_PLANAR_POS_AT - 1
+                  && RM_MSG_IK_BACKWARD_PLANAR_NEAR_AT == RM_MSG_IK_FORWARD_PLANAR_NEAR_AT - 1
+                  && RM_MSG_IK_BACKWARD_PLANAR_HINTS_AT == RM_MSG_IK_FORWARD_PLANAR_HINTS_AT - 1
                   && RM_MSG_IK_BACKWARD_PLANAR_SIZE == RM_MSG_IK_FORWARD_PLANAR_SIZE - 1
                   && RM_MSG_IK_FORWARD_PLANAR_POS_AT == RM_MSG_IK_FORWARD_PLANAR_QUAT_AT + 6
                   && RM_MSG_IK_FORWARD_PLANAR_NEAR_AT == RM_MSG_IK_FORWARD_PLANAR_POS_AT + 6
                   && RM_MSG_IK_FORWARD_PLANAR_HINTS_AT == RM_MSG_IK_FORWARD_PLANAR_NEAR_AT + 6
                   && RM_MSG_IK_FORWARD_PLANAR_SIZE == RM_MSG_IK_FORWARD_PLANAR_HINTS_AT + 4);
+
+/* Field offsets from the pose's start, the same in both directions (RM_NODE_CHECK above). */
+#define SYM_FULL_NEAR (RM_MSG_IK_FORWARD_NEAR_AT - RM_MSG_IK_FORWARD_QUAT_AT)
+#define SYM_FULL_HINTS (RM_MSG_IK_FORWARD_HINTS_AT - RM_MSG_IK_FORWARD_QUAT_AT)
+#define SYM_PLANAR_POS (RM_MSG_IK_FORWARD_PLANAR_POS_AT - RM_MSG_IK_FORWARD_PLANAR_QUAT_AT)
+#define SYM_PLANAR_NEAR (RM_MSG_IK_FORWARD_PLANAR_NEAR_AT - RM_MSG_IK_FORWARD_PLANAR_QUAT_AT)
+#define SYM_PLANAR_HINTS (RM_MSG_IK_FORWARD_PLANAR_HINTS_AT - RM_MSG_IK_FORWARD_PLANAR_QUAT_AT)
 
 static int fits24(int32_t v)
 {
@@ -433,7 +448,8 @@ static RM_NOINLINE void sym_send(rm_node_t *node, uint8_t forward, const rm_ik_p
     uint8_t buf[RM_MSG_IK_FORWARD_SIZE];
     const rm_ik_node_t *ik = ik_of(node);
     uint8_t planar = (uint8_t)sym_planar_exact(ik, m);
-    uint8_t *q = &buf[forward ? 3u : 2u]; /* the pose, after the sweep (and the flags) */
+    /* the pose, after the sweep (and the flags) */
+    uint8_t *q = &buf[forward ? RM_MSG_IK_FORWARD_QUAT_AT : RM_MSG_IK_BACKWARD_QUAT_AT];
     uint16_t len;
     buf[0] = forward ? (planar ? RM_MSG_IK_FORWARD_PLANAR : RM_MSG_IK_FORWARD)
                      : (planar ? RM_MSG_IK_BACKWARD_PLANAR : RM_MSG_IK_BACKWARD);
@@ -443,18 +459,18 @@ static RM_NOINLINE void sym_send(rm_node_t *node, uint8_t forward, const rm_ik_p
         unsigned shift = rm_ik_node_pos_shift(ik);
         rm_put_le24(&q[0], m->quat_q30[0] / 256); /* exact: the pass grid */
         rm_put_le24(&q[3], m->quat_q30[2] / 256);
-        rm_put_le24(&q[6], m->position_q16[0] >> shift);
-        rm_put_le24(&q[9], m->position_q16[2] >> shift);
+        rm_put_le24(&q[SYM_PLANAR_POS], m->position_q16[0] >> shift);
+        rm_put_le24(&q[SYM_PLANAR_POS + 3], m->position_q16[2] >> shift);
         for (unsigned i = 0; i < 2u; i++) {
-            rm_put_le24(&q[12u + 3u * i], m->near[i].kappa_q16);
-            rm_put_le16(&q[18u + 2u * i], (uint16_t)m->hint_q13[i][0]);
+            rm_put_le24(&q[SYM_PLANAR_NEAR + 3u * i], m->near[i].kappa_q16);
+            rm_put_le16(&q[SYM_PLANAR_HINTS + 2u * i], (uint16_t)m->hint_q13[i][0]);
         }
         len = RM_MSG_IK_FORWARD_PLANAR_SIZE;
     } else {
         node_words_out(q, POSE_OUT(m), POSE_WORDS);
-        node_words_out(&q[28], (const uint8_t *)(const void *)m->near, 4u);
+        node_words_out(&q[SYM_FULL_NEAR], (const uint8_t *)(const void *)m->near, 4u);
         for (unsigned i = 0; i < 4u; i++) {
-            rm_put_le16(&q[44u + 2u * i], (uint16_t)m->hint_q13[i / 2u][i % 2u]);
+            rm_put_le16(&q[SYM_FULL_HINTS + 2u * i], (uint16_t)m->hint_q13[i / 2u][i % 2u]);
         }
         len = RM_MSG_IK_FORWARD_SIZE;
     }
@@ -465,7 +481,7 @@ static RM_NOINLINE void sym_send(rm_node_t *node, uint8_t forward, const rm_ik_p
 static RM_NOINLINE void sym_read(rm_node_t *node, rm_ik_pass_msg_t *m, const uint8_t *p)
 {
     uint8_t forward = p[0] == RM_MSG_IK_FORWARD || p[0] == RM_MSG_IK_FORWARD_PLANAR;
-    const uint8_t *q = &p[forward ? 3u : 2u];
+    const uint8_t *q = &p[forward ? RM_MSG_IK_FORWARD_QUAT_AT : RM_MSG_IK_BACKWARD_QUAT_AT];
     memset(m, 0, sizeof *m);
     m->sweep = p[1];
     m->flags = forward ? p[2] : 0u;
@@ -473,17 +489,17 @@ static RM_NOINLINE void sym_read(rm_node_t *node, rm_ik_pass_msg_t *m, const uin
         int32_t scale = (int32_t)1 << rm_ik_node_pos_shift(ik_of(node));
         m->quat_q30[0] = rm_get_le24(&q[0]) * 256;
         m->quat_q30[2] = rm_get_le24(&q[3]) * 256;
-        m->position_q16[0] = rm_get_le24(&q[6]) * scale;
-        m->position_q16[2] = rm_get_le24(&q[9]) * scale;
+        m->position_q16[0] = rm_get_le24(&q[SYM_PLANAR_POS]) * scale;
+        m->position_q16[2] = rm_get_le24(&q[SYM_PLANAR_POS + 3]) * scale;
         for (unsigned i = 0; i < 2u; i++) {
-            m->near[i].kappa_q16 = rm_get_le24(&q[12u + 3u * i]);
-            m->hint_q13[i][0] = (int16_t)rm_get_le16(&q[18u + 2u * i]);
+            m->near[i].kappa_q16 = rm_get_le24(&q[SYM_PLANAR_NEAR + 3u * i]);
+            m->hint_q13[i][0] = (int16_t)rm_get_le16(&q[SYM_PLANAR_HINTS + 2u * i]);
         }
     } else {
         node_words_in(POSE_IN(m), q, POSE_WORDS);
-        node_words_in((uint8_t *)(void *)m->near, &q[28], 4u);
+        node_words_in((uint8_t *)(void *)m->near, &q[SYM_FULL_NEAR], 4u);
         for (unsigned i = 0; i < 4u; i++) {
-            m->hint_q13[i / 2u][i % 2u] = (int16_t)rm_get_le16(&q[44u + 2u * i]);
+            m->hint_q13[i / 2u][i % 2u] = (int16_t)rm_get_le16(&q[SYM_FULL_HINTS + 2u * i]);
         }
     }
 }
