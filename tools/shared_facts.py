@@ -85,6 +85,13 @@ def _toward_bits(proto: dict, way: str) -> int:
     return sum(1 << i for i in ids)
 
 
+def _ik_bits(proto: dict) -> int:
+    """The IK's messages on the wire: the neighbour messages named IK_* (the goal and both
+    schedules' passes, every form); the node's and the simulator's IK counters count them."""
+    return sum(1 << m["id"] for m in proto["messages"]
+               if not m["routed"] and m["name"].startswith("IK_"))
+
+
 def facts_h(facts: dict, proto: dict) -> str:
     hd, ik = facts["heater_defaults"], facts["ik_defaults"]
     out = ["/*", " * rm_facts.h - facts the firmware shares with the host.", _C_NOTE, " */",
@@ -124,6 +131,10 @@ def facts_h(facts: dict, proto: dict) -> str:
             " * (BOOT, HEARTBEAT) in neither mask. */",
             f"#define RM_MSG_TOWARD_TIP_BITS 0x{_toward_bits(proto, 'tip'):016x}ull",
             f"#define RM_MSG_TOWARD_BASE_BITS 0x{_toward_bits(proto, 'base'):016x}ull", "",
+            "/* The IK's messages on the wire (bit = message id): the neighbour messages named",
+            " * IK_*, which the IK traffic counters count (rm_node_send.c, rm_host_sim.c,",
+            " * robomat.sim.engine.IK_MESSAGES). */",
+            f"#define RM_MSG_IK_BITS 0x{_ik_bits(proto):016x}ull", "",
             "#endif", ""]
     return "\n".join(out)
 

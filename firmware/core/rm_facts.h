@@ -118,4 +118,9 @@ typedef struct rm_link_stats {
 #define RM_MSG_TOWARD_TIP_BITS 0x0000002514000310ull
 #define RM_MSG_TOWARD_BASE_BITS 0x0000001a28000420ull
 
+/* The IK's messages on the wire (bit = message id): the neighbour messages named
+ * IK_*, which the IK traffic counters count (rm_node_send.c, rm_host_sim.c,
+ * robomat.sim.engine.IK_MESSAGES). */
+#define RM_MSG_IK_BITS 0x0000003f30000700ull
+
 #endif

@@ -23,14 +23,8 @@ RM_NOINLINE void node_words_out(uint8_t *wire, const uint8_t *mem, unsigned n)
     }
 }
 
-/* link_send counts the IK traffic: every form of the goal and of both schedules' passes (all
- * neighbour messages, so ids below 64: rm_node_route.c). */
-#define IK_IDS                                                                                     \
-    ((1ull << RM_MSG_IK_GOAL) | (1ull << RM_MSG_IK_PREFIX) | (1ull << RM_MSG_IK_SUFFIX)            \
-     | (1ull << RM_MSG_IK_PREFIX_PLANAR) | (1ull << RM_MSG_IK_SUFFIX_PLANAR)                       \
-     | (1ull << RM_MSG_IK_FORWARD) | (1ull << RM_MSG_IK_BACKWARD)                                  \
-     | (1ull << RM_MSG_IK_FORWARD_PLANAR) | (1ull << RM_MSG_IK_BACKWARD_PLANAR)                    \
-     | (1ull << RM_MSG_IK_DONE) | (1ull << RM_MSG_IK_GOAL_PLANAR))
+/* link_send counts the IK traffic: every form of the goal and of both schedules' passes,
+ * RM_MSG_IK_BITS (rm_facts.h; neighbour messages, so ids below 64: rm_node_route.c). */
 
 static RM_NOINLINE int queued_for(const rm_node_t *node, uint8_t port)
 {
@@ -50,7 +44,7 @@ static RM_NOINLINE int link_send(rm_node_t *node, uint8_t port, const uint8_t *p
     node->stats.tx_messages++;
     node->stats.tx_bytes += len;
     node->last_tx_us[port] = now_us;
-    if (payload[0] < 64u && (IK_IDS >> payload[0] & 1u)) {
+    if (payload[0] < 64u && (RM_MSG_IK_BITS >> payload[0] & 1u)) {
         node->stats.ik_messages++;
         node->stats.ik_bytes += len;
     }

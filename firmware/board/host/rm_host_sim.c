@@ -144,7 +144,7 @@ struct rm_host_sim {
     rm_host_board_t *boards;
     const uint8_t *running;
     uint32_t n, n_wires, tick_us;
-    uint8_t data_kind, ik_ids[RM_HOST_SIM_IK_IDS];
+    uint8_t data_kind;
     uint64_t now_us, next_tick_us, seq;
     int in_step;
     uint32_t host_wid;
@@ -159,8 +159,7 @@ struct rm_host_sim {
 };
 
 rm_host_sim_t *rm_host_sim_new(rm_node_t *nodes, rm_host_board_t *boards, const uint8_t *running,
-                               uint32_t n, uint32_t n_wires, uint32_t tick_us, uint8_t data_kind,
-                               const uint8_t *ik_ids)
+                               uint32_t n, uint32_t n_wires, uint32_t tick_us, uint8_t data_kind)
 {
     rm_host_sim_t *sim = calloc(1, sizeof *sim);
     if (sim == 0) return 0;
@@ -171,7 +170,6 @@ rm_host_sim_t *rm_host_sim_new(rm_node_t *nodes, rm_host_board_t *boards, const 
     sim->n_wires = n_wires;
     sim->tick_us = tick_us;
     sim->data_kind = data_kind;
-    memcpy(sim->ik_ids, ik_ids, RM_HOST_SIM_IK_IDS);
     sim->wires = calloc(n_wires ? n_wires : 1u, sizeof *sim->wires);
     sim->out = malloc(sizeof *sim->out * 2u * (n ? n : 1u));
     sim->counts = calloc(4u * (n ? n : 1u), sizeof *sim->counts);
@@ -399,8 +397,8 @@ static void count_frames(rm_host_sim_t *sim, uint32_t i, const uint8_t *data, ui
     while (pos < len) {
         uint32_t flen = frame_len(data, pos, len);
         c[1]++;
-        if (flen > 5u && (data[pos + 1u] & 0xF0u) == sim->data_kind
-            && memchr(sim->ik_ids, data[pos + 2u], RM_HOST_SIM_IK_IDS) != 0) {
+        if (flen > 5u && (data[pos + 1u] & 0xF0u) == sim->data_kind && data[pos + 2u] < 64u
+            && (RM_MSG_IK_BITS >> data[pos + 2u] & 1u)) {
             c[2]++;
             c[3] += flen;
         }

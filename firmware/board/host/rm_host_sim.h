@@ -24,10 +24,6 @@
 /* cffi:begin */
 typedef struct rm_host_sim rm_host_sim_t;
 
-/* IK message ids the per-node IK frame counters count (goal, prefix, suffix and the
- * planar prefix and suffix: robomat.sim.engine.IK_MESSAGES). */
-#define RM_HOST_SIM_IK_IDS 11
-
 /* What rm_host_sim_run stopped for. */
 enum {
     RM_SIM_END = 0,    /* the next event lies after end_us */
@@ -41,13 +37,11 @@ enum {
 /*
  * A simulator over n nodes and their boards (kept by the caller), with n_wires wires
  * declared by rm_host_sim_wire. data_kind is the DATA frame kind (upper nibble of the
- * frame's second byte) and ik_ids the RM_HOST_SIM_IK_IDS IK message ids, for the per-node
- * counters.
+ * frame's second byte), for the per-node counters (the IK ones count RM_MSG_IK_BITS).
  * NULL when out of memory.
  */
 rm_host_sim_t *rm_host_sim_new(rm_node_t *nodes, rm_host_board_t *boards, const uint8_t *running,
-                               uint32_t n, uint32_t n_wires, uint32_t tick_us, uint8_t data_kind,
-                               const uint8_t *ik_ids);
+                               uint32_t n, uint32_t n_wires, uint32_t tick_us, uint8_t data_kind);
 void rm_host_sim_free(rm_host_sim_t *sim);
 /*
  * Wire wid: byte_us per 8N1 character, latency_us after the last stop bit; its receiver

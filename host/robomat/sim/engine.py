@@ -13,10 +13,10 @@ from typing import Any
 
 from .. import protocol as P
 
-#: The IK's messages on the wire (the per-node IK frame counters count these).
-IK_MESSAGES = ("IK_GOAL", "IK_PREFIX", "IK_SUFFIX", "IK_PREFIX_PLANAR", "IK_SUFFIX_PLANAR",
-               "IK_FORWARD", "IK_BACKWARD", "IK_FORWARD_PLANAR", "IK_BACKWARD_PLANAR", "IK_DONE",
-               "IK_GOAL_PLANAR")
+#: The IK's messages on the wire (the per-node IK frame counters count these): the neighbour
+#: messages named IK_*, as rm_facts.h's RM_MSG_IK_BITS, which the C counters use.
+IK_MESSAGES = tuple(name for name, lay in P.LAYOUTS.items()
+                    if name.startswith("IK_") and not lay.routed)
 
 __all__ = ["NO_EVENT", "NativeEngine"]
 
@@ -35,8 +35,6 @@ class NativeEngine:
     #: some ticks (a plant coupled every 0.1 s) sets it, and the C engine runs the ticks
     #: between without returning to Python.
     on_tick_wake_us = 0
-    #: The IK messages' ids, for the per-node IK frame counters.
-    _IK_IDS = sorted(P.layout(name).id for name in IK_MESSAGES)
 
     def _native_eligible(self) -> bool:
         raise NotImplementedError
@@ -51,9 +49,8 @@ class NativeEngine:
         if not self._native_eligible():
             return None
         ffi, lib = self.ffi, self.lib
-        ik_ids = ffi.new(f"uint8_t[{lib.RM_HOST_SIM_IK_IDS}]", self._IK_IDS)
         sim = lib.rm_host_sim_new(self.nodes, self.boards, self.running, self.n,
-                                  len(self._wires), self.tick_us, P.DATA, ik_ids)
+                                  len(self._wires), self.tick_us, P.DATA)
         if sim == ffi.NULL:
             raise MemoryError("rm_host_sim_new")
         sim = ffi.gc(sim, lib.rm_host_sim_free)
